@@ -1,0 +1,117 @@
+/*
+ * lh_decoder.h - portable Lighthouse V1 pulse decoder: pulses in, measurement frames out.
+ *
+ * C11, no heap, no hardware access: the same code runs on the STM32F407 boards and, through
+ * the Python binding (lhtwin/firmware.py), on the host for the twin and for real recordings.
+ *
+ * Stages (one file each in firmware/src/):
+ *   reorder   pulse records arrive in falling-edge order and out of order across channels;
+ *             a fixed window puts them back in rising-edge order (late ones are counted)
+ *   classify  noise (too short), sweep, sync copy (with its 3-bit code), ambient (too long)
+ *   flash     sync copies of one flash on several photodiodes are merged: time = earliest
+ *             rising edge, length = longest copy (libsurvive's rule; a weak copy starts late)
+ *   lock      flashes are placed in the slot pattern by their spacing (~417 us between the
+ *             stations' flashes of one slot, 8.333 ms between slots); a lone flash is
+ *             placed only once the pattern is locked
+ *   sweep     angle = (centre of sweep pulse - sweeping station's flash) * 2 pi / T - pi / 2,
+ *             T = 1/60 s, the time of one rotor turn
+ *   ootx      each station's data bits are framed and checked (lh_ootx.h)
+ *
+ * A frame holds, for every channel, the angle from each station and rotor seen since the
+ * last frame, with a bit for each one that is there; a frame closes when a slot would
+ * overwrite an angle already in it (so once per 4-slot cycle with two stations).
+ */
+#ifndef LH_DECODER_H
+#define LH_DECODER_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "lh_wire.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* V1 sync carries two stations (modes A and B, or b and c).  A what-if build with more
+ * stations spaced like the second may raise this. */
+#ifndef LH_MAX_STATIONS
+#define LH_MAX_STATIONS 2
+#endif
+#define LH_AXES 2 /* 0 = horizontal rotor (azimuth), 1 = vertical rotor (elevation) */
+
+/* The host build takes the Vive headset's 32 channels (for real recordings); a board build
+ * sets it to its own channel count. */
+#ifndef LH_MAX_CHANNELS
+#define LH_MAX_CHANNELS 32
+#endif
+
+typedef struct {
+    uint32_t tick_hz;      /* capture timer rate (LH_BOARD_TICK_HZ; 48 MHz for Vive devices) */
+    uint8_t counter_bits;  /* 1..32 (LH_BOARD_COUNTER_BITS; 24 for the Crazyflie deck) */
+    uint8_t n_channels;    /* 1..LH_MAX_CHANNELS */
+    uint8_t n_stations;    /* stations expected in a slot group, 1..LH_MAX_STATIONS */
+    uint8_t reserved;
+} lh_config_t;
+
+/* The boards' values, from lh_wire.h. */
+void lh_config_default(lh_config_t *cfg);
+
+typedef struct {
+    uint32_t cycle;       /* frames emitted before this one */
+    uint32_t t_ref;       /* flash tick of the first slot in the frame (station 0 position) */
+    uint16_t valid[LH_MAX_CHANNELS];  /* bit (LH_AXES * station + axis) set: angle present */
+    float angle[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];     /* radians */
+    uint32_t t_hit[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];  /* tick of sweep centre */
+} lh_frame_t;
+
+/* Every pulse that does not become an angle is counted in exactly one drop counter. */
+typedef struct {
+    uint32_t pulses_in;
+    uint32_t bad_channel;        /* channel >= n_channels */
+    uint32_t late;               /* arrived after the reorder window had passed its time */
+    uint32_t reorder_overflow;   /* reorder window full: oldest released early */
+    uint32_t noise;              /* shorter than a sweep can be */
+    uint32_t ambient;            /* longer than a sync can be */
+    uint32_t sync_copies;        /* pulses merged into flashes */
+    uint32_t flashes;
+    uint32_t flashes_unplaced;   /* flashes seen while unlocked, or off the slot pattern */
+    uint32_t sweeps_unlocked;    /* sweep pulses while not locked */
+    uint32_t sweeps_no_station;  /* sweeping station's flash not seen in this slot */
+    uint32_t sweeps_outside;     /* sweep centre outside the station's laser-on window */
+    uint32_t sweeps_ambiguous;   /* several candidate pulses on one channel in one slot */
+    uint32_t angles_out;
+    uint32_t frames_out;
+    uint32_t frame_overflow;     /* output queue full: a frame was dropped */
+    uint32_t locks;              /* times lock was acquired */
+    uint32_t lock_losses;
+    uint32_t ootx_frames_ok;
+    uint32_t ootx_crc_errors;
+    uint32_t ootx_framing_errors;
+} lh_stats_t;
+
+/* The state is a plain struct of fixed size (no heap) so that a board allocates it
+ * statically; its fields are private to firmware/src.  lh_decoder_size() is for bindings. */
+#include "lh_decoder_state.h"
+size_t lh_decoder_size(void);
+
+void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg);
+/* Feed one pulse record. */
+void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p);
+/* End of stream: release the reorder window and close the open frame. */
+void lh_decoder_flush(lh_decoder_t *d);
+/* Take the oldest finished frame; false if none. */
+bool lh_decoder_pop(lh_decoder_t *d, lh_frame_t *out);
+/* Batch form for bindings: push n pulses, popping frames into out[0..cap); returns the
+ * number written.  Frames that do not fit are counted in frame_overflow. */
+size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t *out,
+                      size_t cap);
+const lh_stats_t *lh_decoder_stats(const lh_decoder_t *d);
+bool lh_decoder_locked(const lh_decoder_t *d);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* LH_DECODER_H */

@@ -1,0 +1,1 @@
+"""lhtwin: shared types, file formats, the firmware binding and the command line."""

@@ -1,0 +1,402 @@
+"""Scene, rig and station files: the one place that knows their keys.
+
+Every loader takes TOML (hand-written files) or JSON (what the tools write into captures and
+sidecars) and validates field by field; a bad value raises InputError naming the file and the
+field.  Paths inside a file are relative to that file.
+"""
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+from .geometry import Calibration, StationPose, look_at_rotation, quat_wxyz_to_rotation
+
+
+# ---------------------------------------------------------------- reading and field checks
+def read_document(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "file not found")
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(path, None, f"cannot read: {e}") from None
+    try:
+        if path.suffix.lower() == ".json":
+            doc = json.loads(text)
+        else:
+            doc = tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as e:
+        raise InputError(path, None, f"malformed {path.suffix.lstrip('.') or 'TOML'}: {e}") from None
+    if not isinstance(doc, dict):
+        raise InputError(path, None, "expected a table at the top level")
+    return doc
+
+
+class Fields:
+    """Typed access to one table of a document, with errors that name file and field."""
+
+    def __init__(self, table: Any, path, prefix: str):
+        if not isinstance(table, dict):
+            raise InputError(path, prefix, "expected a table")
+        self.t, self.path, self.prefix = table, path, prefix
+
+    def name(self, key: str) -> str:
+        return f"{self.prefix}.{key}" if self.prefix else key
+
+    def error(self, key: str, message: str) -> InputError:
+        return InputError(self.path, self.name(key), message)
+
+    def has(self, key: str) -> bool:
+        return key in self.t
+
+    def get(self, key: str, default=None):
+        return self.t.get(key, default)
+
+    def require(self, key: str):
+        if key not in self.t:
+            raise self.error(key, "missing")
+        return self.t[key]
+
+    def number(self, key: str, default: float | None = None, *, min: float | None = None,
+               max: float | None = None) -> float:
+        v = self.t.get(key, default) if default is not None else self.require(key)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise self.error(key, f"expected a number, got {v!r}")
+        if min is not None and v < min:
+            raise self.error(key, f"must be >= {min}, got {v}")
+        if max is not None and v > max:
+            raise self.error(key, f"must be <= {max}, got {v}")
+        return float(v)
+
+    def integer(self, key: str, default: int | None = None, *, min: int | None = None,
+                max: int | None = None) -> int:
+        v = self.t.get(key, default) if default is not None else self.require(key)
+        if isinstance(v, bool) or not isinstance(v, int):
+            raise self.error(key, f"expected an integer, got {v!r}")
+        if (min is not None and v < min) or (max is not None and v > max):
+            raise self.error(key, f"must be in [{min}, {max}], got {v}")
+        return v
+
+    def string(self, key: str, default: str | None = None) -> str:
+        v = self.t.get(key, default) if default is not None else self.require(key)
+        if not isinstance(v, str) or not v:
+            raise self.error(key, f"expected a non-empty string, got {v!r}")
+        return v
+
+    def boolean(self, key: str, default: bool) -> bool:
+        v = self.t.get(key, default)
+        if not isinstance(v, bool):
+            raise self.error(key, f"expected true or false, got {v!r}")
+        return v
+
+    def vector(self, key: str, n: int, default=None) -> np.ndarray:
+        v = self.t.get(key, default) if default is not None else self.require(key)
+        if (not isinstance(v, (list, tuple)) or len(v) != n
+                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                           and math.isfinite(x) for x in v)):
+            raise self.error(key, f"expected {n} numbers, got {v!r}")
+        return np.array(v, dtype=float)
+
+    def table(self, key: str, default: dict | None = None) -> "Fields":
+        v = self.t.get(key, default) if default is not None else self.require(key)
+        return Fields(v, self.path, self.name(key))
+
+    def tables(self, key: str) -> list["Fields"]:
+        v = self.require(key)
+        if not isinstance(v, list) or not v:
+            raise self.error(key, "expected a non-empty array of tables")
+        return [Fields(x, self.path, f"{self.name(key)}[{i}]") for i, x in enumerate(v)]
+
+    def path_to(self, key: str) -> Path:
+        return (Path(self.path).parent / self.string(key)).resolve()
+
+
+# ---------------------------------------------------------------- rig: nodes and photodiodes
+@dataclass
+class Photodiode:
+    name: str
+    channel: int
+    position: np.ndarray  # (3,) node frame, m
+    normal: np.ndarray    # (3,) node frame, unit
+
+
+@dataclass
+class Node:
+    name: str
+    photodiodes: list[Photodiode]
+    body: str | None = None  # the MuJoCo body that carries the node frame
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([p.position for p in self.photodiodes])
+
+    @property
+    def normals(self) -> np.ndarray:
+        return np.array([p.normal for p in self.photodiodes])
+
+    @property
+    def channels(self) -> np.ndarray:
+        return np.array([p.channel for p in self.photodiodes], dtype=int)
+
+
+@dataclass
+class Rig:
+    nodes: list[Node]
+    source: str = ""
+
+    def node(self, name: str) -> Node:
+        for n in self.nodes:
+            if n.name == name:
+                return n
+        raise KeyError(name)
+
+    def by_channel(self) -> dict[int, tuple[Node, int]]:
+        return {p.channel: (n, i) for n in self.nodes for i, p in enumerate(n.photodiodes)}
+
+    @property
+    def n_channels(self) -> int:
+        return 1 + max(p.channel for n in self.nodes for p in n.photodiodes)
+
+    def to_dict(self) -> dict:
+        return {"nodes": [{
+            "name": n.name, **({"body": n.body} if n.body else {}),
+            "photodiodes": [{"name": p.name, "channel": p.channel,
+                             "position": [float(v) for v in p.position],
+                             "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
+            for n in self.nodes]}
+
+
+def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
+    out = []
+    for pf in f.tables("photodiodes"):
+        normal = pf.vector("normal", 3)
+        norm = np.linalg.norm(normal)
+        if norm < 1e-9:
+            raise pf.error("normal", "must not be zero")
+        out.append(Photodiode(pf.string("name"), channel_base + pf.integer("channel", min=0),
+                              pf.vector("position", 3), normal / norm))
+    return out
+
+
+def parse_rig(doc: dict, path) -> Rig:
+    top = Fields(doc, path, "")
+    nodes, channels, names = [], {}, set()
+    for nf in top.tables("nodes"):
+        name = nf.string("name")
+        if "/" in name or name in names:
+            raise nf.error("name", f"node names must be unique and contain no '/': {name!r}")
+        names.add(name)
+        if nf.has("array"):  # a shared photodiode-array file, channels offset by channel_base
+            array_path = nf.path_to("array")
+            pds = _parse_photodiodes(Fields(read_document(array_path), array_path, ""),
+                                     nf.integer("channel_base", 0, min=0))
+        else:
+            pds = _parse_photodiodes(nf, 0)
+        if len(pds) < 3:
+            raise nf.error("photodiodes", f"a node needs 3 or more photodiodes, has {len(pds)}")
+        for i, p in enumerate(pds):
+            if "/" in p.name:
+                raise nf.error(f"photodiodes[{i}].name", "must not contain '/'")
+            if p.channel in channels:
+                raise nf.error(f"photodiodes[{i}].channel",
+                               f"channel {p.channel} already used by {channels[p.channel]}")
+            channels[p.channel] = f"{name}/{p.name}"
+        body = nf.get("body")
+        if body is not None and not isinstance(body, str):
+            raise nf.error("body", "expected a string")
+        nodes.append(Node(name, pds, body))
+    return Rig(nodes, str(path))
+
+
+def load_rig(path) -> Rig:
+    return parse_rig(read_document(path), path)
+
+
+# ---------------------------------------------------------------- stations
+@dataclass
+class Station:
+    name: str
+    index: int           # flash position in the slot group (0 = first flash)
+    pose: StationPose
+    calibration: Calibration = field(default_factory=Calibration)
+    ootx: dict = field(default_factory=dict)  # id, fw_version, hw_version, ... (OOTX v6)
+    fov_phase_deg: tuple[float, float] = (32.0, 156.0)  # laser-on rotor phase (LighthouseRedox)
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "index": self.index, **self.pose.to_dict(),
+                "calibration": self.calibration.to_dict(), "ootx": dict(self.ootx),
+                "fov_phase_deg": list(self.fov_phase_deg)}
+
+
+OOTX_DEFAULTS = {"fw_version": 0x0436, "id": 0, "unlock_count": 0, "hw_version": 9,
+                 "accel_dir": [0, 0, 127], "mode": 0, "faults": 0}
+
+
+def _parse_station(sf: Fields, default_index: int) -> Station:
+    position = sf.vector("position", 3)
+    if sf.has("quat_wxyz"):
+        q = sf.vector("quat_wxyz", 4)
+        if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+            raise sf.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
+        rotation = quat_wxyz_to_rotation(q / np.linalg.norm(q))
+    elif sf.has("look_at"):
+        try:
+            rotation = look_at_rotation(position, sf.vector("look_at", 3))
+        except ValueError as e:
+            raise sf.error("look_at", str(e)) from None
+    else:
+        raise sf.error("quat_wxyz", "missing (give quat_wxyz or look_at)")
+    cal = Calibration()
+    if sf.has("calibration"):
+        cf = sf.table("calibration")
+        for k in Calibration.FIELDS:
+            setattr(cal, k, cf.vector(k, 2, [0.0, 0.0]))
+    ootx = dict(OOTX_DEFAULTS)
+    if sf.has("ootx"):
+        of = sf.table("ootx")
+        for k, default in OOTX_DEFAULTS.items():
+            if k == "accel_dir":
+                ootx[k] = [int(v) for v in of.vector(k, 3, default)]
+            else:
+                ootx[k] = of.integer(k, default, min=0, max=0xFFFFFFFF)
+    fov = tuple(sf.vector("fov_phase_deg", 2, [32.0, 156.0]))
+    if not 0 <= fov[0] < fov[1] <= 180:
+        raise sf.error("fov_phase_deg", f"expected 0 <= start < end <= 180, got {list(fov)}")
+    return Station(sf.string("name"), sf.integer("index", default_index, min=0, max=7),
+                   StationPose(position, rotation), cal, ootx, fov)
+
+
+def parse_stations(doc: dict, path) -> list[Station]:
+    stations = [_parse_station(sf, i) for i, sf in enumerate(Fields(doc, path, "").tables("stations"))]
+    for attr in ("name", "index"):
+        seen = [getattr(s, attr) for s in stations]
+        if len(set(seen)) != len(seen):
+            raise InputError(path, f"stations.{attr}", f"must be unique, got {seen}")
+    return sorted(stations, key=lambda s: s.index)
+
+
+def load_stations(path) -> list[Station]:
+    return parse_stations(read_document(path), path)
+
+
+def stations_to_dict(stations: list[Station]) -> dict:
+    return {"stations": [s.to_dict() for s in stations]}
+
+
+# ---------------------------------------------------------------- the twin's error sources
+@dataclass
+class Optics:
+    beam_width_m: float = 0.005           # laser fan thickness at the photodiode
+    acceptance_half_angle_deg: float = 65.0  # VBP104S angle of half sensitivity (datasheet)
+    sweep_width_min_s: float = 3e-6
+    sweep_width_max_s: float = 40e-6
+    sync_delay_max_s: float = 3e-6        # a weak sync copy starts this much later (real data)
+    sync_width_short_s: float = 0.5e-6    # real syncs fall just below the nominal length
+
+
+@dataclass
+class Noise:
+    """What --ideal turns off.  Figures and sources in docs/lighthouse-v1.md."""
+
+    sweep_angle_sigma_rad: float = 65e-6       # Yates 2015: ~65 urad repeatability, 1 sigma
+    sync_jitter_s: float = 20e-9
+    station_position_sigma_m: float = 0.01      # surveyed vs true station position
+    station_orientation_sigma_deg: float = 0.5
+    photodiode_position_sigma_m: float = 0.0002  # PCB placement tolerance
+    jig_position_sigma_m: float = 0.002          # jig fabrication tolerance (paper, V.A)
+    jig_angle_sigma_deg: float = 0.3
+    calibration: bool = True                    # stations' calibration errors applied
+
+    @staticmethod
+    def ideal() -> "Noise":
+        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+
+
+@dataclass
+class JigPose:
+    name: str
+    x_steps: int
+    y_steps: int
+    gamma_deg: float
+
+
+@dataclass
+class Jig:
+    node: str
+    origin: np.ndarray      # world position of step (0, 0)
+    z_m: float
+    alpha_deg: float
+    beta_deg: float
+    x_step_m: float
+    y_step_m: float
+    poses: dict[str, JigPose]
+
+    def pose_xyz(self, p: JigPose) -> np.ndarray:
+        return self.origin + np.array([p.x_steps * self.x_step_m, p.y_steps * self.y_step_m, 0.0]) \
+            + np.array([0.0, 0.0, self.z_m])
+
+
+@dataclass
+class Scene:
+    path: Path
+    name: str
+    mjcf: Path
+    rig: Rig
+    stations: list[Station]
+    optics: Optics
+    noise: Noise
+    jig: Jig | None = None
+    motion: Path | None = None
+
+
+def _fill(obj, f: Fields):
+    for k, v in vars(obj).items():
+        if isinstance(v, bool):
+            setattr(obj, k, f.boolean(k, v))
+        else:
+            setattr(obj, k, f.number(k, v, min=0.0))
+    unknown = set(f.t) - set(vars(obj))
+    if unknown:
+        raise f.error(sorted(unknown)[0], f"unknown key (known: {', '.join(vars(obj))})")
+    return obj
+
+
+def load_scene(path) -> Scene:
+    path = Path(path)
+    top = Fields(read_document(path), path, "")
+    sc = top.table("scene")
+    mjcf = sc.path_to("mjcf")
+    if not mjcf.is_file():
+        raise sc.error("mjcf", f"file not found: {mjcf}")
+    rig = load_rig(sc.path_to("rig"))
+    stations = load_stations(sc.path_to("stations"))
+    jig = None
+    if top.has("jig"):
+        jf = top.table("jig")
+        node = jf.string("node")
+        if node not in [n.name for n in rig.nodes]:
+            raise jf.error("node", f"no node {node!r} in the rig")
+        poses = {}
+        pf = jf.table("poses")
+        for name in pf.t:
+            p = pf.table(name)
+            poses[name] = JigPose(name, p.integer("x_steps"), p.integer("y_steps"),
+                                  p.number("gamma_deg"))
+        if not poses:
+            raise jf.error("poses", "no poses")
+        jig = Jig(node, jf.vector("origin", 3, [0.0, 0.0, 0.0]), jf.number("z_m"),
+                  jf.number("alpha_deg", 0.0), jf.number("beta_deg", 0.0),
+                  jf.number("x_step_m", 0.05, min=1e-3), jf.number("y_step_m", 0.10, min=1e-3),
+                  poses)
+    motion = sc.path_to("motion") if sc.has("motion") else None
+    return Scene(path, sc.string("name", path.stem), mjcf, rig, stations,
+                 _fill(Optics(), top.table("optics", {})), _fill(Noise(), top.table("noise", {})),
+                 jig, motion)

@@ -1,0 +1,23 @@
+"""Builds the firmware's portable decoder core as a shared library for the ctypes binding.
+
+The library is the same C code the boards run (firmware/src); lhtwin/firmware.py loads it.
+It is built as a setuptools extension so that `pip install -e .` builds it, but it exports
+a plain C API, not a Python module: ctypes opens it by path.
+"""
+from pathlib import Path
+
+from setuptools import Extension, setup
+
+CORE = sorted(str(p) for p in Path("firmware/src").glob("lh_*.c"))
+
+setup(
+    ext_modules=[
+        Extension(
+            "lhtwin._lhcore",
+            sources=CORE,
+            include_dirs=["firmware/include"],
+            extra_compile_args=["-std=c11", "-O2", "-Wall", "-Wextra"],
+            py_limited_api=False,
+        )
+    ]
+)
