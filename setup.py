@@ -11,7 +11,7 @@ from setuptools import Extension, setup
 CORE = sorted(str(p) for p in Path("firmware/src").glob("lh_*.c"))
 
 setup(
-    ext_modules=[
+    ext_modules=[] if not CORE else [
         Extension(
             "lhtwin._lhcore",
             sources=CORE,

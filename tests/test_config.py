@@ -1,0 +1,113 @@
+"""Scene, rig and station files: the loader accepts the shipped scenes and names file and
+field for every kind of bad input."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lhtwin import config
+from lhtwin.errors import InputError
+from lhtwin.geometry import ideal_angles, measured_angles, Calibration
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+
+
+def test_jig_scene_loads():
+    s = config.load_scene(SCENES / "jig.toml")
+    assert [st.name for st in s.stations] == ["A", "B"]
+    assert [st.index for st in s.stations] == [0, 1]
+    node = s.rig.node("node")
+    assert len(node.photodiodes) == 3 and list(node.channels) == [0, 1, 2]
+    sides = sorted(np.linalg.norm(node.positions[i] - node.positions[j])
+                   for i, j in ((0, 1), (1, 2), (0, 2)))
+    assert sides[1] - sides[0] > 1e-3 and sides[2] - sides[1] > 1e-3  # not equilateral
+    assert set(s.jig.poses) == {"a", "b", "c"}
+    for p in s.jig.poses.values():  # the jig's steps
+        xyz = s.jig.pose_xyz(p)
+        assert np.isclose(xyz[2], 0.80)
+    # every station looks at the jig: its centre is near the boresight
+    for st in s.stations:
+        az_el = ideal_angles(st.pose.to_station(np.array([0.3, 0.35, 0.8])))
+        assert np.all(np.abs(az_el) < 1e-9)
+
+
+def write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def scene_with(tmp_path, stations_text=None, rig_text=None, extra=""):
+    base = SCENES
+    st = write(tmp_path, "st.toml", stations_text) if stations_text else base / "stations/jig_2stations.toml"
+    rig = write(tmp_path, "rig.toml", rig_text) if rig_text else base / "rigs/hardware_stack.toml"
+    return write(tmp_path, "scene.toml", f'[scene]\nmjcf = "{base / "jig.xml"}"\n'
+                 f'rig = "{rig}"\nstations = "{st}"\n{extra}')
+
+
+@pytest.mark.parametrize("text, field", [
+    ("[scene\n", None),                                   # malformed TOML
+    ("[other]\n", "scene"),                               # missing table
+])
+def test_bad_scene_files(tmp_path, text, field):
+    p = write(tmp_path, "s.toml", text)
+    with pytest.raises(InputError) as e:
+        config.load_scene(p)
+    assert str(p) in str(e.value)
+    if field:
+        assert e.value.field == field
+
+
+def test_missing_scene_file(tmp_path):
+    with pytest.raises(InputError, match="file not found"):
+        config.load_scene(tmp_path / "nope.toml")
+
+
+def test_station_errors_name_the_field(tmp_path):
+    bad = '[[stations]]\nname = "A"\nposition = [0, 0]\nlook_at = [1, 0, 0]\n'
+    with pytest.raises(InputError) as e:
+        config.load_scene(scene_with(tmp_path, stations_text=bad))
+    assert e.value.field == "stations[0].position" and "3 numbers" in e.value.message
+    bad = '[[stations]]\nname = "A"\nposition = [0, 0, 1]\nquat_wxyz = [2, 0, 0, 0]\n'
+    with pytest.raises(InputError, match="unit quaternion"):
+        config.load_scene(scene_with(tmp_path, stations_text=bad))
+    dup = ('[[stations]]\nname = "A"\nposition = [0, 0, 1]\nlook_at = [1, 0, 1]\n'
+           '[[stations]]\nname = "A"\nposition = [1, 0, 1]\nlook_at = [0, 0, 1]\n')
+    with pytest.raises(InputError, match="unique"):
+        config.load_scene(scene_with(tmp_path, stations_text=dup))
+
+
+def test_rig_errors(tmp_path):
+    two = ('[[nodes]]\nname = "n"\n[[nodes.photodiodes]]\nname = "a"\nchannel = 0\n'
+           'position = [0, 0, 0]\nnormal = [0, 0, 1]\n[[nodes.photodiodes]]\nname = "b"\n'
+           'channel = 1\nposition = [0.01, 0, 0]\nnormal = [0, 0, 1]\n')
+    with pytest.raises(InputError, match="3 or more photodiodes"):
+        config.load_scene(scene_with(tmp_path, rig_text=two))
+    clash = two + ('[[nodes.photodiodes]]\nname = "c"\nchannel = 1\nposition = [0, 0.01, 0]\n'
+                   'normal = [0, 0, 1]\n')
+    with pytest.raises(InputError, match="channel 1 already used"):
+        config.load_scene(scene_with(tmp_path, rig_text=clash))
+
+
+def test_unknown_noise_key(tmp_path):
+    with pytest.raises(InputError) as e:
+        config.load_scene(scene_with(tmp_path, extra="[noise]\nsweep_sigma = 1.0\n"))
+    assert e.value.field == "noise.sweep_sigma"
+
+
+def test_dict_round_trip():
+    s = config.load_scene(SCENES / "jig.toml")
+    rig = config.parse_rig(s.rig.to_dict(), "meta")
+    assert np.allclose(rig.node("node").positions, s.rig.node("node").positions)
+    st = config.parse_stations(config.stations_to_dict(s.stations), "meta")
+    for a, b in zip(st, s.stations):
+        assert np.allclose(a.pose.rotation.as_matrix(), b.pose.rotation.as_matrix())
+        assert np.allclose(a.calibration.phase, b.calibration.phase)
+        assert a.ootx == b.ootx
+
+
+def test_calibration_model_reduces_to_ideal():
+    p = np.array([[2.0, 0.3, -0.4], [1.5, -0.8, 0.6]])
+    assert np.allclose(measured_angles(p, Calibration()), ideal_angles(p))
+    cal = Calibration(phase=np.array([0.01, 0.02]))
+    assert np.allclose(measured_angles(p, cal), ideal_angles(p) - [0.01, 0.02])

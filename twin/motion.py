@@ -1,0 +1,317 @@
+"""Kinematic motions of the humanoid: keyframe files (scenes/motions/*.toml) and playback.
+
+A motion is a list of keyframes, each holding the root (pelvis) position and orientation
+and joint angles in degrees by MJCF joint name. Playback interpolates every channel with a
+monotone cubic (PCHIP: C1, and never beyond its neighbouring keyframes, so a motion whose
+keyframes respect the joint ranges stays within them). The root orientation is
+interpolated as the angles (roll, pitch, heading), so a heading going 0 -> 360 deg turns
+the body a full circle. The format is documented in scenes/motions/README.md.
+
+    motion = load_motion("scenes/motions/gait_in_place.toml")
+    model = load_model("scenes/humanoid.xml", motion)      # adds the motion's props
+    qpos = motion.qpos(model, motion.sample_times(120.0))   # (n, nq)
+    pos, quat = body_poses(model, mujoco.MjData(model), qpos, node_body_ids)
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+from scipy.spatial.transform import Rotation
+
+from lhtwin.errors import InputError
+from lhtwin.geometry import EULER_ORDER, rotation_to_quat_wxyz
+
+SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
+HUMANOID_XML = SCENES_DIR / "humanoid.xml"
+MOTIONS_DIR = SCENES_DIR / "motions"
+
+_TOP_KEYS = {"description", "duration_s", "loop", "period_s", "root_velocity_mps", "keyframe", "prop"}
+_KEYFRAME_KEYS = {"time_s", "root_pos_m", "heading_deg", "pitch_deg", "roll_deg", "joints_deg"}
+_PROP_KEYS = {"name", "type", "pos_m", "size_m", "euler_deg", "rgba"}
+_PROP_TYPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+               "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+               "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID}
+PROP_GEOM_GROUP = 1  # props occlude like the body does
+
+
+@dataclass(frozen=True, eq=False)  # holds arrays: compare by identity
+class Prop:
+    """A static scene object a motion needs (a chair): one geom, world frame, half-sizes."""
+    name: str
+    type: str
+    pos: np.ndarray
+    size: np.ndarray
+    euler_deg: np.ndarray  # extrinsic x, y, z (the project's pose convention)
+    rgba: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)  # holds arrays: compare by identity
+class Motion:
+    path: Path
+    description: str
+    duration_s: float
+    loop: bool
+    period_s: float | None
+    root_velocity: np.ndarray           # (3,) m/s, world frame, added as velocity * t
+    times: np.ndarray                   # (K,) keyframe times, s
+    root_pos: np.ndarray                # (K, 3) m; NaN rows: the model's standing root position
+    root_euler_deg: np.ndarray          # (K, 3) roll, pitch, heading
+    joints_deg: dict[str, np.ndarray]   # name -> (K,) for a hinge or (K, 3) for a ball joint
+    props: tuple[Prop, ...] = field(default=())
+
+    @property
+    def name(self) -> str:
+        return self.path.stem
+
+    def sample_times(self, rate_hz: float) -> np.ndarray:
+        """Sample times 0, 1/rate, ... up to (not including) duration_s."""
+        return np.arange(int(round(self.duration_s * rate_hz))) / rate_hz
+
+    def check(self, model: mujoco.MjModel) -> None:
+        """Raises InputError unless every joint exists, has the right arity and stays in range."""
+        for name, deg in self.joints_deg.items():
+            where = f"joints_deg.{name}"
+            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+            if jid < 0:
+                raise InputError(self.path, where, f"no joint named {name!r} in the model")
+            jtype = model.jnt_type[jid]
+            lo, hi = np.degrees(model.jnt_range[jid])
+            limited = bool(model.jnt_limited[jid])
+            if jtype == mujoco.mjtJoint.mjJNT_HINGE:
+                if deg.ndim != 1:
+                    raise InputError(self.path, where, "a hinge joint takes one angle")
+                bad = np.flatnonzero((deg < lo - 1e-9) | (deg > hi + 1e-9)) if limited else []
+                if len(bad):
+                    raise InputError(self.path, f"keyframe[{bad[0]}].{where}",
+                                     f"{deg[bad[0]]:g} deg is outside the range [{lo:g}, {hi:g}]")
+            elif jtype == mujoco.mjtJoint.mjJNT_BALL:
+                if deg.ndim != 2:
+                    raise InputError(self.path, where, "a ball joint takes three angles [x, y, z]")
+                swing = np.degrees(Rotation.from_euler(EULER_ORDER, deg, degrees=True).magnitude())
+                bad = np.flatnonzero(swing > hi + 1e-9) if limited else []
+                if len(bad):
+                    raise InputError(self.path, f"keyframe[{bad[0]}].{where}",
+                                     f"rotates {swing[bad[0]]:.1f} deg, beyond the range {hi:g}")
+            else:
+                raise InputError(self.path, where, "only hinge and ball joints can be keyframed")
+
+    def qpos(self, model: mujoco.MjModel, times) -> np.ndarray:
+        """The model's qpos at each time, shape (n, nq)."""
+        self.check(model)
+        t = np.asarray(times, dtype=float).reshape(-1)
+        root_adr = _root_qpos_adr(model, self.path)
+        root_pos = np.where(np.isnan(self.root_pos), model.qpos0[root_adr:root_adr + 3], self.root_pos)
+
+        names = list(self.joints_deg)
+        channels = [root_pos, self.root_euler_deg] + [self.joints_deg[n].reshape(len(self.times), -1) for n in names]
+        values = self._interpolate(np.hstack(channels), t)  # (n, C)
+
+        qpos = np.tile(model.qpos0, (len(t), 1))
+        qpos[:, root_adr:root_adr + 3] = values[:, 0:3] + np.outer(t, self.root_velocity)
+        qpos[:, root_adr + 3:root_adr + 7] = euler_deg_to_quat_wxyz(values[:, 3:6])
+
+        col = 6
+        hinge_cols, hinge_adrs = [], []
+        for n in names:
+            jid = model.joint(n).id
+            adr = model.jnt_qposadr[jid]
+            if model.jnt_type[jid] == mujoco.mjtJoint.mjJNT_HINGE:
+                hinge_cols.append(col)
+                hinge_adrs.append(adr)
+                col += 1
+            else:
+                qpos[:, adr:adr + 4] = euler_deg_to_quat_wxyz(values[:, col:col + 3])
+                col += 3
+        qpos[:, hinge_adrs] = np.radians(values[:, hinge_cols])
+        return qpos
+
+    def _interpolate(self, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+        if len(self.times) == 1:
+            return np.repeat(values, len(t), axis=0)
+        if self.loop:
+            p = self.period_s
+            knots = np.concatenate([self.times - p, self.times, self.times + p])
+            spline = PchipInterpolator(knots, np.vstack([values, values, values]), axis=0)
+            return spline(np.mod(t, p))
+        spline = PchipInterpolator(self.times, values, axis=0)
+        return spline(np.clip(t, self.times[0], self.times[-1]))
+
+
+def euler_deg_to_quat_wxyz(euler_deg: np.ndarray) -> np.ndarray:
+    """(n, 3) extrinsic x, y, z angles in degrees -> (n, 4) w-first unit quaternions."""
+    euler = np.asarray(euler_deg, dtype=float).reshape(-1, 3)
+    return rotation_to_quat_wxyz(Rotation.from_euler(EULER_ORDER, euler, degrees=True))
+
+
+def body_poses(model: mujoco.MjModel, data: mujoco.MjData, qpos_rows, body_ids):
+    """World positions (n, k, 3) and w-first quaternions (n, k, 4) of the given bodies
+    (ids or names) for each qpos row, by forward kinematics (mj_kinematics)."""
+    rows = np.atleast_2d(np.asarray(qpos_rows, dtype=float))
+    ids = np.array([model.body(b).id if isinstance(b, str) else int(b) for b in body_ids], dtype=int)
+    pos = np.empty((len(rows), len(ids), 3))
+    quat = np.empty((len(rows), len(ids), 4))
+    for i, row in enumerate(rows):
+        data.qpos[:] = row
+        mujoco.mj_kinematics(model, data)
+        pos[i] = data.xpos[ids]
+        quat[i] = data.xquat[ids]
+    return pos, quat
+
+
+def load_model(xml_path: str | Path = HUMANOID_XML, motion: Motion | None = None) -> mujoco.MjModel:
+    """The MJCF model with the motion's props (if any) added to the world body."""
+    if motion is None or not motion.props:
+        return mujoco.MjModel.from_xml_path(str(xml_path))
+    spec = mujoco.MjSpec.from_file(str(xml_path))
+    for prop in motion.props:
+        geom = spec.worldbody.add_geom()
+        geom.name = f"prop_{prop.name}"
+        geom.type = _PROP_TYPES[prop.type]
+        geom.size = np.pad(prop.size, (0, 3 - len(prop.size)))
+        geom.pos = prop.pos
+        geom.quat = euler_deg_to_quat_wxyz(prop.euler_deg[None])[0]
+        geom.rgba = prop.rgba
+        geom.group = PROP_GEOM_GROUP
+        geom.contype = geom.conaffinity = 0
+    return spec.compile()
+
+
+def load_motion(path: str | Path) -> Motion:
+    """Reads and validates a motion file; raises InputError naming the bad field."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise InputError(path, None, f"cannot read motion file: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(path, None, f"not valid TOML: {e}") from None
+
+    _no_unknown_keys(path, "", doc, _TOP_KEYS)
+    duration = _number(path, "duration_s", doc.get("duration_s"), positive=True)
+    loop = doc.get("loop", False)
+    if not isinstance(loop, bool):
+        raise InputError(path, "loop", "must be true or false")
+    period = None
+    if loop:
+        period = _number(path, "period_s", doc.get("period_s"), positive=True)
+    elif "period_s" in doc:
+        raise InputError(path, "period_s", "only a looping motion (loop = true) has a period")
+    velocity = _vector(path, "root_velocity_mps", doc.get("root_velocity_mps", [0.0, 0.0, 0.0]), 3)
+    description = doc.get("description", "")
+    if not isinstance(description, str):
+        raise InputError(path, "description", "must be a string")
+
+    frames = doc.get("keyframe")
+    if not isinstance(frames, list) or not frames:
+        raise InputError(path, "keyframe", "at least one [[keyframe]] table is required")
+    times = np.empty(len(frames))
+    root_pos = np.full((len(frames), 3), np.nan)
+    euler = np.zeros((len(frames), 3))
+    joint_values: dict[str, list] = {}
+    for i, frame in enumerate(frames):
+        where = f"keyframe[{i}]"
+        if not isinstance(frame, dict):
+            raise InputError(path, where, "must be a table")
+        _no_unknown_keys(path, where + ".", frame, _KEYFRAME_KEYS)
+        times[i] = _number(path, where + ".time_s", frame.get("time_s"))
+        if "root_pos_m" in frame:
+            root_pos[i] = _vector(path, where + ".root_pos_m", frame["root_pos_m"], 3)
+        for k, key in enumerate(("roll_deg", "pitch_deg", "heading_deg")):
+            euler[i, k] = _number(path, f"{where}.{key}", frame.get(key, 0.0))
+        joints = frame.get("joints_deg", {})
+        if not isinstance(joints, dict):
+            raise InputError(path, where + ".joints_deg", "must be a table of joint name = degrees")
+        for name, value in joints.items():
+            field_name = f"{where}.joints_deg.{name}"
+            if isinstance(value, list):
+                value = _vector(path, field_name, value, 3)
+            else:
+                value = _number(path, field_name, value)
+            joint_values.setdefault(name, [None] * len(frames))[i] = value
+
+    if times[0] < 0 or np.any(np.diff(times) <= 0):
+        raise InputError(path, "keyframe.time_s", "times must be >= 0 and strictly increasing")
+    if loop and times[-1] >= period:
+        raise InputError(path, "keyframe.time_s", f"a looping motion's keyframes lie in [0, period_s = {period:g})")
+    if not loop and times[-1] > duration:
+        raise InputError(path, "keyframe.time_s", f"the last keyframe is after duration_s = {duration:g}")
+    if np.isnan(root_pos).any(axis=1).any() and not np.isnan(root_pos).all():
+        missing = int(np.flatnonzero(np.isnan(root_pos[:, 0]))[0])
+        raise InputError(path, f"keyframe[{missing}].root_pos_m",
+                         "give root_pos_m in every keyframe or in none (then the model's standing position)")
+
+    joints_deg = {}
+    for name, per_frame in joint_values.items():
+        shapes = {np.shape(v) for v in per_frame if v is not None}
+        if len(shapes) > 1:
+            raise InputError(path, f"joints_deg.{name}", "mixes single angles and [x, y, z] triples")
+        zero = np.zeros(shapes.pop())
+        joints_deg[name] = np.array([zero if v is None else v for v in per_frame], dtype=float)
+
+    props = tuple(_prop(path, i, p) for i, p in enumerate(_table_list(path, "prop", doc.get("prop", []))))
+    return Motion(path=path, description=description, duration_s=duration, loop=loop, period_s=period,
+                  root_velocity=velocity, times=times, root_pos=root_pos, root_euler_deg=euler,
+                  joints_deg=joints_deg, props=props)
+
+
+def _root_qpos_adr(model: mujoco.MjModel, path: Path) -> int:
+    free = np.flatnonzero(model.jnt_type == mujoco.mjtJoint.mjJNT_FREE)
+    if len(free) != 1:
+        raise InputError(path, None, f"the model needs exactly one free (root) joint, it has {len(free)}")
+    return int(model.jnt_qposadr[free[0]])
+
+
+def _prop(path: Path, i: int, p) -> Prop:
+    where = f"prop[{i}]"
+    if not isinstance(p, dict):
+        raise InputError(path, where, "must be a table")
+    _no_unknown_keys(path, where + ".", p, _PROP_KEYS)
+    name = p.get("name")
+    if not isinstance(name, str) or not name:
+        raise InputError(path, where + ".name", "a prop needs a name")
+    kind = p.get("type", "box")
+    if kind not in _PROP_TYPES:
+        raise InputError(path, where + ".type", f"must be one of {sorted(_PROP_TYPES)}")
+    size = p.get("size_m")
+    if not isinstance(size, list) or not 1 <= len(size) <= 3:
+        raise InputError(path, where + ".size_m", "must be a list of 1 to 3 half-sizes in metres")
+    size = _vector(path, where + ".size_m", size, len(size))
+    if np.any(size <= 0):
+        raise InputError(path, where + ".size_m", "half-sizes must be positive")
+    return Prop(name=name, type=kind, pos=_vector(path, where + ".pos_m", p.get("pos_m"), 3), size=size,
+                euler_deg=_vector(path, where + ".euler_deg", p.get("euler_deg", [0, 0, 0]), 3),
+                rgba=_vector(path, where + ".rgba", p.get("rgba", [0.45, 0.3, 0.2, 1.0]), 4))
+
+
+def _table_list(path: Path, key: str, value) -> list:
+    if not isinstance(value, list):
+        raise InputError(path, key, f"must be an array of tables ([[{key}]])")
+    return value
+
+
+def _no_unknown_keys(path: Path, prefix: str, table: dict, allowed: set[str]) -> None:
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise InputError(path, prefix + unknown[0], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _number(path: Path, field_name: str, value, positive: bool = False) -> float:
+    if value is None:
+        raise InputError(path, field_name, "is required")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(path, field_name, f"must be a finite number, not {value!r}")
+    if positive and value <= 0:
+        raise InputError(path, field_name, f"must be positive, not {value!r}")
+    return float(value)
+
+
+def _vector(path: Path, field_name: str, value, n: int) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != n:
+        raise InputError(path, field_name, f"must be a list of {n} numbers")
+    return np.array([_number(path, f"{field_name}[{k}]", v) for k, v in enumerate(value)])
