@@ -111,3 +111,16 @@ def test_calibration_model_reduces_to_ideal():
     assert np.allclose(measured_angles(p, Calibration()), ideal_angles(p))
     cal = Calibration(phase=np.array([0.01, 0.02]))
     assert np.allclose(measured_angles(p, cal), ideal_angles(p) - [0.01, 0.02])
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_humanoid_scenes_load(n):
+    import mujoco
+
+    s = config.load_scene(SCENES / f"humanoid_{n}stations.toml")
+    assert len(s.stations) == n and [st.index for st in s.stations] == list(range(n))
+    assert [nd.name for nd in s.rig.nodes] == ["chest", "thigh_r", "shank_r", "thigh_l", "shank_l"]
+    assert sorted(p.channel for nd in s.rig.nodes for p in nd.photodiodes) == list(range(15))
+    model = mujoco.MjModel.from_xml_path(str(s.mjcf))
+    for nd in s.rig.nodes:  # every node rides on a body of the model
+        assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, nd.body) >= 0
