@@ -120,3 +120,76 @@ class StationPose:
     def to_dict(self) -> dict:
         return {"position": [float(v) for v in self.position],
                 "quat_wxyz": [float(v) for v in rotation_to_quat_wxyz(self.rotation)]}
+
+
+# ---------------------------------------------------------------- derivatives of the angle model
+def _rotor_angle_gradient(x, y, z, k: int, cal: Calibration):
+    """d(_rotor_angle)/d(x, y, z) -> three arrays shaped like x (analytic; estimator/model.py).
+
+    f = ax - asin(u) - phase + gibmag sin(ax + gibphase) - curve ay^2, u = z tan(tilt) / r.
+    Where the tilt term is clipped (|u| >= 1, never on a physical station) its slope is 0.
+    """
+    rxy2 = x * x + y * y
+    rxz2 = x * x + z * z
+    ax = np.arctan2(y, x)
+    ay = np.arctan2(z, x)
+    t = np.tan(cal.tilt[k])
+    r = np.sqrt(rxy2)
+    u = z * t / r
+    inside = np.abs(u) < 1.0
+    dasin = np.where(inside, 1.0 / np.sqrt(np.where(inside, 1.0 - u * u, 1.0)), 0.0)
+    f_ax = 1.0 + cal.gibmag[k] * np.cos(ax + cal.gibphase[k])
+    f_ay = -2.0 * cal.curve[k] * ay
+    r3 = r * rxy2
+    gx = f_ax * (-y / rxy2) + f_ay * (-z / rxz2) - dasin * (-z * t * x / r3)
+    gy = f_ax * (x / rxy2) - dasin * (-z * t * y / r3)
+    gz = f_ay * (x / rxz2) - dasin * (t / r)
+    return gx, gy, gz
+
+
+def measured_angles_jacobian(p_station: np.ndarray, cal: Calibration | None) -> np.ndarray:
+    """(..., 3) station-frame points -> (..., 2, 3): d measured_angles / d p_station.
+
+    Row 0 the horizontal rotor's angle, row 1 the vertical's; same model and same broadcasting
+    as measured_angles (a Calibration whose fields are (2, S) arrays serves S stations at once).
+    """
+    x, y, z = p_station[..., 0], p_station[..., 1], p_station[..., 2]
+    if cal is None or cal.is_zero():
+        rxy2 = x * x + y * y
+        rxz2 = x * x + z * z
+        zero = np.zeros_like(x)
+        row0 = np.stack([-y / rxy2, x / rxy2, zero], axis=-1)
+        row1 = np.stack([-z / rxz2, zero, x / rxz2], axis=-1)
+        return np.stack([row0, row1], axis=-2)
+    row0 = np.stack(_rotor_angle_gradient(x, y, z, 0, cal), axis=-1)
+    # vertical rotor: f(x, z, -y), so d/dx = f_a, d/dy = -f_c, d/dz = f_b
+    ga, gb, gc = _rotor_angle_gradient(x, z, -y, 1, cal)
+    row1 = np.stack([ga, -gc, gb], axis=-1)
+    return np.stack([row0, row1], axis=-2)
+
+
+def rotor_calibration(cal: Calibration) -> Calibration:
+    """The same corrections arranged for measured_angles_and_jacobian: fields (2, ...) become
+    (1, ..., 2), so that field[0] broadcasts over both rotors at once (rotor axis last)."""
+    return Calibration(**{f: np.moveaxis(np.asarray(getattr(cal, f), float), 0, -1)[None]
+                          for f in Calibration.FIELDS})
+
+
+def measured_angles_and_jacobian(p_station: np.ndarray, rotor_cal: Calibration | None):
+    """measured_angles and measured_angles_jacobian in one pass, both rotors in one array op.
+
+    rotor_cal from rotor_calibration(cal) (None: the ideal model).  Returns (..., 2) angles and
+    (..., 2, 3) derivatives; equal to the two functions above (tests/test_estimator.py).
+    """
+    if rotor_cal is None:
+        return ideal_angles(p_station), measured_angles_jacobian(p_station, None)
+    x, y, z = p_station[..., 0], p_station[..., 1], p_station[..., 2]
+    # rotor 0 sees (x, y, z), rotor 1 the same formula on (x, z, -y)
+    a = np.stack([x, x], axis=-1)
+    b = np.stack([y, z], axis=-1)
+    c = np.stack([z, -y], axis=-1)
+    angles = _rotor_angle(a, b, c, 0, rotor_cal)
+    ga, gb, gc = _rotor_angle_gradient(a, b, c, 0, rotor_cal)
+    gy = np.stack([gb[..., 0], -gc[..., 1]], axis=-1)
+    gz = np.stack([gc[..., 0], gb[..., 1]], axis=-1)
+    return angles, np.stack([ga, gy, gz], axis=-1)

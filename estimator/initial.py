@@ -1,0 +1,161 @@
+"""A start from the angles alone: sweep planes -> photodiode points -> rigid fit.
+
+Each angle puts its photodiode on a plane through the station's rotor centre: azimuth theta
+(atan2(y, x) = theta in the station frame) on the plane with normal (-sin theta, cos theta, 0),
+elevation phi (atan2(z, x) = phi) on the plane with normal (-sin phi, 0, cos phi).  A photodiode
+on 3 or more independent planes is triangulated by linear least squares.  The planes use the
+ideal model; the calibration (a few mrad) is then undone once by re-triangulating with the
+angles corrected by (ideal - measured) at the first points.  With 3 or more non-collinear
+triangulated photodiodes, a Kabsch fit (Rotation.align_vectors) gives the rig's pose, which is
+unique.  Otherwise `multi_starts` lays out starts for the solver to explore.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lhtwin.geometry import ideal_angles
+from .model import MeasurementModel
+
+# A photodiode counts as triangulated when its planes' normals span 3D with the smallest
+# singular value at least this fraction of the largest (~1 degree of independence).
+PLANE_RANK_RTOL = 0.02
+
+
+@dataclass
+class Start:
+    position: np.ndarray
+    rotation: np.ndarray       # 3x3
+    method: str                # "triangulation" | "multi-start"
+    points: np.ndarray         # (P, 3) triangulated world points, NaN where not
+    n_triangulated: int
+
+
+def _planes(model: MeasurementModel, angles: np.ndarray):
+    """World-frame unit normals (P, S, 2, 3) and offsets (P, S, 2): n . p = d."""
+    az, el = angles[..., 0], angles[..., 1]
+    n_s = np.zeros(angles.shape + (3,))
+    n_s[..., 0, 0], n_s[..., 0, 1] = -np.sin(az), np.cos(az)
+    n_s[..., 1, 0], n_s[..., 1, 2] = -np.sin(el), np.cos(el)
+    n_w = np.einsum("sij,pskj->pski", model.st_rot, n_s)   # R_s n_s
+    d = np.einsum("pski,si->psk", n_w, model.st_pos)
+    return n_w, d
+
+
+def triangulate(model: MeasurementModel, angles: np.ndarray) -> np.ndarray:
+    """(P, 3) world points from the ideal sweep planes, NaN where fewer than 3 independent."""
+    n_w, d = _planes(model, np.nan_to_num(angles))
+    present = ~np.isnan(angles)                               # (P, S, 2)
+    out = np.full((model.n_pd, 3), np.nan)
+    for i in range(model.n_pd):   # a handful of photodiodes: 3x3 solves, cheap
+        a = n_w[i][present[i]]
+        if len(a) < 3:
+            continue
+        s = np.linalg.svd(a, compute_uv=False)
+        if s[2] < PLANE_RANK_RTOL * s[0]:
+            continue
+        out[i] = np.linalg.lstsq(a, d[i][present[i]], rcond=None)[0]
+    return out
+
+
+def triangulate_calibrated(model: MeasurementModel, angles: np.ndarray) -> np.ndarray:
+    pts = triangulate(model, angles)
+    if model.cal is None:
+        return pts
+    ok = ~np.isnan(pts[:, 0])
+    if not ok.any():
+        return pts
+    ps = model.station_points(pts[ok])
+    corrected = angles.copy()
+    corrected[ok] += ideal_angles(ps) - model.angle_model(ps)
+    pts2 = triangulate(model, corrected)
+    return np.where(np.isnan(pts2), pts, pts2)
+
+
+def rigid_fit(body: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(position, R) with world ~ position + R body (Kabsch via align_vectors)."""
+    cb, cw = body.mean(axis=0), world.mean(axis=0)
+    rot, _ = Rotation.align_vectors(world - cw, body - cb)
+    R = rot.as_matrix()
+    return cw - R @ cb, R
+
+
+def triangulation_start(model: MeasurementModel, angles: np.ndarray) -> Start | None:
+    pts = triangulate_calibrated(model, angles)
+    ok = ~np.isnan(pts[:, 0])
+    n = int(ok.sum())
+    if n < 3:
+        return None
+    body = model.pd[ok]
+    s = np.linalg.svd(body - body.mean(axis=0), compute_uv=False)
+    if s[1] < 1e-3 * s[0]:   # collinear photodiodes: rotation about their line undetermined
+        return None
+    p, R = rigid_fit(body, pts[ok])
+    return Start(p, R, "triangulation", pts, n)
+
+
+def _rotation_grid() -> list[np.ndarray]:
+    """24 orientations: 6 directions of the node z axis x 4 turns about it (the cube group),
+    rotated by a fixed oblique offset so that no start sits on a symmetry of the scene."""
+    base = Rotation.create_group("O")
+    offset = Rotation.from_rotvec([0.3, -0.2, 0.25])
+    return list((offset * base).as_matrix())
+
+
+def _centre_guess(model: MeasurementModel, angles: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
+    """Candidate world positions of the array centre."""
+    ok = ~np.isnan(pts[:, 0])
+    if ok.any():
+        return [pts[ok].mean(axis=0)]
+    present = ~np.isnan(angles)
+    full = present.all(axis=2)                  # (P, S): both angles of that station
+    counts = full.sum(axis=0)
+    s = int(np.argmax(counts))
+    if counts[s] == 0:
+        s = int(np.argmax(present.sum(axis=(0, 2))))
+        return [model.st_pos[s] + model.st_rot[s][:, 0] * d for d in (1.5, 3.0)]
+    a = angles[full[:, s], s]                   # (k, 2) azimuth, elevation
+    # ray directions in the station frame: (1, tan az, tan el) normalised
+    v = np.stack([np.ones(len(a)), np.tan(a[:, 0]), np.tan(a[:, 1])], axis=1)
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    centre_dir = model.st_rot[s] @ (v.mean(axis=0) / np.linalg.norm(v.mean(axis=0)))
+    dists = []
+    idx = np.flatnonzero(full[:, s])
+    for i in range(len(idx)):
+        for j in range(i + 1, len(idx)):
+            ang = np.arccos(np.clip(v[i] @ v[j], -1, 1))
+            if ang > 1e-6:
+                dists.append(np.linalg.norm(model.pd[idx[i]] - model.pd[idx[j]]) / ang)
+    d_max = min(dists) if dists else 2.0
+    return [model.st_pos[s] + centre_dir * d for d in (0.8 * d_max, 0.5 * d_max)]
+
+
+def _axis_starts(model: MeasurementModel, pts: np.ndarray, ok: np.ndarray) -> list[np.ndarray]:
+    """Two photodiodes triangulated: their body vector along its world vector, 12 turns about it."""
+    i, j = np.flatnonzero(ok)[:2]
+    b = model.pd[j] - model.pd[i]
+    w = pts[j] - pts[i]
+    base, _ = Rotation.align_vectors(w[None], b[None])
+    axis = w / np.linalg.norm(w)
+    out = []
+    for k in range(12):
+        R = (Rotation.from_rotvec(axis * (k * np.pi / 6)) * base).as_matrix()
+        out.append(pts[i] - R @ model.pd[i])
+        out[-1] = (out[-1], R)
+    return out
+
+
+def multi_starts(model: MeasurementModel, angles: np.ndarray) -> list[Start]:
+    pts = triangulate_calibrated(model, angles)
+    ok = ~np.isnan(pts[:, 0])
+    n = int(ok.sum())
+    if n == 2:
+        return [Start(p, R, "multi-start", pts, n) for p, R in _axis_starts(model, pts, ok)]
+    centroid_body = model.pd.mean(axis=0)
+    starts = []
+    for c in _centre_guess(model, angles, pts):
+        for R in _rotation_grid():
+            starts.append(Start(c - R @ centroid_body, R, "multi-start", pts, n))
+    return starts

@@ -1,0 +1,164 @@
+"""The fast solver: Levenberg-Marquardt on the same posterior as the Nelder-Mead baseline.
+
+State: node position p and rotation matrix R.  Each step solves
+(J^T J + lambda diag(J^T J)) d = -J^T r for d = [dp, phi] and moves p += dp,
+R = exp([phi]x) R (world-frame increment: no Euler singularity).  r and J are the whitened
+data residuals and the prior's residuals (objective.Objective), J analytic (model.py).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .nelder_mead import SolveResult
+from .objective import Objective
+from .prior import Prior
+from .rotations import exp_so3, wrap_angle
+
+STEP_TOL = 1e-11      # |dp| in m and |phi| in rad below which it has converged
+# A step this small that fails to lower the cost while lambda is small: the cost is at its
+# rounding floor (~1e-13 rad in orientation at sigma = 2.5 deg; measured), stop.
+FLOOR_STEP = 1e-8
+# A step whose predicted decrease is below this fraction of the cost cannot be verified (the
+# residuals M - C of ~3 rad angles carry ~4e-16 rad of rounding, ~1e-11 of a 65 urad residual):
+# converged.
+PRED_RTOL = 1e-10
+MAX_ITER = 100
+
+
+def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
+             max_iter: int = MAX_ITER, step_tol: float = STEP_TOL,
+             lam0: float = 1e-4) -> SolveResult:
+    p = np.array(position, float)
+    R = np.array(rotation, float)
+    r, J = obj.residuals_and_jacobian(p, R)
+    cost = 0.5 * float(r @ r)
+    lam = lam0
+    fevals, converged, message = 1, False, "max_iter reached"
+    it = 0
+    for it in range(1, max_iter + 1):
+        H = J.T @ J
+        g = J.T @ r
+        dH = np.diag(H)
+        dH = np.maximum(dH, 1e-12 * max(float(dH.max()), 1e-300))
+        d = -np.linalg.solve(H + lam * np.diag(dH), g)
+        if -(g @ d) - 0.5 * (d @ H @ d) <= PRED_RTOL * cost:
+            converged, message = True, "predicted decrease below rounding"
+            break
+        p_new = p + d[:3]
+        R_new = exp_so3(d[3:]) @ R
+        r_new, J_new = obj.residuals_and_jacobian(p_new, R_new)
+        fevals += 1
+        cost_new = 0.5 * float(r_new @ r_new)
+        step = float(np.abs(d).max())
+        if cost_new <= cost:
+            p, R, r, J, cost = p_new, R_new, r_new, J_new, cost_new
+            lam = max(lam * 0.1, 1e-12)
+            if step < step_tol:
+                converged, message = True, "step below tolerance"
+                break
+        else:
+            lam *= 10.0
+            if (step < FLOOR_STEP and lam <= 10.0) or lam > 1e10:
+                converged, message = True, "no further decrease"
+                break
+    # orthonormalise away the rounding accumulated by the products
+    u, _, vt = np.linalg.svd(R)
+    return SolveResult(p, u @ vt, cost, it, fevals, converged, "lm", message)
+
+
+# ---------------------------------------------------------------------------- many at once
+def _exp_so3_batch(phi: np.ndarray) -> np.ndarray:
+    th2 = np.einsum("ni,ni->n", phi, phi)
+    th = np.sqrt(th2)
+    small = th2 < 1e-16
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / np.where(small, 1.0, th))
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / np.where(small, 1.0, th2))
+    k = np.zeros(phi.shape[:1] + (3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
+    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)
+
+
+class BatchObjective:
+    """The posterior of N measurements of one node, evaluated together.  Missing angles get a
+    zero residual row (and zero Jacobian row), which leaves every cost and step unchanged."""
+
+    def __init__(self, model, angles: np.ndarray, sigma: float, prior: Prior | None = None):
+        angles = np.asarray(angles, float)
+        self.model, self.sigma = model, float(sigma)
+        self.prior = prior if prior is not None else Prior.none()
+        n = angles.shape[0]
+        self.mask = ~np.isnan(angles.reshape(n, -1))            # (N, m)
+        self.m = np.nan_to_num(angles.reshape(n, -1))
+        self.w = self.mask / self.sigma
+
+    def residuals_and_jacobian(self, position, rotation):
+        c, j = self.model.predict_with_jacobian(position, rotation)
+        n = position.shape[0]
+        r = wrap_angle(self.m - c.reshape(n, -1)) * self.w
+        jac = j.reshape(n, -1, 6) * (-self.w[..., None])
+        if self.prior.active:
+            rp, jp = self.prior.residuals_batch(position, rotation)
+            r = np.concatenate([r, rp], axis=1)
+            jac = np.concatenate([jac, jp], axis=1)
+        return r, jac
+
+
+def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
+                   max_iter: int = MAX_ITER, step_tol: float = STEP_TOL, lam0: float = 1e-4):
+    """LM on N measurements at once (same algorithm and stopping rules as solve_lm, each
+    measurement with its own lambda).  Returns (position (N, 3), rotation (N, 3, 3),
+    cost (N,), iterations (N,), converged (N,))."""
+    p = np.array(position, float)
+    R = np.array(rotation, float)
+    n = p.shape[0]
+    r, J = bobj.residuals_and_jacobian(p, R)
+    cost = 0.5 * np.einsum("nr,nr->n", r, r)
+    lam = np.full(n, lam0)
+    active = np.ones(n, bool)
+    iters = np.zeros(n, int)
+    eye = np.eye(6)
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        Ja, ra = J[idx], r[idx]
+        H = np.einsum("nri,nrj->nij", Ja, Ja)
+        g = np.einsum("nri,nr->ni", Ja, ra)
+        dH = np.einsum("nii->ni", H)
+        dH = np.maximum(dH, 1e-12 * np.maximum(dH.max(axis=1, keepdims=True), 1e-300))
+        d = -np.linalg.solve(H + lam[idx, None, None] * dH[:, :, None] * eye, g[..., None])[..., 0]
+        pred = -np.einsum("ni,ni->n", g, d) - 0.5 * np.einsum("ni,nij,nj->n", d, H, d)
+        flat = pred <= PRED_RTOL * cost[idx]
+        if flat.any():
+            active[idx[flat]] = False
+            keep = ~flat
+            idx, d, H, g = idx[keep], d[keep], H[keep], g[keep]
+            if idx.size == 0:
+                break
+        p_new = p[idx] + d[:, :3]
+        R_new = _exp_so3_batch(d[:, 3:]) @ R[idx]
+        r_new, J_new = bobj_sub(bobj, idx).residuals_and_jacobian(p_new, R_new)
+        cost_new = 0.5 * np.einsum("nr,nr->n", r_new, r_new)
+        iters[idx] += 1
+        step = np.abs(d).max(axis=1)
+        acc = cost_new <= cost[idx]
+        ia = idx[acc]
+        p[ia], R[ia], r[ia], J[ia], cost[ia] = p_new[acc], R_new[acc], r_new[acc], J_new[acc], \
+            cost_new[acc]
+        lam[ia] = np.maximum(lam[ia] * 0.1, 1e-12)
+        rej = ~acc
+        lam[idx[rej]] *= 10.0
+        done = (acc & (step < step_tol)) | (rej & (((step < FLOOR_STEP) & (lam[idx] <= 10.0))
+                                                   | (lam[idx] > 1e10)))
+        active[idx[done]] = False
+    u, _, vt = np.linalg.svd(R)
+    return p, u @ vt, cost, iters, ~active
+
+
+def bobj_sub(bobj: BatchObjective, idx: np.ndarray) -> BatchObjective:
+    """The same objective restricted to measurements idx (no copy of the model)."""
+    sub = BatchObjective.__new__(BatchObjective)
+    sub.model, sub.sigma, sub.prior = bobj.model, bobj.sigma, bobj.prior
+    sub.mask, sub.m, sub.w = bobj.mask[idx], bobj.m[idx], bobj.w[idx]
+    return sub
