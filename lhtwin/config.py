@@ -236,7 +236,9 @@ class Station:
                 "fov_phase_deg": list(self.fov_phase_deg)}
 
 
-OOTX_DEFAULTS = {"fw_version": 0x0436, "id": 0, "unlock_count": 0, "hw_version": 9,
+# fw_version: bits 15..6 firmware build, bits 5..0 protocol version 6 (OOTX v6; libsurvive
+# ootx_decoder.c); build 264 is made up.
+OOTX_DEFAULTS = {"fw_version": (264 << 6) | 6, "id": 0, "unlock_count": 0, "hw_version": 9,
                  "accel_dir": [0, 0, 127], "mode": 0, "faults": 0}
 
 

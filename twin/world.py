@@ -1,0 +1,79 @@
+"""The true world versus the believed one: the twin's static error sources (config.Noise).
+
+The scene holds what the user believes (surveyed station poses, nominal photodiode positions,
+the jig's nominal pose).  The twin draws the true values from them, seeded, and simulates
+with the true ones; captures carry the believed ones, truth files the true ones.
+"""
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lhtwin.config import Noise, Node, Photodiode, Rig, Scene, Station
+from lhtwin.geometry import Calibration, StationPose, euler_to_rotation
+
+# One independent random stream per error source, so that switching one source off leaves
+# the draws of the others unchanged (an error budget compares like with like).
+STREAMS = ("stations", "rig", "jig", "timing", "faults")
+
+
+def rngs(seed: int) -> dict[str, np.random.Generator]:
+    kids = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: np.random.default_rng(k) for name, k in zip(STREAMS, kids)}
+
+
+def true_stations(stations: list[Station], noise: Noise, rng) -> list[Station]:
+    out = []
+    for s in stations:
+        dp = rng.normal(0.0, noise.station_position_sigma_m, 3)
+        dr = rng.normal(0.0, np.radians(noise.station_orientation_sigma_deg), 3)
+        pose = StationPose(s.pose.position + dp, s.pose.rotation * Rotation.from_rotvec(dr))
+        cal = copy.deepcopy(s.calibration) if noise.calibration else Calibration()
+        out.append(replace(s, pose=pose, calibration=cal, ootx=dict(s.ootx)))
+    return out
+
+
+def believed_stations(stations: list[Station], noise: Noise) -> list[Station]:
+    """What the user knows: surveyed poses, and the calibration the stations' OOTX sends
+    (zero when the twin's calibration errors are off, so believing it stays right)."""
+    return [replace(s, calibration=copy.deepcopy(s.calibration) if noise.calibration
+                    else Calibration(), ootx=dict(s.ootx)) for s in stations]
+
+
+def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
+    nodes = []
+    for n in rig.nodes:
+        pds = [Photodiode(p.name, p.channel,
+                          p.position + rng.normal(0.0, noise.photodiode_position_sigma_m, 3),
+                          p.normal.copy()) for p in n.photodiodes]
+        nodes.append(Node(n.name, pds, n.body))
+    return Rig(nodes, rig.source)
+
+
+@dataclass
+class Pose:
+    position: np.ndarray  # (3,) world
+    rotation: Rotation    # world_from_node
+
+
+def jig_pose(scene: Scene, name: str | None) -> Pose:
+    """The nominal (believed) pose of the jig node at jig pose `name` (default: the first)."""
+    jig = scene.jig
+    if jig is None:
+        raise ValueError(f"scene {scene.name!r} has no [jig]")
+    if name is None:
+        name = next(iter(jig.poses))
+    if name not in jig.poses:
+        raise ValueError(f"no jig pose {name!r} (have {', '.join(jig.poses)})")
+    p = jig.poses[name]
+    rot = euler_to_rotation(*np.radians([jig.alpha_deg, jig.beta_deg, p.gamma_deg]))
+    return Pose(jig.pose_xyz(p), rot)
+
+
+def true_jig_pose(nominal: Pose, noise: Noise, rng) -> Pose:
+    dp = rng.normal(0.0, noise.jig_position_sigma_m, 3)
+    da = rng.normal(0.0, np.radians(noise.jig_angle_sigma_deg), 3)
+    return Pose(nominal.position + dp, euler_to_rotation(*da) * nominal.rotation)
