@@ -237,8 +237,8 @@ class Station:
 
 
 # fw_version: bits 15..6 firmware build, bits 5..0 protocol version 6 (OOTX v6; libsurvive
-# ootx_decoder.c); build 264 is made up.
-OOTX_DEFAULTS = {"fw_version": (264 << 6) | 6, "id": 0, "unlock_count": 0, "hw_version": 9,
+# ootx_decoder.c); build 436 is what both stations of the real capture send.
+OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_version": 9,
                  "accel_dir": [0, 0, 127], "mode": 0, "faults": 0}
 
 

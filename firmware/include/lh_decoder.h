@@ -52,8 +52,13 @@ typedef struct {
     uint8_t counter_bits;  /* 1..32 (LH_BOARD_COUNTER_BITS; 24 for the Crazyflie deck) */
     uint8_t n_channels;    /* 1..LH_MAX_CHANNELS */
     uint8_t n_stations;    /* stations expected in a slot group, 1..LH_MAX_STATIONS */
-    uint8_t reserved;
+    uint8_t flags;         /* LH_CFG_* */
 } lh_config_t;
+
+/* Sweep centre at whole ticks, rise + floor(width / 2), as libsurvive computes it
+ * (survive_process_gen1.c); without it the centre keeps its half tick (rise + width / 2
+ * exactly), which halves the quantisation bias of an odd-width pulse. */
+#define LH_CFG_CENTRE_FLOOR 0x01u
 
 /* The boards' values, from lh_wire.h. */
 void lh_config_default(lh_config_t *cfg);
@@ -61,7 +66,10 @@ void lh_config_default(lh_config_t *cfg);
 typedef struct {
     uint32_t cycle;       /* frames emitted before this one */
     uint32_t t_ref;       /* flash tick of the first slot in the frame (station 0 position) */
-    uint16_t valid[LH_MAX_CHANNELS];  /* bit (LH_AXES * station + axis) set: angle present */
+    /* bit (LH_AXES * station + axis) set: angle present; bit (8 + LH_AXES * station + axis)
+     * also set: the sweeping station's flash was not seen in that slot and its time was
+     * extrapolated from its last flash (libsurvive's convention; DECODER.md) */
+    uint16_t valid[LH_MAX_CHANNELS];
     float angle[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];     /* radians */
     uint32_t t_hit[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];  /* tick of sweep centre */
 } lh_frame_t;
@@ -89,6 +97,12 @@ typedef struct {
     uint32_t ootx_frames_ok;
     uint32_t ootx_crc_errors;
     uint32_t ootx_framing_errors;
+    /* extensions (appended; the fields above keep their order) */
+    uint32_t sweeps_width;       /* winner outside 1/4 .. 3x the slot's mean sweep width */
+    uint32_t flashes_bad_code;   /* merged flash whose longest copy is no valid sync code
+                                  * (counted here, not in flashes_unplaced) */
+    uint32_t ootx_aborted;       /* OOTX frames dropped because a station's bit was missed */
+    uint32_t angles_extrapolated;/* of angles_out: flash time extrapolated (valid bit 8+) */
 } lh_stats_t;
 
 /* The state is a plain struct of fixed size (no heap) so that a board allocates it
@@ -109,6 +123,32 @@ size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t
                       size_t cap);
 const lh_stats_t *lh_decoder_stats(const lh_decoder_t *d);
 bool lh_decoder_locked(const lh_decoder_t *d);
+/* Last good OOTX frame of a station (info->valid false until one arrived), or NULL if
+ * station >= LH_MAX_STATIONS.  Per-station OOTX counters are in the lh_ootx_t. */
+const lh_ootx_t *lh_decoder_ootx(const lh_decoder_t *d, unsigned station);
+/* Compile-time sizes for bindings, so that they can check their mirror of the structs. */
+enum {
+    LH_SIZEOF_PULSE = 0,      /* sizeof(lh_pulse_t) */
+    LH_SIZEOF_FRAME = 1,      /* sizeof(lh_frame_t) */
+    LH_SIZEOF_STATS = 2,      /* sizeof(lh_stats_t) */
+    LH_SIZEOF_OOTX_INFO = 3,  /* sizeof(lh_ootx_info_t) */
+    LH_SIZEOF_MAX_CHANNELS = 4,
+    LH_SIZEOF_MAX_STATIONS = 5,
+    LH_SIZEOF_DECODER = 6,    /* sizeof(lh_decoder_t) */
+    LH_SIZEOF_OOTX = 7,       /* sizeof(lh_ootx_t) */
+    LH_SIZEOF_READER = 8,     /* sizeof(lh_frame_reader_t) (lh_frame.h) */
+    LH_SIZEOF_READER_STATS = 9,
+    /* and the wire constants of lh_wire.h, so that a binding reads them from the build */
+    LH_CONST_BOARD_TICK_HZ = 10,
+    LH_CONST_BOARD_COUNTER_BITS = 11,
+    LH_CONST_BOARD_MAX_CHANNELS = 12,
+    LH_CONST_WIRE_VERSION = 13,
+    LH_CONST_WIRE_MAX_PAYLOAD = 14,
+    LH_CONST_WIRE_MAX_ENCODED = 15,
+    LH_CONST_FRAME_QUEUE = 16,
+    LH_CONST_OOTX_MAX_PAYLOAD = 17,
+};
+size_t lh_sizeof(unsigned what);
 
 #ifdef __cplusplus
 }

@@ -1,0 +1,69 @@
+"""Benchmarks: `lhtwin bench pipeline | solvers`.
+
+Speed is reported as ratios measured in the same process (the machines are noisy): the
+pipeline against real time (simulated seconds per wall second, per stage too), the solvers
+against each other on the same measurements.
+"""
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lhtwin import config
+
+DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
+
+
+def bench_pipeline(seconds: float = 5.0, scene_path=DEFAULT_SCENE, seed: int = 0) -> dict:
+    """Twin -> bytes -> capture file -> C decoder -> Nelder-Mead, on the jig, timed by stage."""
+    import twin
+    from lhtwin.capture import make_meta, read_capture, write_capture
+    from lhtwin.pipeline import decode_capture, group_measurements
+    from experiments.common import estimate_nodes
+
+    scene = config.load_scene(scene_path)
+    pose = next(iter(scene.jig.poses))
+    stages = {}
+    t0 = time.perf_counter()
+    sim = twin.simulate(scene, seconds, seed=seed, jig_pose=pose)
+    stages["twin"] = time.perf_counter() - t0
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "bench.lhc"
+        t = time.perf_counter()
+        meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
+                         counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks)
+        write_capture(path, meta, sim.pulses)
+        cap = read_capture(path)
+        stages["wire"] = time.perf_counter() - t
+    t = time.perf_counter()
+    dec = decode_capture(cap)
+    stages["decode"] = time.perf_counter() - t
+    groups = group_measurements(dec.angles, cap.rig, cap.stations)
+    t = time.perf_counter()
+    poses = estimate_nodes(groups, cap.rig, cap.stations, solver="nelder-mead")
+    stages["estimate"] = time.perf_counter() - t
+    total = time.perf_counter() - t0
+    n_solves = len(poses)
+    return {"realtime_factor": seconds / total,
+            "nelder_mead_solves_per_s": n_solves / stages["estimate"],
+            "simulated_s": seconds, "wall_s": total, "pulses": int(len(sim.pulses)),
+            "solves": n_solves,
+            "stage_realtime_factor": {k: seconds / v for k, v in stages.items()},
+            "stage_share": {k: v / total for k, v in stages.items()}}
+
+
+def run(what: str, args) -> dict:
+    if what == "pipeline":
+        return bench_pipeline(seconds=args.seconds)
+    if what == "solvers":
+        from estimator import bench_solvers
+        return bench_solvers()
+    raise ValueError(what)
+
+
+if __name__ == "__main__":
+    print(bench_pipeline(float(sys.argv[1]) if len(sys.argv) > 1 else 5.0))

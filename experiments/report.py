@@ -1,0 +1,55 @@
+"""Text tables for the terminal, in the paper's layout."""
+from __future__ import annotations
+
+from lhtwin.score import DOFS
+
+# The seed paper's Table I (MAE) and Table II (standard deviation), single node, poses a-c.
+PAPER_MAE = {"a": [18.9, 15.8, 17.9, 0.49, 1.85, 5.44],
+             "b": [7.4, 26.1, 18.4, 0.91, 2.18, 3.31],
+             "c": [6.9, 31.2, 16.2, 0.17, 0.74, 0.88]}
+PAPER_STD = {"a": [0.3, 0.1, 0.1, 0.15, 0.35, 0.39],
+             "b": [0.3, 0.2, 0.1, 0.18, 0.46, 0.88],
+             "c": [0.4, 0.2, 0.2, 0.26, 0.74, 0.70]}
+UNITS = ["mm"] * 3 + ["deg"] * 3
+LABELS = ["X", "Y", "Z", "alpha", "beta", "gamma"]
+
+
+def _fmt(v, unit):
+    if v is None:
+        return "-"
+    return f"{v:.2f}{'mm' if unit == 'mm' else '°'}" if unit == "mm" else f"{v:.3f}°"
+
+
+def paper_tables(table: dict) -> str:
+    """table: {"a": {"X": {"mae_mm": ..}, ..}, ..} -> Tables I and II beside the paper's."""
+    poses = list(table)
+    lines = []
+    for title, key, paper in (("TABLE I  mean absolute error (twin | paper)", "mae", PAPER_MAE),
+                              ("TABLE II standard deviation (twin | paper)", "std", PAPER_STD)):
+        lines.append(title)
+        lines.append(f"{'':8}" + "".join(f"{'pose ' + p:>26}" for p in poses))
+        for k, dof in enumerate(DOFS):
+            unit = UNITS[k]
+            cells = []
+            for p in poses:
+                ours = table[p][dof].get(f"{key}_{unit}")
+                ref = paper.get(p, [None] * 6)[k] if p in paper else None
+                ours_s = "-" if ours is None else (f"{ours:9.3f}")
+                ref_s = "-" if ref is None else f"{ref:g}"
+                cells.append(f"{ours_s} | {ref_s:>6} {unit:>3}")
+            lines.append(f"{LABELS[k]:8}" + "".join(f"{c:>26}" for c in cells))
+        lines.append("")
+    return "\n".join(lines)
+
+
+def format_score(result: dict) -> str:
+    lines = [f"{'node':12}{'ok':>6}{'fail':>6}  " + "".join(f"{d + ' mae':>12}{d + ' std':>12}" for d in LABELS)]
+    for node, r in result["nodes"].items():
+        cells = []
+        for k, dof in enumerate(DOFS):
+            unit = UNITS[k]
+            for key in ("mae", "std"):
+                v = r[dof].get(f"{key}_{unit}")
+                cells.append("-" if v is None else f"{v:.3f}{unit}")
+        lines.append(f"{node:12}{r['ok']:>6}{r['failed']:>6}  " + "".join(f"{c:>12}" for c in cells))
+    return "\n".join(lines)

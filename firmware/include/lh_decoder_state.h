@@ -1,0 +1,141 @@
+/*
+ * lh_decoder_state.h - the decoder's state: a plain struct of fixed size, no heap.
+ * Included by lh_decoder.h; the fields are private to firmware/src (DECODER.md explains
+ * them).  A board allocates one statically; bindings ask lh_decoder_size().
+ */
+#ifndef LH_DECODER_STATE_H
+#define LH_DECODER_STATE_H
+
+#include <stdbool.h>
+#include <stdint.h>
+
+#include "lh_ootx.h"
+
+/* Records held in the reorder window (a power of two).  The window spans LH_T48_REORDER
+ * (208 us); the sync copies of one flash share one entry (merged on arrival), so it holds
+ * a flash plus at most one sweep pulse per channel: LH_MAX_CHANNELS + 1; 2x margin. */
+#ifndef LH_REORDER_CAP
+#define LH_REORDER_CAP 64u
+#endif
+#if (LH_REORDER_CAP & (LH_REORDER_CAP - 1u)) != 0u || LH_REORDER_CAP < 2u * LH_MAX_CHANNELS
+#error "LH_REORDER_CAP must be a power of two >= 2 * LH_MAX_CHANNELS"
+#endif
+/* internal flag of a window entry: merged sync copies of one flash */
+#define LH_PULSE_F_MERGED 0x80u
+/* Finished frames waiting for lh_decoder_pop(). */
+#ifndef LH_FRAME_QUEUE
+#define LH_FRAME_QUEUE 4u
+#endif
+/* Flashes remembered while hunting for the slot pattern. */
+#define LH_ACQ_HISTORY 4
+
+#if LH_MAX_CHANNELS > 32
+#error "LH_MAX_CHANNELS > 32: the per-slot channel mask is a uint32_t"
+#endif
+#if LH_MAX_STATIONS * LH_AXES > 8
+#error "lh_frame_t.valid is 16 bits: 8 valid bits and 8 extrapolated bits"
+#endif
+
+/* Thresholds in capture ticks, converted from their 48 MHz values at init (DECODER.md). */
+typedef struct {
+    uint32_t noise_max;     /* width < this: noise */
+    uint32_t sync_min;      /* width >= this: sync copy (code from the longest copy) */
+    uint32_t ambient_min;   /* width >= this: ambient */
+    uint32_t code_edge[8];  /* [0] = 2500, [k] = 2750 + 500 k (48 MHz ticks); code = k
+                             * with code_edge[k] <= width < code_edge[k+1] (k = 7: up to
+                             * ambient_min); below code_edge[0]: no code */
+    uint32_t reorder_w;     /* release a pulse once the newest rise is this far past it */
+    uint32_t next_slot;     /* slot - place_tol: the open slot closes this far after slot_t */
+    uint32_t merge;         /* copies rising within this of the flash's first rise merge */
+    uint32_t station_dt;    /* flash spacing of the stations in a slot (20000) */
+    uint32_t slot;          /* slot period (400000) */
+    uint32_t place_tol;     /* placement tolerance around a flash's expected time */
+    uint32_t acq_tol;       /* tolerance on spacings while acquiring */
+    uint32_t win_lo, win_hi;/* laser-on window for sweep centres, after the flash */
+    uint32_t quarter_int;   /* T/4 in ticks, integer part */
+    float quarter_frac;     /* and fractional part */
+    float rad_per_tick;     /* 2 pi / (T tick_hz) */
+} lh_thresholds_t;
+
+typedef struct {
+    uint32_t t;       /* earliest rise */
+    uint32_t width;   /* longest copy */
+    uint8_t n;        /* copies */
+} lh_flash_acc_t;
+
+typedef struct {
+    uint32_t t;
+    uint8_t code;     /* 0..7, bit0 axis, bit1 data, bit2 skip */
+} lh_flash_t;
+
+/* Best two sweep candidates of one channel in the open slot. */
+typedef struct {
+    uint32_t rise1;
+    uint16_t width1, width2;  /* longest and second longest width */
+    uint8_t n;                /* candidates seen */
+} lh_cand_t;
+
+typedef struct {
+    /* configuration */
+    lh_config_t cfg;
+    uint32_t mask;       /* 2^counter_bits - 1 */
+    uint32_t half;       /* 2^(counter_bits-1) */
+    uint32_t shift;      /* 32 - counter_bits */
+    lh_thresholds_t th;
+
+    /* reorder window: ring buffer sorted by rise */
+    lh_pulse_t rw[LH_REORDER_CAP];
+    uint16_t rw_head, rw_count;
+    bool rw_started;      /* newest is valid */
+    bool released_any;    /* last_released is valid */
+    uint32_t newest;      /* latest rise seen */
+    uint32_t last_released;
+
+    /* flash being merged */
+    bool flash_open;
+    lh_flash_acc_t fa;
+
+    /* acquisition: the last flashes / slot groups seen while unlocked */
+    uint8_t acq_n;
+    lh_flash_t acq[LH_ACQ_HISTORY];
+    uint8_t grp_n;        /* consecutive consistent groups so far */
+    uint32_t grp_t;       /* slot start of the last group */
+    uint8_t grp_axis;     /* its axis */
+
+    /* lock and the open slot */
+    bool locked;
+    uint32_t slot_t;      /* (estimated) station-0 flash time of the open slot */
+    uint32_t slot_ref;    /* measured station-0 time of the open slot if placed, else slot_t */
+    uint8_t placed;       /* bit s: station s's flash placed in the open slot */
+    lh_flash_t sflash[LH_MAX_STATIONS];
+    int8_t sweeper;       /* station sweeping in the open slot (claimed by a placed flash:
+                           * its own skip = 0, or the partner's skip = 1), -1 unknown */
+    bool ref_ok;          /* ref_t is usable for this slot's sweeps */
+    bool ref_extrap;      /* ref_t extrapolated from the sweeper's last flash */
+    uint32_t ref_t;       /* the sweeping station's flash time for this slot */
+    bool have_last[LH_MAX_STATIONS];
+    uint32_t last_t[LH_MAX_STATIONS];    /* each station's last measured flash */
+    uint32_t last_slot[LH_MAX_STATIONS]; /* and its slot_idx */
+    bool slot_bad;        /* inconsistent codes in the open slot */
+    uint16_t blind;       /* consecutive slots closed without a placed flash */
+    uint32_t slot_idx;    /* slots since lock */
+    uint32_t cur_first_slot; /* slot_idx of the frame's first slot */
+    uint32_t ch_mask;     /* channels with candidates in the open slot */
+    lh_cand_t cand[LH_MAX_CHANNELS];
+
+    /* the frame being filled */
+    lh_frame_t cur;
+    uint16_t cur_keys;    /* bit (LH_AXES*station+axis): slot kind already in the frame */
+    bool cur_any;
+
+    /* output queue */
+    lh_frame_t q[LH_FRAME_QUEUE];
+    uint8_t q_head, q_count;
+
+    /* OOTX per station */
+    lh_ootx_t ootx[LH_MAX_STATIONS];
+
+    lh_stats_t stats;
+} lh_decoder_t;
+
+#endif /* LH_DECODER_STATE_H */

@@ -1,0 +1,265 @@
+"""lhtwin: the command line of the Lighthouse V1 digital twin.
+
+Every subcommand is a thin layer over a library function; bad input ends in one line naming
+the file and what is wrong, and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .errors import InputError
+
+DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
+
+
+def _progress(total, desc, unit="it"):
+    from tqdm import tqdm
+    return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=False, file=sys.stderr)
+
+
+def sidecar(path: Path, suffix: str) -> Path:
+    """out/run.lhc + '.truth.csv' -> out/run.truth.csv"""
+    path = Path(path)
+    return path.with_name(path.stem + suffix)
+
+
+def _outfile(path) -> Path:
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise InputError(path, None, f"cannot create the output folder: {e}") from None
+    return path
+
+
+# ---------------------------------------------------------------- simulate
+def cmd_simulate(a) -> int:
+    from . import config
+    from .capture import make_meta, write_capture
+    from .formats import write_json, write_truth
+    import twin
+
+    scene = config.load_scene(a.scene)
+    pose = a.pose
+    if scene.jig is not None and pose is None:
+        pose = next(iter(scene.jig.poses))
+    if pose is not None and (scene.jig is None or pose not in scene.jig.poses):
+        known = sorted(scene.jig.poses) if scene.jig else []
+        raise InputError(a.scene, "jig.poses", f"no jig pose {pose!r} (known: {known})")
+    out = _outfile(a.output)
+    sim = twin.simulate(scene, a.seconds, seed=a.seed, ideal=a.ideal, jig_pose=pose)
+    meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
+                     counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
+                     extra={"scene": str(scene.path), "seed": a.seed, "ideal": a.ideal,
+                            "jig_pose": pose})
+    n_bytes = write_capture(out, meta, sim.pulses)
+    truth = sim.node_truth
+    write_truth(sidecar(out, ".truth.csv"), truth.times, truth.names, truth.positions, truth.quats)
+    twin.write_pulse_truth(sidecar(out, ".pulses.csv"), sim.pulse_truth)
+    write_json(sidecar(out, ".stations_true.json"),
+               {"stations": [s.to_dict() for s in sim.stations_true], "rig": sim.rig_true.to_dict()})
+    print(f"{out}: {len(sim.pulses)} pulse records, {n_bytes} bytes, {a.seconds:g} s "
+          f"({'ideal' if a.ideal else 'with noise and errors'}); truth in "
+          f"{sidecar(out, '.truth.csv').name}, {sidecar(out, '.pulses.csv').name}")
+    return 0
+
+
+# ---------------------------------------------------------------- decode
+def cmd_decode(a) -> int:
+    from .capture import read_capture
+    from .formats import write_angles, write_json
+    from .pipeline import decode_capture
+
+    cap = read_capture(a.capture)
+    with _progress(len(cap.pulses), "decode", "pulse") as bar:
+        dec = decode_capture(cap, progress=bar.update)
+    out = _outfile(a.output)
+    write_angles(out, dec.angles)
+    write_json(sidecar(out, ".meta.json"), {"rig": cap.meta["rig"], "stations": cap.meta["stations"],
+                                            "capture": str(a.capture)})
+    s = dec.stats
+    dropped = {k: v for k, v in s.items() if v and k not in ("pulses_in", "angles_out",
+                                                             "frames_out", "sync_copies",
+                                                             "flashes", "locks", "ootx_frames_ok")}
+    print(f"{out}: {len(dec.angles)} angles in {dec.frames} frames from {s.get('pulses_in', 0)} "
+          f"pulses; not turned into angles: {dropped or 'none'}")
+    rs = cap.reader_stats
+    lost = {k: v for k, v in rs.items() if v and k != "frames_ok"}
+    if lost:
+        print(f"{a.capture}: wire: {lost}")
+    if cap.truncated_bytes:
+        print(f"error: {a.capture}: truncated: the last {cap.truncated_bytes} bytes are an "
+              "incomplete frame (every complete frame was decoded)", file=sys.stderr)
+        return 0 if a.allow_truncated else 3
+    return 0
+
+
+# ---------------------------------------------------------------- estimate
+def load_rig_and_stations(angles_path, rig_path, stations_path):
+    from . import config
+
+    meta_path = sidecar(Path(angles_path), ".meta.json")
+    meta = None
+    if rig_path is None or stations_path is None:
+        if not meta_path.is_file():
+            raise InputError(angles_path, None, f"no rig and stations: give --rig and --stations "
+                             f"or keep {meta_path.name} beside it")
+        meta = config.read_document(meta_path)
+    rig = config.load_rig(rig_path) if rig_path else config.parse_rig(meta["rig"], meta_path)
+    stations = (config.load_stations(stations_path) if stations_path
+                else config.parse_stations({"stations": meta["stations"]}, meta_path))
+    return rig, stations
+
+
+def cmd_estimate(a) -> int:
+    from .formats import read_angles, write_poses
+    from .pipeline import group_measurements
+    from experiments.common import estimate_nodes
+
+    table = read_angles(a.angles)
+    rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
+    groups = group_measurements(table, rig, stations, source=a.angles)
+    total = sum(len(g.cycle) for g in groups.values())
+    with _progress(total, f"estimate ({a.solver})", "pose") as bar:
+        poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
+                               calibrated=not a.no_calibration, progress=bar.update)
+    out = _outfile(a.output)
+    write_poses(out, poses)
+    ok = int((poses.status == "ok").sum())
+    print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg)")
+    return 0
+
+
+# ---------------------------------------------------------------- score
+def cmd_score(a) -> int:
+    from .formats import read_poses, read_truth, write_json
+    from .score import score
+    from experiments.report import format_score
+
+    poses, truth = read_poses(a.poses), read_truth(a.truth)
+    try:
+        result = score(poses, truth)
+    except InputError as e:
+        raise InputError(a.truth, e.field, e.message) from None
+    print(format_score(result))
+    if a.json:
+        write_json(_outfile(a.json), result)
+    return 0
+
+
+# ---------------------------------------------------------------- paper
+def cmd_paper(a) -> int:
+    from experiments.paper import run_paper
+
+    run_paper(a.scene, measurements=a.measurements, ideal=a.ideal, seed=a.seed, out_dir=a.out,
+              solver=a.solver, noise_only=a.noise_only)
+    return 0
+
+
+# ---------------------------------------------------------------- bench
+def cmd_bench(a) -> int:
+    from experiments import bench
+
+    result = bench.run(a.what, a)
+    print(json.dumps(result, indent=2))
+    if a.json:
+        from .formats import write_json
+        write_json(_outfile(a.json), result)
+    return 0
+
+
+# ---------------------------------------------------------------- compare-libsurvive
+def cmd_compare_libsurvive(a) -> int:
+    from .formats import write_json
+    from .libsurvive import compare_libsurvive, format_comparison
+
+    result = compare_libsurvive(a.recording, device=a.device)
+    print(format_comparison(result))
+    if a.json:
+        write_json(_outfile(a.json), result)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="lhtwin", description=(
+        "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
+        "captures, decode them with the firmware's decoder, estimate node poses, score them."))
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    s = sub.add_parser("simulate", help="run the twin: scene -> capture (board bytes) + truth")
+    s.add_argument("scene", help="scene file (TOML), e.g. scenes/jig.toml")
+    s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
+    s.add_argument("--seconds", type=float, default=2.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--ideal", action="store_true", help="turn every noise and error source off")
+    s.add_argument("--pose", help="jig pose to set (default: the scene's first)")
+    s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")
+    s.add_argument("capture")
+    s.add_argument("-o", "--output", required=True, help="angles file to write (.csv)")
+    s.add_argument("--allow-truncated", action="store_true",
+                   help="exit 0 on a capture whose last frame was cut off")
+    s.set_defaults(func=cmd_decode)
+
+    s = sub.add_parser("estimate", help="angles -> node poses (MAP estimate)")
+    s.add_argument("angles")
+    s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
+    s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
+    s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="nelder-mead")
+    s.add_argument("--sigma-deg", type=float, default=2.5,
+                   help="likelihood width per angle, degrees (paper: 2.5)")
+    s.add_argument("--no-calibration", action="store_true",
+                   help="ignore the stations' calibration in the measurement model")
+    s.set_defaults(func=cmd_estimate)
+
+    s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")
+    s.add_argument("poses")
+    s.add_argument("--truth", required=True, help="truth poses (CSV, t_s,node,x_m,...,qz)")
+    s.add_argument("--json", help="also write the result as JSON")
+    s.set_defaults(func=cmd_score)
+
+    s = sub.add_parser("paper", help="the paper's single-node experiment: Tables I and II")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--measurements", type=int, default=200)
+    s.add_argument("--ideal", action="store_true")
+    s.add_argument("--noise-only", action="store_true",
+                   help="every error source off except the angle noise")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="nelder-mead")
+    s.add_argument("--out", required=True, help="folder for captures, angles, poses, tables")
+    s.set_defaults(func=cmd_paper)
+
+    s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
+    s.add_argument("what", choices=["pipeline", "solvers"])
+    s.add_argument("--json", help="write the figures as JSON")
+    s.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (pipeline)")
+    s.set_defaults(func=cmd_bench)
+
+    s = sub.add_parser("compare-libsurvive",
+                       help="real pulses from a libsurvive recording through the decoder")
+    s.add_argument("recording", help="libsurvive .rec or .rec.gz")
+    s.add_argument("--device", default="HMD")
+    s.add_argument("--json")
+    s.set_defaults(func=cmd_compare_libsurvive)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""Live board streams: record from a serial port or UDP, and stream a capture as a board would.
+
+`record` passes every byte through the firmware's frame reader (the same C code a board's
+peer would use), writes each intact frame to the capture as it arrives and counts what it
+dropped; a recording killed mid-write keeps every complete frame, because a capture is a
+sequence of self-delimited frames.  `stream` plays a capture's frames back in real time into
+a serial port, a pseudo-terminal or a UDP socket: the twin standing in for a board.
+"""
+from __future__ import annotations
+
+import os
+import socket
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import firmware as fw
+from .capture import FrameWriter
+from .errors import InputError
+
+
+@dataclass
+class RecordStats:
+    frames: int = 0
+    pulses: int = 0
+    bytes_in: int = 0
+    by_type: dict = field(default_factory=dict)
+    started: float = field(default_factory=time.monotonic)
+
+    def line(self, reader_stats: dict) -> str:
+        dt = max(time.monotonic() - self.started, 1e-9)
+        drops = {k: v for k, v in reader_stats.items() if v and k != "frames_ok"}
+        return (f"{self.frames} frames ({self.frames / dt:.1f}/s), {self.pulses} pulses "
+                f"({self.pulses / dt:.0f}/s), {self.bytes_in} bytes; dropped: {drops or 'none'}")
+
+
+def parse_hostport(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+        raise InputError(None, "--udp", f"expected HOST:PORT, got {text!r}")
+    return host or "0.0.0.0", int(port)
+
+
+def serial_chunks(port: str, baud: int, stop):
+    import serial  # pyserial
+
+    try:
+        ser = serial.Serial(port, baudrate=baud, timeout=0.05)
+    except (serial.SerialException, OSError) as e:
+        raise InputError(port, None, f"cannot open serial port: {e}") from None
+    with ser:
+        while not stop():
+            try:
+                data = ser.read(4096)
+            except serial.SerialException as e:
+                print(f"{port}: serial port closed: {e}", file=sys.stderr)
+                return
+            if data:
+                yield data
+
+
+def udp_chunks(hostport: str, stop, ready=None):
+    host, port = parse_hostport(hostport)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.bind((host, port))
+    except OSError as e:
+        raise InputError(hostport, None, f"cannot listen for UDP: {e}") from None
+    sock.settimeout(0.05)
+    if ready is not None:
+        ready(sock.getsockname())
+    with sock:
+        while not stop():
+            try:
+                data = sock.recv(65535)
+            except socket.timeout:
+                continue
+            yield data
+
+
+def record(chunks, out_path, meta: dict, *, max_frames: int | None = None,
+           status_every_s: float = 0.5, quiet: bool = False) -> tuple[RecordStats, dict]:
+    """Write META, then every intact frame from the byte chunks, flushed as it arrives."""
+    reader = fw.FrameReader()
+    stats = RecordStats()
+    last = 0.0
+    out_path = Path(out_path)
+    with out_path.open("wb") as out:
+        out.write(FrameWriter().meta(meta))
+        out.flush()
+        try:
+            for chunk in chunks:
+                stats.bytes_in += len(chunk)
+                frames = reader.feed(chunk)
+                for ftype, seq, payload in frames:
+                    if ftype == fw.FRAME_META:
+                        continue  # a board never sends META; a replayed capture's own is dropped
+                    out.write(fw.encode_frame(ftype, seq, payload))
+                    stats.frames += 1
+                    stats.by_type[ftype] = stats.by_type.get(ftype, 0) + 1
+                    if ftype == fw.FRAME_PULSES:
+                        stats.pulses += len(payload) // fw.PULSE_DTYPE.itemsize
+                if frames:
+                    out.flush()
+                now = time.monotonic()
+                if not quiet and now - last > status_every_s:
+                    print("\r" + stats.line(reader.stats), end="", file=sys.stderr, flush=True)
+                    last = now
+                if max_frames is not None and stats.frames >= max_frames:
+                    break
+        except KeyboardInterrupt:
+            pass  # Ctrl-C: stop cleanly, keep what was written
+    if not quiet:
+        print("\r" + stats.line(reader.stats), file=sys.stderr)
+    return stats, reader.stats
+
+
+def capture_frames(path) -> list[tuple[float, bytes]]:
+    """(time in s of the frame's last pulse, encoded frame) for each non-META frame."""
+    from .capture import read_capture
+
+    cap = read_capture(path)
+    hz, bits = cap.tick_hz, cap.counter_bits
+    data = Path(path).read_bytes()
+    reader = fw.FrameReader()
+    out, t0, elapsed, prev = [], None, 0.0, None
+    for ftype, seq, payload in reader.feed(data):
+        if ftype == fw.FRAME_META:
+            continue
+        t = elapsed
+        if ftype == fw.FRAME_PULSES and len(payload) >= 8:
+            tick = int.from_bytes(payload[-8:-4], "little")
+            if prev is not None:
+                step = (tick - prev) % (1 << bits)
+                if step < (1 << (bits - 1)):
+                    elapsed += step / hz
+            prev = tick
+            t = elapsed
+        out.append((t, fw.encode_frame(ftype, seq, payload)))
+    return out
+
+
+def stream(frames: list[tuple[float, bytes]], write, *, speed: float = 1.0, stop=lambda: False):
+    """Send frames through write(bytes), paced by their times (speed 0: as fast as possible)."""
+    start = time.monotonic()
+    for t, frame in frames:
+        if stop():
+            return
+        if speed > 0:
+            delay = start + t / speed - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        write(frame)
+
+
+def open_writer(serial_port=None, baud=921600, udp=None, pty=False):
+    """A write(bytes) function for the chosen output, and a closer."""
+    if pty:
+        master, slave = os.openpty()
+        print(f"streaming on {os.ttyname(slave)}", flush=True)
+        return (lambda b: os.write(master, b)), (lambda: (os.close(master), os.close(slave)))
+    if udp:
+        host, port = parse_hostport(udp)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        return (lambda b: sock.sendto(b, (host, port))), sock.close
+    import serial
+
+    try:
+        ser = serial.Serial(serial_port, baudrate=baud, write_timeout=5)
+    except (serial.SerialException, OSError) as e:
+        raise InputError(serial_port, None, f"cannot open serial port: {e}") from None
+    return ser.write, ser.close

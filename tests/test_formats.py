@@ -1,0 +1,73 @@
+"""The open text formats round-trip, and a bad row names the file, line and column."""
+import numpy as np
+import pytest
+
+from lhtwin.errors import InputError
+from lhtwin.formats import (AngleTable, PoseTable, read_angles, read_poses, read_truth,
+                            write_angles, write_poses, write_truth)
+from lhtwin.pipeline import unwrap_ticks
+
+
+def test_angles_round_trip(tmp_path):
+    t = AngleTable(np.array([0, 0, 1]), np.array([0.01, 0.02, 0.05]),
+                   np.array(["A", "B", "A"], dtype=object), np.array([0, 1, 0]),
+                   np.array(["node/pd1", "node/pd2", "node/pd1"], dtype=object),
+                   np.array([0.1, -0.2, 0.123456789012]))
+    p = tmp_path / "a.csv"
+    write_angles(p, t)
+    r = read_angles(p)
+    assert list(r.station) == ["A", "B", "A"] and list(r.rotor) == [0, 1, 0]
+    assert np.allclose(r.angle, t.angle, rtol=0, atol=1e-9)  # 10 significant digits
+
+
+@pytest.mark.parametrize("row, where", [
+    ("0,0.1,A,2,node/pd1,0.1", "column rotor"),
+    ("0,0.1,A,0,pd1,0.1", "column photodiode"),
+    ("0,zero,A,0,node/pd1,0.1", "column t_s"),
+    ("0,0.1,A,0,node/pd1,nan", "column angle_rad"),
+])
+def test_bad_angle_rows(tmp_path, row, where):
+    p = tmp_path / "a.csv"
+    p.write_text("cycle,t_s,station,rotor,photodiode,angle_rad\n" + row + "\n")
+    with pytest.raises(InputError) as e:
+        read_angles(p)
+    assert str(p) in str(e.value) and "line 2" in str(e.value) and where in str(e.value)
+
+
+def test_missing_column(tmp_path):
+    p = tmp_path / "a.csv"
+    p.write_text("cycle,t_s,station,photodiode,angle_rad\n")
+    with pytest.raises(InputError, match="missing column"):
+        read_angles(p)
+
+
+def test_poses_round_trip_with_failures(tmp_path):
+    cov = np.stack([np.eye(6) * (i + 1) for i in range(2)])
+    t = PoseTable(np.array([0, 1]), np.array([0.0, 0.033]), np.array(["n", "n"], dtype=object),
+                  np.array(["ok", "underdetermined: 4 angles"], dtype=object),
+                  np.array([[1.0, 2.0, 3.0], [np.nan] * 3]),
+                  np.array([[1.0, 0, 0, 0], [np.nan] * 4]), np.array([12, 4]), cov)
+    p = tmp_path / "p.csv"
+    write_poses(p, t)
+    r = read_poses(p)
+    assert list(r.status) == list(t.status)
+    assert np.allclose(r.position[0], [1, 2, 3]) and np.all(np.isnan(r.position[1]))
+    assert np.allclose(r.cov[0], cov[0])
+
+
+def test_truth_round_trip_and_bad_quaternion(tmp_path):
+    p = tmp_path / "t.csv"
+    write_truth(p, np.array([0.0, 1.0]), ["a", "b"], np.zeros((2, 2, 3)),
+                np.tile([1.0, 0, 0, 0], (2, 2, 1)))
+    tr = read_truth(p)
+    assert set(tr.nodes) == {"a", "b"} and len(tr.nodes["a"][0]) == 2
+    p.write_text("t_s,node,x_m,y_m,z_m,qw,qx,qy,qz\n0,a,0,0,0,2,0,0,0\n")
+    with pytest.raises(InputError, match="unit quaternion"):
+        read_truth(p)
+
+
+def test_unwrap_ticks_across_counter_wrap():
+    bits = 32
+    ticks = np.array([2**32 - 100, 2**32 - 10, 5, 1000], dtype=np.uint64) % 2**32
+    rel = unwrap_ticks(ticks, 2**32 - 200, bits)
+    assert list(rel) == [100, 190, 205, 1200]
