@@ -16,6 +16,9 @@ setup(
             "lhtwin._lhcore",
             sources=CORE,
             include_dirs=["firmware/include"],
+            # the host build decodes the twin's 4-station what-if too (boards keep the
+            # header's default of 2: lh_decoder.h)
+            define_macros=[("LH_MAX_STATIONS", "4")],
             extra_compile_args=["-std=c11", "-O2", "-Wall", "-Wextra"],
             py_limited_api=False,
         )

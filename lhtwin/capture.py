@@ -24,12 +24,13 @@ STATUS_FIELDS = ("uptime_ticks", "pulses_captured", "ring_overflows", "frames_se
 
 
 def make_meta(source: str, rig: Rig, stations: list[Station], *, tick_hz: int,
-              counter_bits: int, t0_ticks: int, extra: dict | None = None) -> dict:
-    """t0_ticks is the counter value at t = 0 s of the source's clock (the twin's start)."""
+              counter_bits: int, t0_ticks: int | None, extra: dict | None = None) -> dict:
+    """t0_ticks is the counter value at t = 0 s of the source's clock (the twin's start);
+    None for a live recording, whose time then starts at its first pulse."""
     return {"format": FORMAT, "version": 1, "source": source,
             "board": {"tick_hz": int(tick_hz), "counter_bits": int(counter_bits),
                       "channels": int(rig.n_channels)},
-            "t0_ticks": int(t0_ticks), "rig": rig.to_dict(), **stations_to_dict(stations),
+            "t0_ticks": None if t0_ticks is None else int(t0_ticks), "rig": rig.to_dict(), **stations_to_dict(stations),
             **(extra or {})}
 
 

@@ -37,18 +37,22 @@ class RecordStats:
 
 def parse_hostport(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
-    if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+    if not sep or not port.isdigit() or not 0 <= int(port) < 65536:  # 0: any free port
         raise InputError(None, "--udp", f"expected HOST:PORT, got {text!r}")
     return host or "0.0.0.0", int(port)
 
 
-def serial_chunks(port: str, baud: int, stop):
+def serial_chunks(port: str, baud: int, stop, ready=None):
+    """Byte chunks from a serial port until stop(); ready() once it is open (opening
+    discards what arrived before, as a port does)."""
     import serial  # pyserial
 
     try:
         ser = serial.Serial(port, baudrate=baud, timeout=0.05)
     except (serial.SerialException, OSError) as e:
         raise InputError(port, None, f"cannot open serial port: {e}") from None
+    if ready is not None:
+        ready()
     with ser:
         while not stop():
             try:
@@ -157,7 +161,10 @@ def stream(frames: list[tuple[float, bytes]], write, *, speed: float = 1.0, stop
 def open_writer(serial_port=None, baud=921600, udp=None, pty=False):
     """A write(bytes) function for the chosen output, and a closer."""
     if pty:
+        import tty
+
         master, slave = os.openpty()
+        tty.setraw(slave)  # bytes, not a terminal's lines: no echo, no ^C/^D/CR handling
         print(f"streaming on {os.ttyname(slave)}", flush=True)
         return (lambda b: os.write(master, b)), (lambda: (os.close(master), os.close(slave)))
     if udp:

@@ -73,9 +73,11 @@ def decode_capture(cap: Capture, progress=None) -> Decoded:
     frames = parts[0]
     for more in parts[1:]:
         frames = frames + more
+    t0 = cap.meta.get("t0_ticks")
+    if t0 is None:  # a live recording: time from its first pulse
+        t0 = int(cap.pulses["rise"][0]) if len(cap.pulses) else 0
     angles = frames_to_angles(frames, cap.rig, stations, tick_hz=cap.tick_hz,
-                              counter_bits=cap.counter_bits,
-                              t0_ticks=int(cap.meta.get("t0_ticks", 0)))
+                              counter_bits=cap.counter_bits, t0_ticks=int(t0))
     return Decoded(angles, len(frames.cycle), dec.stats, dec.ootx)
 
 

@@ -12,7 +12,8 @@ def test_layout_and_board_info():
     assert info["tick_hz"] == 84_000_000 and info["counter_bits"] == 32
     assert info["max_channels"] == 16 and info["wire_version"] == 1
     assert info["max_payload"] == 1024
-    assert info["LH_MAX_CHANNELS"] >= 16 and info["LH_MAX_STATIONS"] == 2
+    # the host build takes the 4-station what-if (setup.py); boards build with 2
+    assert info["LH_MAX_CHANNELS"] >= 16 and info["LH_MAX_STATIONS"] in (2, 4)
     assert info["pulse_record_size"] == 8
 
 
@@ -96,7 +97,7 @@ def test_bad_channel_and_args():
     with pytest.raises(ValueError):
         fw.Decoder(n_channels=0)
     with pytest.raises(ValueError):
-        fw.Decoder(n_stations=3)
+        fw.Decoder(n_stations=fw.board_info()["LH_MAX_STATIONS"] + 1)
 
 
 def test_angles_payload_round_trip():

@@ -17,8 +17,8 @@ def test_constants_and_vectors():
 
 def test_frame_layout():
     f = fw.encode_frame(fw.FRAME_META, 0x1234, b"{}")
-    assert f[-1] == 0 and 0 not in f[:-1]
-    body = fw.cobs_decode(f[:-1])
+    assert f[0] == 0 and f[-1] == 0 and 0 not in f[1:-1]   # delimited on both sides
+    body = fw.cobs_decode(f[1:-1])
     assert body[:6] == bytes([1, 0x10, 0x34, 0x12, 2, 0])
     assert body[6:8] == b"{}"
     assert int.from_bytes(body[8:], "little") == fw.crc32(body[:8])
@@ -58,16 +58,16 @@ def test_damaged_stream_recovers_every_intact_frame():
     for k in rnd.sample(range(1, 399), 60):
         kind = k % 3
         e = enc[k]
-        if kind == 0:                        # bit flip in the body (never the delimiter)
-            i = rnd.randrange(len(e) - 1)
+        if kind == 0:                        # bit flip in the body (never a delimiter)
+            i = rnd.randrange(1, len(e) - 1)
             e[i] ^= 1 << rnd.randrange(8)
             if e[i] == 0:
                 e[i] = 0x5A
         elif kind == 1:                      # truncated: the rest of the frame never came
-            cut = rnd.randrange(1, len(e) - 1)
+            cut = rnd.randrange(2, len(e) - 1)
             enc[k] = e[:cut] + b"\x00"
         else:                                # garbage inserted inside
-            i = rnd.randrange(len(e) - 1)
+            i = rnd.randrange(1, len(e) - 1)
             enc[k] = e[:i] + bytes(rnd.randrange(1, 256) for _ in range(5)) + e[i:]
         damaged.add(k)
     garbage = b"\x00\x13\x37\x00\x00"        # noise between frames, delimited

@@ -44,7 +44,7 @@ typedef struct {
 #define LH_PULSE_F_WIDTH_SATURATED 0x01u /* the pulse was longer than LH_PULSE_WIDTH_MAX ticks */
 
 /* ---- frames -----------------------------------------------------------------------------
- * A frame on the wire is COBS(header | payload | crc32) followed by one 0x00 delimiter.
+ * A frame on the wire is 0x00, COBS(header | payload | crc32), 0x00.
  * COBS (Cheshire & Baker, IEEE/ACM ToN 1999) removes every zero from the body, so a reader
  * resynchronises on the next 0x00 after any corruption.
  *
@@ -60,8 +60,8 @@ typedef struct {
 #define LH_WIRE_CRC_SIZE 4u
 #define LH_WIRE_MAX_PAYLOAD 1024u
 #define LH_WIRE_MAX_BODY (LH_WIRE_HEADER_SIZE + LH_WIRE_MAX_PAYLOAD + LH_WIRE_CRC_SIZE)
-/* COBS adds one byte per 254 and one overhead byte; plus the delimiter. */
-#define LH_WIRE_MAX_ENCODED (LH_WIRE_MAX_BODY + LH_WIRE_MAX_BODY / 254u + 2u)
+/* COBS adds one byte per 254 and one overhead byte; plus the two delimiters. */
+#define LH_WIRE_MAX_ENCODED (LH_WIRE_MAX_BODY + LH_WIRE_MAX_BODY / 254u + 3u)
 
 enum {
     LH_FRAME_PULSES = 0x01,  /* payload: n x lh_pulse_t (8 bytes each), n = payload_len / 8 */

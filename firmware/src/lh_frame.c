@@ -37,16 +37,21 @@ size_t lh_frame_encode(uint8_t type, uint16_t seq, const uint8_t *payload, size_
     uint8_t tail[LH_WIRE_CRC_SIZE];
     lh_put_u32(tail, crc);
 
+    /* A leading delimiter too: garbage on the line before this frame (a reset board, noise)
+     * ends at it, so it costs the garbage and never this frame. */
+    if (cap < 2u)
+        return 0;
+    out[0] = 0u;
     lh_cobs_enc_t e;
-    lh_cobs_enc_begin(&e, out, cap);
+    lh_cobs_enc_begin(&e, out + 1, cap - 1u);
     lh_cobs_enc_write(&e, hdr, sizeof hdr);
     lh_cobs_enc_write(&e, payload, len);
     lh_cobs_enc_write(&e, tail, sizeof tail);
     size_t n = lh_cobs_enc_end(&e);
-    if (n == 0u || n >= cap)
+    if (n == 0u || n + 1u >= cap)
         return 0;
-    out[n] = 0u;
-    return n + 1u;
+    out[n + 1u] = 0u;
+    return n + 2u;
 }
 
 void lh_frame_reader_init(lh_frame_reader_t *r)

@@ -10,7 +10,14 @@
  * Nothing is ever placed from a guess. */
 #include "lh_internal.h"
 
-static int32_t lh_abs32(int32_t x) { return x < 0 ? -x : x; }
+/* |a - b| without overflow: a signed tick difference may be anywhere in +-2^31 (a flash
+ * half a counter period away), and subtracting a spacing from it, or negating INT32_MIN,
+ * would overflow int32 (found by the fuzzer, firmware/fuzz/regressions). */
+static uint32_t lh_dist(int32_t a, int32_t b)
+{
+    const int64_t e = (int64_t)a - (int64_t)b;
+    return (uint32_t)(e < 0 ? -e : e);
+}
 
 void lh_slot_reset(lh_decoder_t *d)
 {
@@ -68,9 +75,9 @@ static bool lh_place(lh_decoder_t *d, const lh_flash_t *f)
     const int32_t off = lh_sdiff(d, f->t, d->slot_t);
     const int32_t tol = (int32_t)d->th.place_tol;
     for (unsigned j = 0; j < d->cfg.n_stations; j++) {
-        int32_t e = off - (int32_t)(j * d->th.station_dt);
-        if (lh_abs32(e) > tol)
+        if (lh_dist(off, (int32_t)(j * d->th.station_dt)) > (uint32_t)tol)
             continue;
+        const int32_t e = off - (int32_t)(j * d->th.station_dt);  /* within +-tol here */
         if (d->placed & (1u << j))
             return false;   /* a second flash at one position: not the pattern */
         for (unsigned k = 0; k < d->cfg.n_stations; k++)
@@ -124,7 +131,7 @@ static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
             return;
         }
         if (d->grp_n > 0u &&
-            lh_abs32(lh_sdiff(d, f->t, d->grp_t) - (int32_t)d->th.slot) <= tol &&
+            lh_dist(lh_sdiff(d, f->t, d->grp_t), (int32_t)d->th.slot) <= (uint32_t)tol &&
             axis != d->grp_axis)
             d->grp_n++;
         else
@@ -139,7 +146,8 @@ static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
     if (d->acq_n > 0u) {
         const lh_flash_t *last = &d->acq[d->acq_n - 1u];
         int32_t dt = lh_sdiff(d, f->t, last->t);
-        if (!(lh_abs32(dt - (int32_t)d->th.station_dt) <= tol && ((last->code ^ f->code) & 1u) == 0u))
+        if (!(lh_dist(dt, (int32_t)d->th.station_dt) <= (uint32_t)tol &&
+              ((last->code ^ f->code) & 1u) == 0u))
             d->acq_n = 0;
     }
     d->acq[d->acq_n++] = *f;
@@ -155,7 +163,7 @@ static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
         return;
     }
     if (d->grp_n > 0u &&
-        lh_abs32(lh_sdiff(d, start, d->grp_t) - (int32_t)d->th.slot) <= tol &&
+        lh_dist(lh_sdiff(d, start, d->grp_t), (int32_t)d->th.slot) <= (uint32_t)tol &&
         axis != d->grp_axis)
         d->grp_n++;
     else

@@ -1,0 +1,187 @@
+#!/usr/bin/env python3
+"""Golden vectors for the emulated-target test (test_golden.c) and seeds for the fuzzers.
+
+Takes a pulse stream -- from a twin capture (.lhc, the board's wire bytes), from the twin
+run on a scene, or from a small built-in generator when neither is at hand -- cuts it to a
+few thousand records, decodes it with the HOST build of the firmware core through the
+Python binding (lhtwin/firmware.py), and writes a C header holding the pulses, the decoder
+configuration and every frame the host decoder produced (angles as float32 bit patterns).
+The Cortex-M4 image decodes the same pulses with the same C code and compares.
+
+    python3 firmware/tests/target/make_golden.py --capture run.lhc -o golden_twin.h
+    python3 firmware/tests/target/make_golden.py --scene scenes/jig.toml --seconds 3
+    python3 firmware/tests/target/make_golden.py --synthetic         # no twin needed
+    python3 firmware/tests/target/make_golden.py --synthetic --fuzz-seeds firmware/fuzz/corpus
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[2]
+sys.path.insert(0, str(ROOT))
+
+from lhtwin import firmware as fw  # noqa: E402  (the host build of the core)
+
+
+def pulses_from_capture(path: Path):
+    """(pulses, tick_hz, counter_bits, n_channels) from a .lhc byte stream."""
+    from lhtwin.capture import read_capture
+    cap = read_capture(path)
+    return cap.pulses, cap.tick_hz, cap.counter_bits, int(cap.meta["board"]["channels"])
+
+
+def pulses_from_scene(scene: Path, seconds: float, seed: int):
+    from lhtwin import config
+    import twin
+    sc = config.load_scene(scene)
+    pose = next(iter(sc.jig.poses)) if sc.jig is not None else None
+    sim = twin.simulate(sc, seconds, seed=seed, ideal=False, jig_pose=pose)
+    n_ch = int(sim.pulses["channel"].max()) + 1 if len(sim.pulses) else 3
+    return fw.as_pulses(sim.pulses), int(sim.tick_hz), int(sim.counter_bits), n_ch
+
+
+def synthetic(seconds: float, seed: int, tick_hz: int = 84_000_000, n_channels: int = 3,
+              t0: int = 0xFFF00000):
+    """Two ideal-ish V1 stations, angles drifting slowly, timer noise of +-1 tick; starts
+    just below the 32-bit wrap.  Only for when no twin capture is at hand: the header says
+    which source it came from."""
+    rng = np.random.default_rng(seed)
+    T = 1.0 / 60.0
+    slot = tick_hz / 120.0
+    st_dt = 20000 / 48e6 * tick_hz
+    rec = []
+    us = tick_hz / 1e6
+    n_slots = int(seconds * 120)
+    for k in range(n_slots):
+        t_slot = k * slot
+        sweeper, axis = (k % 4) // 2, k % 2
+        data_bits = rng.integers(0, 2, 2)
+        for s in range(2):
+            skip = 0 if s == sweeper else 1
+            width = (62.5 + 10.4 * axis + 20.8 * data_bits[s] + 41.7 * skip - 4.0) * us
+            t = t_slot + s * st_dt
+            for c in range(n_channels):
+                rec.append((t + rng.integers(-1, 2), width + rng.integers(-2, 3), c))
+        for c in range(n_channels):
+            ang = 0.3 * math.sin(2 * math.pi * 0.2 * k / 120.0 + c) + 0.05 * c - 0.1 * sweeper
+            dt = (T / 4 + ang * T / (2 * math.pi)) * tick_hz
+            w = (12.0 + 3.0 * c) * us
+            centre = t_slot + sweeper * st_dt + dt
+            rec.append((centre - w / 2 + rng.integers(-1, 2), w, c))
+    # records leave the board in falling-edge order
+    rec.sort(key=lambda r: r[0] + r[1])
+    p = np.zeros(len(rec), fw.PULSE_DTYPE)
+    for i, (rise, width, c) in enumerate(rec):
+        p[i] = ((int(round(rise)) + t0) & 0xFFFFFFFF, min(int(round(width)), 0xFFFF), c, 0)
+    return p, tick_hz, 32, n_channels
+
+
+def c_array(name: str, ctype: str, values, per_line: int = 8, fmt="0x{:08x}u") -> str:
+    vals = [fmt.format(int(v)) for v in values]
+    lines = [", ".join(vals[i:i + per_line]) for i in range(0, len(vals), per_line)]
+    body = ",\n    ".join(lines) if lines else "0"
+    return f"static const {ctype} {name}[] = {{\n    {body}\n}};\n"
+
+
+def write_header(out: Path, source: str, pulses, tick_hz, counter_bits, n_channels,
+                 n_stations, frames):
+    n = len(frames)
+    S = n_stations
+    # valid bits as the C struct holds them: bit (2 s + a), extrapolated at bit + 8
+    valid = np.zeros((n, n_channels), np.uint32)
+    for s in range(S):
+        for a in range(2):
+            valid |= frames.valid[:, :, s, a].astype(np.uint32) << (2 * s + a)
+            valid |= frames.extrapolated[:, :, s, a].astype(np.uint32) << (2 * s + a + 8)
+    ang = np.where(frames.valid, frames.angle, np.float32(0)).astype(np.float32)
+    ang_bits = ang.view(np.uint32).reshape(n, -1)
+    t_hit = np.where(frames.valid, frames.t_hit, 0).astype(np.uint32).reshape(n, -1)
+    words = np.stack([p.view(np.uint32) for p in [pulses]], 0).reshape(-1) \
+        if len(pulses) else np.zeros(0, np.uint32)
+    txt = [
+        "/* Generated by firmware/tests/target/make_golden.py -- do not edit.",
+        f" * source: {source}",
+        f" * {len(pulses)} pulse records -> {n} frames from the HOST decoder (lhtwin/firmware.py).",
+        " * Pulses are the wire records as little-endian u32 pairs (rise; width | ch << 16 |",
+        " * flags << 24); frame angles are float32 bit patterns, [frame][channel][station][axis]. */",
+        "#include <stdint.h>",
+        f"#define GOLDEN_TICK_HZ {tick_hz}u",
+        f"#define GOLDEN_COUNTER_BITS {counter_bits}u",
+        f"#define GOLDEN_CHANNELS {n_channels}u",
+        f"#define GOLDEN_STATIONS {n_stations}u",
+        f"#define GOLDEN_N_PULSES {len(pulses)}u",
+        f"#define GOLDEN_N_FRAMES {n}u",
+        c_array("golden_pulse_words", "uint32_t", words),
+        c_array("golden_cycle", "uint32_t", frames.cycle),
+        c_array("golden_t_ref", "uint32_t", frames.t_ref),
+        c_array("golden_valid", "uint16_t", valid.reshape(-1), 12, "0x{:04x}u"),
+        c_array("golden_angle_bits", "uint32_t", ang_bits.reshape(-1)),
+        c_array("golden_t_hit", "uint32_t", t_hit.reshape(-1)),
+    ]
+    out.write_text("\n".join(txt))
+
+
+def fuzz_seeds(outdir: Path, pulses, tick_hz, counter_bits, n_channels, n_stations):
+    rates = [84_000_000, 48_000_000, 24_000_000, 168_000_000]
+    (outdir / "decoder").mkdir(parents=True, exist_ok=True)
+    (outdir / "reader").mkdir(parents=True, exist_ok=True)
+    cfg = bytes([rates.index(tick_hz) if tick_hz in rates else 0, 0x80 if counter_bits == 32
+                 else counter_bits - 1, n_channels - 1, n_stations - 1])
+    for i, (a, b) in enumerate([(0, 400), (400, 1200), (0, len(pulses))]):
+        (outdir / "decoder" / f"seed_{i}").write_bytes(cfg + pulses[a:b].tobytes())
+    stream = b""
+    for seq, i in enumerate(range(0, min(len(pulses), 1024), 128)):
+        stream += fw.encode_frame(fw.FRAME_PULSES, seq, pulses[i:i + 128].tobytes())
+    stream += fw.encode_frame(fw.FRAME_STATUS, 99, bytes(20))
+    (outdir / "reader" / "seed_pulses").write_bytes(bytes([63]) + stream)
+    (outdir / "reader" / "seed_bytewise").write_bytes(bytes([0]) + stream[:3000])
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    src = ap.add_mutually_exclusive_group(required=True)
+    src.add_argument("--capture", type=Path, help="a .lhc capture")
+    src.add_argument("--scene", type=Path, help="run the twin on this scene")
+    src.add_argument("--synthetic", action="store_true", help="built-in generator")
+    ap.add_argument("--seconds", type=float, default=3.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--max-pulses", type=int, default=3000)
+    ap.add_argument("-o", "--output", type=Path, default=None)
+    ap.add_argument("--fuzz-seeds", type=Path, help="also write fuzz seed corpora here")
+    a = ap.parse_args()
+
+    if a.capture:
+        pulses, tick_hz, bits, n_ch = pulses_from_capture(a.capture)
+        source, default_out = f"capture {a.capture.name}", "golden_capture.h"
+    elif a.scene:
+        pulses, tick_hz, bits, n_ch = pulses_from_scene(a.scene, a.seconds, a.seed)
+        source, default_out = f"twin, scene {a.scene.name}, {a.seconds:g} s, seed {a.seed}", \
+            "golden_twin.h"
+    else:
+        pulses, tick_hz, bits, n_ch = synthetic(a.seconds, a.seed)
+        source, default_out = f"built-in synthetic generator, {a.seconds:g} s, seed {a.seed}", \
+            "golden_synth.h"
+    pulses = fw.as_pulses(pulses)[: a.max_pulses]
+    n_st = 2
+    dec = fw.Decoder(tick_hz=tick_hz, counter_bits=bits, n_channels=n_ch, n_stations=n_st)
+    frames = dec.feed(pulses) + dec.flush()
+    out = a.output or HERE / default_out
+    write_header(out, source, pulses, tick_hz, bits, n_ch, n_st, frames)
+    n_angles = int(frames.valid.sum())
+    print(f"{out}: {len(pulses)} pulses, {len(frames)} frames, {n_angles} angles "
+          f"(host decoder stats: angles_out={dec.stats['angles_out']}, locks={dec.stats['locks']})")
+    if a.fuzz_seeds:
+        fuzz_seeds(a.fuzz_seeds, pulses, tick_hz, bits, n_ch, n_st)
+        print(f"fuzz seeds in {a.fuzz_seeds}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
