@@ -183,6 +183,52 @@ def cmd_compare_libsurvive(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- record / stream
+def cmd_record(a) -> int:
+    from . import config
+    from .capture import make_meta
+    from .live import record, serial_chunks, udp_chunks
+    from . import firmware as fw
+
+    if a.scene:
+        scene = config.load_scene(a.scene)
+        rig, stations = scene.rig, scene.stations
+    else:
+        rig = config.load_rig(a.rig)
+        stations = config.load_stations(a.stations)
+    info = fw.board_info()
+    meta = make_meta("serial:" + a.serial if a.serial else "udp:" + a.udp, rig, stations,
+                     tick_hz=a.tick_hz or info["tick_hz"],
+                     counter_bits=a.counter_bits or info["counter_bits"], t0_ticks=None)
+    import time
+    deadline = time.monotonic() + a.seconds if a.seconds else None
+    stop = (lambda: time.monotonic() > deadline) if deadline else (lambda: False)
+    chunks = (serial_chunks(a.serial, a.baud, stop) if a.serial else udp_chunks(a.udp, stop))
+    out = _outfile(a.output)
+    stats, reader = record(chunks, out, meta, max_frames=a.frames)
+    print(f"{out}: {stats.frames} frames, {stats.pulses} pulse records; dropped on the wire: "
+          + (", ".join(f"{k} {v}" for k, v in reader.items() if v and k != "frames_ok") or "none"))
+    return 0
+
+
+def cmd_stream(a) -> int:
+    from .live import capture_frames, open_writer, stream
+
+    frames = capture_frames(a.capture)
+    write, close = open_writer(serial_port=a.serial, baud=a.baud, udp=a.udp, pty=a.pty)
+    try:
+        while True:
+            stream(frames, write, speed=a.speed)
+            if not a.loop:
+                break
+    except KeyboardInterrupt:
+        pass
+    finally:
+        close()
+    print(f"{a.capture}: streamed {len(frames)} frames", file=sys.stderr)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
@@ -246,11 +292,42 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--device", default="HMD")
     s.add_argument("--json")
     s.set_defaults(func=cmd_compare_libsurvive)
+    s = sub.add_parser("record", help="record a live board stream (serial or UDP) into a capture")
+    src = s.add_mutually_exclusive_group(required=True)
+    src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")
+    src.add_argument("--udp", metavar="HOST:PORT", help="listen for UDP datagrams")
+    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
+    s.add_argument("--scene", help="scene whose rig and stations go into the capture "
+                   "(default: the jig's hardware stack, scenes/jig.toml)")
+    s.add_argument("--rig", help="rig file (with --stations, instead of --scene)")
+    s.add_argument("--stations", help="station file (with --rig)")
+    s.add_argument("--tick-hz", type=int, help="the board's timer rate (default: lh_wire.h)")
+    s.add_argument("--counter-bits", type=int, help="the board's counter width (default: lh_wire.h)")
+    s.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
+    s.add_argument("--frames", type=int, help="stop after this many frames")
+    s.set_defaults(func=cmd_record)
+
+    s = sub.add_parser("stream", help="play a capture's frames into a serial port, a pty or UDP, "
+                       "as a board would")
+    s.add_argument("capture")
+    dst = s.add_mutually_exclusive_group(required=True)
+    dst.add_argument("--serial", metavar="PORT")
+    dst.add_argument("--udp", metavar="HOST:PORT")
+    dst.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its name")
+    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
+    s.add_argument("--loop", action="store_true")
+    s.set_defaults(func=cmd_stream)
     return p
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command == "record" and not args.scene and not (args.rig and args.stations):
+        if args.rig or args.stations:
+            build_parser().error("record: give --rig and --stations together, or --scene")
+        args.scene = str(DEFAULT_SCENE)
     try:
         return args.func(args)
     except InputError as e:
