@@ -1,0 +1,397 @@
+"""Tracking a node through occlusion: an error-state EKF updated one sweep angle at a time.
+
+State (nominal): position p, world-frame rotation R (world_from_node), velocity v and
+world-frame angular velocity w.  Error state (12): dx = [dp, dphi, dv, dw], dphi a world-frame
+rotation vector with R_true = exp([dphi]x) R (the estimator's convention, so the first 6x6
+block of the covariance is directly comparable with PoseEstimate.covariance).
+
+Process model: constant velocity and constant angular velocity, driven by white acceleration
+noise (PSD accel_psd, m^2/s^3) and white angular acceleration noise (angular_accel_psd,
+rad^2/s^3): p' = p + v dt, R' = exp([w dt]x) R.
+
+Measurement: each decoded sweep angle is one scalar update at its own time t_s (as the
+Crazyflie's lighthouse EKF does), h = MeasurementModel's angle of that photodiode, station and
+rotor, H its row of predict_with_jacobian.  Innovations are wrapped to (-pi, pi] and gated by
+their Mahalanobis distance nu^2 / S > gate_chi2: rejected and counted.
+
+Initialisation and re-initialisation (the rule, docs/tracking.md):
+* the first cycle whose angles give an "ok" MAP estimate (estimator.estimate, LM) with an rms
+  residual below map_max_rms_rad initialises the filter at the cycle's mean angle time, with
+  zero velocity of broad uncertainty;
+* a filter is "lost" when its 1-sigma position uncertainty exceeds lost_position_sigma_m or
+  its orientation uncertainty lost_angle_sigma_deg (a long blind interval), or when
+  reinit_rejections consecutive angles failed the gate (the innovation is huge: the
+  prediction has left the truth).  While lost, the first cycle that gives an ok MAP estimate
+  from at least init_min_angles angles re-initialises the filter from it ("reinitialised");
+  other cycles are not used (update_when_lost=True uses them for gated scalar updates, which
+  is riskier: the linearisation point may be far off).
+
+Status of each output sample: "uninitialised" (no pose yet), "initialised" / "reinitialised"
+(a MAP (re)initialisation since the previous sample), "tracking" (an accepted update within
+coast_after_s), "coasting" (predicting only, uncertainty still below the lost thresholds),
+"lost" (predicting, uncertainty or rejections beyond them: the pose is not to be used).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lhtwin.geometry import rotation_to_quat_wxyz
+from .api import DEFAULT_PRIOR, estimate
+from .measurement import Measurement
+from .model import MeasurementModel
+from .rotations import exp_so3, wrap_angle
+
+USABLE = ("tracking", "coasting", "initialised", "reinitialised")   # statuses with a pose
+
+
+@dataclass
+class TrackerConfig:
+    sigma_rad: float = 65e-6             # angle noise, 1 sigma (Yates 2015 / Crazyflie scale)
+    accel_psd: float = 10.0              # m^2/s^3, white acceleration noise (per axis)
+    angular_accel_psd: float = 300.0     # rad^2/s^3, white angular acceleration noise
+    gate_chi2: float = 16.0              # scalar Mahalanobis gate (4 sigma)
+    coast_after_s: float = 0.1           # no accepted update for longer -> coasting
+    lost_position_sigma_m: float = 0.05  # 1 sigma (largest axis) beyond -> lost
+    lost_angle_sigma_deg: float = 10.0
+    reinit_rejections: int = 6           # consecutive gated-out angles -> lost
+    init_velocity_sigma: float = 1.0     # m/s, at a (re)initialisation
+    init_omega_sigma: float = 5.0        # rad/s
+    init_position_floor_m: float = 0.003  # added (1 sigma) to the MAP's Laplace covariance:
+    init_angle_floor_deg: float = 0.5     # motion within a cycle, model mismatch
+    map_solver: str = "lm"
+    map_max_rms_rad: float = 0.005       # a MAP start must fit the angles this well ...
+    init_min_angles: int = 10            # ... and come from this many angles: fewer (one
+                                         # station, or 2 photodiodes on one) leave discrete
+                                         # ambiguities that the MAP may resolve wrongly
+    update_when_lost: bool = False       # scalar updates while lost (else only a MAP re-init)
+    map_prior: object = field(default_factory=lambda: DEFAULT_PRIOR)
+
+
+@dataclass
+class AngleStream:
+    """One node's decoded angles in time order; indices in the MeasurementModel's order."""
+    node: str
+    t: np.ndarray          # (n,) s
+    cycle: np.ndarray      # (n,) int
+    pd: np.ndarray         # (n,) photodiode index in the node
+    st: np.ndarray         # (n,) station index in the model's station list
+    rotor: np.ndarray      # (n,) 0 azimuth, 1 elevation
+    angle: np.ndarray      # (n,) rad
+
+    def __post_init__(self):
+        o = np.argsort(self.t, kind="stable")
+        for f in ("t", "cycle", "pd", "st", "rotor", "angle"):
+            setattr(self, f, np.asarray(getattr(self, f))[o])
+
+    def __len__(self):
+        return len(self.t)
+
+    def blocks(self):
+        """(start, stop) index ranges of consecutive angles of one cycle."""
+        if len(self.t) == 0:
+            return []
+        cut = np.flatnonzero(np.diff(self.cycle) != 0) + 1
+        edges = np.concatenate([[0], cut, [len(self.t)]])
+        return list(zip(edges[:-1], edges[1:]))
+
+    def matrix(self, i0: int, i1: int, n_pd: int, n_st: int) -> np.ndarray:
+        """The paper's M (n_pd, n_st, 2) of the angles i0:i1 (NaN = missing)."""
+        m = np.full((n_pd, n_st, 2), np.nan)
+        m[self.pd[i0:i1], self.st[i0:i1], self.rotor[i0:i1]] = self.angle[i0:i1]
+        return m
+
+
+def node_streams(table, rig, stations) -> dict[str, AngleStream]:
+    """An AngleTable (lhtwin decode output) -> one AngleStream per node of the rig."""
+    st_col = {s.name: i for i, s in enumerate(stations)}
+    pd_index = {f"{n.name}/{p.name}": (n.name, i) for n in rig.nodes
+                for i, p in enumerate(n.photodiodes)}
+    node_of = np.array([pd_index[p][0] for p in table.photodiode], dtype=object)
+    pd_of = np.array([pd_index[p][1] for p in table.photodiode], dtype=int)
+    st_of = np.array([st_col[s] for s in table.station], dtype=int)
+    out = {}
+    for n in rig.nodes:
+        r = np.flatnonzero(node_of == n.name)
+        out[n.name] = AngleStream(n.name, np.asarray(table.t_s, float)[r],
+                                  np.asarray(table.cycle, np.int64)[r], pd_of[r], st_of[r],
+                                  np.asarray(table.rotor, int)[r],
+                                  np.asarray(table.angle, float)[r])
+    return out
+
+
+class PoseTracker:
+    """The EKF of one node (see the module docstring)."""
+
+    def __init__(self, model: MeasurementModel, config: TrackerConfig | None = None):
+        self.model = model
+        self.cfg = config or TrackerConfig()
+        self.initialised = False
+        self.t = np.nan
+        self.p = np.zeros(3)
+        self.R = np.eye(3)
+        self.v = np.zeros(3)
+        self.w = np.zeros(3)
+        self.P = np.eye(12)
+        self.last_update_t = -np.inf
+        self.consecutive_rejections = 0
+        self.n_accepted = 0
+        self.n_rejected = 0
+        self.n_reinit = 0
+        self.events: list[dict] = []
+
+    # ------------------------------------------------------------------ state
+    def initialise(self, t: float, position, rotation, pose_cov=None, velocity=None,
+                   omega=None) -> None:
+        c = self.cfg
+        self.t = float(t)
+        self.p = np.asarray(position, float).copy()
+        self.R = np.asarray(rotation, float).copy()
+        self.v = np.zeros(3) if velocity is None else np.asarray(velocity, float).copy()
+        self.w = np.zeros(3) if omega is None else np.asarray(omega, float).copy()
+        P = np.zeros((12, 12))
+        floor = np.diag([c.init_position_floor_m ** 2] * 3
+                        + [np.radians(c.init_angle_floor_deg) ** 2] * 3)
+        P[:6, :6] = floor + (np.asarray(pose_cov, float) if pose_cov is not None else 0.0)
+        P[6:9, 6:9] = np.eye(3) * c.init_velocity_sigma ** 2
+        P[9:, 9:] = np.eye(3) * c.init_omega_sigma ** 2
+        self.P = P
+        self.initialised = True
+        self.last_update_t = self.t
+        self.consecutive_rejections = 0
+
+    def _transition(self, dt: float):
+        c = self.cfg
+        F = np.eye(12)
+        F[0:3, 6:9] = np.eye(3) * dt
+        F[3:6, 3:6] = exp_so3(self.w * dt)
+        F[3:6, 9:12] = np.eye(3) * dt
+        Q = np.zeros((12, 12))
+        for a, b, q in ((0, 6, c.accel_psd), (3, 9, c.angular_accel_psd)):
+            i3 = np.eye(3) * q
+            Q[a:a + 3, a:a + 3] = i3 * dt ** 3 / 3.0
+            Q[a:a + 3, b:b + 3] = Q[b:b + 3, a:a + 3] = i3 * dt ** 2 / 2.0
+            Q[b:b + 3, b:b + 3] = i3 * dt
+        return F, Q
+
+    def predicted(self, t: float):
+        """(p, R, v, w, P) at time t without changing the filter (t >= self.t)."""
+        dt = float(t) - self.t
+        if dt <= 0:
+            return self.p.copy(), self.R.copy(), self.v.copy(), self.w.copy(), self.P.copy()
+        F, Q = self._transition(dt)
+        return (self.p + self.v * dt, exp_so3(self.w * dt) @ self.R, self.v.copy(),
+                self.w.copy(), F @ self.P @ F.T + Q)
+
+    def predict(self, t: float) -> None:
+        dt = float(t) - self.t
+        if dt <= 0:          # angles of one sweep can share a tick: nothing to do
+            return
+        self.p, self.R, self.v, self.w, self.P = self.predicted(t)
+        self.t = float(t)
+
+    def pose_sigmas(self, P=None) -> tuple[float, float]:
+        """(largest 1-sigma position axis, m; largest 1-sigma rotation axis, rad)."""
+        P = self.P if P is None else P
+        return (float(np.sqrt(max(np.linalg.eigvalsh(P[:3, :3]).max(), 0.0))),
+                float(np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6]).max(), 0.0))))
+
+    def is_lost(self, P=None) -> bool:
+        sp, sa = self.pose_sigmas(P)
+        return (sp > self.cfg.lost_position_sigma_m
+                or sa > np.radians(self.cfg.lost_angle_sigma_deg)
+                or self.consecutive_rejections >= self.cfg.reinit_rejections)
+
+    # ------------------------------------------------------------------ update
+    def update_angle(self, t: float, pd: int, st: int, rotor: int, angle: float):
+        """Predict to t, then one scalar update.  Returns (accepted, d2 = nu^2 / S)."""
+        self.predict(t)
+        c, j = self.model.predict_with_jacobian(self.p, self.R)
+        h = c[pd, st, rotor]
+        H = j[pd, st, rotor]                                 # (6,) d angle / d [p, phi]
+        nu = float(wrap_angle(angle - h))
+        PH = self.P[:, :6] @ H                               # (12,)
+        S = float(H @ PH[:6]) + self.cfg.sigma_rad ** 2
+        d2 = nu * nu / S
+        if not np.isfinite(d2) or d2 > self.cfg.gate_chi2:
+            self.n_rejected += 1
+            self.consecutive_rejections += 1
+            return False, d2
+        K = PH / S
+        dx = K * nu
+        self.p = self.p + dx[0:3]
+        self.R = exp_so3(dx[3:6]) @ self.R
+        self.v = self.v + dx[6:9]
+        self.w = self.w + dx[9:12]
+        # Joseph form: (I - K H) P (I - K H)^T + K sigma^2 K^T, H = [H, 0]
+        A = np.eye(12)
+        A[:, :6] -= np.outer(K, H)
+        self.P = A @ self.P @ A.T + np.outer(K, K) * self.cfg.sigma_rad ** 2
+        self.P = 0.5 * (self.P + self.P.T)
+        self.n_accepted += 1
+        self.consecutive_rejections = 0
+        self.last_update_t = self.t
+        return True, d2
+
+    # ------------------------------------------------------------------ MAP start
+    def map_estimate(self, angles: np.ndarray, t: float, cycle: int = 0):
+        """estimator.estimate on one cycle's angles (None if not ok or fitting badly);
+        warm-started from the filter's prediction when there is one."""
+        c = self.cfg
+        m = Measurement(self.model.node.name, int(cycle), float(t), angles)
+        if m.n_angles < max(6, c.init_min_angles):
+            return None
+        x0 = None
+        if self.initialised:
+            p, R, *_ = self.predicted(t)
+            x0 = (p, R)
+        est = estimate(m, self.model, solver=c.map_solver, sigma=c.sigma_rad,
+                       prior=c.map_prior, x0=x0)
+        if not est.ok or not (est.rms_residual_rad < c.map_max_rms_rad):
+            return None
+        return est
+
+
+@dataclass
+class TrackResult:
+    node: str
+    t: np.ndarray                 # (m,) output times
+    status: np.ndarray            # (m,) object
+    position: np.ndarray          # (m, 3)
+    quat_wxyz: np.ndarray         # (m, 4)
+    velocity: np.ndarray          # (m, 3)
+    omega: np.ndarray             # (m, 3)
+    covariance: np.ndarray        # (m, 12, 12) over [p, phi, v, w]
+    stats: dict
+    events: list
+
+    @property
+    def pose_covariance(self) -> np.ndarray:
+        return self.covariance[:, :6, :6]
+
+    @property
+    def usable(self) -> np.ndarray:
+        return np.isin(self.status, USABLE)
+
+    def rotations(self) -> Rotation:
+        q = np.nan_to_num(self.quat_wxyz, nan=0.0)
+        q[np.all(q == 0, axis=1), 0] = 1.0
+        return Rotation.from_quat(q[:, [1, 2, 3, 0]])
+
+
+def track_node(model: MeasurementModel, stream: AngleStream, output_times,
+               config: TrackerConfig | None = None) -> TrackResult:
+    """Run one node's filter over its angles; sample the state at output_times.
+
+    Angles are processed in time order, cycle by cycle (a cycle's angles are also what a MAP
+    (re)initialisation uses).  A sample at time t is the filter predicted to t from every angle
+    before t; its status is described in the module docstring."""
+    trk = PoseTracker(model, config)
+    cfg = trk.cfg
+    out_t = np.asarray(output_times, float)
+    m = len(out_t)
+    status = np.full(m, "uninitialised", dtype=object)
+    pos = np.full((m, 3), np.nan)
+    quat = np.full((m, 4), np.nan)
+    vel = np.full((m, 3), np.nan)
+    omg = np.full((m, 3), np.nan)
+    cov = np.full((m, 12, 12), np.nan)
+    k = 0                          # next output sample
+    fresh = {"flag": None}         # an (re)initialisation not reported yet
+
+    def emit_until(t_limit: float):
+        nonlocal k
+        while k < m and out_t[k] < t_limit:
+            if trk.initialised and out_t[k] >= trk.t:
+                p, R, v, w, P = trk.predicted(out_t[k])
+                pos[k], vel[k], omg[k], cov[k] = p, v, w, P
+                quat[k] = rotation_to_quat_wxyz(Rotation.from_matrix(R))
+                if fresh["flag"]:
+                    status[k] = fresh["flag"]
+                    fresh["flag"] = None
+                elif trk.is_lost(P):
+                    status[k] = "lost"
+                elif out_t[k] - trk.last_update_t <= cfg.coast_after_s:
+                    status[k] = "tracking"
+                else:
+                    status[k] = "coasting"
+            elif trk.initialised:      # a sample inside a (re)initialising cycle: before t0
+                status[k] = "lost" if fresh["flag"] == "reinitialised" else "uninitialised"
+            k += 1
+
+    def try_map(i0, i1, why):
+        t_mid = float(np.mean(stream.t[i0:i1]))
+        est = trk.map_estimate(stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
+                               int(stream.cycle[i0]))
+        if est is None:
+            return False
+        first = not trk.initialised
+        R = Rotation.from_quat(np.asarray(est.quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
+        trk.initialise(t_mid, est.position, R, est.covariance)
+        if not first:
+            trk.n_reinit += 1
+        fresh["flag"] = "initialised" if first else "reinitialised"
+        trk.events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]),
+                           "event": fresh["flag"], "why": why})
+        return True
+
+    for i0, i1 in stream.blocks():
+        emit_until(stream.t[i0])
+        if not trk.initialised:
+            emit_until(float(np.mean(stream.t[i0:i1])))
+            try_map(i0, i1, "first determinable cycle")
+            continue
+        if trk.is_lost(trk.predicted(stream.t[i0])[4]):
+            why = ("innovations gated out" if trk.consecutive_rejections >= cfg.reinit_rejections
+                   else "uncertainty beyond the lost thresholds")
+            emit_until(float(np.mean(stream.t[i0:i1])))
+            if try_map(i0, i1, why) or not cfg.update_when_lost:
+                continue
+        for i in range(i0, i1):
+            emit_until(stream.t[i])
+            trk.update_angle(stream.t[i], stream.pd[i], stream.st[i], stream.rotor[i],
+                             stream.angle[i])
+    emit_until(np.inf)
+    stats = {"angles": int(len(stream)), "accepted": trk.n_accepted,
+             "rejected": trk.n_rejected, "reinitialisations": trk.n_reinit,
+             "statuses": {s: int(np.sum(status == s)) for s in sorted(set(status))}}
+    return TrackResult(stream.node, out_t, status, pos, quat, vel, omg, cov, stats, trk.events)
+
+
+
+
+def synthetic_stream(model: MeasurementModel, pose_at, t0: float, t1: float,
+                     noise_sigma: float = 0.0, rng: np.random.Generator | None = None,
+                     blind=None) -> AngleStream:
+    """Angles from the model itself on the Lighthouse V1 slot schedule (tests, tuning).
+
+    pose_at(t) -> (position, R).  Slot k (120 per second) belongs to station (k // 2) % S,
+    rotor k % 2; each photodiode's angle is taken at its crossing time, rotor phase 0 a quarter
+    turn before angle 0 (docs/design.md), one cycle = 2 S slots.  blind: list of (t_a, t_b)
+    intervals without any angle (occlusion)."""
+    rng = rng or np.random.default_rng()
+    S = model.n_st
+    slot = 1.0 / 120.0
+    rows = []
+    for k in range(int(np.ceil(t0 / slot)), int(np.floor(t1 / slot))):
+        ts = k * slot
+        st, rotor, cyc = (k // 2) % S, k % 2, k // (2 * S)
+        p, R = pose_at(ts + slot / 2)
+        a = model.predict(p, R)[:, st, rotor]
+        for i in range(model.n_pd):        # one refinement: the angle at its own time
+            t = ts + (a[i] + np.pi / 2) / (2 * np.pi) * (2 * slot)
+            p, R = pose_at(t)
+            ang = model.predict(p, R)[i, st, rotor]
+            if blind and any(ta <= t < tb for ta, tb in blind):
+                continue
+            rows.append((t, cyc, i, st, rotor, ang + rng.normal(0.0, noise_sigma)
+                         if noise_sigma > 0 else ang))
+    r = np.array(rows, dtype=float).reshape(-1, 6)
+    return AngleStream(model.node.name, r[:, 0], r[:, 1].astype(np.int64), r[:, 2].astype(int),
+                       r[:, 3].astype(int), r[:, 4].astype(int), r[:, 5])
+
+
+__all__ = ["TrackerConfig", "AngleStream", "node_streams", "PoseTracker", "TrackResult",
+           "track_node", "synthetic_stream", "USABLE"]

@@ -1,0 +1,126 @@
+"""The per-sweep EKF (estimator/tracking.py) on synthetic angles from the model itself."""
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from estimator import MeasurementModel  # noqa: E402
+from estimator.rotations import exp_so3, log_so3  # noqa: E402
+from estimator.tracking import (AngleStream, TrackerConfig, synthetic_stream,  # noqa: E402
+                                track_node)
+from estimator.uncertainty import crlb  # noqa: E402
+from lhtwin import config  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+SIGMA = 65e-6
+CHI2_6_997 = 20.06          # chi-square 6 dof, 99.73 % ("3 sigma")
+
+
+@pytest.fixture(scope="module")
+def model():
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    stations = config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml")
+    return MeasurementModel(rig.node("chest"), stations)
+
+
+R0 = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # board z -> world +x
+P0 = np.array([0.11, 0.0, 1.25])
+V = np.array([0.3, -0.2, 0.05])
+W = np.radians([0.0, 10.0, 20.0])
+
+
+def pose_at(t):
+    return P0 + V * t, exp_so3(W * t) @ R0
+
+
+def err(res, k, t):
+    p, R = pose_at(t)
+    r_est = res.rotations()[k].as_matrix()
+    return np.concatenate([res.position[k] - p, log_so3(r_est @ R.T)])
+
+
+CFG = TrackerConfig(accel_psd=0.01, angular_accel_psd=0.01)
+
+
+def run(model, t1=3.0, blind=None, seed=1, cfg=CFG, edit=None):
+    s = synthetic_stream(model, pose_at, 0.0, t1, SIGMA, np.random.default_rng(seed), blind)
+    if edit is not None:
+        edit(s)
+    grid = np.arange(0.0, t1, 1 / 30) + 1 / 60
+    return s, grid, track_node(model, s, grid, cfg)
+
+
+def test_converges_to_truth_at_crlb_scale(model):
+    _, grid, res = run(model, 2.0)
+    assert res.stats["rejected"] == 0 and res.events[0]["event"] == "initialised"
+    late = np.flatnonzero(grid > 1.0)
+    assert np.all(res.status[late] == "tracking")
+    p, R = pose_at(grid[late[-1]])
+    one_cycle = crlb(model, p, R, SIGMA)           # what one 12-angle cycle gives
+    nees = []
+    for k in late:
+        e = err(res, k, grid[k])
+        nees.append(e @ np.linalg.solve(res.pose_covariance[k], e))
+        assert np.linalg.norm(e[:3]) < 2e-3 and np.linalg.norm(e[3:]) < np.radians(3)  # 0.95 mm
+    # consistent (chi2(6) mean 6; the filter is somewhat conservative), never far out
+    assert 1.0 < np.mean(nees) < 9.0 and max(nees) < 3 * CHI2_6_997
+    # the filter's uncertainty is at the CRLB scale (it fuses many cycles, but predicts to
+    # sample times between sweeps): within a factor of a few of one cycle's bound
+    tr_f = np.trace(res.pose_covariance[late[-1]][:3, :3])
+    assert tr_f < 12 * np.trace(one_cycle[:3, :3])     # measured 6.3
+
+
+def test_blind_interval_covariance_grows_error_within_3_sigma_and_relocks(model):
+    s, grid, res = run(model, 3.0, blind=[(1.0, 1.6)])
+    blind = np.flatnonzero((grid > 1.0) & (grid < 1.6))
+    sig = [np.trace(res.pose_covariance[k][:3, :3]) for k in blind]
+    assert np.all(np.diff(sig) > 0), "covariance grows while blind"
+    assert sig[-1] > 20 * sig[0]
+    assert set(res.status[blind[3:]]) == {"coasting"}
+    for k in blind:
+        e = err(res, k, grid[k])
+        assert e @ np.linalg.solve(res.pose_covariance[k], e) < CHI2_6_997
+    after = np.flatnonzero(grid > 1.8)
+    assert np.all(res.status[after] == "tracking")
+    assert max(np.linalg.norm(err(res, k, grid[k])[:3]) for k in after) < 3e-3
+    assert res.stats["reinitialisations"] == 0      # short blind: re-locked by updates
+
+
+def test_long_blind_interval_is_lost_then_reinitialised_from_map(model):
+    cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0)
+    _, grid, res = run(model, 3.0, blind=[(0.8, 2.0)], cfg=cfg)
+    assert "lost" in set(res.status[(grid > 1.2) & (grid < 2.0)])
+    assert res.stats["reinitialisations"] == 1
+    ev = res.events[-1]
+    assert ev["event"] == "reinitialised" and 2.0 < ev["t_s"] < 2.1
+    k = np.flatnonzero(grid > 2.4)
+    assert set(res.status[k]) == {"tracking"}
+    assert max(np.linalg.norm(err(res, i, grid[i])[:3]) for i in k) < 5e-3
+
+
+def test_gating_rejects_and_counts_a_wrong_angle(model):
+    def inject(s: AngleStream):
+        i = int(np.searchsorted(s.t, 1.5))
+        s.angle[i] += 0.01                              # 150 sigma off
+    _, grid, res = run(model, 2.0, edit=inject)
+    _, _, clean = run(model, 2.0)
+    assert res.stats["rejected"] == 1 and clean.stats["rejected"] == 0
+    assert res.stats["accepted"] == clean.stats["accepted"] - 1
+    k = np.flatnonzero(grid > 1.5)
+    d = np.abs(res.position[k] - clean.position[k]).max()
+    assert d < 2e-4, "the wrong angle did not move the track"
+
+
+def test_uninitialised_until_determinable(model):
+    # the first 0.3 s only station 0 rotor 0 (3 angles per cycle): no MAP start yet
+    def drop(s: AngleStream):
+        keep = ~((s.t < 0.3) & ((s.st != 0) | (s.rotor != 0)))
+        for f in ("t", "cycle", "pd", "st", "rotor", "angle"):
+            setattr(s, f, getattr(s, f)[keep])
+    _, grid, res = run(model, 1.0, edit=drop)
+    assert np.all(res.status[grid < 0.3] == "uninitialised")
+    assert res.events[0]["event"] == "initialised" and res.events[0]["t_s"] >= 0.3
+    assert res.status[-1] == "tracking"
