@@ -1,4 +1,4 @@
-"""Benchmarks: `lhtwin bench pipeline | solvers`.
+"""Benchmarks: `lhtwin bench pipeline | solvers | twin SCENE MOTION` (twin: bench_twin.py).
 
 Speed is reported as ratios measured in the same process (the machines are noisy): the
 pipeline against real time (simulated seconds per wall second, per stage too), the solvers
@@ -58,7 +58,13 @@ def bench_pipeline(seconds: float = 5.0, scene_path=DEFAULT_SCENE, seed: int = 0
 
 def run(what: str, args) -> dict:
     if what == "pipeline":
-        return bench_pipeline(seconds=args.seconds)
+        return bench_pipeline(seconds=args.seconds or 5.0)
+    if what == "twin":
+        from .bench_twin import bench_twin, format_bench
+        res = bench_twin(getattr(args, "scene", None), getattr(args, "motion", None),
+                         seconds=args.seconds or 20.0)
+        print(format_bench(res))
+        return res
     if what == "solvers":
         from estimator import bench_solvers
         return bench_solvers()

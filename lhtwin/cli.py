@@ -50,20 +50,50 @@ def cmd_simulate(a) -> int:
         known = sorted(scene.jig.poses) if scene.jig else []
         raise InputError(a.scene, "jig.poses", f"no jig pose {pose!r} (known: {known})")
     out = _outfile(a.output)
-    sim = twin.simulate(scene, a.seconds, seed=a.seed, ideal=a.ideal, jig_pose=pose)
+    motion = None
+    if getattr(a, "motion", None):
+        from experiments.occlusion import resolve_motion
+        from twin.motion import load_motion
+        motion = load_motion(resolve_motion(a.motion))
+    sim = twin.simulate(scene, a.seconds, seed=a.seed, ideal=a.ideal, jig_pose=pose,
+                        motion=motion)
     meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
                      counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
                      extra={"scene": str(scene.path), "seed": a.seed, "ideal": a.ideal,
-                            "jig_pose": pose})
+                            "jig_pose": pose, "angle_noise_sigma_rad":
+                            0.0 if a.ideal else scene.noise.sweep_angle_sigma_rad})
     n_bytes = write_capture(out, meta, sim.pulses)
     truth = sim.node_truth
     write_truth(sidecar(out, ".truth.csv"), truth.times, truth.names, truth.positions, truth.quats)
     twin.write_pulse_truth(sidecar(out, ".pulses.csv"), sim.pulse_truth)
     write_json(sidecar(out, ".stations_true.json"),
-               {"stations": [s.to_dict() for s in sim.stations_true], "rig": sim.rig_true.to_dict()})
+               {"stations": [s.to_dict() for s in sim.stations_true], "rig": sim.rig_true.to_dict(),
+                "angle_noise_sigma_rad": meta["angle_noise_sigma_rad"]})
     print(f"{out}: {len(sim.pulses)} pulse records, {n_bytes} bytes, {a.seconds:g} s "
           f"({'ideal' if a.ideal else 'with noise and errors'}); truth in "
           f"{sidecar(out, '.truth.csv').name}, {sidecar(out, '.pulses.csv').name}")
+    from .animation import animation_from_sim
+    _write_viz(a, lambda: animation_from_sim(sim, scene, motion))
+    return 0
+
+
+def _write_viz(a, make_animation) -> None:
+    """--rrd / --usd: build the Animation only when one is asked for."""
+    rrd, usd = getattr(a, "rrd", None), getattr(a, "usd", None)
+    if not (rrd or usd):
+        return
+    from .animation import write_outputs
+    written = write_outputs(make_animation(), rrd and _outfile(rrd), usd and _outfile(usd))
+    print("viewer files: " + ", ".join(written))
+
+
+# ---------------------------------------------------------------- occlusion
+def cmd_occlusion(a) -> int:
+    from experiments.occlusion import run_occlusion
+
+    run_occlusion(a.scene, a.motion, seconds=a.seconds, seed=a.seed, ideal=a.ideal,
+                  json_path=a.json and _outfile(a.json), plot_path=a.plot and _outfile(a.plot),
+                  rrd_path=a.rrd and _outfile(a.rrd), usd_path=a.usd and _outfile(a.usd))
     return 0
 
 
@@ -78,8 +108,12 @@ def cmd_decode(a) -> int:
         dec = decode_capture(cap, progress=bar.update)
     out = _outfile(a.output)
     write_angles(out, dec.angles)
-    write_json(sidecar(out, ".meta.json"), {"rig": cap.meta["rig"], "stations": cap.meta["stations"],
-                                            "capture": str(a.capture)})
+    write_json(sidecar(out, ".meta.json"), {
+        "rig": cap.meta["rig"], "stations": cap.meta["stations"], "capture": str(a.capture),
+        "angle_noise_sigma_rad": cap.meta.get("angle_noise_sigma_rad"),
+        # the decoded OOTX per station index: lhtwin estimate takes the calibration from it
+        "ootx": {str(k): {f: v for f, v in o.items() if f != "payload"}
+                 for k, o in dec.ootx.items() if o}})
     s = dec.stats
     dropped = {k: v for k, v in s.items() if v and k not in ("pulses_in", "angles_out",
                                                              "frames_out", "sync_copies",
@@ -117,10 +151,17 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
 def cmd_estimate(a) -> int:
     from .formats import read_angles, write_poses
     from .pipeline import group_measurements
-    from experiments.common import estimate_nodes
+    from experiments.common import describe_calibration, estimate_nodes, stations_with_ootx
+    from .config import read_document
+    from .score import write_poses_meta
 
     table = read_angles(a.angles)
     rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
+    meta_path = sidecar(Path(a.angles), ".meta.json")
+    meta = read_document(meta_path) if meta_path.is_file() else {}
+    # calibration: the decoded OOTX (decode's sidecar) where present, else the station file's
+    ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
+    stations, cal_used = stations_with_ootx(stations, ootx)
     groups = group_measurements(table, rig, stations, source=a.angles)
     total = sum(len(g.cycle) for g in groups.values())
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
@@ -128,20 +169,29 @@ def cmd_estimate(a) -> int:
                                calibrated=not a.no_calibration, progress=bar.update)
     out = _outfile(a.output)
     write_poses(out, poses)
+    import numpy as np
+    write_poses_meta(out, rig=rig, stations=stations, angles_path=a.angles,
+                     angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
+                     likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
+                     calibrated=not a.no_calibration, calibration_source=cal_used,
+                     prior="upright cone 60 deg")
     ok = int((poses.status == "ok").sum())
-    print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg)")
+    print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
+          f"{describe_calibration(cal_used, not a.no_calibration)})")
     return 0
 
 
 # ---------------------------------------------------------------- score
 def cmd_score(a) -> int:
     from .formats import read_poses, read_truth, write_json
-    from .score import score
+    from .score import load_uncertainty, score
     from experiments.report import format_score
 
     poses, truth = read_poses(a.poses), read_truth(a.truth)
+    unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
+                           sigma_rad=a.sigma_rad, angles_path=a.angles)
     try:
-        result = score(poses, truth)
+        result = score(poses, truth, unc)
     except InputError as e:
         raise InputError(a.truth, e.field, e.message) from None
     print(format_score(result))
@@ -155,7 +205,34 @@ def cmd_paper(a) -> int:
     from experiments.paper import run_paper
 
     run_paper(a.scene, measurements=a.measurements, ideal=a.ideal, seed=a.seed, out_dir=a.out,
-              solver=a.solver, noise_only=a.noise_only)
+              solver=a.solver, noise_only=a.noise_only,
+              calibrated=not a.no_calibration_correction, sigma_deg=a.sigma_deg)
+    return 0
+
+
+SOLVER_HELP = ("lm (default): Levenberg-Marquardt, ~100x faster one at a time and >1000x "
+               "batched, same optimum; nelder-mead: the paper's baseline")
+
+
+def cmd_calibration(a) -> int:
+    from experiments.calibration import run_calibration
+
+    run_calibration(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out,
+                    solver=a.solver, all_errors=a.all_errors)
+    return 0
+
+
+def cmd_sigma_sweep(a) -> int:
+    from experiments.sigma_sweep import run_sigma_sweep
+
+    run_sigma_sweep(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out)
+    return 0
+
+
+def cmd_efficiency(a) -> int:
+    from experiments.efficiency import run_efficiency
+
+    run_efficiency(a.scene, trials=a.trials, seed=a.seed, out_dir=a.out)
     return 0
 
 
@@ -242,7 +319,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--ideal", action="store_true", help="turn every noise and error source off")
     s.add_argument("--pose", help="jig pose to set (default: the scene's first)")
+    s.add_argument("--motion", help="motion file or name in scenes/motions to play "
+                   "(default: the scene's)")
+    s.add_argument("--rrd", help="also write a rerun recording (.rrd) of the run")
+    s.add_argument("--usd", help="also write a USD stage (.usda / .usdc) of the run")
     s.set_defaults(func=cmd_simulate)
+
+    s = sub.add_parser("occlusion", help="which stations reach which node over a motion, and "
+                       "when each node's pose is determinable (docs/occlusion.md)")
+    s.add_argument("scene", help="scene file (TOML), e.g. scenes/humanoid_2stations.toml")
+    s.add_argument("motion", help="motion file, or a name in scenes/motions (gait_in_place)")
+    s.add_argument("--seconds", type=float, help="simulated seconds (default: the motion's)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--ideal", action="store_true", help="turn every noise and error source off")
+    s.add_argument("--json", help="write the per node and station figures as JSON")
+    s.add_argument("--plot", help="write the timeline plot (PNG)")
+    s.add_argument("--rrd", help="write a rerun recording (.rrd)")
+    s.add_argument("--usd", help="write a USD stage (.usda / .usdc)")
+    s.set_defaults(func=cmd_occlusion)
 
     s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")
     s.add_argument("capture")
@@ -256,7 +350,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
     s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
     s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
-    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="nelder-mead")
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm",
+                   help=SOLVER_HELP)
     s.add_argument("--sigma-deg", type=float, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--no-calibration", action="store_true",
@@ -267,6 +362,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("poses")
     s.add_argument("--truth", required=True, help="truth poses (CSV, t_s,node,x_m,...,qz)")
     s.add_argument("--json", help="also write the result as JSON")
+    s.add_argument("--rig", help="rig file for the CRLB (default: the poses' .meta.json, else "
+                   "the truth's .stations_true.json)")
+    s.add_argument("--stations", help="station file for the CRLB (default: as --rig)")
+    s.add_argument("--sigma-rad", type=float, help="true angle noise, rad 1 sigma, for the CRLB "
+                   "(default: the sidecars'; the twin's is 65e-6)")
+    s.add_argument("--angles", help="the angles file the poses came from (which angles each "
+                   "measurement had; default: the poses' .meta.json)")
     s.set_defaults(func=cmd_score)
 
     s = sub.add_parser("paper", help="the paper's single-node experiment: Tables I and II")
@@ -276,14 +378,49 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-only", action="store_true",
                    help="every error source off except the angle noise")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="nelder-mead")
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--no-calibration-correction", action="store_true",
+                   help="the estimator ignores the stations' calibration (ideal atan2 model) "
+                   "while the twin still applies it: the error the correction removes")
+    s.add_argument("--sigma-deg", type=float, default=2.5,
+                   help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--out", required=True, help="folder for captures, angles, poses, tables")
     s.set_defaults(func=cmd_paper)
 
+    s = sub.add_parser("calibration", help="the paper experiment with the stations' calibration "
+                       "errors on, estimated without and with the OOTX correction")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--measurements", type=int, default=200)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--all-errors", action="store_true",
+                   help="keep every error source on (default: angle noise + calibration only)")
+    s.add_argument("--out", required=True, help="folder for the two runs and calibration.json")
+    s.set_defaults(func=cmd_calibration)
+
+    s = sub.add_parser("sigma-sweep", help="the likelihood's sigma against accuracy and the "
+                       "covariance scale, with and without the upright prior")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--measurements", type=int, default=200)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="folder for sigma_sweep.json")
+    s.set_defaults(func=cmd_sigma_sweep)
+
+    s = sub.add_parser("efficiency", help="RMSE/CRLB (angle noise only) and std/CRLB (default "
+                       "errors) on the jig poses at realistic noise")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--trials", type=int, default=1000, help="measurements per jig pose")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="folder for the runs and efficiency.json")
+    s.set_defaults(func=cmd_efficiency)
+
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers"])
+    s.add_argument("what", choices=["pipeline", "solvers", "twin"])
+    s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
+    s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
-    s.add_argument("--seconds", type=float, default=5.0, help="simulated seconds (pipeline)")
+    s.add_argument("--seconds", type=float, default=None,
+                   help="simulated seconds (pipeline: 5, twin: 20 by default)")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("compare-libsurvive",

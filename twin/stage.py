@@ -112,35 +112,47 @@ class Stage:
         return self.poser.static
 
     def sample(self, times: np.ndarray, station_positions: np.ndarray) -> Samples:
-        """Node poses, photodiodes and occlusion from every station at each time."""
-        m, d = self.model, self.data
+        """Node poses, photodiodes and occlusion from every station at each time.
+
+        Two passes over the times (docs/twin.md "Speed"): kinematics, then everything that
+        needs no MuJoCo state vectorised over all times at once, then kinematics again with
+        only the ray casts in the loop (mj_kinematics is a few microseconds; the per-sample
+        numpy work it saves is several times that)."""
         times = np.asarray(times, float)
         eval_times = times[:1] if self.static else times
-        n, k, P, S = len(eval_times), len(self.body_ids), len(self.pd_local), len(station_positions)
-        node_pos, node_quat = np.zeros((n, k, 3)), np.zeros((n, k, 4))
-        pd_world, pd_normal = np.zeros((n, P, 3)), np.zeros((n, P, 3))
-        occluded = np.zeros((n, S, P), bool)
-        gid, dist = np.zeros((S, P), np.int32), np.zeros((S, P))
-        origins = [np.ascontiguousarray(o, dtype=float) for o in station_positions]
-        for i in self.poser.apply(m, d, eval_times):
-            xpos = d.xpos[self.body_ids]
-            xmat = d.xmat[self.body_ids].reshape(k, 3, 3)
-            node_pos[i], node_quat[i] = xpos, d.xquat[self.body_ids]
-            R = xmat[self.pd_node]
-            pd_world[i] = xpos[self.pd_node] + np.einsum("pij,pj->pi", R, self.pd_local)
-            pd_normal[i] = np.einsum("pij,pj->pi", R, self.pd_nlocal)
-            occluded[i] = self._blocked(origins, pd_world[i], gid, dist)
+        node_pos, node_quat, node_mat = self._kinematics_pass(eval_times)
+        R = node_mat[:, self.pd_node]                                   # (n, P, 3, 3)
+        pd_world = node_pos[:, self.pd_node] + np.matmul(R, self.pd_local[None, :, :, None])[..., 0]
+        pd_normal = np.matmul(R, self.pd_nlocal[None, :, :, None])[..., 0]
+        occluded = self._ray_pass(eval_times, np.asarray(station_positions, float), pd_world)
         return Samples(times if not self.static else times[:1], node_pos, node_quat, pd_world,
                        pd_normal, occluded, self.static)
 
-    def _blocked(self, origins, targets, gid, dist) -> np.ndarray:
-        """(S, P): a geom lies on the segment from station s to photodiode p (short of it)."""
-        vec = targets[None, :, :] - np.array(origins)[:, None, :]
-        length = np.sqrt(np.einsum("spi,spi->sp", vec, vec))
-        unit = vec / length[..., None]
-        cutoff = float(length.max() + 1.0)
-        P = targets.shape[0]
-        for s, o in enumerate(origins):
-            mujoco.mj_multiRay(self.model, self.data, o, unit[s].ravel(), self.geomgroup, 1, -1,
-                               gid[s], dist[s], None, P, cutoff)
+    def _kinematics_pass(self, eval_times):
+        """Node body poses at every time: (n, k, 3), (n, k, 4) w-first, (n, k, 3, 3)."""
+        m, d = self.model, self.data
+        n, k = len(eval_times), len(self.body_ids)
+        node_pos, node_quat, node_mat = np.zeros((n, k, 3)), np.zeros((n, k, 4)), np.zeros((n, k, 9))
+        ids = self.body_ids
+        for i in self.poser.apply(m, d, eval_times):
+            node_pos[i], node_quat[i], node_mat[i] = d.xpos[ids], d.xquat[ids], d.xmat[ids]
+        return node_pos, node_quat, node_mat.reshape(n, k, 3, 3)
+
+    def _ray_pass(self, eval_times, origins, pd_world):
+        """(n, S, P): a geom of the occluder groups lies on the segment from station s to
+        photodiode p, short of it by stop_short_m.  The directions are computed for every
+        time at once; the loop only sets the state and casts (one mj_multiRay per station)."""
+        m, d = self.model, self.data
+        n, P, S = len(eval_times), pd_world.shape[1], len(origins)
+        vec = pd_world[:, None, :, :] - origins[None, :, None, :]      # (n, S, P, 3)
+        length = np.sqrt(np.einsum("nspi,nspi->nsp", vec, vec))
+        unit = np.ascontiguousarray(vec / length[..., None]).reshape(n, S, P * 3)
+        cutoff = float(length.max() + 1.0) if length.size else 1.0
+        gid, dist = np.zeros((n, S, P), np.int32), np.zeros((n, S, P))
+        orig = [np.ascontiguousarray(o) for o in origins]
+        group, ray = self.geomgroup, mujoco.mj_multiRay
+        for i in self.poser.apply(m, d, eval_times):
+            ui, gi, di = unit[i], gid[i], dist[i]
+            for s in range(S):
+                ray(m, d, orig[s], ui[s], group, 1, -1, gi[s], di[s], None, P, cutoff)
         return (gid >= 0) & (dist >= 0) & (dist < length - self.stop_short_m)
