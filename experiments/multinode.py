@@ -152,7 +152,8 @@ def mean_pose(position: np.ndarray, quat_wxyz: np.ndarray):
 
 def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, out: Path, *,
                solver: str, sigma_deg: float = 2.5, start_s: float | None = None,
-               ideal: bool = False, prior: Prior = BODY_PRIOR, progress=None) -> dict:
+               ideal: bool = False, prior: Prior = BODY_PRIOR, progress=None,
+               rrd=None, usd=None) -> dict:
     motion_path = MOTIONS_DIR / f"{motion}.toml" if not str(motion).endswith(".toml") \
         else Path(motion)
     name = Path(motion_path).stem
@@ -172,6 +173,8 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
     poses = estimate_nodes(taken, cap.rig, cap.stations, solver=solver, sigma_deg=sigma_deg,
                            prior=prior, progress=progress)
     write_poses(out / f"{name}.poses.csv", poses)
+    if rrd or usd:
+        write_views(sim, sc, poses, rrd=rrd, usd=usd)
     nodes = {}
     for n in [nd.name for nd in cap.rig.nodes]:
         err, sel = pose_errors(poses, truth, n)
@@ -203,9 +206,33 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
             "decoder": dec.stats, "nodes": nodes}
 
 
+def write_views(sim, scene, poses, *, rrd=None, usd=None) -> None:
+    """The run as a rerun recording and a USD stage: body, stations, rays, true and
+    estimated nodes (lhtwin/animation.py)."""
+    from lhtwin.animation import animation_from_sim
+
+    anim = animation_from_sim(sim, scene, estimates=poses)
+    if rrd:
+        from lhtwin.rrd import write_rrd
+        write_rrd(anim, rrd)
+    if usd:
+        from lhtwin.usd import write_usd
+        write_usd(anim, usd)
+
+
+def per_motion(path, motion: str):
+    """out/run.rrd -> out/run_<motion>.rrd (one file per motion of the experiment)."""
+    if path is None:
+        return None
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path.with_name(f"{path.stem}_{motion}{path.suffix}")
+
+
 def run_multinode(scene_path, out_dir, measurements: int = 30, seed: int = 0,
                   solver: str = DEFAULT_SOLVER, motions=("rest", "right_leg_raise"),
-                  ideal: bool = False, sigma_deg: float = 2.5, quiet: bool = True) -> dict:
+                  ideal: bool = False, sigma_deg: float = 2.5, quiet: bool = True,
+                  rrd=None, usd=None) -> dict:
     """The paper's V.B on the twin: per motion, `measurements` cycles of all five nodes.
     Writes multinode.json (and the capture, truth, angles and poses files) in out_dir."""
     scene = config.load_scene(scene_path)
@@ -216,7 +243,8 @@ def run_multinode(scene_path, out_dir, measurements: int = 30, seed: int = 0,
               "angle_noise_sigma_rad": scene.noise.sweep_angle_sigma_rad, "motions": {}}
     for motion in motions:          # one room: the same seed, so the same station errors
         r = run_motion(scene, motion, measurements, seed, out, solver=solver,
-                       sigma_deg=sigma_deg, ideal=ideal)
+                       sigma_deg=sigma_deg, ideal=ideal, rrd=per_motion(rrd, motion),
+                       usd=per_motion(usd, motion))
         result["motions"][r["motion"]] = r
     result = plain(result)
     write_json(out / "multinode.json", result)

@@ -260,6 +260,29 @@ def cmd_compare_libsurvive(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- multinode / tracking
+def cmd_multinode(a) -> int:
+    from experiments.multinode import run_multinode
+
+    res = run_multinode(a.scene, a.out, a.measurements, a.seed, a.solver, ideal=a.ideal,
+                        quiet=False, rrd=a.rrd, usd=a.usd)
+    if not a.no_figures:
+        from experiments.figures import multinode_figures
+        for p in multinode_figures(res, a.out):
+            print(f"written: {p}")
+    print(f"written: {Path(a.out) / 'multinode.json'}")
+    return 0
+
+
+def cmd_tracking(a) -> int:
+    from experiments.tracking import run_tracking
+
+    for motion in a.motion:
+        r = run_tracking(a.scene, motion, a.seconds, a.seed, a.out, noise=a.noise, quiet=False)
+        print(f"written: {r.get('figure')}")
+    return 0
+
+
 # ---------------------------------------------------------------- record / stream
 def cmd_record(a) -> int:
     from . import config
@@ -429,6 +452,30 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--device", default="HMD")
     s.add_argument("--json")
     s.set_defaults(func=cmd_compare_libsurvive)
+    humanoid = str(DEFAULT_SCENE.parent / "humanoid_2stations.toml")
+    s = sub.add_parser("multinode", help="the paper's multi-node experiment (V.B): five nodes "
+                       "on a person, rest and right-leg raise, figures 11 and 12")
+    s.add_argument("scene", nargs="?", default=humanoid)
+    s.add_argument("--out", required=True)
+    s.add_argument("--measurements", type=int, default=30)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="nelder-mead")
+    s.add_argument("--ideal", action="store_true")
+    s.add_argument("--no-figures", action="store_true")
+    s.add_argument("--rrd", help="rerun recording, one per motion: FILE -> FILE_<motion>.rrd")
+    s.add_argument("--usd", help="USD stage, one per motion: FILE -> FILE_<motion>.usda/.usdc")
+    s.set_defaults(func=cmd_multinode)
+
+    s = sub.add_parser("tracking", help="the per-sweep EKF against frame-by-frame MAP "
+                       "through occlusion, per motion")
+    s.add_argument("motion", nargs="+", help="motion names (scenes/motions) or files")
+    s.add_argument("--scene", default=humanoid)
+    s.add_argument("--seconds", type=float)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--noise", choices=["default", "noise_only", "ideal"], default="default")
+    s.add_argument("--out", required=True)
+    s.set_defaults(func=cmd_tracking)
+
     s = sub.add_parser("record", help="record a live board stream (serial or UDP) into a capture")
     src = s.add_mutually_exclusive_group(required=True)
     src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")

@@ -132,3 +132,17 @@ def test_score_bad_truth(run, tmp_path):
     bad = tmp_path / "t.csv"
     bad.write_text("t_s,node,x_m,y_m,z_m,qw,qx,qy,qz\n0,other,0,0,0,1,0,0,0\n")
     one_line_error(lhtwin("score", tmp_path / "p.csv", "--truth", bad), "t.csv", "node")
+
+
+def test_multinode_command_writes_views(tmp_path):
+    r = lhtwin("multinode", "--out", tmp_path, "--measurements", "3", "--solver", "lm",
+               "--rrd", tmp_path / "v.rrd", "--usd", tmp_path / "v.usda", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    res = json.loads((tmp_path / "multinode.json").read_text())
+    assert set(res["motions"]) == {"rest", "right_leg_raise"}
+    for motion in ("rest", "right_leg_raise"):
+        assert (tmp_path / f"v_{motion}.rrd").stat().st_size > 1000
+        from pxr import Usd
+        stage = Usd.Stage.Open(str(tmp_path / f"v_{motion}.usda"))
+        assert stage.GetPrimAtPath("/World/Bodies/pelvis")
+        assert stage.GetPrimAtPath("/World/NodesEst/chest")
