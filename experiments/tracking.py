@@ -13,7 +13,7 @@ in the cycle), how the coasting filter's error grows and whether its covariance 
 from __future__ import annotations
 
 import sys
-from dataclasses import replace
+
 from pathlib import Path
 
 import numpy as np

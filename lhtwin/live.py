@@ -128,7 +128,7 @@ def capture_frames(path) -> list[tuple[float, bytes]]:
     hz, bits = cap.tick_hz, cap.counter_bits
     data = Path(path).read_bytes()
     reader = fw.FrameReader()
-    out, t0, elapsed, prev = [], None, 0.0, None
+    out, elapsed, prev = [], 0.0, None
     for ftype, seq, payload in reader.feed(data):
         if ftype == fw.FRAME_META:
             continue

@@ -76,6 +76,86 @@ def _stage_inputs(scene: Scene, noise: Noise, jig_pose_name, motion, rng):
     return StaticPoser(), scene.mjcf
 
 
+@dataclass
+class TrueWorld:
+    """What one seed makes of a scene: the true and the believed stations and rig, and the
+    MuJoCo stage that carries the true rig (twin/world.py draws every error per source)."""
+    noise: Noise
+    stations_true: list[Station]
+    stations_believed: list[Station]
+    rig_true: Rig
+    stage: Stage
+    by_index: dict              # station index -> true Station
+    n_stations: int             # S: flash positions in the slot pattern
+    idx: list                   # present station indices: rows of the geometry arrays
+    row: dict                   # station index -> row
+    st_pos: np.ndarray          # (S', 3)
+    st_rot: np.ndarray          # (S', 3, 3)
+
+
+def true_world(scene: Scene, seed: int, ideal: bool, jig_pose_name, motion):
+    """(TrueWorld, the run's random streams) for a scene and seed."""
+    noise = Noise.ideal() if ideal else scene.noise
+    rng = rngs(seed)
+    st_true = true_stations(scene.stations, noise, rng["stations"])
+    rig_true = true_rig(scene.rig, noise, rng["rig"])
+    poser, model = _stage_inputs(scene, noise, jig_pose_name, motion, rng["jig"])
+    by_index = {s.index: s for s in st_true}
+    idx = sorted(by_index)
+    world = TrueWorld(noise, st_true, believed_stations(scene.stations, noise), rig_true,
+                      Stage(model, rig_true, poser), by_index, max(by_index) + 1, idx,
+                      {s: k for k, s in enumerate(idx)},
+                      np.array([by_index[s].pose.position for s in idx]),
+                      np.array([by_index[s].pose.rotation.as_matrix() for s in idx]))
+    return world, rng
+
+
+@dataclass
+class SweepReach:
+    smp: object                 # the stage sampled at the slot boundaries
+    dist: np.ndarray            # (m, S', P) station-photodiode distance
+    cos_inc: np.ndarray         # (m, S', P) cosine of the incidence angle
+    vis: np.ndarray             # (m, S', P) in the cone, in front, ray not blocked
+    cross: object               # the fans' crossings (twin/sweep.py)
+    reached: np.ndarray         # (n, P) the slot's sweep reaches the photodiode with the laser on
+    sweeper_row: np.ndarray     # (n,) geometry row of each slot's sweeping station
+    n_pd: int
+
+
+def sweep_reach(w: TrueWorld, sched, faults: F.Faults, optics, start_time_s: float) -> SweepReach:
+    """Sample the stage at the slot boundaries, then which photodiode each slot's fan crosses
+    while it is visible, in the station's laser-on phase, and the station present."""
+    n = len(sched)
+    t_samples = np.append(sched.t_start, sched.t_start[-1] + SLOT_S) if n else \
+        np.array([start_time_s])
+    smp = w.stage.sample(t_samples, w.st_pos)
+    dist, cos_inc, x_st = station_geometry(smp.pd_world, smp.pd_normal, w.st_pos, w.st_rot)
+    vis = visible(cos_inc, x_st, smp.occluded, optics)       # (m, S', P)
+    P = smp.pd_world.shape[1]
+    sweepers = {s: w.by_index[s] for s in w.idx if faults.present(s)}
+    pd0 = smp.pd_world[:1] if smp.static else smp.pd_world[:-1]
+    pd1 = smp.pd_world[:1] if smp.static else smp.pd_world[1:]
+    cr = crossings(sched, sweepers, pd0, pd1)
+    ok = np.isfinite(cr.t)
+    S = w.n_stations
+    row_of = np.array([w.row.get(s, 0) for s in range(S)])
+    fov_of = np.array([w.by_index[s].fov_phase_deg if s in w.by_index else (0.0, 0.0)
+                       for s in range(S)])
+    sw_row = row_of[sched.sweeper]
+    near = np.zeros((n, P), int) if smp.static else \
+        np.arange(n)[:, None] + (np.nan_to_num(cr.u) > 0.5)   # the sample nearer the crossing
+    vis_sw = vis[near, sw_row[:, None], np.arange(P)[None, :]]
+    phase = np.degrees(cr.angle + np.pi / 2)
+    fov = fov_of[sched.sweeper]
+    with np.errstate(invalid="ignore"):
+        in_fov = (phase >= fov[:, :1]) & (phase <= fov[:, 1:])
+    ok &= vis_sw & in_fov
+    for s in sweepers:
+        rows = sched.sweeper == s
+        ok[rows] &= faults.active(s, cr.t[rows])
+    return SweepReach(smp, dist, cos_inc, vis, cr, ok, sw_row, P)
+
+
 def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
              jig_pose: str | None = None, faults: F.Faults | None = None,
              start_time_s: float = 0.0, motion=None) -> SimResult:
@@ -83,36 +163,23 @@ def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
     source off (config.Noise.ideal()).  motion: an object with qpos(model, times) to play on
     the scene's model (default: the scene's motion file, else its jig pose, else static)."""
     bd = board_constants()
-    noise = Noise.ideal() if ideal else scene.noise
     optics = scene.optics
     faults = faults or F.Faults()
-    rng = rngs(seed)
-    st_believed = believed_stations(scene.stations, noise)
-    st_true = true_stations(scene.stations, noise, rng["stations"])
-    rig_true = true_rig(scene.rig, noise, rng["rig"])
-    poser, model = _stage_inputs(scene, noise, jig_pose, motion, rng["jig"])
-    stage = Stage(model, rig_true, poser)
+    w, rng = true_world(scene, seed, ideal, jig_pose, motion)
+    noise, st_true, st_believed, rig_true, stage = w.noise, w.stations_true, \
+        w.stations_believed, w.rig_true, w.stage
+    by_index, S, idx, row, st_pos = w.by_index, w.n_stations, w.idx, w.row, w.st_pos
 
     # ---- slots and flashes
-    by_index = {s.index: s for s in st_true}
-    S = max(by_index) + 1
     bits = [station_bits(by_index[i].ootx, by_index[i].calibration) if i in by_index else None
             for i in range(S)]
     sched = make_schedule(S, start_time_s, seconds, bits)
     n = len(sched)
-    idx = sorted(by_index)                       # station rows of the geometry arrays
-    row = {s: k for k, s in enumerate(idx)}
-    st_pos = np.array([by_index[s].pose.position for s in idx])
-    st_rot = np.array([by_index[s].pose.rotation.as_matrix() for s in idx])
 
-    # ---- the scene at the slot boundaries (once for a static scene)
-    t_samples = np.append(sched.t_start, sched.t_start[-1] + SLOT_S) if n else \
-        np.array([start_time_s])
-    smp = stage.sample(t_samples, st_pos)
-    dist, cos_inc, x_st = station_geometry(smp.pd_world, smp.pd_normal, st_pos, st_rot)
-    vis = visible(cos_inc, x_st, smp.occluded, optics)       # (m, S', P)
-    amp = amplitude(dist, cos_inc)
-    P = smp.pd_world.shape[1]
+    # ---- the scene at the slot boundaries (once for a static scene), and the sweeps' reach
+    g = sweep_reach(w, sched, faults, optics, start_time_s)
+    smp, vis, cr, ok, sw_row, P = g.smp, g.vis, g.cross, g.reached, g.sweeper_row, g.n_pd
+    amp = amplitude(g.dist, g.cos_inc)
     at_start = np.zeros(n, int) if smp.static else np.arange(n)
 
     pd_channel = np.concatenate([nd.channels for nd in rig_true.nodes])
@@ -152,27 +219,7 @@ def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
         _label(ev, p, pd_channel, pd_node, pd_in_node)
         parts.append(ev)
 
-    # ---- sweeps: the sweeping station's fan over every photodiode
-    sweepers = {s: by_index[s] for s in idx if faults.present(s)}
-    pd0 = smp.pd_world[:1] if smp.static else smp.pd_world[:-1]
-    pd1 = smp.pd_world[:1] if smp.static else smp.pd_world[1:]
-    cr = crossings(sched, sweepers, pd0, pd1)
-    ok = np.isfinite(cr.t)
-    row_of = np.array([row.get(s, 0) for s in range(S)])
-    fov_of = np.array([by_index[s].fov_phase_deg if s in by_index else (0.0, 0.0)
-                       for s in range(S)])
-    sw_row = row_of[sched.sweeper]
-    near = np.zeros((n, P), int) if smp.static else \
-        np.arange(n)[:, None] + (np.nan_to_num(cr.u) > 0.5)
-    vis_sw = vis[near, sw_row[:, None], np.arange(P)[None, :]]
-    phase = np.degrees(cr.angle + np.pi / 2)
-    fov = fov_of[sched.sweeper]
-    with np.errstate(invalid="ignore"):
-        in_fov = (phase >= fov[:, :1]) & (phase <= fov[:, 1:])
-    ok &= vis_sw & in_fov
-    for s in sweepers:
-        rows = sched.sweeper == s
-        ok[rows] &= faults.active(s, cr.t[rows])
+    # ---- sweeps: the sweeping station's fan over every photodiode it reaches
     j, p = np.nonzero(ok)
     t_c = cr.t[j, p]
     d_c = np.linalg.norm(cr.pd_world[j, p] - st_pos[sw_row[j]], axis=-1)

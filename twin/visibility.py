@@ -20,16 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lhtwin.config import Noise, Rig, Scene, Station
-from lhtwin.geometry import SLOT_S
+from lhtwin.config import Rig, Scene, Station
 
 from . import faults as F
-from .optics import station_geometry, visible
 from .schedule import make_schedule
-from .simulate import NodeTruth, _stage_inputs
-from .stage import Stage
-from .sweep import crossings
-from .world import believed_stations, rngs, true_rig, true_stations
+from .simulate import NodeTruth, sweep_reach, true_world
 
 
 @dataclass
@@ -75,49 +70,12 @@ def sweep_visibility(scene: Scene, seconds: float, seed: int = 0, ideal: bool = 
                      jig_pose: str | None = None, faults: F.Faults | None = None,
                      start_time_s: float = 0.0, motion=None) -> Visibility:
     """The arguments mean what they mean to twin.simulate (same seed: same true world)."""
-    noise = Noise.ideal() if ideal else scene.noise
     faults = faults or F.Faults()
-    rng = rngs(seed)
-    st_believed = believed_stations(scene.stations, noise)
-    st_true = true_stations(scene.stations, noise, rng["stations"])
-    rig_true = true_rig(scene.rig, noise, rng["rig"])
-    poser, model = _stage_inputs(scene, noise, jig_pose, motion, rng["jig"])
-    stage = Stage(model, rig_true, poser)
-
-    by_index = {s.index: s for s in st_true}
-    S = max(by_index) + 1
+    w, _ = true_world(scene, seed, ideal, jig_pose, motion)
+    S = w.n_stations
     sched = make_schedule(S, start_time_s, seconds, None)
-    n = len(sched)
-    idx = sorted(by_index)
-    row = {s: k for k, s in enumerate(idx)}
-    st_pos = np.array([by_index[s].pose.position for s in idx])
-    st_rot = np.array([by_index[s].pose.rotation.as_matrix() for s in idx])
-    t_samples = np.append(sched.t_start, sched.t_start[-1] + SLOT_S) if n else \
-        np.array([start_time_s])
-    smp = stage.sample(t_samples, st_pos)
-    _, cos_inc, x_st = station_geometry(smp.pd_world, smp.pd_normal, st_pos, st_rot)
-    vis = visible(cos_inc, x_st, smp.occluded, scene.optics)        # (m, S', P)
-    P = smp.pd_world.shape[1]
-
-    sweepers = {s: by_index[s] for s in idx if faults.present(s)}
-    pd0 = smp.pd_world[:1] if smp.static else smp.pd_world[:-1]
-    pd1 = smp.pd_world[:1] if smp.static else smp.pd_world[1:]
-    cr = crossings(sched, sweepers, pd0, pd1)
-    ok = np.isfinite(cr.t)
-    row_of = np.array([row.get(s, 0) for s in range(S)])
-    fov_of = np.array([by_index[s].fov_phase_deg if s in by_index else (0.0, 0.0)
-                       for s in range(S)])
-    sw_row = row_of[sched.sweeper]
-    near = np.zeros((n, P), int) if smp.static else \
-        np.arange(n)[:, None] + (np.nan_to_num(cr.u) > 0.5)
-    ok &= vis[near, sw_row[:, None], np.arange(P)[None, :]]
-    phase = np.degrees(cr.angle + np.pi / 2)
-    fov = fov_of[sched.sweeper]
-    with np.errstate(invalid="ignore"):
-        ok &= (phase >= fov[:, :1]) & (phase <= fov[:, 1:])
-    for s in sweepers:
-        rows = sched.sweeper == s
-        ok[rows] &= faults.active(s, cr.t[rows])
+    g = sweep_reach(w, sched, faults, scene.optics, start_time_s)
+    smp, cr, ok, rig_true, stage = g.smp, g.cross, g.reached, w.rig_true, w.stage
 
     pd_node = np.concatenate([[i] * len(nd.photodiodes) for i, nd in enumerate(rig_true.nodes)])
     pd_in_node = np.concatenate([np.arange(len(nd.photodiodes)) for nd in rig_true.nodes])
@@ -125,5 +83,6 @@ def sweep_visibility(scene: Scene, seconds: float, seed: int = 0, ideal: bool = 
     node_truth = NodeTruth(nt_times, stage.node_names, smp.node_pos, smp.node_quat)
     return Visibility(S, sched.slot, sched.t_start, sched.sweeper, sched.rotor, ok, cr.t,
                       cr.angle, cr.pd_world, pd_node.astype(int), pd_in_node.astype(int),
-                      node_truth, st_true, st_believed, rig_true, scene.rig, start_time_s,
+                      node_truth, w.stations_true, w.stations_believed, rig_true, scene.rig,
+                      start_time_s,
                       seconds)
