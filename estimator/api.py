@@ -215,3 +215,72 @@ def estimate_many(measurements: Iterable[Measurement], model: MeasurementModel |
             last[m.node] = e
         out.append(e)
     return out
+
+
+def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
+                   cycles=None, times=None, sigma: float = SIGMA_PAPER,
+                   prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
+                   progress=None) -> list[PoseEstimate]:
+    """estimate(..., solver="lm") for N measurements of one node at once: (N, P, S, 2) angles.
+
+    The same pipeline, vectorised: triangulation starts (initial.triangulation_starts), one
+    batched LM (lm.solve_lm_batch, the single solver's algorithm and stopping rules), the rank
+    test and the Laplace covariance on stacked matrices.  A measurement the batch cannot take
+    as is (no triangulation start, so the multi-start exploration and its ambiguity checks are
+    needed; or not converged) goes through estimate() one at a time.  The result equals
+    estimate(solver="lm", x0=None) to rounding (tests/test_experiments.py)."""
+    from .initial import triangulation_starts
+    from .lm import BatchObjective, solve_lm_batch
+
+    prior = prior if prior is not None else Prior.none()
+    angles = np.asarray(angles, float)
+    n = len(angles)
+    node = node or model.node.name
+    cycles = np.arange(n) if cycles is None else np.asarray(cycles)
+    times = np.zeros(n) if times is None else np.asarray(times, float)
+    out: list[PoseEstimate | None] = [None] * n
+    present = ~np.isnan(angles)
+    n_angles = present.reshape(n, -1).sum(axis=1) if n else np.zeros(0, int)
+    ok_start, p0, r0 = (triangulation_starts(model, angles) if n else
+                        (np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3, 3))))
+    batch = np.flatnonzero(ok_start & (n_angles >= 6))
+    if batch.size:
+        bobj = BatchObjective(model, angles[batch], sigma, prior)
+        pb, rb, cost, iters, conv = solve_lm_batch(bobj, p0[batch], r0[batch])
+        r, jac = bobj.residuals_and_jacobian(pb, rb)
+        m_data = bobj.mask.shape[1]
+        rd = r[:, :m_data] * sigma
+        rms = np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
+        jd = jac[:, :m_data].copy() * (-sigma)          # data Jacobian d C / d[p, phi]
+        jd[..., :3] *= model.array_scale_m
+        sv = np.linalg.svd(jd, compute_uv=False)
+        cov = np.linalg.pinv(jac.transpose(0, 2, 1) @ jac) if covariance else None
+        quats = rotation_to_quat_wxyz(Rotation.from_matrix(rb))
+        for k, i in enumerate(batch):
+            if not conv[k]:
+                continue                                # one at a time below
+            est = PoseEstimate(node, int(cycles[i]), float(times[i]), "ok",
+                               n_angles=int(n_angles[i]), solver="lm", note="batched")
+            est.position, est.quat_wxyz = pb[k].copy(), quats[k]
+            est.euler = matrix_to_euler(rb[k])
+            est.nll = float(cost[k])
+            est.iterations, est.fevals = int(iters[k]), int(iters[k]) + 1
+            est.rms_residual_rad = float(rms[k])
+            est.singular_values = sv[k]
+            if sv[k][-1] < RANK_RTOL * sv[k][0]:
+                est.status = (f"rank-deficient: singular value ratio {sv[k][-1] / sv[k][0]:.1e} "
+                              f"< {RANK_RTOL:g} ({int(n_angles[i])} angles)")
+            if covariance:
+                est.covariance = cov[k]
+                est.euler_covariance = to_euler_covariance(cov[k], rb[k])
+            out[i] = est
+    done = sum(e is not None for e in out)
+    if progress is not None and done:
+        progress(done)
+    for i in range(n):
+        if out[i] is None:
+            out[i] = estimate(Measurement(node, int(cycles[i]), float(times[i]), angles[i]),
+                              model, solver="lm", sigma=sigma, prior=prior, covariance=covariance)
+            if progress is not None:
+                progress(1)
+    return out

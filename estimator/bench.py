@@ -82,6 +82,8 @@ def bench_solvers(n: int = 30, seed: int = 0, scene_path=JIG_SCENE, batch: int =
     t_b /= batch
     db_p = max(np.linalg.norm(pb[i] - lm[i % n].position) for i in range(n))
     db_a = max(np.linalg.norm(log_so3(rb[i] @ lm[i % n].rotation.T)) for i in range(n))
+    dbn_p = max(np.linalg.norm(pb[i] - nm[i % n].position) for i in range(n))
+    dbn_a = max(np.linalg.norm(log_so3(rb[i] @ nm[i % n].rotation.T)) for i in range(n))
 
     # whole estimate() calls (start, solve, rank test, covariance)
     meas = [Measurement(model.node.name, i, 0.0, a) for i, (a, _, _) in enumerate(data)]
@@ -96,14 +98,20 @@ def bench_solvers(n: int = 30, seed: int = 0, scene_path=JIG_SCENE, batch: int =
     return {
         "n": n,
         "nelder_mead_solves_per_s": 1.0 / t_nm,
+        # lm_solves_per_s / speedup: one solve_lm call per measurement (the single path);
+        # the batched solver (solve_lm_batch, `batch` measurements per call) is lm_batch_*
+        "lm_mode": "single",
         "lm_solves_per_s": 1.0 / t_lm,
         "speedup": t_nm / t_lm,
         "lm_batch_solves_per_s": 1.0 / t_b,
         "batch_speedup": t_nm / t_b,
+        "batch_size": int(batch),
         "max_position_diff_m": float(dp),
         "max_angle_diff_rad": float(da),
         "batch_vs_lm_max_position_diff_m": float(db_p),
         "batch_vs_lm_max_angle_diff_rad": float(db_a),
+        "batch_vs_nelder_mead_max_position_diff_m": float(dbn_p),
+        "batch_vs_nelder_mead_max_angle_diff_rad": float(dbn_a),
         "nelder_mead_mean_fevals": float(np.mean([r.fevals for r in nm])),
         "lm_mean_iterations": float(np.mean([r.iterations for r in lm])),
         "estimate_nelder_mead_per_s": 1.0 / t_est_nm,
@@ -113,4 +121,4 @@ def bench_solvers(n: int = 30, seed: int = 0, scene_path=JIG_SCENE, batch: int =
 
 if __name__ == "__main__":
     for k, v in bench_solvers().items():
-        print(f"{k:36s} {v:.4g}")
+        print(f"{k:40s} {v:.4g}" if not isinstance(v, str) else f"{k:40s} {v}")

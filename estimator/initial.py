@@ -159,3 +159,65 @@ def multi_starts(model: MeasurementModel, angles: np.ndarray) -> list[Start]:
         for R in _rotation_grid():
             starts.append(Start(c - R @ centroid_body, R, "multi-start", pts, n))
     return starts
+
+
+# ---------------------------------------------------------------------------- many at once
+def _triangulate_batch(model: MeasurementModel, angles: np.ndarray) -> np.ndarray:
+    """triangulate() for (N, P, S, 2) angles at once (normal equations instead of lstsq; the
+    same rank test on the planes' normals): (N, P, 3), NaN where not triangulated."""
+    n_w, d = _planes_batch(model, np.nan_to_num(angles))
+    w = (~np.isnan(angles)).astype(float)[..., None]             # (N, P, S, 2, 1)
+    a = (n_w * w).reshape(angles.shape[:2] + (-1, 3))             # (N, P, 2S, 3)
+    dd = (d * w[..., 0]).reshape(angles.shape[:2] + (-1,))
+    ata = np.swapaxes(a, -1, -2) @ a                              # (N, P, 3, 3)
+    atd = (np.swapaxes(a, -1, -2) @ dd[..., None])[..., 0]
+    ev = np.linalg.eigvalsh(ata)                                  # ascending: s^2 of a
+    count = w[..., 0].reshape(angles.shape[:2] + (-1,)).sum(axis=-1)
+    good = (count >= 3) & (ev[..., 0] >= (PLANE_RANK_RTOL ** 2) * ev[..., 2]) & (ev[..., 2] > 0)
+    safe = np.where(good[..., None, None], ata, np.eye(3))
+    x = np.linalg.solve(safe, np.where(good[..., None], atd, 0.0)[..., None])[..., 0]
+    return np.where(good[..., None], x, np.nan)
+
+
+def _planes_batch(model: MeasurementModel, angles: np.ndarray):
+    az, el = angles[..., 0], angles[..., 1]
+    n_s = np.zeros(angles.shape + (3,))
+    n_s[..., 0, 0], n_s[..., 0, 1] = -np.sin(az), np.cos(az)
+    n_s[..., 1, 0], n_s[..., 1, 2] = -np.sin(el), np.cos(el)
+    n_w = np.einsum("sij,npskj->npski", model.st_rot, n_s)
+    d = np.einsum("npski,si->npsk", n_w, model.st_pos)
+    return n_w, d
+
+
+def triangulation_starts(model: MeasurementModel, angles: np.ndarray):
+    """triangulation_start() for (N, P, S, 2) angles at once.  Returns (ok (N,), position
+    (N, 3), rotation (N, 3, 3)); ok False where fewer than 3 non-collinear photodiodes were
+    triangulated (the caller falls back to the single-measurement path and its multi-start).
+    Starts agree with triangulation_start to rounding (the solver then removes any difference)."""
+    angles = np.asarray(angles, float)
+    pts = _triangulate_batch(model, angles)
+    if model.cal is not None:
+        okp = ~np.isnan(pts[..., 0])
+        ps = model.station_points(np.nan_to_num(pts))             # (N, P, S, 3)
+        corr = ideal_angles(ps) - model.angle_model(ps)
+        corrected = np.where(okp[..., None, None], angles + corr, angles)
+        pts2 = _triangulate_batch(model, corrected)
+        pts = np.where(np.isnan(pts2), pts, pts2)
+    okp = ~np.isnan(pts[..., 0])                                  # (N, P)
+    wgt = okp.astype(float)
+    cnt = wgt.sum(axis=1)
+    body = model.pd[None]                                         # (1, P, 3)
+    cb = (wgt[..., None] * body).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    cw = (wgt[..., None] * np.nan_to_num(pts)).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    bc = (body - cb[:, None]) * wgt[..., None]
+    wc = (np.nan_to_num(pts) - cw[:, None]) * wgt[..., None]
+    sb = np.linalg.svd(bc, compute_uv=False)                      # collinearity of the body
+    ok = (cnt >= 3) & (sb[:, 1] >= 1e-3 * sb[:, 0])
+    h = np.swapaxes(bc, 1, 2) @ wc                                # sum b w^T
+    u, _, vt = np.linalg.svd(h)
+    det = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+    dm = np.ones((len(h), 3))
+    dm[:, 2] = det
+    R = np.swapaxes(vt, 1, 2) @ (dm[..., None] * np.swapaxes(u, 1, 2))
+    p = cw - (R @ cb[..., None])[..., 0]
+    return ok, p, R

@@ -7,12 +7,14 @@ data residuals and the prior's residuals (objective.Objective), J analytic (mode
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .nelder_mead import SolveResult
 from .objective import Objective
 from .prior import Prior
-from .rotations import exp_so3, wrap_angle
+from .rotations import exp_so3, wrap_angle  # noqa: F401  (exp_so3: the reference of _exp_so3_fast)
 
 STEP_TOL = 1e-11      # |dp| in m and |phi| in rad below which it has converged
 # A step this small that fails to lower the cost while lambda is small: the cost is at its
@@ -25,6 +27,24 @@ PRED_RTOL = 1e-10
 MAX_ITER = 100
 
 
+_DIAG = (np.arange(6), np.arange(6))
+
+
+def _exp_so3_fast(phi: np.ndarray) -> np.ndarray:
+    """rotations.exp_so3 with scalar math (the LM's inner loop; same Rodrigues formula)."""
+    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:
+        a, b = 1.0, 0.5
+    else:
+        th = math.sqrt(th2)
+        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
+    xx, yy, zz, xy, xz, yz = b * x * x, b * y * y, b * z * z, b * x * y, b * x * z, b * y * z
+    return np.array([[1.0 - yy - zz, xy - a * z, xz + a * y],
+                     [xy + a * z, 1.0 - xx - zz, yz - a * x],
+                     [xz - a * y, yz + a * x, 1.0 - xx - yy]])
+
+
 def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
              max_iter: int = MAX_ITER, step_tol: float = STEP_TOL,
              lam0: float = 1e-4) -> SolveResult:
@@ -35,17 +55,22 @@ def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
     lam = lam0
     fevals, converged, message = 1, False, "max_iter reached"
     it = 0
+    solve = np.linalg.solve
     for it in range(1, max_iter + 1):
         H = J.T @ J
         g = J.T @ r
-        dH = np.diag(H)
-        dH = np.maximum(dH, 1e-12 * max(float(dH.max()), 1e-300))
-        d = -np.linalg.solve(H + lam * np.diag(dH), g)
-        if -(g @ d) - 0.5 * (d @ H @ d) <= PRED_RTOL * cost:
+        dH = H.diagonal()
+        floor = 1e-12 * max(float(dH.max()), 1e-300)
+        if dH.min() < floor:
+            dH = np.maximum(dH, floor)
+        A = H.copy()
+        A[_DIAG] += lam * dH
+        d = -solve(A, g)
+        if -float(g @ d) - 0.5 * float(d @ (H @ d)) <= PRED_RTOL * cost:
             converged, message = True, "predicted decrease below rounding"
             break
         p_new = p + d[:3]
-        R_new = exp_so3(d[3:]) @ R
+        R_new = _exp_so3_fast(d[3:]) @ R
         r_new, J_new = obj.residuals_and_jacobian(p_new, R_new)
         fevals += 1
         cost_new = 0.5 * float(r_new @ r_new)
@@ -123,12 +148,13 @@ def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndar
         if idx.size == 0:
             break
         Ja, ra = J[idx], r[idx]
-        H = np.einsum("nri,nrj->nij", Ja, Ja)
-        g = np.einsum("nri,nr->ni", Ja, ra)
+        JaT = Ja.transpose(0, 2, 1)
+        H = JaT @ Ja
+        g = (JaT @ ra[..., None])[..., 0]
         dH = np.einsum("nii->ni", H)
         dH = np.maximum(dH, 1e-12 * np.maximum(dH.max(axis=1, keepdims=True), 1e-300))
         d = -np.linalg.solve(H + lam[idx, None, None] * dH[:, :, None] * eye, g[..., None])[..., 0]
-        pred = -np.einsum("ni,ni->n", g, d) - 0.5 * np.einsum("ni,nij,nj->n", d, H, d)
+        pred = -np.einsum("ni,ni->n", g, d) - 0.5 * np.einsum("ni,ni->n", d, (H @ d[..., None])[..., 0])
         flat = pred <= PRED_RTOL * cost[idx]
         if flat.any():
             active[idx[flat]] = False

@@ -11,7 +11,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from lhtwin.config import Node, Station
-from lhtwin.geometry import (Calibration, ideal_angles, measured_angles,
+from lhtwin.geometry import (CURVE_SIGN, Calibration, ideal_angles, measured_angles,
                              measured_angles_and_jacobian, rotor_calibration)
 
 
@@ -53,6 +53,56 @@ class MeasurementModel:
         self._off = np.einsum("si,sij->sj", self.st_pos, self.st_rot).reshape(-1)  # (3S,)
         centred = self.pd - self.pd.mean(axis=0)
         self.array_scale_m = float(np.sqrt((centred ** 2).sum(axis=1).mean()))
+        self._fused_constants()
+
+    def _fused_constants(self) -> None:
+        """Per-station constants of the fused evaluation (fused_predict*).
+
+        Column k = 2 s + rotor of K = 2 S columns: station s, rotor 0 or 1.  Each column has
+        the rotation A_k from the world to that rotor's (a, b, c) frame (rotor 0: the station
+        frame (x, y, z); rotor 1: (x, z, -y), lhtwin.geometry.measured_angles) and the
+        rotor's calibration.  One product u = p_world @ G - off gives, for every photodiode,
+        the blocks [b | c | a | a] (K columns each), so that one arctan2 yields [ax | ay]
+        and one sum of squares [a^2 + b^2 | a^2 + c^2].
+        """
+        S = self.n_st
+        K = 2 * S
+        flip = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+        A = np.empty((K, 3, 3))
+        for s in range(S):
+            rt = self.st_rot[s].T                     # station_from_world
+            A[2 * s], A[2 * s + 1] = rt, flip @ rt
+        t = np.repeat(self.st_pos, 2, axis=0)         # (K, 3) rotor centres
+        rows = [1, 2, 0, 0]                           # b, c, a, a
+        self._K = K
+        self._G = np.ascontiguousarray(np.concatenate([A[:, j, :].T for j in rows], axis=1))
+        self._goff = np.concatenate([np.einsum("ki,ki->k", A[:, j, :], t) for j in rows])
+        self._A = A
+        cal = self.cal
+        z = np.zeros(K)
+        if cal is None:
+            ph = ti = cv = gp = gm = z
+        else:   # Calibration fields (2, S) [rotor][station] -> column order 2 s + rotor
+            ph, ti, cv, gp, gm = (np.asarray(getattr(cal, f), float).T.reshape(-1)
+                                  for f in ("phase", "tilt", "curve", "gibphase", "gibmag"))
+        # f = ... - (phase + _c_curve ay^2): the curve enters with lhtwin.geometry's sign
+        self._c_phase, self._c_tan, self._c_curve = ph.copy(), np.tan(ti), -CURVE_SIGN * cv
+        self._c_m2curve = -2.0 * self._c_curve
+        self._c_gibmag = gm.copy()
+        self._c_gibphase = gp.copy()
+        # d p_world / d[p, phi] = [I, -[q]x]: B(q) = I36 + q @ E, reshaped (.., 3, 6)
+        e = np.zeros((3, 18))
+        for i in range(3):
+            sk = np.zeros((3, 3))
+            v = np.zeros(3)
+            v[i] = 1.0
+            sk[0, 1], sk[0, 2], sk[1, 2] = -v[2], v[1], -v[0]
+            sk[1, 0], sk[2, 0], sk[2, 1] = v[2], -v[1], v[0]
+            blk = np.zeros((3, 6))
+            blk[:, 3:] = -sk
+            e[i] = blk.reshape(-1)
+        self._E = e
+        self._B0 = np.hstack([np.eye(3), np.zeros((3, 3))]).reshape(-1)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -76,13 +126,61 @@ class MeasurementModel:
             return ideal_angles(p_station)
         return measured_angles(p_station, self.cal)
 
-    # ------------------------------------------------------------------ C(P)
+    # ------------------------------------------------------------------ C(P), fused
+    def _fused(self, position, rotation, jacobian: bool):
+        """lhtwin.geometry.measured_angles for all photodiodes, stations and rotors in a few
+        dozen numpy calls (the cost of one evaluation is the number of calls, not the
+        arithmetic); with jacobian, also d C / d[position, phi_world].  Same formula as
+        geometry._rotor_angle (the tilt term's clip is dropped: |z tan(tilt) / r| < 1 holds
+        for any point off the rotor axis of a station with |tilt| < 45 deg)."""
+        r = _as_matrix(rotation)
+        p = np.asarray(position, float)
+        K = self._K
+        q = self.pd @ np.swapaxes(r, -1, -2)                       # (..., P, 3) lever arms
+        u = (p[..., None, :] + q) @ self._G - self._goff           # (..., P, 4K)
+        ang = np.arctan2(u[..., :2 * K], u[..., 2 * K:])           # [ax | ay]
+        sq = u * u
+        den = 1.0 / (sq[..., :2 * K] + sq[..., 2 * K:])            # [1/ab2 | 1/ac2]
+        ax, ay = ang[..., :K], ang[..., K:]
+        b, c, a = u[..., :K], u[..., K:2 * K], u[..., 2 * K:3 * K]
+        iab, iac = den[..., :K], den[..., K:]
+        inv_r = np.sqrt(iab)
+        ut = c * inv_r * self._c_tan
+        tilt = np.arcsin(ut)
+        phase_g = ax + self._c_gibphase
+        f = (ax - tilt) + self._c_gibmag * np.sin(phase_g) - (self._c_phase
+                                                              + self._c_curve * ay * ay)
+        shape = f.shape[:-1] + (self.n_st, 2)
+        if not jacobian:
+            return f.reshape(shape)
+        dasin = 1.0 / np.sqrt(1.0 - ut * ut)
+        k1 = (1.0 + self._c_gibmag * np.cos(phase_g)) * iab        # f_ax / (a^2 + b^2)
+        k2 = self._c_m2curve * ay * iac                            # f_ay / (a^2 + c^2)
+        k3 = dasin * self._c_tan * inv_r
+        k4 = k3 * c * iab
+        g = np.empty(f.shape + (3,))
+        g[..., 0] = k4 * a - k1 * b - k2 * c
+        g[..., 1] = k1 * a + k4 * b
+        g[..., 2] = k2 * a - k3
+        gw = (g[..., None, :] @ self._A)[..., 0, :]                # (..., P, K, 3) world
+        bq = (q @ self._E + self._B0).reshape(q.shape + (6,))      # (..., P, 3, 6)
+        j = gw @ bq                                                # (..., P, K, 6)
+        return f.reshape(shape), j.reshape(shape + (6,))
+
     def predict(self, position, rotation) -> np.ndarray:
         """C(P): (..., P, S, 2) angles [photodiode, station, rotor]."""
-        return self.angle_model(self.station_points(self.world_points(position, rotation)))
+        return self._fused(position, rotation, False)
 
     def predict_with_jacobian(self, position, rotation) -> tuple[np.ndarray, np.ndarray]:
         """(C (..., P, S, 2), J (..., P, S, 2, 6)): J = dC / d[position, phi_world]."""
+        return self._fused(position, rotation, True)
+
+    # ------------------------------------------------------------------ C(P), reference
+    # The per-function evaluation the fused one is tested against (tests/test_estimator.py).
+    def predict_generic(self, position, rotation) -> np.ndarray:
+        return self.angle_model(self.station_points(self.world_points(position, rotation)))
+
+    def predict_with_jacobian_generic(self, position, rotation):
         r = _as_matrix(rotation)
         q = self.pd @ np.swapaxes(r, -1, -2)                       # (..., P, 3) lever arms
         ps = self.station_points(np.asarray(position, float)[..., None, :] + q)  # (..., P, S, 3)

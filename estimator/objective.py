@@ -29,6 +29,10 @@ class Objective:
         self.flat_mask = self.mask.reshape(-1)
         self.m = angles.reshape(-1)[self.flat_mask]          # (n,)
         self.n = int(self.flat_mask.sum())
+        self._idx = np.flatnonzero(self.flat_mask)
+        self._all = self.n == self.flat_mask.size            # nothing missing: no selection
+        self._inv_sigma = 1.0 / self.sigma
+        self._neg_inv_sigma = -1.0 / self.sigma
 
     def data_residuals(self, position, rotation) -> np.ndarray:
         """Whitened residuals wrap(M - C) / sigma over the present angles."""
@@ -38,8 +42,12 @@ class Objective:
     def residuals_and_jacobian(self, position, rotation):
         """Whitened residuals (data then prior) and their Jacobian d r / d[position, phi]."""
         c, j = self.model.predict_with_jacobian(position, rotation)
-        r = wrap_angle(self.m - c.reshape(-1)[self.flat_mask]) / self.sigma
-        jac = -j.reshape(-1, 6)[self.flat_mask] / self.sigma
+        c, j = c.reshape(-1), j.reshape(-1, 6)
+        if not self._all:
+            c, j = c[self._idx], j[self._idx]
+        d = self.m - c
+        r = (np.pi - np.mod(np.pi - d, 2.0 * np.pi)) * self._inv_sigma   # wrap_angle
+        jac = j * self._neg_inv_sigma
         if self.prior.active:
             rp, jp = self.prior.residuals(position, rotation, jacobian=True)
             r = np.concatenate([r, rp])

@@ -1,27 +1,71 @@
-"""Pieces every experiment shares: estimating all nodes of a capture into a pose table."""
+"""Pieces every experiment shares: estimating all nodes of a capture into a pose table, the
+stations' calibration from the decoded OOTX, and the uncertainty inputs of the scoring."""
 from __future__ import annotations
+
+import copy
+from dataclasses import replace
 
 import numpy as np
 
 from lhtwin.config import Rig, Station
 from lhtwin.formats import PoseTable
+from lhtwin.geometry import Calibration
 from lhtwin.pipeline import NodeMeasurements
+
+DEFAULT_SOLVER = "lm"       # Nelder-Mead ("nelder-mead") stays available: the paper's baseline
+
+
+def stations_with_ootx(stations: list[Station], ootx: dict | None) -> tuple[list[Station], dict]:
+    """Each station's calibration from the OOTX frame the decoder decoded for its index
+    (lhtwin.pipeline.decode_capture(...).ootx) when there is a valid one, else the station
+    file's.  Returns (stations, {name: "ootx" | "station file"})."""
+    out, used = [], {}
+    for s in stations:
+        o = (ootx or {}).get(s.index)
+        if o:
+            cal = Calibration(**{f: np.array(o[f], float) for f in Calibration.FIELDS})
+            out.append(replace(s, calibration=cal, ootx=dict(s.ootx)))
+            used[s.name] = "ootx"
+        else:
+            out.append(replace(s, calibration=copy.deepcopy(s.calibration), ootx=dict(s.ootx)))
+            used[s.name] = "station file"
+    return out, used
+
+
+def describe_calibration(used: dict, calibrated: bool) -> str:
+    if not calibrated:
+        return "calibration correction off (ideal atan2 model)"
+    return "calibration from " + ", ".join(f"{k}: {v}" for k, v in used.items())
 
 
 def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list[Station], *,
-                   solver: str = "nelder-mead", sigma_deg: float = 2.5, calibrated: bool = True,
-                   progress=None, warm_start: bool = True) -> PoseTable:
-    """Every node's measurements -> one pose row each (status says why one is missing)."""
-    from estimator import Measurement, MeasurementModel, estimate
+                   solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5, calibrated: bool = True,
+                   progress=None, warm_start: bool = True, batch: bool = True,
+                   sigma_rad: float | None = None) -> PoseTable:
+    """Every node's measurements -> one pose row each (status says why one is missing).
 
+    solver "lm" with batch=True (the default) estimates each node's measurements together
+    (estimator.api.estimate_batch: every measurement from its own triangulation start, one
+    batched LM); otherwise one estimate() per measurement, warm-started from the node's last
+    good pose.  Both reach the same optimum (tests/test_experiments.py).  sigma_rad, when
+    given, overrides sigma_deg (the likelihood's width)."""
+    from estimator import Measurement, MeasurementModel, estimate
+    from estimator.api import estimate_batch
+
+    sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
     rows = []
     for node_name, g in groups.items():
         model = MeasurementModel(rig.node(node_name), stations, calibrated=calibrated)
+        if solver == "lm" and batch:
+            ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
+                                  sigma=sigma, progress=progress)
+            rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
+            continue
         previous = None
         for i in range(len(g.cycle)):
             m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
                             angles=g.angles[i])
-            est = estimate(m, model, solver=solver, sigma=np.radians(sigma_deg),
+            est = estimate(m, model, solver=solver, sigma=sigma,
                            x0=previous if warm_start else None)
             if est.status == "ok":
                 previous = est
@@ -42,3 +86,9 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         quat_wxyz=np.array([r[3].quat_wxyz for r in rows], dtype=float).reshape(n, 4),
         n_angles=np.array([r[3].n_angles for r in rows], dtype=int),
         cov=cov)
+
+
+def masks_of(groups: dict[str, NodeMeasurements]) -> dict:
+    """node -> cycle -> (P, S, 2) bool: which angles each measurement had (for the CRLB)."""
+    return {name: {int(c): ~np.isnan(g.angles[i]) for i, c in enumerate(g.cycle)}
+            for name, g in groups.items()}

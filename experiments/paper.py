@@ -4,7 +4,18 @@ For each jig pose: the twin simulates the hardware stack on the jig, its pulses 
 into board bytes and written as a capture, the capture is read back and decoded by the C
 decoder, and every measurement (one 4-slot cycle) is estimated; the estimates are scored
 against the twin's truth.  Nothing is short-cut: the files in --out are the ones the
-lhtwin simulate / decode / estimate / score commands would write.
+lhtwin simulate / decode / estimate / score commands would write (the poses' .meta.json
+sidecar included, so `lhtwin score out/pose_a.poses.csv --truth out/pose_a.truth.csv`
+reproduces the table's row with its CRLB ratios).
+
+Calibration: the estimator's measurement model takes each station's calibration from the
+OOTX frame the decoder decoded (the station file's where none was decoded), and says which.
+calibrated=False estimates with the ideal atan2 model while the twin still applies the
+calibration (experiments/calibration.py shows the difference).
+
+Scoring (lhtwin.score): MAE and std per DoF, and against the CRLB at the true pose for the
+twin's angle noise (scene.noise.sweep_angle_sigma_rad) over the angles each measurement had:
+rmse_over_crlb, std_over_crlb, nees_mean.
 """
 from __future__ import annotations
 
@@ -18,45 +29,65 @@ from lhtwin import config
 from lhtwin.capture import make_meta, read_capture, write_capture
 from lhtwin.formats import read_truth, write_angles, write_json, write_poses, write_truth
 from lhtwin.pipeline import decode_capture, group_measurements
-from lhtwin.score import dof_stats, pose_errors
+from lhtwin.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
 
-from .common import estimate_nodes
+from .common import DEFAULT_SOLVER, describe_calibration, estimate_nodes, masks_of, \
+    stations_with_ootx
 from .report import paper_tables
 
 CYCLE_HZ = 30.0          # one measurement per 4-slot cycle
 WARMUP_CYCLES = 2        # the decoder's lock, and a first cycle that may start mid-way
+PRIOR_TEXT = "upright cone 60 deg, width 5 deg"   # estimator.DEFAULT_PRIOR
 
 
-def scene_noise(scene: config.Scene, ideal: bool, noise_only: bool) -> config.Scene:
+def scene_noise(scene: config.Scene, ideal: bool, noise_only: bool,
+                calibration_errors: bool = False) -> config.Scene:
+    """ideal: every error source off.  noise_only: every error source off except the angle
+    noise (sweep_angle_sigma_rad, plus the sync timing jitter, the other noise on the angles);
+    calibration_errors adds the stations' calibration errors back (the calibration experiment).
+    Otherwise the scene's own error sources."""
     if ideal:
         return replace(scene, noise=config.Noise.ideal())
     if noise_only:
         return replace(scene, noise=replace(config.Noise.ideal(),
                                             sweep_angle_sigma_rad=scene.noise.sweep_angle_sigma_rad,
-                                            sync_jitter_s=scene.noise.sync_jitter_s))
+                                            sync_jitter_s=scene.noise.sync_jitter_s,
+                                            calibration=calibration_errors))
     return scene
 
 
-def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path, *,
-             solver: str, ideal: bool, sigma_deg: float = 2.5, calibrated: bool = True,
-             progress=None) -> dict:
+def describe_noise(noise: config.Noise) -> str:
+    on = [k for k, v in vars(noise).items() if k != "sweep_angle_sigma_rad" and v]
+    return (f"angle noise {noise.sweep_angle_sigma_rad:g} rad (1 sigma); other error sources: "
+            + (", ".join(on) if on else "none"))
+
+
+def simulate_and_decode(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path,
+                        *, ideal: bool):
+    """Twin -> capture file -> C decoder for one jig pose.  Returns (capture, decoded, group of
+    the jig node's measurements after the warm-up, truth path)."""
     import twin
 
     seconds = (measurements + WARMUP_CYCLES + 2) / CYCLE_HZ
     sim = twin.simulate(scene, seconds, seed=seed, ideal=ideal, jig_pose=pose)
     cap_path = out / f"pose_{pose}.lhc"
+    sigma = 0.0 if ideal else scene.noise.sweep_angle_sigma_rad
     meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
                      counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
-                     extra={"scene": str(scene.path), "seed": seed, "jig_pose": pose})
+                     extra={"scene": str(scene.path), "seed": seed, "jig_pose": pose,
+                            "angle_noise_sigma_rad": sigma})
     write_capture(cap_path, meta, sim.pulses)
     t = sim.node_truth
-    write_truth(out / f"pose_{pose}.truth.csv", t.times, t.names, t.positions, t.quats)
+    truth_path = out / f"pose_{pose}.truth.csv"
+    write_truth(truth_path, t.times, t.names, t.positions, t.quats)
+    write_json(out / f"pose_{pose}.stations_true.json",
+               {"stations": [s.to_dict() for s in sim.stations_true],
+                "rig": sim.rig_true.to_dict(), "angle_noise_sigma_rad": sigma})
 
     cap = read_capture(cap_path)
     dec = decode_capture(cap)
     write_angles(out / f"pose_{pose}.angles.csv", dec.angles)
-    rig, stations = cap.rig, cap.stations
-    groups = group_measurements(dec.angles, rig, stations, source=str(cap_path))
+    groups = group_measurements(dec.angles, cap.rig, cap.stations, source=str(cap_path))
     node = scene.jig.node
     g = groups[node]
     take = slice(WARMUP_CYCLES, WARMUP_CYCLES + measurements)
@@ -64,20 +95,67 @@ def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: 
     if len(g.cycle) < measurements:
         print(f"warning: pose {pose}: only {len(g.cycle)} of {measurements} measurements decoded",
               file=sys.stderr)
+    return cap, dec, g, truth_path
+
+
+def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path, *,
+             solver: str, ideal: bool, sigma_deg: float = 2.5, calibrated: bool = True,
+             progress=None) -> dict:
+    cap, dec, g, truth_path = simulate_and_decode(scene, pose, measurements, seed, out,
+                                                  ideal=ideal)
+    node = g.node
+    rig = cap.rig
+    stations, cal_used = stations_with_ootx(cap.stations, dec.ootx)
     poses = estimate_nodes({node: g}, rig, stations, solver=solver, sigma_deg=sigma_deg,
                            calibrated=calibrated, progress=progress)
-    write_poses(out / f"pose_{pose}.poses.csv", poses)
-    err, sel = pose_errors(poses, read_truth(out / f"pose_{pose}.truth.csv"), node)
-    return {"stats": dof_stats(err), "ok": int(sel.sum()), "estimates": len(poses),
-            "decoder": dec.stats, "errors": err, "poses": poses}
+    poses_path = out / f"pose_{pose}.poses.csv"
+    write_poses(poses_path, poses)
+    sigma_true = 0.0 if ideal else scene.noise.sweep_angle_sigma_rad
+    write_poses_meta(poses_path, rig=rig, stations=stations,
+                     angles_path=out / f"pose_{pose}.angles.csv",
+                     angle_noise_sigma_rad=sigma_true,
+                     likelihood_sigma_rad=float(np.radians(sigma_deg)), solver=solver,
+                     calibrated=calibrated, calibration_source=cal_used, prior=PRIOR_TEXT)
+    truth = read_truth(truth_path)
+    err, sel = pose_errors(poses, truth, node)
+    unc = Uncertainty(rig, stations, sigma_true, masks_of({node: g}), calibrated,
+                      source="the twin's angle noise; the estimator's rig and stations")
+    cs = crlb_stats(poses, truth, node, err, sel, unc) if sel.any() else None
+    stats = dof_stats(err)
+    if cs is not None:
+        for dof in DOFS:
+            stats[dof].update(cs["per_dof"][dof])
+    return {"stats": stats, "ok": int(sel.sum()), "estimates": len(poses),
+            "decoder": dec.stats, "errors": err, "poses": poses,
+            "nees_mean": cs["nees_mean"] if cs else None,
+            "crlb_note": (cs or {}).get("note", "no ok estimates" if cs is None else ""),
+            "calibration_source": cal_used, "group": g, "stations": stations, "rig": rig,
+            "truth_path": truth_path}
+
+
+TABLE_KEYS = ("mae", "std", "rmse_over_crlb", "std_over_crlb")
+
+
+def table_row(r: dict) -> dict:
+    """One pose of paper_table.json: per DoF mae/std (mm or deg) and the CRLB ratios, and
+    nees_mean beside the DoFs."""
+    row = {dof: {k: v for k, v in s.items() if k.startswith(TABLE_KEYS)}
+           for dof, s in r["stats"].items()}
+    row["nees_mean"] = r["nees_mean"]
+    return row
 
 
 def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed: int = 0,
-              out_dir, solver: str = "nelder-mead", noise_only: bool = False,
-              calibrated: bool = True, quiet: bool = False) -> dict:
+              out_dir, solver: str = DEFAULT_SOLVER, noise_only: bool = False,
+              calibrated: bool = True, quiet: bool = False, sigma_deg: float = 2.5,
+              calibration_errors: bool | None = None, label: str | None = None) -> dict:
+    """Tables I and II (+ CRLB ratios) for every jig pose.  calibration_errors (with
+    noise_only) keeps the stations' calibration errors on; calibrated=False estimates without
+    the calibration correction."""
     from tqdm import tqdm
 
-    scene = scene_noise(config.load_scene(scene_path), ideal, noise_only)
+    scene = config.load_scene(scene_path)
+    scene = scene_noise(scene, ideal, noise_only, bool(calibration_errors))
     if scene.jig is None:
         raise config.InputError(scene_path, "jig", "the paper experiment needs a scene with a jig")
     out = Path(out_dir)
@@ -88,22 +166,35 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
               disable=None, leave=False, file=sys.stderr) as bar:
         for i, pose in enumerate(poses):
             r = run_pose(scene, pose, measurements, seed + 1000 * i, out, solver=solver,
-                         ideal=ideal, calibrated=calibrated, progress=bar.update)
-            table[pose] = {dof: {k: v for k, v in s.items() if k.startswith(("mae", "std"))}
-                           for dof, s in r["stats"].items()}
+                         ideal=ideal, calibrated=calibrated, sigma_deg=sigma_deg,
+                         progress=bar.update)
+            table[pose] = table_row(r)
             details[pose] = {"ok": r["ok"], "estimates": r["estimates"], "stats": r["stats"],
+                             "nees_mean": r["nees_mean"], "crlb_note": r["crlb_note"],
+                             "calibration_source": r["calibration_source"],
                              "decoder": r["decoder"]}
+    mode = label or ("ideal" if ideal else ("angle noise only" if noise_only and not
+                                            calibration_errors else
+                                            "angle noise + calibration errors" if noise_only
+                                            else "default error sources"))
+    cal_text = describe_calibration(next(iter(details.values()))["calibration_source"],
+                                    calibrated) if details else ""
     write_json(out / "paper_table.json", table)
     write_json(out / "paper_details.json", {
         "scene": str(scene.path), "measurements": measurements, "seed": seed, "ideal": ideal,
-        "noise_only": noise_only, "solver": solver, "likelihood_sigma_deg": 2.5,
-        "angle_noise_sigma_rad": scene.noise.sweep_angle_sigma_rad, "poses": details})
+        "noise_only": noise_only, "mode": mode, "solver": solver,
+        "likelihood_sigma_deg": sigma_deg, "prior": PRIOR_TEXT,
+        "angle_noise_sigma_rad": 0.0 if ideal else scene.noise.sweep_angle_sigma_rad,
+        "noise": describe_noise(scene.noise), "calibration_correction": calibrated,
+        "calibration": cal_text, "crlb_sigma_rad": 0.0 if ideal else
+        scene.noise.sweep_angle_sigma_rad, "poses": details})
     if not quiet:
         print(paper_tables(table))
-        mode = "ideal" if ideal else ("angle noise only" if noise_only else
-                                      "default error sources")
-        print(f"{mode}; angle noise {scene.noise.sweep_angle_sigma_rad:g} rad (1 sigma); "
-              f"likelihood sigma 2.5 deg; solver {solver}; "
+        print(f"{mode}: {describe_noise(scene.noise)}; likelihood sigma {sigma_deg:g} deg, "
+              f"prior {PRIOR_TEXT}; solver {solver}; {cal_text}; "
               + ", ".join(f"{p}: {d['ok']}/{d['estimates']} ok" for p, d in details.items()))
+        notes = {p: d["crlb_note"] for p, d in details.items() if d["crlb_note"]}
+        if notes:
+            print(f"CRLB: {notes}")
         print(f"written: {out / 'paper_table.json'}")
     return table

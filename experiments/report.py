@@ -39,7 +39,30 @@ def paper_tables(table: dict) -> str:
                 cells.append(f"{ours_s} | {ref_s:>6} {unit:>3}")
             lines.append(f"{LABELS[k]:8}" + "".join(f"{c:>26}" for c in cells))
         lines.append("")
+    lines.extend(crlb_table(table))
     return "\n".join(lines)
+
+
+def _r(v, fmt="{:.3f}"):
+    return "-" if v is None else fmt.format(v)
+
+
+def crlb_table(table: dict) -> list[str]:
+    """RMSE/CRLB and std/CRLB per DoF and pose, NEES mean (expected 6)."""
+    poses = list(table)
+    if not any(table[p][d].get("rmse_over_crlb") is not None for p in poses for d in DOFS):
+        note = "no CRLB (noise-free run or no noise figure)"
+        return [f"TABLE III error / CRLB: {note}", ""]
+    lines = ["TABLE III error over the CRLB at the true pose (rmse/CRLB  std/CRLB; 1 = efficient)",
+             f"{'':8}" + "".join(f"{'pose ' + p:>22}" for p in poses)]
+    for k, dof in enumerate(DOFS):
+        cells = [f"{_r(table[p][dof].get('rmse_over_crlb')):>9}  {_r(table[p][dof].get('std_over_crlb')):>9}"
+                 for p in poses]
+        lines.append(f"{LABELS[k]:8}" + "".join(f"{c:>22}" for c in cells))
+    lines.append(f"{'NEES':8}" + "".join(f"{_r(table[p].get('nees_mean'), '{:.2f}'):>22}"
+                                         for p in poses) + "   (expected 6)")
+    lines.append("")
+    return lines
 
 
 def format_score(result: dict) -> str:
@@ -52,4 +75,20 @@ def format_score(result: dict) -> str:
                 v = r[dof].get(f"{key}_{unit}")
                 cells.append("-" if v is None else f"{v:.3f}{unit}")
         lines.append(f"{node:12}{r['ok']:>6}{r['failed']:>6}  " + "".join(f"{c:>12}" for c in cells))
+    lines.append("")
+    lines.append(f"{'node':12}{'nees':>8}  " + "".join(f"{d + ' rmse/crlb':>18}{d + ' std/crlb':>18}"
+                                                     for d in LABELS))
+    for node, r in result["nodes"].items():
+        cells = []
+        for dof in DOFS:
+            cells += [_r(r[dof].get("rmse_over_crlb")), _r(r[dof].get("std_over_crlb"))]
+        lines.append(f"{node:12}{_r(r.get('nees_mean'), '{:.2f}'):>8}  "
+                     + "".join(f"{c:>18}" for c in cells)
+                     + (f"   ({r['crlb_note']})" if r.get("crlb_note") else ""))
+    u = result.get("uncertainty") or {}
+    if u and not u.get("available"):
+        lines.append(f"CRLB ratios null: {u.get('reason')}")
+    elif u:
+        lines.append(f"CRLB at the true pose, angle noise {u.get('angle_noise_sigma_rad'):g} rad "
+                     f"({u.get('source')})")
     return "\n".join(lines)

@@ -218,7 +218,7 @@ def cmd_calibration(a) -> int:
     from experiments.calibration import run_calibration
 
     run_calibration(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out,
-                    solver=a.solver, all_errors=a.all_errors)
+                    solver=a.solver, all_errors=a.all_errors, real_capture=a.real_capture)
     return 0
 
 
@@ -418,6 +418,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
     s.add_argument("--all-errors", action="store_true",
                    help="keep every error source on (default: angle noise + calibration only)")
+    s.add_argument("--real-capture", action="store_true",
+                   help="also check the model's signs on the real capture "
+                   "(../shared/data/libsurvive-lh1; ~30 s)")
     s.add_argument("--out", required=True, help="folder for the two runs and calibration.json")
     s.set_defaults(func=cmd_calibration)
 

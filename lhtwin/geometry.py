@@ -82,18 +82,29 @@ def ideal_angles(p_station: np.ndarray) -> np.ndarray:
     return np.stack([np.arctan2(y, x), np.arctan2(z, x)], axis=-1)
 
 
+# The sign of the curve term.  lighthouse-v1.md gives the Crazyflie form with
+# "- curve ay^2" and libsurvive's with "+ curve ay^2" (and warns the two differ by frame
+# conventions).  On the real capture (`lhtwin calibration --real-capture`: libsurvive's
+# solved station and HMD poses, the decoded OOTX, 120 cycles) the median rms residual is
+# 0.271 mrad with "-", 0.225 mrad with no curve term and 0.191 mrad with "+"; every other
+# term's sign is confirmed there (flipping one costs 2 to 39 mrad).  So "+", libsurvive's.
+CURVE_SIGN = 1.0
+
+
 def _rotor_angle(x, y, z, k: int, cal: Calibration):
     """Measured angle of one rotor for the point (x, y, z) in that rotor's frame.
 
-    measured = ax - (asin(z tan(tilt) / r) + phase - gibmag sin(ax + gibphase) + curve ay^2),
-    ax = atan2(y, x), ay = atan2(z, x), r = sqrt(x^2 + y^2)  (lighthouse-v1.md, Crazyflie form).
+    measured = ax - (asin(z tan(tilt) / r) + phase - gibmag sin(ax + gibphase))
+               + CURVE_SIGN curve ay^2,
+    ax = atan2(y, x), ay = atan2(z, x), r = sqrt(x^2 + y^2)  (lighthouse-v1.md, Crazyflie form;
+    the curve sign from the real capture, above).
     """
     ax = np.arctan2(y, x)
     ay = np.arctan2(z, x)
     r = np.hypot(x, y)
     tilt_term = np.arcsin(np.clip(z * np.tan(cal.tilt[k]) / r, -1.0, 1.0))
-    return ax - (tilt_term + cal.phase[k] - cal.gibmag[k] * np.sin(ax + cal.gibphase[k])
-                 + cal.curve[k] * ay * ay)
+    return (ax - (tilt_term + cal.phase[k] - cal.gibmag[k] * np.sin(ax + cal.gibphase[k]))
+            + CURVE_SIGN * cal.curve[k] * ay * ay)
 
 
 def measured_angles(p_station: np.ndarray, cal: Calibration | None) -> np.ndarray:
@@ -126,7 +137,8 @@ class StationPose:
 def _rotor_angle_gradient(x, y, z, k: int, cal: Calibration):
     """d(_rotor_angle)/d(x, y, z) -> three arrays shaped like x (analytic; estimator/model.py).
 
-    f = ax - asin(u) - phase + gibmag sin(ax + gibphase) - curve ay^2, u = z tan(tilt) / r.
+    f = ax - asin(u) - phase + gibmag sin(ax + gibphase) + CURVE_SIGN curve ay^2,
+    u = z tan(tilt) / r.
     Where the tilt term is clipped (|u| >= 1, never on a physical station) its slope is 0.
     """
     rxy2 = x * x + y * y
@@ -139,7 +151,7 @@ def _rotor_angle_gradient(x, y, z, k: int, cal: Calibration):
     inside = np.abs(u) < 1.0
     dasin = np.where(inside, 1.0 / np.sqrt(np.where(inside, 1.0 - u * u, 1.0)), 0.0)
     f_ax = 1.0 + cal.gibmag[k] * np.cos(ax + cal.gibphase[k])
-    f_ay = -2.0 * cal.curve[k] * ay
+    f_ay = 2.0 * CURVE_SIGN * cal.curve[k] * ay
     r3 = r * rxy2
     gx = f_ax * (-y / rxy2) + f_ay * (-z / rxz2) - dasin * (-z * t * x / r3)
     gy = f_ax * (x / rxy2) - dasin * (-z * t * y / r3)
