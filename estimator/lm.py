@@ -14,7 +14,7 @@ import numpy as np
 from .nelder_mead import SolveResult
 from .objective import Objective
 from .prior import Prior
-from .rotations import exp_so3, wrap_angle  # noqa: F401  (exp_so3: the reference of _exp_so3_fast)
+from .rotations import wrap_angle  # noqa: F401  (exp_so3: the reference of _exp_so3_fast)
 
 STEP_TOL = 1e-11      # |dp| in m and |phi| in rad below which it has converged
 # A step this small that fails to lower the cost while lambda is small: the cost is at its
