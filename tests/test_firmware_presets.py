@@ -32,10 +32,12 @@ def test_host_unit_tests_with_sanitizers():
 @needs_arm
 @pytest.mark.parametrize("board", ["hardware_stack", "core15"])
 def test_board_images_build_within_budget(board):
-    out = workflow(board)
-    assert f"TOTAL {board}.elf" in out
+    workflow(board)
+    # the post-link size report (firmware/target/size_report.py); a no-op rebuild keeps the last
+    report = (FIRMWARE / "build" / board / "target" / f"{board}.size.txt").read_text()
+    assert f"TOTAL {board}.elf" in report
     if board == "core15":
-        assert "within budget" in out
+        assert "within budget" in report
 
 
 @needs_arm

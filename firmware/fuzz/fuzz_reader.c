@@ -28,8 +28,9 @@ static void roundtrip(uint8_t type, uint16_t seq, const uint8_t *p, uint16_t len
 {
     memcpy(copy, p, len);
     size_t n = lh_frame_encode(type, seq, copy, len, enc, sizeof enc);
-    CHECK(n > 0u && n <= sizeof enc && enc[n - 1] == 0u);
-    for (size_t i = 0; i + 1 < n; i++)
+    /* 0x00, COBS body (no zeros), 0x00 (WIRE.md) */
+    CHECK(n > 2u && n <= sizeof enc && enc[0] == 0u && enc[n - 1] == 0u);
+    for (size_t i = 1; i + 1 < n; i++)
         CHECK(enc[i] != 0u);
     lh_frame_reader_init(&rd2);
     bool got = false;

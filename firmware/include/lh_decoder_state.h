@@ -41,6 +41,8 @@ typedef struct {
     uint32_t noise_max;     /* width < this: noise */
     uint32_t sync_min;      /* width >= this: sync copy (code from the longest copy) */
     uint32_t ambient_min;   /* width >= this: ambient */
+    uint32_t sweep_span;    /* sync_min - noise_max: sweep iff width - noise_max < this */
+    uint32_t sync_span;     /* ambient_min - sync_min: copy iff width - sync_min < this */
     uint32_t code_edge[8];  /* [0] = 2500, [k] = 2750 + 500 k (48 MHz ticks); code = k
                              * with code_edge[k] <= width < code_edge[k+1] (k = 7: up to
                              * ambient_min); below code_edge[0]: no code */
@@ -52,9 +54,11 @@ typedef struct {
     uint32_t place_tol;     /* placement tolerance around a flash's expected time */
     uint32_t acq_tol;       /* tolerance on spacings while acquiring */
     uint32_t win_lo, win_hi;/* laser-on window for sweep centres, after the flash */
-    uint32_t quarter_int;   /* T/4 in ticks, integer part */
-    float quarter_frac;     /* and fractional part */
-    float rad_per_tick;     /* 2 pi / (T tick_hz) */
+    uint32_t half_quarter;  /* T/4 in half ticks, integer part */
+    float half_quarter_frac;/* and fractional part */
+    float rad_per_half;     /* 2 pi / (T tick_hz) / 2: radians per half tick */
+    uint32_t half_mask;     /* 1: an odd width puts the centre on a half tick; 0 with
+                             * LH_CFG_CENTRE_FLOOR */
 } lh_thresholds_t;
 
 typedef struct {
@@ -70,26 +74,41 @@ typedef struct {
 
 /* Best two sweep candidates of one channel in the open slot. */
 typedef struct {
-    uint32_t rise1;
+    float angle1;             /* angle of the longest (the slot's reference is fixed once a
+                               * sweep can be a candidate: lh_internal.h, lh_sweep_add) */
+    uint32_t hit1;            /* its centre tick (counter, whole ticks) */
     uint16_t width1, width2;  /* longest and second longest width */
     uint8_t n;                /* candidates seen */
 } lh_cand_t;
 
+/* Times inside the decoder are "internal" ticks: the capture counter unwrapped to 32 bits
+ * (equal to the counter when counter_bits = 32), so that every difference is one 32-bit
+ * subtraction; outputs are masked back to the counter (lh_reorder.c). */
 typedef struct {
     /* configuration */
     lh_config_t cfg;
     uint32_t mask;       /* 2^counter_bits - 1 */
-    uint32_t half;       /* 2^(counter_bits-1) */
+    uint32_t quarter;    /* 2^(counter_bits-2): a record this far behind is a gap */
     uint32_t shift;      /* 32 - counter_bits */
     lh_thresholds_t th;
 
-    /* reorder window: ring buffer sorted by rise */
+    /* counter unwrapping (counter_bits < 32) */
+    uint32_t raw_last;    /* last record's counter value */
+    uint32_t ext_last;    /* and its internal time */
+
+    /* reorder window: ring buffer sorted by rise (internal time); rw_head and rw_tail
+     * run freely (index & (LH_REORDER_CAP - 1)), rw_tail - rw_head entries are held */
     lh_pulse_t rw[LH_REORDER_CAP];
-    uint16_t rw_head, rw_count;
+    uint32_t rw_head, rw_tail;
+    uint32_t rw_nflash;   /* merged flash entries held */
+    uint32_t rw_fi;       /* ring index of the newest merged flash entry, if rw_fi_ok */
+    bool rw_fi_ok;
     bool rw_started;      /* newest is valid */
     bool released_any;    /* last_released is valid */
     uint32_t newest;      /* latest rise seen */
     uint32_t last_released;
+    uint32_t t_ev;        /* a released pulse rising at or after this runs lh_events():
+                           * open flash closes, or the open slot closes (lh_classify.c) */
 
     /* flash being merged */
     bool flash_open;
@@ -105,8 +124,8 @@ typedef struct {
     /* lock and the open slot */
     bool locked;
     uint32_t slot_t;      /* (estimated) station-0 flash time of the open slot */
-    uint32_t slot_ref;    /* measured station-0 time of the open slot if placed, else slot_t */
     uint8_t placed;       /* bit s: station s's flash placed in the open slot */
+    uint8_t slot_axis;    /* axis bit of the first placed flash */
     lh_flash_t sflash[LH_MAX_STATIONS];
     int8_t sweeper;       /* station sweeping in the open slot (claimed by a placed flash:
                            * its own skip = 0, or the partner's skip = 1), -1 unknown */
@@ -121,12 +140,19 @@ typedef struct {
     uint32_t slot_idx;    /* slots since lock */
     uint32_t cur_first_slot; /* slot_idx of the frame's first slot */
     uint32_t ch_mask;     /* channels with candidates in the open slot */
+    uint32_t cand_sum;    /* sum of their longest widths */
+    uint32_t cand_ch;     /* number of channels with candidates */
+    uint32_t cand_extra;  /* candidates beyond the first of their channel */
     lh_cand_t cand[LH_MAX_CHANNELS];
+    /* per channel, station and rotor: the width of the last angle, its slot (lh_sweep.c) */
+    struct { uint16_t w, slot; } whist[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];
 
-    /* the frame being filled */
-    lh_frame_t cur;
+    /* the frame being filled: q[cur_slot] when cur_slot < LH_FRAME_QUEUE (written in
+     * place, no copy), else the spare frame `cur` (the queue was full when it began) */
+    uint8_t cur_slot;
     uint16_t cur_keys;    /* bit (LH_AXES*station+axis): slot kind already in the frame */
     bool cur_any;
+    lh_frame_t cur;
 
     /* output queue */
     lh_frame_t q[LH_FRAME_QUEUE];

@@ -36,13 +36,15 @@ void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
         c.n_stations = LH_MAX_STATIONS;
     d->cfg = c;
     d->mask = c.counter_bits >= 32u ? 0xFFFFFFFFu : ((1u << c.counter_bits) - 1u);
-    d->half = 1u << (c.counter_bits - 1u);
+    d->quarter = c.counter_bits >= 2u ? 1u << (c.counter_bits - 2u) : 0u;
     d->shift = 32u - c.counter_bits;
 
     lh_thresholds_t *th = &d->th;
     th->noise_max = lh_t48(&c, LH_T48_NOISE_MAX);
     th->sync_min = lh_t48(&c, LH_T48_SYNC_MIN);
     th->ambient_min = lh_t48(&c, LH_T48_AMBIENT_MIN);
+    th->sweep_span = th->sync_min - th->noise_max;
+    th->sync_span = th->ambient_min - th->sync_min;
     th->code_edge[0] = lh_t48(&c, LH_T48_CODE_MIN);
     for (unsigned k = 1; k < 8u; k++)
         th->code_edge[k] = lh_t48(&c, LH_T48_CODE_EDGE1 + (k - 1u) * LH_T48_CODE_STEP);
@@ -55,25 +57,20 @@ void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
     th->acq_tol = lh_t48(&c, LH_T48_ACQ_TOL);
     th->win_lo = lh_t48(&c, LH_T48_WIN_LO);
     th->win_hi = lh_t48(&c, LH_T48_WIN_HI);
-    /* T/4 = tick_hz / 240 ticks (T = 1/60 s) */
-    th->quarter_int = c.tick_hz / 240u;
-    th->quarter_frac = (float)(c.tick_hz % 240u) / 240.0f;
-    th->rad_per_tick = 6.28318531f * 60.0f / (float)c.tick_hz;
+    /* T/4 = tick_hz / 240 ticks = tick_hz / 120 half ticks (T = 1/60 s) */
+    th->half_quarter = c.tick_hz / 120u;
+    th->half_quarter_frac = (float)(c.tick_hz % 120u) / 120.0f;
+    th->rad_per_half = 0.5f * (6.28318531f * 60.0f / (float)c.tick_hz);
+    th->half_mask = (c.flags & LH_CFG_CENTRE_FLOOR) ? 0u : 1u;
 
     d->sweeper = -1;
     for (unsigned s = 0; s < LH_MAX_STATIONS; s++)
         lh_ootx_init(&d->ootx[s]);
+    lh_output_close(d);   /* points the first frame at the queue */
+    lh_events_update(d);
 }
 
-void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
-{
-    d->stats.pulses_in++;
-    if (p->channel >= d->cfg.n_channels) {
-        d->stats.bad_channel++;
-        return;
-    }
-    lh_reorder_insert(d, p);
-}
+/* lh_decoder_push: lh_reorder.c (the window is the per-pulse path) */
 
 void lh_decoder_flush(lh_decoder_t *d)
 {
@@ -83,9 +80,12 @@ void lh_decoder_flush(lh_decoder_t *d)
         /* resolve the open slot without advancing into a blind one */
         if (d->ref_ok)
             lh_sweep_resolve(d);
+        else
+            lh_slot_drop_candidates(d);
         lh_slot_reset(d);
     }
     lh_output_close(d);
+    lh_events_update(d);
 }
 
 size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t *out,

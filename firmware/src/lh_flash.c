@@ -1,7 +1,7 @@
 /* lh_flash.c - merge the copies of one sync flash seen on several photodiodes.
  * Flash time = earliest rise, length = longest copy (their falling edges line up; a weak
  * copy rises late), libsurvive's rule.  A flash closes when a pulse rises more than
- * th.merge after its first copy (or at flush). */
+ * th.merge after its first copy (lh_events) or at flush. */
 #include "lh_internal.h"
 
 void lh_flash_close(lh_decoder_t *d)
@@ -19,12 +19,6 @@ void lh_flash_close(lh_decoder_t *d)
     lh_lock_on_flash(d, &f);
 }
 
-void lh_flash_tick(lh_decoder_t *d, uint32_t t)
-{
-    if (d->flash_open && lh_tdiff(d, t, d->fa.t) > d->th.merge)
-        lh_flash_close(d);
-}
-
 void lh_flash_add(lh_decoder_t *d, const lh_pulse_t *p)
 {
     /* pulses come in rise order, so the first copy has the earliest rise */
@@ -33,6 +27,7 @@ void lh_flash_add(lh_decoder_t *d, const lh_pulse_t *p)
         d->fa.t = p->rise;
         d->fa.width = p->width;
         d->fa.n = 1;
+        lh_events_update(d);
         return;
     }
     if (p->width > d->fa.width)

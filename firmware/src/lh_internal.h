@@ -32,28 +32,38 @@
 #define LH_VALID_EXTRAP_SHIFT 8u
 #define LH_AMBIG_NUM 3u            /* second candidate >= 3/5 of the longest: ambiguous */
 #define LH_AMBIG_DEN 5u
+#define LH_WHIST_SLOTS 24u         /* a channel's last width from a station counts this long */
+#define LH_WHIST_NUM 3u            /* and a new winner must lie within 2/3 .. 3/2 of it */
+#define LH_WHIST_DEN 2u
 
-static inline uint32_t lh_tdiff(const lh_decoder_t *d, uint32_t a, uint32_t b)
+#if defined(__GNUC__)
+#define LH_ALWAYS_INLINE inline __attribute__((always_inline))
+#define LH_NOINLINE __attribute__((noinline))
+#else
+#define LH_ALWAYS_INLINE inline
+#define LH_NOINLINE
+#endif
+
+/* Internal times are 32-bit (the counter unwrapped, lh_reorder.c): differences are plain
+ * wrapping subtractions.  Signed: the conversion of an out-of-range uint32_t to int32_t
+ * is implementation-defined in C11; gcc, clang and arm-none-eabi-gcc wrap (two's
+ * complement), as every target of this code does. */
+static inline int32_t lh_sd(uint32_t a, uint32_t b) { return (int32_t)(a - b); }
+
+/* |a - b - off| <= tol without signed overflow (a, b internal times; tol < 2^31) */
+static inline bool lh_near(uint32_t a, uint32_t b, uint32_t off, uint32_t tol)
 {
-    return (a - b) & d->mask;
+    return a - b - off + tol <= 2u * tol;
 }
 
-/* Signed difference a - b modulo the counter: shift the counter's top bit to bit 31 and
- * back (arithmetic right shift of a negative int32_t: gcc, clang and arm-none-eabi-gcc
- * all shift arithmetically; C11 leaves it implementation-defined). */
-static inline int32_t lh_sdiff(const lh_decoder_t *d, uint32_t a, uint32_t b)
-{
-    return (int32_t)((a - b) << d->shift) >> d->shift;
-}
-
-/* lh_reorder.c */
-void lh_reorder_insert(lh_decoder_t *d, const lh_pulse_t *p);
+/* lh_reorder.c: the window (lh_decoder_push is the entry) */
 void lh_reorder_drain(lh_decoder_t *d);
-/* lh_classify.c: one pulse in rising-edge order */
-void lh_process_pulse(lh_decoder_t *d, const lh_pulse_t *p);
+/* lh_classify.c: rare classes of a released pulse, time events, the sync code */
+void lh_process_other(lh_decoder_t *d, const lh_pulse_t *p);
+void lh_events(lh_decoder_t *d, uint32_t t);
+void lh_events_update(lh_decoder_t *d);
 int lh_sync_code(const lh_decoder_t *d, uint32_t width);
 /* lh_flash.c */
-void lh_flash_tick(lh_decoder_t *d, uint32_t t);
 void lh_flash_add(lh_decoder_t *d, const lh_pulse_t *p);
 void lh_flash_close(lh_decoder_t *d);
 /* lh_lock.c */
@@ -62,10 +72,69 @@ void lh_lock_tick(lh_decoder_t *d, uint32_t t);
 void lh_lock_lose(lh_decoder_t *d);
 void lh_slot_reset(lh_decoder_t *d);
 void lh_slot_close(lh_decoder_t *d);
+void lh_slot_drop_candidates(lh_decoder_t *d);
 /* lh_sweep.c */
-void lh_sweep_add(lh_decoder_t *d, const lh_pulse_t *p);
 void lh_sweep_resolve(lh_decoder_t *d);
 /* lh_output.c */
 void lh_output_close(lh_decoder_t *d);
+lh_frame_t *lh_output_frame(lh_decoder_t *d);
+
+/* The angle of a sweep centre c (internal ticks, whole) of a pulse of width w against the
+ * slot's reference: (centre - flash - T/4) * 2 pi / T, the exact integer difference in
+ * half ticks first, then one float multiply (error < 2e-7 rad). */
+static LH_ALWAYS_INLINE float lh_sweep_angle(const lh_decoder_t *d, uint32_t c, uint32_t w)
+{
+    const int32_t x = (int32_t)(2u * (c - d->ref_t) - d->th.half_quarter + (w & d->th.half_mask));
+    return ((float)x - d->th.half_quarter_frac) * d->th.rad_per_half;
+}
+
+/* lh_sweep.c's first half, inline because it runs for every sweep pulse: a sweep-width
+ * pulse (rise t, internal time) of a locked slot becomes a candidate of its channel if
+ * its centre lies in the laser-on window after the sweeping station's flash.  Per
+ * channel the slot keeps its longest and second-longest candidate, and the longest's
+ * angle (lh_sweep_resolve decides).  The reference cannot move under a candidate: the
+ * window opens 44444 ticks (48 MHz) after the reference flash, past every other flash
+ * position of the slot, so every flash of the slot was placed before (a flash placed
+ * later could only mark the slot bad, which drops its candidates). */
+static LH_ALWAYS_INLINE void lh_sweep_add(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch)
+{
+    if (!d->ref_ok) {
+        d->stats.sweeps_no_station++;
+        return;
+    }
+    const uint32_t c = t + (w >> 1);
+    if (c - d->ref_t - d->th.win_lo > d->th.win_hi - d->th.win_lo) {
+        d->stats.sweeps_outside++;
+        return;
+    }
+    const uint32_t bit = 1u << ch;
+    lh_cand_t *k = &d->cand[ch];
+    if (!(d->ch_mask & bit)) {
+        d->ch_mask |= bit;
+        d->cand_sum += w;
+        d->cand_ch++;
+        k->angle1 = lh_sweep_angle(d, c, w);
+        k->hit1 = c & d->mask;
+        k->width1 = (uint16_t)w;
+        k->width2 = 0;
+        k->n = 1;
+        return;
+    }
+    if (k->n < 255u) {
+        k->n++;
+        d->cand_extra++;
+    } else {
+        d->stats.sweeps_ambiguous++;   /* saturated count: this one is dropped here */
+    }
+    if (w > k->width1) {
+        d->cand_sum += w - k->width1;
+        k->width2 = k->width1;
+        k->width1 = (uint16_t)w;
+        k->angle1 = lh_sweep_angle(d, c, w);
+        k->hit1 = c & d->mask;
+    } else if (w > k->width2) {
+        k->width2 = (uint16_t)w;
+    }
+}
 
 #endif /* LH_INTERNAL_H */

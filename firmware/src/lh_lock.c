@@ -7,17 +7,11 @@
  * a flash within th.place_tol of slot_t + j * station_dt is station j's, and moves slot_t
  * by a quarter of its error (phase tracking, drift).  A slot closes when time reaches the
  * next slot's window; LH_LOCK_LOSS_SLOTS slots in a row without a placed flash lose lock.
- * Nothing is ever placed from a guess. */
-#include "lh_internal.h"
+ * Nothing is ever placed from a guess.  Distances are unsigned range checks (lh_near), so
+ * no tick difference can overflow (fuzzer, firmware/fuzz/regressions). */
+#include <string.h>
 
-/* |a - b| without overflow: a signed tick difference may be anywhere in +-2^31 (a flash
- * half a counter period away), and subtracting a spacing from it, or negating INT32_MIN,
- * would overflow int32 (found by the fuzzer, firmware/fuzz/regressions). */
-static uint32_t lh_dist(int32_t a, int32_t b)
-{
-    const int64_t e = (int64_t)a - (int64_t)b;
-    return (uint32_t)(e < 0 ? -e : e);
-}
+#include "lh_internal.h"
 
 void lh_slot_reset(lh_decoder_t *d)
 {
@@ -26,6 +20,16 @@ void lh_slot_reset(lh_decoder_t *d)
     d->slot_bad = false;
     d->ref_ok = false;
     d->ref_extrap = false;
+    d->ch_mask = 0;
+    d->cand_sum = 0;
+    d->cand_ch = 0;
+    d->cand_extra = 0;
+}
+
+/* The open slot's candidates cannot be resolved (no usable reference): count them. */
+void lh_slot_drop_candidates(lh_decoder_t *d)
+{
+    d->stats.sweeps_no_station += d->cand_ch + d->cand_extra;
     d->ch_mask = 0;
 }
 
@@ -47,7 +51,7 @@ static void lh_slot_update_ref(lh_decoder_t *d)
     uint32_t n = d->slot_idx - d->last_slot[s];
     if (!d->have_last[s] || n == 0u || n > LH_EXTRAP_MAX_SLOTS)
         return;
-    d->ref_t = (d->last_t[s] + n * d->th.slot) & d->mask;
+    d->ref_t = d->last_t[s] + n * d->th.slot;
     d->ref_ok = true;
     d->ref_extrap = true;
 }
@@ -72,31 +76,34 @@ static void lh_ootx_missed(lh_decoder_t *d, unsigned s)
 /* Try to place f in the open slot; false if it fits no free position. */
 static bool lh_place(lh_decoder_t *d, const lh_flash_t *f)
 {
-    const int32_t off = lh_sdiff(d, f->t, d->slot_t);
-    const int32_t tol = (int32_t)d->th.place_tol;
-    for (unsigned j = 0; j < d->cfg.n_stations; j++) {
-        if (lh_dist(off, (int32_t)(j * d->th.station_dt)) > (uint32_t)tol)
+    const uint32_t off = f->t - d->slot_t;
+    const uint32_t tol = d->th.place_tol;
+    const unsigned n_st = d->cfg.n_stations;
+    for (unsigned j = 0; j < n_st; j++) {
+        const uint32_t e = off - j * d->th.station_dt;
+        if (e + tol > 2u * tol)
             continue;
-        const int32_t e = off - (int32_t)(j * d->th.station_dt);  /* within +-tol here */
-        if (d->placed & (1u << j))
+        const unsigned bit = 1u << j;
+        if (d->placed & bit)
             return false;   /* a second flash at one position: not the pattern */
-        for (unsigned k = 0; k < d->cfg.n_stations; k++)
-            if ((d->placed & (1u << k)) && ((d->sflash[k].code ^ f->code) & 1u))
-                d->slot_bad = true;   /* stations disagree on the rotor */
+        if (!d->placed)
+            d->slot_axis = f->code & 1u;
+        else if ((d->slot_axis ^ f->code) & 1u)
+            d->slot_bad = true;   /* stations disagree on the rotor */
         /* who sweeps: this station (skip = 0), or with two stations its partner (skip = 1) */
-        int claim = !(f->code & 4u) ? (int)j : (d->cfg.n_stations == 2u ? (int)(1u - j) : -1);
+        int claim = !(f->code & 4u) ? (int)j : (n_st == 2u ? (int)(1u - j) : -1);
         if (claim >= 0) {
             if (d->sweeper >= 0 && d->sweeper != claim)
                 d->slot_bad = true;   /* the flashes disagree on the sweeping station */
             d->sweeper = (int8_t)claim;
         }
         d->sflash[j] = *f;
-        d->placed = (uint8_t)(d->placed | (1u << j));
+        d->placed = (uint8_t)(d->placed | bit);
         d->have_last[j] = true;
         d->last_t[j] = f->t;
         d->last_slot[j] = d->slot_idx;
         lh_slot_update_ref(d);
-        d->slot_t = (d->slot_t + (uint32_t)(e / 4)) & d->mask;
+        d->slot_t += (uint32_t)((int32_t)e / 4);   /* phase tracking */
         lh_ootx_result(d, lh_ootx_push_bit(&d->ootx[j], (f->code >> 1) & 1u));
         return true;
     }
@@ -113,6 +120,7 @@ static void lh_lock_now(lh_decoder_t *d, uint32_t slot_t, const lh_flash_t *fl, 
     lh_slot_reset(d);
     for (unsigned s = 0; s < LH_MAX_STATIONS; s++)
         d->have_last[s] = false;
+    memset(d->whist, 0, sizeof d->whist);   /* slot_idx restarts */
     for (unsigned i = 0; i < n; i++)
         if (lh_place(d, &fl[i]))
             d->stats.flashes_unplaced--;   /* counted as unplaced when they arrived */
@@ -122,7 +130,7 @@ static void lh_lock_now(lh_decoder_t *d, uint32_t slot_t, const lh_flash_t *fl, 
 
 static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
 {
-    const int32_t tol = (int32_t)d->th.acq_tol;
+    const uint32_t tol = d->th.acq_tol;
     const unsigned axis = f->code & 1u;
     d->stats.flashes_unplaced++;
     if (d->cfg.n_stations == 1u) {
@@ -130,9 +138,7 @@ static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
             d->grp_n = 0;
             return;
         }
-        if (d->grp_n > 0u &&
-            lh_dist(lh_sdiff(d, f->t, d->grp_t), (int32_t)d->th.slot) <= (uint32_t)tol &&
-            axis != d->grp_axis)
+        if (d->grp_n > 0u && lh_near(f->t, d->grp_t, d->th.slot, tol) && axis != d->grp_axis)
             d->grp_n++;
         else
             d->grp_n = 1;
@@ -145,9 +151,7 @@ static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
     /* chain of flashes spaced station_dt with one axis */
     if (d->acq_n > 0u) {
         const lh_flash_t *last = &d->acq[d->acq_n - 1u];
-        int32_t dt = lh_sdiff(d, f->t, last->t);
-        if (!(lh_dist(dt, (int32_t)d->th.station_dt) <= (uint32_t)tol &&
-              ((last->code ^ f->code) & 1u) == 0u))
+        if (!(lh_near(f->t, last->t, d->th.station_dt, tol) && ((last->code ^ f->code) & 1u) == 0u))
             d->acq_n = 0;
     }
     d->acq[d->acq_n++] = *f;
@@ -162,9 +166,7 @@ static void lh_acquire(lh_decoder_t *d, const lh_flash_t *f)
         d->grp_n = 0;
         return;
     }
-    if (d->grp_n > 0u &&
-        lh_dist(lh_sdiff(d, start, d->grp_t), (int32_t)d->th.slot) <= (uint32_t)tol &&
-        axis != d->grp_axis)
+    if (d->grp_n > 0u && lh_near(start, d->grp_t, d->th.slot, tol) && axis != d->grp_axis)
         d->grp_n++;
     else
         d->grp_n = 1;
@@ -207,22 +209,17 @@ void lh_lock_lose(lh_decoder_t *d)
 
 void lh_slot_close(lh_decoder_t *d)
 {
-    if (d->ref_ok) {
+    if (d->ref_ok)
         lh_sweep_resolve(d);
-    } else {
-        /* cannot happen (flashes precede sweeps), but never lose a pulse silently */
-        uint32_t m = d->ch_mask;
-        while (m) {
-            unsigned ch = (unsigned)__builtin_ctz(m);
-            m &= m - 1u;
-            d->stats.sweeps_no_station += d->cand[ch].n;
-        }
-    }
-    for (unsigned s = 0; s < d->cfg.n_stations; s++)
-        if (!(d->placed & (1u << s)))
-            lh_ootx_missed(d, s);   /* its bit of this slot is missing */
+    else
+        lh_slot_drop_candidates(d);   /* cannot happen (flashes precede sweeps) */
+    const unsigned all = (1u << d->cfg.n_stations) - 1u;
+    if (d->placed != all)
+        for (unsigned s = 0; s < d->cfg.n_stations; s++)
+            if (!(d->placed & (1u << s)))
+                lh_ootx_missed(d, s);   /* its bit of this slot is missing */
     d->blind = d->placed ? 0u : (uint16_t)(d->blind + 1u);
-    d->slot_t = (d->slot_t + d->th.slot) & d->mask;
+    d->slot_t += d->th.slot;
     d->slot_idx++;
     lh_slot_reset(d);
     if (d->blind >= LH_LOCK_LOSS_SLOTS)
@@ -232,9 +229,6 @@ void lh_slot_close(lh_decoder_t *d)
 void lh_lock_tick(lh_decoder_t *d, uint32_t t)
 {
     const int32_t next = (int32_t)d->th.next_slot;
-    int32_t dt = lh_sdiff(d, t, d->slot_t);
-    while (d->locked && dt >= next) {
+    while (d->locked && lh_sd(t, d->slot_t) >= next)
         lh_slot_close(d);
-        dt = lh_sdiff(d, t, d->slot_t);
-    }
 }

@@ -1,104 +1,315 @@
-/* lh_reorder.c - put pulse records back in rising-edge order.
+/* lh_reorder.c - the per-pulse entry (lh_decoder_push): counter unwrapping, the rising-edge
+ * reorder window, and the dispatch of released pulses.
+ *
+ * Internal time: with counter_bits < 32 each record's counter value is unwrapped against
+ * the previous record's (signed difference modulo the counter), so every later
+ * difference is one 32-bit subtraction and no comparison masks; internal time agrees
+ * with the counter modulo 2^counter_bits, outputs are masked back.  With 32 bits the
+ * internal time is the counter itself.
  *
  * Records arrive when their falling edge is captured, so a long pulse (a sync copy) comes
  * after shorter ones that rose later, and a host link may shuffle channels a little.  The
  * window is a ring buffer sorted by rise; a pulse is released once the newest rise is more
  * than th.reorder_w past it.  A record older than the last released one is late (counted,
- * dropped); a full window releases its oldest early (counted, not lost). */
+ * dropped); a full window releases its oldest early (counted, not lost).  Sync copies of
+ * one flash merge on arrival into one entry (earliest rise, longest width); the newest
+ * such entry is remembered (rw_fi), so a copy merges without a search.
+ *
+ * Sweep pulses skip the window when that cannot change anything (the common case, so the
+ * window holds little but flashes): no flash entry is held (the pulses held are sweeps of
+ * the same slot, noise or ambient, none of which changes the state a sweep sees, and
+ * candidates of one slot do not depend on their order), the open slot does not end before
+ * the pulse, and an open flash has either no copy left to come or is not yet due to
+ * close.  The open flash closes at the sweep when the sweep rose more than th.merge +
+ * th.reorder_w after it: a copy of that flash arriving later would be more than the
+ * window late.  Otherwise the sweep takes the window like any pulse. */
 #include "lh_internal.h"
 
-static void lh_reorder_release_head(lh_decoder_t *d)
+#define LH_RW_MASK (LH_REORDER_CAP - 1u)
+
+/* Release the oldest entry and hand it to its stage.  Sweep pulses go straight to
+ * lh_sweep_add; everything else to lh_process_other (lh_classify.c). */
+static LH_ALWAYS_INLINE void lh_release_head(lh_decoder_t *d)
 {
-    lh_pulse_t p = d->rw[d->rw_head];
-    d->rw_head = (uint16_t)((d->rw_head + 1u) & (LH_REORDER_CAP - 1u));
-    d->rw_count--;
+    const uint32_t h = d->rw_head;
+    const lh_pulse_t p = d->rw[h & LH_RW_MASK];
+    d->rw_head = h + 1u;
     d->last_released = p.rise;
     d->released_any = true;
-    lh_process_pulse(d, &p);
+    if (lh_sd(p.rise, d->t_ev) >= 0)
+        lh_events(d, p.rise);   /* the open flash or the open slot closes first */
+    if (p.flags == 0u && (uint32_t)p.width - d->th.noise_max < d->th.sweep_span) {
+        if (d->locked)
+            lh_sweep_add(d, p.rise, p.width, p.channel);
+        else
+            d->stats.sweeps_unlocked++;
+        return;
+    }
+    if (p.flags & LH_PULSE_F_MERGED) {
+        d->rw_nflash--;
+        if ((h & LH_RW_MASK) == d->rw_fi)
+            d->rw_fi_ok = false;
+    }
+    lh_process_other(d, &p);
 }
 
-void lh_reorder_insert(lh_decoder_t *d, const lh_pulse_t *p)
-{
-    lh_pulse_t q = *p;
-    q.rise &= d->mask;
-    if (d->released_any && lh_sdiff(d, q.rise, d->last_released) < 0) {
-        /* Behind the last released pulse: late, unless it is behind by more than a quarter
-         * of the counter range, which only a gap in the stream (stations off, receiver
-         * covered) longer than half the range produces: then start afresh. */
-        if (lh_tdiff(d, d->last_released, q.rise) <= (d->half >> 1)) {
-            d->stats.late++;
-            return;
-        }
-        lh_reorder_drain(d);
-        lh_flash_close(d);
-        lh_lock_lose(d);   /* the slot pattern cannot be carried across the gap */
-        d->rw_started = false;
-        d->released_any = false;
-    }
-    q.flags &= LH_PULSE_F_WIDTH_SATURATED;
-    if (!(q.flags & LH_PULSE_F_WIDTH_SATURATED) && q.width >= d->th.sync_min &&
-        q.width < d->th.ambient_min) {
-        /* a sync copy: the copies of one flash arrive together (their falling edges line
-         * up), so merge it into its flash's entry if that is still in the window */
-        d->stats.sync_copies++;
-        unsigned j = (d->rw_head + d->rw_count) & (LH_REORDER_CAP - 1u);
-        for (unsigned n = d->rw_count; n > 0u; n--) {
-            j = (j - 1u) & (LH_REORDER_CAP - 1u);
-            lh_pulse_t *e = &d->rw[j];
-            int32_t dt = lh_sdiff(d, q.rise, e->rise);
-            if (dt > (int32_t)d->th.merge)
-                break;
-            if ((e->flags & LH_PULSE_F_MERGED) && dt >= -(int32_t)d->th.merge) {
-                if (q.width > e->width)
-                    e->width = q.width;
-                if (dt < 0) {   /* earlier rise: the entry moves back to its place */
-                    e->rise = q.rise;
-                    for (unsigned k = n - 1u; k > 0u; k--) {
-                        unsigned prev = (j - 1u) & (LH_REORDER_CAP - 1u);
-                        if (lh_sdiff(d, d->rw[prev].rise, d->rw[j].rise) <= 0)
-                            break;
-                        lh_pulse_t x = d->rw[prev];
-                        d->rw[prev] = d->rw[j];
-                        d->rw[j] = x;
-                        j = prev;
-                    }
-                }
-                return;   /* newest unchanged: the merged copy rose no later than newest */
-            }
-        }
-        q.flags |= LH_PULSE_F_MERGED;
-    }
-    if (d->rw_count >= LH_REORDER_CAP) {
-        d->stats.reorder_overflow++;
-        lh_reorder_release_head(d);
-        /* the early release may have overtaken this pulse */
-        if (lh_sdiff(d, q.rise, d->last_released) < 0) {
-            d->stats.late++;
-            return;
-        }
-    }
-    /* insertion from the tail: usually zero or one step */
-    unsigned i = (d->rw_head + d->rw_count) & (LH_REORDER_CAP - 1u);
-    unsigned n = d->rw_count;
-    while (n > 0u) {
-        unsigned prev = (i - 1u) & (LH_REORDER_CAP - 1u);
-        if (lh_sdiff(d, d->rw[prev].rise, q.rise) <= 0)
-            break;
-        d->rw[i] = d->rw[prev];
-        i = prev;
-        n--;
-    }
-    d->rw[i] = q;
-    d->rw_count++;
-    if (!d->rw_started || lh_sdiff(d, q.rise, d->newest) > 0)
-        d->newest = q.rise;
-    d->rw_started = true;
-    while (d->rw_count > 0u && lh_tdiff(d, d->newest, d->rw[d->rw_head].rise) > d->th.reorder_w)
-        lh_reorder_release_head(d);
-}
+static LH_NOINLINE void lh_release_one(lh_decoder_t *d) { lh_release_head(d); }
 
 void lh_reorder_drain(lh_decoder_t *d)
 {
-    while (d->rw_count > 0u)
-        lh_reorder_release_head(d);
+    while (d->rw_head != d->rw_tail)
+        lh_release_one(d);
+}
+
+/* A record behind the last released one: late (true), unless it is behind by more than a
+ * quarter of the counter range, which only a gap in the stream (stations off, receiver
+ * covered) longer than half the range produces: then start afresh (false). */
+static LH_NOINLINE bool lh_behind(lh_decoder_t *d, uint32_t t)
+{
+    if (!d->released_any)
+        return false;
+    if (d->last_released - t <= d->quarter) {
+        d->stats.late++;
+        return true;
+    }
+    lh_reorder_drain(d);
+    lh_flash_close(d);
+    lh_lock_lose(d);   /* the slot pattern cannot be carried across the gap */
+    d->rw_started = false;
+    d->released_any = false;
+    lh_events_update(d);
+    return false;
+}
+
+static LH_NOINLINE uint32_t lh_unwrap(lh_decoder_t *d, uint32_t raw)
+{
+    const uint32_t s = d->shift;
+    const uint32_t t = d->ext_last + (uint32_t)((int32_t)((raw - d->raw_last) << s) >> s);
+    d->raw_last = raw;
+    d->ext_last = t;
+    return t;
+}
+
+/* The merged entry at ring index j took a copy rising earlier (t): move it back to its
+ * place (pos = entries before it). */
+static LH_NOINLINE void lh_merge_earlier(lh_decoder_t *d, unsigned j, uint32_t t)
+{
+    d->rw[j].rise = t;
+    for (unsigned pos = (j - d->rw_head) & LH_RW_MASK; pos > 0u; pos--) {
+        const unsigned prev = (j - 1u) & LH_RW_MASK;
+        if (lh_sd(d->rw[prev].rise, t) <= 0)
+            break;
+        const lh_pulse_t x = d->rw[prev];
+        d->rw[prev] = d->rw[j];
+        d->rw[j] = x;
+        j = prev;
+    }
+    d->rw_fi = j;
+    d->rw_fi_ok = true;
+}
+
+/* A sync copy whose flash is not the newest merged entry: search from the newest entry
+ * back, down to th.merge before t.  False: no entry (the copy starts one). */
+static LH_NOINLINE bool lh_merge_search(lh_decoder_t *d, uint32_t t, uint32_t w)
+{
+    const int32_t mg = (int32_t)d->th.merge;
+    for (uint32_t i = d->rw_tail; i != d->rw_head;) {
+        i--;
+        lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
+        const int32_t dt = lh_sd(t, e->rise);
+        if (dt > mg)
+            break;
+        if ((e->flags & LH_PULSE_F_MERGED) && dt >= -mg) {
+            if (w > e->width)
+                e->width = (uint16_t)w;
+            d->stats.sync_copies++;
+            if (dt < 0)
+                lh_merge_earlier(d, i & LH_RW_MASK, t);
+            else {
+                d->rw_fi = i & LH_RW_MASK;
+                d->rw_fi_ok = true;
+            }
+            return true;
+        }
+    }
+    return false;
+}
+
+/* Insert a record that does not go to the tail, or into a full window.  False: late. */
+static LH_NOINLINE bool lh_insert_slow(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch,
+                                       unsigned fl)
+{
+    if (d->rw_tail - d->rw_head >= LH_REORDER_CAP) {
+        d->stats.reorder_overflow++;
+        lh_release_one(d);
+        /* the early release may have overtaken this pulse */
+        if (lh_sd(t, d->last_released) < 0) {
+            d->stats.late++;
+            return false;
+        }
+    }
+    uint32_t i = d->rw_tail;
+    while (i != d->rw_head) {
+        const unsigned prev = (i - 1u) & LH_RW_MASK;
+        if (lh_sd(d->rw[prev].rise, t) <= 0)
+            break;
+        d->rw[i & LH_RW_MASK] = d->rw[prev];
+        if (d->rw_fi == prev)
+            d->rw_fi = i & LH_RW_MASK;
+        i--;
+    }
+    lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
+    e->rise = t;
+    e->width = (uint16_t)w;
+    e->channel = (uint8_t)ch;
+    e->flags = (uint8_t)fl;
+    d->rw_tail++;
+    if (fl & LH_PULSE_F_MERGED) {
+        d->rw_fi = i & LH_RW_MASK;
+        d->rw_fi_ok = true;
+        d->rw_nflash++;
+        d->stats.sync_copies++;
+    }
+    return true;
+}
+
+/* Release what the window holds past th.reorder_w behind the newest rise. */
+static LH_NOINLINE void lh_release_due(lh_decoder_t *d)
+{
+    while (d->rw_head != d->rw_tail &&
+           d->newest - d->rw[d->rw_head & LH_RW_MASK].rise > d->th.reorder_w)
+        lh_release_head(d);
+}
+
+static LH_ALWAYS_INLINE void lh_newest_and_release(lh_decoder_t *d, uint32_t t)
+{
+    if (lh_sd(t, d->newest) > 0 || !d->rw_started) {
+        d->newest = t;
+        d->rw_started = true;
+    }
+    if (d->rw_head != d->rw_tail &&
+        d->newest - d->rw[d->rw_head & LH_RW_MASK].rise > d->th.reorder_w)
+        lh_release_due(d);
+}
+
+/* Every case, internal time t. */
+static LH_NOINLINE void lh_push_general(lh_decoder_t *d, uint32_t t, const lh_pulse_t *p)
+{
+    if (lh_sd(t, d->last_released) < 0 && lh_behind(d, t))
+        return;
+    const unsigned ch = p->channel;
+    const uint32_t w = p->width;
+    unsigned fl = p->flags & LH_PULSE_F_WIDTH_SATURATED;
+    if (!fl && w - d->th.noise_max < d->th.sweep_span) {
+        /* a sweep pulse: straight to its slot when the window cannot matter (above) */
+        if (d->rw_nflash == 0u &&
+            (!d->locked || lh_sd(t, d->slot_t) < (int32_t)d->th.next_slot) &&
+            (!d->flash_open || t - d->fa.t <= d->th.merge ||
+             t - d->fa.t > d->th.merge + d->th.reorder_w)) {
+            if (d->flash_open && t - d->fa.t > d->th.merge)
+                lh_events(d, t);   /* closes the flash (and the slot only if the flash
+                                    * moved its end before t, as a release would) */
+            if (d->locked)
+                lh_sweep_add(d, t, w, ch);
+            else
+                d->stats.sweeps_unlocked++;
+            lh_newest_and_release(d, t);
+            return;
+        }
+    } else if (!fl && w - d->th.sync_min < d->th.sync_span) {
+        /* a sync copy: merge it into its flash's entry (newest first) */
+        if (d->rw_fi_ok) {
+            lh_pulse_t *e = &d->rw[d->rw_fi];
+            if (t - e->rise + d->th.merge <= 2u * d->th.merge) {
+                if (w > e->width)
+                    e->width = (uint16_t)w;
+                d->stats.sync_copies++;
+                if (lh_sd(t, e->rise) < 0)
+                    lh_merge_earlier(d, d->rw_fi, t);
+                return;   /* newest unchanged, as for every merged copy */
+            }
+        }
+        if (d->rw_nflash > (d->rw_fi_ok ? 1u : 0u) && lh_merge_search(d, t, w))
+            return;
+        fl = LH_PULSE_F_MERGED;   /* the first copy of a flash: a new entry */
+    }
+    const uint32_t tail = d->rw_tail;
+    if (tail - d->rw_head < LH_REORDER_CAP && !(fl & LH_PULSE_F_MERGED) &&
+        (tail == d->rw_head || lh_sd(d->rw[(tail - 1u) & LH_RW_MASK].rise, t) <= 0)) {
+        lh_pulse_t *e = &d->rw[tail & LH_RW_MASK];
+        e->rise = t;
+        e->width = (uint16_t)w;
+        e->channel = (uint8_t)ch;
+        e->flags = (uint8_t)fl;
+        d->rw_tail = tail + 1u;
+    } else if (!lh_insert_slow(d, t, w, ch, fl)) {
+        return;
+    }
+    lh_newest_and_release(d, t);
+}
+
+/* The common cases inline, without calls but in tail position: a sweep pulse that skips
+ * the window while no flash is open, a sync copy that joins the newest flash entry. */
+static LH_ALWAYS_INLINE void lh_push_at(lh_decoder_t *d, uint32_t t, const lh_pulse_t *p)
+{
+    if (lh_sd(t, d->last_released) < 0) {
+        lh_push_general(d, t, p);
+        return;
+    }
+    const uint32_t w = p->width;
+    const unsigned fl = p->flags & LH_PULSE_F_WIDTH_SATURATED;
+    if (!fl && w - d->th.noise_max < d->th.sweep_span) {
+        if (d->rw_nflash == 0u && !d->flash_open) {
+            if (d->locked) {
+                if (lh_sd(t, d->slot_t) >= (int32_t)d->th.next_slot) {
+                    lh_push_general(d, t, p);
+                    return;
+                }
+                lh_sweep_add(d, t, w, p->channel);
+            } else {
+                d->stats.sweeps_unlocked++;
+            }
+            lh_newest_and_release(d, t);
+            return;
+        }
+    } else if (!fl && w - d->th.sync_min < d->th.sync_span && d->rw_fi_ok) {
+        const unsigned j = d->rw_fi;
+        lh_pulse_t *e = &d->rw[j];
+        if (t - e->rise + d->th.merge <= 2u * d->th.merge) {
+            if (lh_sd(t, e->rise) < 0) {
+                /* an earlier copy: the entry keeps its place if it is the oldest or its
+                 * predecessor rose no later than t */
+                if (j != (d->rw_head & LH_RW_MASK) &&
+                    lh_sd(d->rw[(j - 1u) & LH_RW_MASK].rise, t) > 0) {
+                    lh_push_general(d, t, p);
+                    return;
+                }
+                e->rise = t;
+            }
+            if (w > e->width)
+                e->width = (uint16_t)w;
+            d->stats.sync_copies++;
+            return;
+        }
+    }
+    lh_push_general(d, t, p);
+}
+
+static LH_NOINLINE void lh_push_unwrap(lh_decoder_t *d, const lh_pulse_t *p)
+{
+    lh_push_at(d, lh_unwrap(d, p->rise), p);
+}
+
+void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
+{
+    d->stats.pulses_in++;
+    if (p->channel >= d->cfg.n_channels) {
+        d->stats.bad_channel++;
+        return;
+    }
+    if (d->shift) {
+        lh_push_unwrap(d, p);
+        return;
+    }
+    lh_push_at(d, p->rise, p);
 }

@@ -1,52 +1,19 @@
 /* lh_sweep.c - sweep pulses of a locked slot -> angles.
  *
  * A candidate is a sweep-width pulse whose centre (rise + width/2: kept to the half tick,
- * or whole ticks as libsurvive with LH_CFG_CENTRE_FLOOR) lies in the laser-on window after the sweeping station's flash.  Per channel
- * the slot keeps its longest and second-longest candidate; at slot close:
+ * or whole ticks as libsurvive with LH_CFG_CENTRE_FLOOR) lies in the laser-on window after
+ * the sweeping station's flash; lh_sweep_add (inline, lh_internal.h) keeps per channel the
+ * longest and second-longest candidate and the sums the resolution needs.  At slot close:
  *   - several candidates and the second >= 3/5 of the longest: ambiguous, none is used
  *     (a reflection is a later pulse of similar or smaller width; a wrong angle is worse
  *     than a missing one);
  *   - the longest is used if it is within 1/4 .. 3x of the slot's mean longest width
  *     (libsurvive's filter), else counted in sweeps_width.
- * angle = (centre - flash - T/4) * 2 pi / T, in float (exact integer tick difference
- * first, then one multiply: error < 2e-7 rad). */
+ * angle = (centre - flash - T/4) * 2 pi / T, computed when the candidate becomes the
+ * channel's longest (lh_sweep_angle); the winners are written into the frame in place
+ * (lh_output_frame).  In the common slot (one candidate per channel) only the width
+ * filter is checked per channel. */
 #include "lh_internal.h"
-
-void lh_sweep_add(lh_decoder_t *d, const lh_pulse_t *p)
-{
-    if (!d->ref_ok) {
-        d->stats.sweeps_no_station++;
-        return;
-    }
-    const uint32_t c = (p->rise + (uint32_t)(p->width / 2u)) & d->mask;
-    const uint32_t dt = lh_tdiff(d, c, d->ref_t);
-    if (dt < d->th.win_lo || dt > d->th.win_hi) {
-        d->stats.sweeps_outside++;
-        return;
-    }
-    const unsigned ch = p->channel;
-    const uint32_t bit = 1u << ch;
-    lh_cand_t *k = &d->cand[ch];
-    if (!(d->ch_mask & bit)) {
-        d->ch_mask |= bit;
-        k->rise1 = p->rise;
-        k->width1 = p->width;
-        k->width2 = 0;
-        k->n = 1;
-        return;
-    }
-    if (k->n < 255u)
-        k->n++;
-    else
-        d->stats.sweeps_ambiguous++;   /* saturated count: this one is dropped here */
-    if (p->width > k->width1) {
-        k->width2 = k->width1;
-        k->width1 = p->width;
-        k->rise1 = p->rise;
-    } else if (p->width > k->width2) {
-        k->width2 = p->width;
-    }
-}
 
 static void lh_frame_begin_slot(lh_decoder_t *d, unsigned key)
 {
@@ -55,7 +22,8 @@ static void lh_frame_begin_slot(lh_decoder_t *d, unsigned key)
         lh_output_close(d);
     if (d->cur_keys == 0u) {
         d->cur_first_slot = d->slot_idx;
-        d->cur.t_ref = (d->placed & 1u) ? d->sflash[0].t : d->slot_t;
+        const uint32_t t = (d->placed & 1u) ? d->sflash[0].t : d->slot_t;
+        lh_output_frame(d)->t_ref = t & d->mask;
     }
     d->cur_keys = (uint16_t)(d->cur_keys | key);
 }
@@ -63,52 +31,53 @@ static void lh_frame_begin_slot(lh_decoder_t *d, unsigned key)
 void lh_sweep_resolve(lh_decoder_t *d)
 {
     const unsigned s = (unsigned)d->sweeper;
-    unsigned a = 0;
-    for (unsigned j = 0; j < d->cfg.n_stations; j++)
-        if (d->placed & (1u << j))
-            a = d->sflash[j].code & 1u;   /* all placed flashes agree (else slot_bad) */
-    const uint32_t flash = d->ref_t;
-    const uint16_t vbits = (uint16_t)((1u << (LH_AXES * s + a)) |
-                                      (d->ref_extrap ? 1u << (LH_VALID_EXTRAP_SHIFT + LH_AXES * s + a) : 0u));
-    lh_frame_begin_slot(d, 1u << (LH_AXES * s + a));
+    const unsigned a = d->slot_axis;   /* all placed flashes agree (else slot_bad) */
+    const unsigned key = 1u << (LH_AXES * s + a);
+    const uint16_t vbits = (uint16_t)(key | (d->ref_extrap ? key << LH_VALID_EXTRAP_SHIFT : 0u));
+    lh_frame_begin_slot(d, key);
 
     uint32_t m = d->ch_mask;
     if (m == 0u)
         return;
-    uint32_t sum = 0, cnt = 0;
-    while (m) {
-        unsigned ch = (unsigned)__builtin_ctz(m);
-        m &= m - 1u;
-        sum += d->cand[ch].width1;
-        cnt++;
-    }
-    const uint32_t mean = (sum + cnt / 2u) / cnt;
-    const int32_t q = (int32_t)d->th.quarter_int;
-    m = d->ch_mask;
     d->ch_mask = 0;
+    lh_frame_t *fr = lh_output_frame(d);
+    const uint32_t cnt = d->cand_ch;
+    const uint32_t mean = (d->cand_sum + cnt / 2u) / cnt;
+    /* accept lo <= w <= 3 mean, i.e. not (4 w < mean or w > 3 mean) */
+    const uint32_t lo = (mean + 3u) / 4u, span = 3u * mean - lo;
+    uint32_t n_ang = 0, n_amb = d->cand_extra, n_wid = 0;
+    const uint32_t now = d->slot_idx;
     while (m) {
-        unsigned ch = (unsigned)__builtin_ctz(m);
+        const unsigned ch = (unsigned)__builtin_ctz(m);
         m &= m - 1u;
         const lh_cand_t *k = &d->cand[ch];
         const uint32_t w1 = k->width1;
-        if (k->n > 1u && (uint32_t)k->width2 * LH_AMBIG_DEN >= w1 * LH_AMBIG_NUM) {
-            d->stats.sweeps_ambiguous += k->n;
+        if (n_amb && k->n > 1u && (uint32_t)k->width2 * LH_AMBIG_DEN >= w1 * LH_AMBIG_NUM) {
+            n_amb++;   /* with its n - 1 others, counted in cand_extra */
             continue;
         }
-        d->stats.sweeps_ambiguous += (uint32_t)k->n - 1u;
-        if (4u * w1 < mean || w1 > 3u * mean) {
-            d->stats.sweeps_width++;
+        /* the slot's width filter, and the channel's own recent width from this station:
+         * a sweep's width changes little from one turn to the next, a noise pulse's is
+         * anything (DECODER.md, "Sweep") */
+        const uint32_t hw = d->whist[ch][s][a].w;
+        if (w1 - lo > span ||
+            (hw && (uint16_t)(now - d->whist[ch][s][a].slot) <= LH_WHIST_SLOTS &&
+             (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM))) {
+            n_wid++;
             continue;
         }
-        const uint32_t c = (k->rise1 + w1 / 2u) & d->mask;
-        const int32_t dt = (int32_t)lh_tdiff(d, c, flash);
-        const float half = ((w1 & 1u) && !(d->cfg.flags & LH_CFG_CENTRE_FLOOR)) ? 0.5f : 0.0f;
-        d->cur.angle[ch][s][a] = ((float)(dt - q) + half - d->th.quarter_frac) * d->th.rad_per_tick;
-        d->cur.t_hit[ch][s][a] = c;
-        d->cur.valid[ch] = (uint16_t)(d->cur.valid[ch] | vbits);
-        d->cur_any = true;
-        d->stats.angles_out++;
-        if (d->ref_extrap)
-            d->stats.angles_extrapolated++;
+        d->whist[ch][s][a].w = (uint16_t)w1;
+        d->whist[ch][s][a].slot = (uint16_t)now;
+        fr->angle[ch][s][a] = k->angle1;
+        fr->t_hit[ch][s][a] = k->hit1;
+        fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
+        n_ang++;
     }
+    d->stats.sweeps_ambiguous += n_amb;
+    d->stats.sweeps_width += n_wid;
+    d->stats.angles_out += n_ang;
+    if (d->ref_extrap)
+        d->stats.angles_extrapolated += n_ang;
+    if (n_ang)
+        d->cur_any = true;
 }

@@ -2,10 +2,13 @@
  *
  *   bench_replay FILE [tick_hz] [n_channels] [locked_from]
  * FILE: raw lh_pulse_t records (8 bytes, little-endian), as written by
- *   python -m lhtwin.libsurvive_pulses (tests/host/write_pulses.py) from a recording.
- * The decoder runs twice over the first `locked_from` pulses... no: it runs once; the
- * function lh_bench_locked() is called for the pulses from index locked_from on, so that
- * callgrind's per-function inclusive cost separates the locked part from the start. */
+ *   tests/host/write_pulses.py from a recording.
+ * The decoder runs once over the file: lh_bench_run() takes the pulses before index
+ * locked_from, lh_bench_locked() the rest, so that callgrind separates the locked part
+ * (`--toggle-collect=lh_bench_locked`, or the callers of lh_decoder_push).  The
+ * baseline lh_bench_baseline() is a trivial pass over the same records (per channel sums
+ * of rise and width), the yardstick that experiments/bench_decoder.py divides by.  The
+ * three are kept apart (no inlining, no identical-code folding). */
 #include <stdio.h>
 #include <stdlib.h>
 
@@ -14,7 +17,24 @@
 static lh_decoder_t D;
 static lh_frame_t OUT[64];
 
-__attribute__((noinline)) static size_t lh_bench_run(const lh_pulse_t *p, size_t n)
+#if defined(__GNUC__) && !defined(__clang__)
+#define LH_BENCH_FN __attribute__((noinline, noipa))
+#else
+#define LH_BENCH_FN __attribute__((noinline))
+#endif
+
+LH_BENCH_FN static uint32_t lh_bench_baseline(const lh_pulse_t *p, size_t n)
+{
+    static uint32_t sum[256];
+    for (size_t i = 0; i < n; i++)
+        sum[p[i].channel] += p[i].rise + p[i].width;
+    uint32_t x = 0;
+    for (unsigned c = 0; c < 256u; c++)
+        x ^= sum[c];
+    return x;
+}
+
+LH_BENCH_FN static size_t lh_bench_run(const lh_pulse_t *p, size_t n)
 {
     size_t frames = 0;
     for (size_t i = 0; i < n; i++) {
@@ -26,7 +46,7 @@ __attribute__((noinline)) static size_t lh_bench_run(const lh_pulse_t *p, size_t
 }
 
 /* same loop, separate symbol: the pulses after lock */
-__attribute__((noinline)) static size_t lh_bench_locked(const lh_pulse_t *p, size_t n)
+LH_BENCH_FN static size_t lh_bench_locked(const lh_pulse_t *p, size_t n)
 {
     size_t frames = 0;
     for (size_t i = 0; i < n; i++) {
@@ -67,6 +87,7 @@ int main(int argc, char **argv)
     size_t from = argc > 4 ? (size_t)strtoul(argv[4], NULL, 10) : 0;
     if (from > n)
         from = n;
+    const uint32_t base = lh_bench_baseline(p, n);
     lh_decoder_init(&D, &c);
     size_t frames = lh_bench_run(p, from);
     frames += lh_bench_locked(p + from, n - from);
@@ -74,7 +95,8 @@ int main(int argc, char **argv)
     while (lh_decoder_pop(&D, &OUT[0]))
         frames++;
     const lh_stats_t *s = lh_decoder_stats(&D);
-    printf("pulses %zu frames %zu angles %u locks %u\n", n, frames, s->angles_out, s->locks);
+    printf("pulses %zu frames %zu angles %u locks %u baseline %08x\n", n, frames, s->angles_out,
+           s->locks, (unsigned)base);
     free(p);
     return 0;
 }
