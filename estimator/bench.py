@@ -100,18 +100,21 @@ def bench_solvers(n: int = 30, seed: int = 0, scene_path=JIG_SCENE, batch: int =
         "nelder_mead_solves_per_s": 1.0 / t_nm,
         # lm_solves_per_s / speedup: one solve_lm call per measurement (the single path);
         # the batched solver (solve_lm_batch, `batch` measurements per call) is lm_batch_*
-        "lm_mode": "single",
-        "lm_solves_per_s": 1.0 / t_lm,
-        "speedup": t_nm / t_lm,
-        "lm_batch_solves_per_s": 1.0 / t_b,
-        "batch_speedup": t_nm / t_b,
+        # lm_*: the LM solver as `lhtwin estimate` runs it on a capture (estimate_batch ->
+        # solve_lm_batch, `batch` measurements per call); lm_single_*: one solve_lm call per
+        # measurement.  Both solve the same measurements as Nelder-Mead, one at a time.
+        "lm_mode": "batched",
+        "lm_solves_per_s": 1.0 / t_b,
+        "speedup": t_nm / t_b,
         "batch_size": int(batch),
-        "max_position_diff_m": float(dp),
-        "max_angle_diff_rad": float(da),
+        "max_position_diff_m": float(dbn_p),
+        "max_angle_diff_rad": float(dbn_a),
+        "lm_single_solves_per_s": 1.0 / t_lm,
+        "single_speedup": t_nm / t_lm,
+        "single_max_position_diff_m": float(dp),
+        "single_max_angle_diff_rad": float(da),
         "batch_vs_lm_max_position_diff_m": float(db_p),
         "batch_vs_lm_max_angle_diff_rad": float(db_a),
-        "batch_vs_nelder_mead_max_position_diff_m": float(dbn_p),
-        "batch_vs_nelder_mead_max_angle_diff_rad": float(dbn_a),
         "nelder_mead_mean_fevals": float(np.mean([r.fevals for r in nm])),
         "lm_mean_iterations": float(np.mean([r.iterations for r in lm])),
         "estimate_nelder_mead_per_s": 1.0 / t_est_nm,
