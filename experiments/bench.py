@@ -18,7 +18,10 @@ DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 
 
 def bench_pipeline(seconds: float = 5.0, scene_path=DEFAULT_SCENE, seed: int = 0) -> dict:
-    """Twin -> bytes -> capture file -> C decoder -> Nelder-Mead, on the jig, timed by stage."""
+    """Twin -> bytes -> capture file -> C decoder -> estimator, on the jig, timed by stage.
+
+    realtime_factor is the pipeline as lhtwin runs it by default (LM); the paper's
+    Nelder-Mead is timed on the same measurements in the same run."""
     import twin
     from lhtwin.capture import make_meta, read_capture, write_capture
     from lhtwin.pipeline import decode_capture, group_measurements
@@ -43,14 +46,20 @@ def bench_pipeline(seconds: float = 5.0, scene_path=DEFAULT_SCENE, seed: int = 0
     stages["decode"] = time.perf_counter() - t
     groups = group_measurements(dec.angles, cap.rig, cap.stations)
     t = time.perf_counter()
-    poses = estimate_nodes(groups, cap.rig, cap.stations, solver="nelder-mead")
+    poses = estimate_nodes(groups, cap.rig, cap.stations, solver="lm")
     stages["estimate"] = time.perf_counter() - t
-    total = time.perf_counter() - t0
-    n_solves = len(poses)
+    front = stages["twin"] + stages["wire"] + stages["decode"]
+    total = front + stages["estimate"]
+    # the paper's Nelder-Mead on the same measurements, in the same run
+    t = time.perf_counter()
+    poses_nm = estimate_nodes(groups, cap.rig, cap.stations, solver="nelder-mead")
+    t_nm = time.perf_counter() - t
     return {"realtime_factor": seconds / total,
-            "nelder_mead_solves_per_s": n_solves / stages["estimate"],
+            "realtime_factor_nelder_mead": seconds / (front + t_nm),
+            "nelder_mead_solves_per_s": len(poses_nm) / t_nm,
+            "lm_solves_per_s": len(poses) / stages["estimate"],
             "simulated_s": seconds, "wall_s": total, "pulses": int(len(sim.pulses)),
-            "solves": n_solves,
+            "solves": len(poses),
             "stage_realtime_factor": {k: seconds / v for k, v in stages.items()},
             "stage_share": {k: v / total for k, v in stages.items()}}
 

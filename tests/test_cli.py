@@ -146,3 +146,13 @@ def test_multinode_command_writes_views(tmp_path):
         stage = Usd.Stage.Open(str(tmp_path / f"v_{motion}.usda"))
         assert stage.GetPrimAtPath("/World/Bodies/pelvis")
         assert stage.GetPrimAtPath("/World/NodesEst/chest")
+
+
+def test_bench_pipeline_json(tmp_path):
+    r = lhtwin("bench", "pipeline", "--seconds", "1", "--json", tmp_path / "b.json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads((tmp_path / "b.json").read_text())
+    # correctness of the figures' shape, not a speed threshold: speed is for the benchmark
+    assert doc["realtime_factor"] > 0 and doc["nelder_mead_solves_per_s"] > 0
+    assert doc["solves"] >= 25 and doc["simulated_s"] == 1.0
+    assert abs(sum(doc["stage_share"].values()) - 1.0) < 1e-9
