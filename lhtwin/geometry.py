@@ -37,8 +37,16 @@ def euler_to_rotation(alpha, beta, gamma) -> Rotation:
 
 
 def rotation_to_euler(r: Rotation) -> np.ndarray:
-    """(alpha, beta, gamma) in radians, the paper's orientation."""
-    return r.as_euler(EULER_ORDER)
+    """(alpha, beta, gamma) in radians, the paper's orientation.
+
+    At beta = +-90 deg (a board standing upright, as on the body) alpha and gamma are not
+    separable: scipy then sets gamma to 0 and warns; the warning is silenced here because
+    reports that meet it also give the rotation error about the board's own axes."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="Gimbal lock detected")
+        return r.as_euler(EULER_ORDER)
 
 
 def look_at_rotation(position, target, up=(0.0, 0.0, 1.0)) -> Rotation:
