@@ -41,16 +41,19 @@ def describe_calibration(used: dict, calibrated: bool) -> str:
 def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list[Station], *,
                    solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5, calibrated: bool = True,
                    progress=None, warm_start: bool = True, batch: bool = True,
-                   sigma_rad: float | None = None) -> PoseTable:
+                   sigma_rad: float | None = None, prior=None) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
     (estimator.api.estimate_batch: every measurement from its own triangulation start, one
     batched LM); otherwise one estimate() per measurement, warm-started from the node's last
     good pose.  Both reach the same optimum (tests/test_experiments.py).  sigma_rad, when
-    given, overrides sigma_deg (the likelihood's width)."""
+    given, overrides sigma_deg (the likelihood's width).  prior: the estimator's default
+    (a board facing up, as on the jig) unless given."""
     from estimator import Measurement, MeasurementModel, estimate
-    from estimator.api import estimate_batch
+    from estimator.api import DEFAULT_PRIOR, estimate_batch
+
+    prior = DEFAULT_PRIOR if prior is None else prior
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
     rows = []
@@ -58,14 +61,14 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         model = MeasurementModel(rig.node(node_name), stations, calibrated=calibrated)
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
-                                  sigma=sigma, progress=progress)
+                                  sigma=sigma, prior=prior, progress=progress)
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
             continue
         previous = None
         for i in range(len(g.cycle)):
             m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
                             angles=g.angles[i])
-            est = estimate(m, model, solver=solver, sigma=sigma,
+            est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
                            x0=previous if warm_start else None)
             if est.status == "ok":
                 previous = est

@@ -22,7 +22,9 @@ from lhtwin.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from lhtwin.pipeline import NodeMeasurements, decode_capture, group_measurements
 from lhtwin.score import dof_stats, pose_errors, truth_at
 
-from estimator import Measurement, MeasurementModel, Prior, estimate
+from estimator import Prior
+
+from . import common
 from lhtwin.formats import PoseTable
 
 CYCLE_HZ = 30.0
@@ -31,7 +33,7 @@ MOTIONS_DIR = Path(__file__).resolve().parents[1] / "scenes" / "motions"
 # Where each of the paper's two poses is held (s into the motion file): rest is still
 # throughout; right_leg_raise reaches the raised pose at 2.2 s and holds it until 5 s.
 HOLD_START_S = {"rest": 1.0, "right_leg_raise": 2.5}
-DEFAULT_SOLVER = "nelder-mead"       # what the paper command (experiments/paper.py) defaults to
+DEFAULT_SOLVER = common.DEFAULT_SOLVER   # as lhtwin paper: LM; Nelder-Mead is the baseline
 # The estimator's DEFAULT_PRIOR (upright cone 60 deg) is the jig's: a board facing up.  The body
 # boards face forward (tilt of their z axis from world up: 90 deg at rest, 15..143 deg over the
 # shipped motions, the shank in late swing facing 53 deg down), so under the 60 deg cone and the
@@ -43,36 +45,9 @@ BODY_PRIOR = Prior.upright(cone_deg=150.0, width_deg=5.0)
 def estimate_nodes(groups: dict[str, NodeMeasurements], rig, stations, *,
                    solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5,
                    prior: Prior = BODY_PRIOR, warm_start: bool = True, progress=None) -> PoseTable:
-    """experiments.common.estimate_nodes with a choice of prior: frame-by-frame MAP of every
-    node's measurements, one pose row each (status says why one is missing)."""
-    rows = []
-    for node_name, g in groups.items():
-        model = MeasurementModel(rig.node(node_name), stations)
-        previous = None
-        for i in range(len(g.cycle)):
-            m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
-                            angles=g.angles[i])
-            est = estimate(m, model, solver=solver, sigma=np.radians(sigma_deg), prior=prior,
-                           x0=previous if warm_start else None)
-            if est.ok:
-                previous = est
-            rows.append((g.cycle[i], g.t_s[i], node_name, est))
-            if progress is not None:
-                progress(1)
-    n = len(rows)
-    cov = np.full((n, 6, 6), np.nan)
-    for i, r in enumerate(rows):
-        if r[3].covariance is not None:
-            cov[i] = r[3].covariance
-    return PoseTable(
-        cycle=np.array([r[0] for r in rows], dtype=np.int64).reshape(n),
-        t_s=np.array([r[1] for r in rows], dtype=float).reshape(n),
-        node=np.array([r[2] for r in rows], dtype=object).reshape(n),
-        status=np.array([r[3].status for r in rows], dtype=object).reshape(n),
-        position=np.array([r[3].position for r in rows], dtype=float).reshape(n, 3),
-        quat_wxyz=np.array([r[3].quat_wxyz for r in rows], dtype=float).reshape(n, 4),
-        n_angles=np.array([r[3].n_angles for r in rows], dtype=int).reshape(n),
-        cov=cov)
+    """experiments.common.estimate_nodes with the body's prior (boards face any way but down)."""
+    return common.estimate_nodes(groups, rig, stations, solver=solver, sigma_deg=sigma_deg,
+                                 prior=prior, warm_start=warm_start, progress=progress)
 
 
 def rotation_errors(poses: PoseTable, truth, node: str) -> np.ndarray:

@@ -462,7 +462,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--measurements", type=int, default=30)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="nelder-mead")
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="lm",
+                   help="lm (default) or the paper's Nelder-Mead; both reach the same optimum")
     s.add_argument("--ideal", action="store_true")
     s.add_argument("--no-figures", action="store_true")
     s.add_argument("--rrd", help="rerun recording, one per motion: FILE -> FILE_<motion>.rrd")
