@@ -48,17 +48,21 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     (estimator.api.estimate_batch: every measurement from its own triangulation start, one
     batched LM); otherwise one estimate() per measurement, warm-started from the node's last
     good pose.  Both reach the same optimum (tests/test_experiments.py).  sigma_rad, when
-    given, overrides sigma_deg (the likelihood's width).  prior: the estimator's default
-    (a board facing up, as on the jig) unless given."""
-    from estimator import Measurement, MeasurementModel, estimate
+    given, overrides sigma_deg (the likelihood's width).  prior: unless given, each node's
+    upright cone from the rig (config.Node.prior_cone_deg), else the estimator's default."""
+    from estimator import Measurement, MeasurementModel, Prior, estimate
     from estimator.api import DEFAULT_PRIOR, estimate_batch
 
-    prior = DEFAULT_PRIOR if prior is None else prior
+    given = prior
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
     rows = []
     for node_name, g in groups.items():
-        model = MeasurementModel(rig.node(node_name), stations, calibrated=calibrated)
+        node = rig.node(node_name)
+        model = MeasurementModel(node, stations, calibrated=calibrated)
+        prior = given if given is not None else (
+            DEFAULT_PRIOR if node.prior_cone_deg is None else
+            Prior.upright(cone_deg=node.prior_cone_deg, width_deg=DEFAULT_PRIOR.upright_width_deg))
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
                                   sigma=sigma, prior=prior, progress=progress)

@@ -66,7 +66,8 @@ def crlb_table(table: dict) -> list[str]:
 
 
 def format_score(result: dict) -> str:
-    lines = [f"{'node':12}{'ok':>6}{'fail':>6}  " + "".join(f"{d + ' mae':>12}{d + ' std':>12}" for d in LABELS)]
+    lines = [f"{'node':12}{'ok':>6}{'fail':>6}  " + "".join(f"{d + ' mae':>12}{d + ' std':>12}" for d in LABELS)
+             + f"{'rot. mae':>12}"]
     for node, r in result["nodes"].items():
         cells = []
         for k, dof in enumerate(DOFS):
@@ -74,7 +75,11 @@ def format_score(result: dict) -> str:
             for key in ("mae", "std"):
                 v = r[dof].get(f"{key}_{unit}")
                 cells.append("-" if v is None else f"{v:.3f}{unit}")
+        rot = (r.get("rotation") or {}).get("mae_deg")
+        cells.append("-" if rot is None else f"{rot:.3f}deg")
         lines.append(f"{node:12}{r['ok']:>6}{r['failed']:>6}  " + "".join(f"{c:>12}" for c in cells))
+    lines.append("rot. mae: the angle of R_est R_true^T (the Euler errors are not separable at "
+                 "beta = +-90 deg)")
     lines.append("")
     lines.append(f"{'node':12}{'nees':>8}  " + "".join(f"{d + ' rmse/crlb':>18}{d + ' std/crlb':>18}"
                                                      for d in LABELS))

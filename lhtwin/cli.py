@@ -174,7 +174,7 @@ def cmd_estimate(a) -> int:
                      angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
                      likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
                      calibrated=not a.no_calibration, calibration_source=cal_used,
-                     prior="upright cone 60 deg")
+                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")

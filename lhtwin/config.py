@@ -133,6 +133,10 @@ class Node:
     name: str
     photodiodes: list[Photodiode]
     body: str | None = None  # the MuJoCo body that carries the node frame
+    # The estimator's upright prior for this node: half-angle of the cone around world up
+    # that its z axis (the board normal) stays in; None: the estimator's default (60 deg, a
+    # board lying face up as on the jig).  A board strapped to a body faces any way but down.
+    prior_cone_deg: float | None = None
 
     @property
     def positions(self) -> np.ndarray:
@@ -168,6 +172,7 @@ class Rig:
     def to_dict(self) -> dict:
         return {"nodes": [{
             "name": n.name, **({"body": n.body} if n.body else {}),
+            **({"prior_cone_deg": n.prior_cone_deg} if n.prior_cone_deg is not None else {}),
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
@@ -212,7 +217,8 @@ def parse_rig(doc: dict, path) -> Rig:
         body = nf.get("body")
         if body is not None and not isinstance(body, str):
             raise nf.error("body", "expected a string")
-        nodes.append(Node(name, pds, body))
+        cone = nf.number("prior_cone_deg", min=1.0, max=180.0) if nf.has("prior_cone_deg") else None
+        nodes.append(Node(name, pds, body, cone))
     return Rig(nodes, str(path))
 
 

@@ -189,6 +189,18 @@ def crlb_stats(poses: PoseTable, truth: TruthTrack, node: str, err: np.ndarray, 
                     "they had is unknown"}
 
 
+def rotation_error_stats(poses: PoseTable, truth: TruthTrack, node: str) -> dict:
+    """The angle of R_est R_true^T (deg): an orientation error that, unlike the Euler angles,
+    means the same at every pose (at beta = +-90 deg alpha and gamma are not separable)."""
+    sel = (poses.node == node) & (poses.status == "ok")
+    if not sel.any():
+        return {"mae_deg": None, "rmse_deg": None, "max_deg": None}
+    _, r_true = truth_at(truth.nodes[node], poses.t_s[sel])
+    ang = np.degrees((quat_wxyz_to_rotation(poses.quat_wxyz[sel]) * r_true.inv()).magnitude())
+    return {"mae_deg": float(ang.mean()), "rmse_deg": float(np.sqrt(np.mean(ang * ang))),
+            "max_deg": float(ang.max())}
+
+
 def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None = None) -> dict:
     unc = uncertainty if uncertainty is not None else Uncertainty(reason="not requested")
     result = {"nodes": {}}
@@ -203,6 +215,7 @@ def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None =
             stats[dof].update(cs["per_dof"][dof])
         result["nodes"][node] = {"estimates": total, "ok": int(sel.sum()),
                                  "failed": total - int(sel.sum()), **stats,
+                                 "rotation": rotation_error_stats(poses, truth, node),
                                  "nees_mean": cs["nees_mean"],
                                  "crlb_estimates": cs["crlb_estimates"],
                                  **({"crlb_note": cs["note"]} if cs.get("note") else {})}

@@ -124,3 +124,15 @@ def test_humanoid_scenes_load(n):
     model = mujoco.MjModel.from_xml_path(str(s.mjcf))
     for nd in s.rig.nodes:  # every node rides on a body of the model
         assert mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, nd.body) >= 0
+
+
+def test_node_prior_cone_round_trips(tmp_path):
+    s = config.load_scene(SCENES / "humanoid_2stations.toml")
+    assert all(n.prior_cone_deg == 150.0 for n in s.rig.nodes)
+    rig = config.parse_rig(s.rig.to_dict(), "meta")
+    assert rig.node("chest").prior_cone_deg == 150.0
+    assert config.load_scene(SCENES / "jig.toml").rig.node("node").prior_cone_deg is None
+    bad = s.rig.to_dict()
+    bad["nodes"][0]["prior_cone_deg"] = 400
+    with pytest.raises(InputError, match="prior_cone_deg"):
+        config.parse_rig(bad, "meta")
