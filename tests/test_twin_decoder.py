@@ -55,14 +55,15 @@ def test_ootx_round_trip_through_the_c_decoder(scene):
 
 
 def test_ideal_angles_through_the_c_decoder(scene):
-    """Bound 1.5 ticks of angle (6.7 urad): flash and centre each quantised by floor (within
-    one tick together), plus the decoder's integer half-width (half a tick)."""
+    """Bound 1 tick of angle (4.5 urad at 84 MHz): the flash's edge and the sweep's two edges
+    are each quantised by floor, so the centre, (rise + fall) / 2 kept to the half tick, is off
+    by (-1, 0] tick and so is the flash: their difference by less than one tick."""
     res = twin.simulate(scene, 1.0, ideal=True, jig_pose="b")
     dec, frames = decode(res)
     assert dec.stats["ootx_crc_errors"] == 0 and dec.stats["lock_losses"] == 0
     err = frames.angle - expected_by_channel(res)[None]
     assert frames.valid.sum() > 0.9 * 3 * 2 * 2 * 30
-    assert np.nanmax(np.abs(err)) < 1.5 * TICK_RAD
+    assert np.nanmax(np.abs(err)) < 1.0 * TICK_RAD
 
 
 def test_noisy_angles_through_the_c_decoder(scene):
