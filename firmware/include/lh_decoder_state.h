@@ -54,6 +54,7 @@ typedef struct {
     uint32_t place_tol;     /* placement tolerance around a flash's expected time */
     uint32_t acq_tol;       /* tolerance on spacings while acquiring */
     uint32_t win_lo, win_hi;/* laser-on window for sweep centres, after the flash */
+    uint32_t win_span;      /* win_hi - win_lo */
     uint32_t half_quarter;  /* T/4 in half ticks, integer part */
     float half_quarter_frac;/* and fractional part */
     float rad_per_half;     /* 2 pi / (T tick_hz) / 2: radians per half tick */
@@ -80,6 +81,11 @@ typedef struct {
     uint16_t width1, width2;  /* longest and second longest width */
     uint8_t n;                /* candidates seen */
 } lh_cand_t;
+
+/* A channel's last accepted width from one station and rotor, and its slot_idx (16 bits). */
+typedef struct {
+    uint16_t w, slot;
+} lh_whist_t;
 
 /* Times inside the decoder are "internal" ticks: the capture counter unwrapped to 32 bits
  * (equal to the counter when counter_bits = 32), so that every difference is one 32-bit
@@ -109,6 +115,9 @@ typedef struct {
     uint32_t last_released;
     uint32_t t_ev;        /* a released pulse rising at or after this runs lh_events():
                            * open flash closes, or the open slot closes (lh_classify.c) */
+    uint32_t fast_span;   /* a sweep rising t with t - last_released < fast_span takes the
+                           * fast path (lh_reorder.c, lh_fast_update); 0: none does */
+    bool fast_copy;       /* rw_fi_ok without unwrapping: a copy may merge on the fast path */
 
     /* flash being merged */
     bool flash_open;
@@ -132,6 +141,8 @@ typedef struct {
     bool ref_ok;          /* ref_t is usable for this slot's sweeps */
     bool ref_extrap;      /* ref_t extrapolated from the sweeper's last flash */
     uint32_t ref_t;       /* the sweeping station's flash time for this slot */
+    uint32_t win_base;    /* ref_t + th.win_lo: the laser-on window's start */
+    uint32_t ang_base;    /* 2 ref_t + th.half_quarter: the angle's offset in half ticks */
     bool have_last[LH_MAX_STATIONS];
     uint32_t last_t[LH_MAX_STATIONS];    /* each station's last measured flash */
     uint32_t last_slot[LH_MAX_STATIONS]; /* and its slot_idx */
@@ -145,7 +156,7 @@ typedef struct {
     uint32_t cand_extra;  /* candidates beyond the first of their channel */
     lh_cand_t cand[LH_MAX_CHANNELS];
     /* per channel, station and rotor: the width of the last angle, its slot (lh_sweep.c) */
-    struct { uint16_t w, slot; } whist[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];
+    lh_whist_t whist[LH_MAX_CHANNELS][LH_MAX_STATIONS][LH_AXES];
 
     /* the frame being filled: q[cur_slot] when cur_slot < LH_FRAME_QUEUE (written in
      * place, no copy), else the spare frame `cur` (the queue was full when it began) */

@@ -57,6 +57,7 @@ void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
     th->acq_tol = lh_t48(&c, LH_T48_ACQ_TOL);
     th->win_lo = lh_t48(&c, LH_T48_WIN_LO);
     th->win_hi = lh_t48(&c, LH_T48_WIN_HI);
+    th->win_span = th->win_hi - th->win_lo;
     /* T/4 = tick_hz / 240 ticks = tick_hz / 120 half ticks (T = 1/60 s) */
     th->half_quarter = c.tick_hz / 120u;
     th->half_quarter_frac = (float)(c.tick_hz % 120u) / 120.0f;
@@ -68,6 +69,7 @@ void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
         lh_ootx_init(&d->ootx[s]);
     lh_output_close(d);   /* points the first frame at the queue */
     lh_events_update(d);
+    lh_fast_update(d);
 }
 
 /* lh_decoder_push: lh_reorder.c (the window is the per-pulse path) */
@@ -86,6 +88,7 @@ void lh_decoder_flush(lh_decoder_t *d)
     }
     lh_output_close(d);
     lh_events_update(d);
+    lh_fast_update(d);
 }
 
 size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t *out,

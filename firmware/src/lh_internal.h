@@ -58,6 +58,7 @@ static inline bool lh_near(uint32_t a, uint32_t b, uint32_t off, uint32_t tol)
 
 /* lh_reorder.c: the window (lh_decoder_push is the entry) */
 void lh_reorder_drain(lh_decoder_t *d);
+void lh_fast_update(lh_decoder_t *d);
 /* lh_classify.c: rare classes of a released pulse, time events, the sync code */
 void lh_process_other(lh_decoder_t *d, const lh_pulse_t *p);
 void lh_events(lh_decoder_t *d, uint32_t t);
@@ -77,15 +78,30 @@ void lh_slot_drop_candidates(lh_decoder_t *d);
 void lh_sweep_resolve(lh_decoder_t *d);
 /* lh_output.c */
 void lh_output_close(lh_decoder_t *d);
-lh_frame_t *lh_output_frame(lh_decoder_t *d);
+/* the frame being filled */
+static inline lh_frame_t *lh_output_frame(lh_decoder_t *d)
+{
+    return d->cur_slot < LH_FRAME_QUEUE ? &d->q[d->cur_slot] : &d->cur;
+}
 
 /* The angle of a sweep centre c (internal ticks, whole) of a pulse of width w against the
  * slot's reference: (centre - flash - T/4) * 2 pi / T, the exact integer difference in
  * half ticks first, then one float multiply (error < 2e-7 rad). */
 static LH_ALWAYS_INLINE float lh_sweep_angle(const lh_decoder_t *d, uint32_t c, uint32_t w)
 {
-    const int32_t x = (int32_t)(2u * (c - d->ref_t) - d->th.half_quarter + (w & d->th.half_mask));
+    /* ang_base = 2 ref_t + T/4 (half ticks, lh_set_ref): the same wrapping sum as
+     * 2 (c - ref_t) - T/4 */
+    const int32_t x = (int32_t)(2u * c - d->ang_base + (w & d->th.half_mask));
     return ((float)x - d->th.half_quarter_frac) * d->th.rad_per_half;
+}
+
+/* The sweeping station's flash time of the open slot, and what the sweeps derive from it. */
+static inline void lh_set_ref(lh_decoder_t *d, uint32_t t)
+{
+    d->ref_t = t;
+    d->win_base = t + d->th.win_lo;
+    d->ang_base = 2u * t + d->th.half_quarter;
+    d->ref_ok = true;
 }
 
 /* lh_sweep.c's first half, inline because it runs for every sweep pulse: a sweep-width
@@ -96,14 +112,10 @@ static LH_ALWAYS_INLINE float lh_sweep_angle(const lh_decoder_t *d, uint32_t c, 
  * window opens 44444 ticks (48 MHz) after the reference flash, past every other flash
  * position of the slot, so every flash of the slot was placed before (a flash placed
  * later could only mark the slot bad, which drops its candidates). */
-static LH_ALWAYS_INLINE void lh_sweep_add(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch)
+static LH_ALWAYS_INLINE void lh_sweep_cand(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch)
 {
-    if (!d->ref_ok) {
-        d->stats.sweeps_no_station++;
-        return;
-    }
     const uint32_t c = t + (w >> 1);
-    if (c - d->ref_t - d->th.win_lo > d->th.win_hi - d->th.win_lo) {
+    if (c - d->win_base > d->th.win_span) {
         d->stats.sweeps_outside++;
         return;
     }
@@ -135,6 +147,16 @@ static LH_ALWAYS_INLINE void lh_sweep_add(lh_decoder_t *d, uint32_t t, uint32_t 
     } else if (w > k->width2) {
         k->width2 = (uint16_t)w;
     }
+}
+
+/* The same, for a slot whose reference may be missing. */
+static LH_ALWAYS_INLINE void lh_sweep_add(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch)
+{
+    if (!d->ref_ok) {
+        d->stats.sweeps_no_station++;
+        return;
+    }
+    lh_sweep_cand(d, t, w, ch);
 }
 
 #endif /* LH_INTERNAL_H */

@@ -44,15 +44,13 @@ static void lh_slot_update_ref(lh_decoder_t *d)
         return;
     const unsigned s = (unsigned)d->sweeper;
     if (d->placed & (1u << s)) {
-        d->ref_t = d->sflash[s].t;
-        d->ref_ok = true;
+        lh_set_ref(d, d->sflash[s].t);
         return;
     }
     uint32_t n = d->slot_idx - d->last_slot[s];
     if (!d->have_last[s] || n == 0u || n > LH_EXTRAP_MAX_SLOTS)
         return;
-    d->ref_t = d->last_t[s] + n * d->th.slot;
-    d->ref_ok = true;
+    lh_set_ref(d, d->last_t[s] + n * d->th.slot);
     d->ref_extrap = true;
 }
 
@@ -76,38 +74,39 @@ static void lh_ootx_missed(lh_decoder_t *d, unsigned s)
 /* Try to place f in the open slot; false if it fits no free position. */
 static bool lh_place(lh_decoder_t *d, const lh_flash_t *f)
 {
-    const uint32_t off = f->t - d->slot_t;
     const uint32_t tol = d->th.place_tol;
     const unsigned n_st = d->cfg.n_stations;
-    for (unsigned j = 0; j < n_st; j++) {
-        const uint32_t e = off - j * d->th.station_dt;
-        if (e + tol > 2u * tol)
-            continue;
-        const unsigned bit = 1u << j;
-        if (d->placed & bit)
-            return false;   /* a second flash at one position: not the pattern */
-        if (!d->placed)
-            d->slot_axis = f->code & 1u;
-        else if ((d->slot_axis ^ f->code) & 1u)
-            d->slot_bad = true;   /* stations disagree on the rotor */
-        /* who sweeps: this station (skip = 0), or with two stations its partner (skip = 1) */
-        int claim = !(f->code & 4u) ? (int)j : (n_st == 2u ? (int)(1u - j) : -1);
-        if (claim >= 0) {
-            if (d->sweeper >= 0 && d->sweeper != claim)
-                d->slot_bad = true;   /* the flashes disagree on the sweeping station */
-            d->sweeper = (int8_t)claim;
-        }
-        d->sflash[j] = *f;
-        d->placed = (uint8_t)(d->placed | bit);
-        d->have_last[j] = true;
-        d->last_t[j] = f->t;
-        d->last_slot[j] = d->slot_idx;
-        lh_slot_update_ref(d);
-        d->slot_t += (uint32_t)((int32_t)e / 4);   /* phase tracking */
-        lh_ootx_result(d, lh_ootx_push_bit(&d->ootx[j], (f->code >> 1) & 1u));
-        return true;
+    /* the first position j with |f->t - slot_t - j station_dt| <= tol */
+    uint32_t e = f->t - d->slot_t;
+    unsigned j = 0;
+    while (e + tol > 2u * tol) {
+        if (++j >= n_st)
+            return false;
+        e -= d->th.station_dt;
     }
-    return false;
+    const unsigned bit = 1u << j, placed = d->placed, code = f->code;
+    if (placed & bit)
+        return false;   /* a second flash at one position: not the pattern */
+    if (!placed)
+        d->slot_axis = (uint8_t)(code & 1u);
+    else if ((d->slot_axis ^ code) & 1u)
+        d->slot_bad = true;   /* stations disagree on the rotor */
+    /* who sweeps: this station (skip = 0), or with two stations its partner (skip = 1) */
+    const int claim = !(code & 4u) ? (int)j : (n_st == 2u ? (int)(1u - j) : -1);
+    if (claim >= 0) {
+        if (d->sweeper >= 0 && d->sweeper != claim)
+            d->slot_bad = true;   /* the flashes disagree on the sweeping station */
+        d->sweeper = (int8_t)claim;
+    }
+    d->sflash[j] = *f;
+    d->placed = (uint8_t)(placed | bit);
+    d->have_last[j] = true;
+    d->last_t[j] = f->t;
+    d->last_slot[j] = d->slot_idx;
+    lh_slot_update_ref(d);
+    d->slot_t += (uint32_t)((int32_t)e / 4);   /* phase tracking */
+    lh_ootx_result(d, lh_ootx_push_bit(&d->ootx[j], (code >> 1) & 1u));
+    return true;
 }
 
 static void lh_lock_now(lh_decoder_t *d, uint32_t slot_t, const lh_flash_t *fl, unsigned n)

@@ -6,11 +6,6 @@
 
 #include "lh_internal.h"
 
-lh_frame_t *lh_output_frame(lh_decoder_t *d)
-{
-    return d->cur_slot < LH_FRAME_QUEUE ? &d->q[d->cur_slot] : &d->cur;
-}
-
 void lh_output_close(lh_decoder_t *d)
 {
     if (d->cur_any) {

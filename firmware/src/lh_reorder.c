@@ -300,16 +300,112 @@ static LH_NOINLINE void lh_push_unwrap(lh_decoder_t *d, const lh_pulse_t *p)
     lh_push_at(d, lh_unwrap(d, p->rise), p);
 }
 
+/* The fast path's condition, recomputed after every pulse that took the other paths (and
+ * at init and flush; the fast path changes none of its inputs but `newest`, which it keeps
+ * within the bound below): a sweep rising at t takes it iff t - last_released < fast_span,
+ * which holds only where lh_push_at takes its bypass and releases nothing: locked with a
+ * usable reference, no flash open or held, no unwrapping, t not behind the last released
+ * pulse, before the open slot's end (slot_t + next_slot) and, if the window holds pulses
+ * (sweeps of this slot, noise), no later than th.reorder_w past its oldest (so that none
+ * is due).  All distances are kept below 2^30, where the unsigned range check agrees with
+ * the signed comparisons of lh_push_at. */
+void lh_fast_update(lh_decoder_t *d)
+{
+    uint32_t span = 0;
+    const uint32_t lr = d->last_released;
+    if (d->locked && d->ref_ok && !d->flash_open && d->rw_nflash == 0u && d->rw_started &&
+        d->shift == 0u) {
+        const uint32_t end = d->slot_t + d->th.next_slot;
+        if (lh_sd(end, lr) >= 0)
+            span = end - lr;   /* < 2^31 */
+        if (d->rw_head != d->rw_tail) {
+            const uint32_t h = d->rw[d->rw_head & LH_RW_MASK].rise;
+            const uint32_t b = h - lr, w = d->th.reorder_w;
+            if (b < 0x40000000u && w < 0x40000000u && d->newest - h <= w) {
+                if (b + w + 1u < span)
+                    span = b + w + 1u;
+            } else {
+                span = 0;
+            }
+        }
+    }
+    d->fast_span = span;
+    d->fast_copy = d->rw_fi_ok && d->shift == 0u;
+}
+
+static LH_NOINLINE void lh_push_slow(lh_decoder_t *d, const lh_pulse_t *p)
+{
+    if (d->shift)
+        lh_push_unwrap(d, p);
+    else
+        lh_push_general(d, p->rise, p);   /* what lh_push_at's inline cases do too */
+    lh_fast_update(d);
+}
+
 void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
 {
     d->stats.pulses_in++;
-    if (p->channel >= d->cfg.n_channels) {
+    const unsigned ch = p->channel;
+    if (ch >= d->cfg.n_channels) {
         d->stats.bad_channel++;
         return;
     }
-    if (d->shift) {
-        lh_push_unwrap(d, p);
+    const uint32_t t = p->rise;
+    const uint32_t w = p->width;
+    if (!(p->flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.noise_max < d->th.sweep_span &&
+        t - d->last_released < d->fast_span) {
+        /* lh_push_at's bypass: a candidate of the open slot; the window stays empty */
+        lh_sweep_cand(d, t, w, ch);
+        if (lh_sd(t, d->newest) > 0)
+            d->newest = t;
         return;
     }
-    lh_push_at(d, p->rise, p);
+    if (d->fast_copy && !(p->flags & LH_PULSE_F_WIDTH_SATURATED) &&
+        w - d->th.sync_min < d->th.sync_span && lh_sd(t, d->last_released) >= 0) {
+        /* lh_push_at's merge into the newest flash entry (no input of fast_span changes) */
+        const unsigned j = d->rw_fi;
+        lh_pulse_t *e = &d->rw[j];
+        if (t - e->rise + d->th.merge <= 2u * d->th.merge &&
+            (lh_sd(t, e->rise) >= 0 || j == (d->rw_head & LH_RW_MASK) ||
+             lh_sd(d->rw[(j - 1u) & LH_RW_MASK].rise, t) <= 0)) {
+            if (lh_sd(t, e->rise) < 0)
+                e->rise = t;
+            if (w > e->width)
+                e->width = (uint16_t)w;
+            d->stats.sync_copies++;
+            return;
+        }
+    } else if (!d->rw_fi_ok && d->rw_nflash == 0u && d->shift == 0u &&
+               !(p->flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.sync_min < d->th.sync_span &&
+               lh_sd(t, d->last_released) >= 0) {
+        /* the first copy of a flash with no flash entry held: lh_push_general's new merged
+         * entry, at the tail when it goes there (lh_insert_slow without its shifting) */
+        const uint32_t tail = d->rw_tail;
+        if (tail - d->rw_head < LH_REORDER_CAP &&
+            (tail == d->rw_head || lh_sd(d->rw[(tail - 1u) & LH_RW_MASK].rise, t) <= 0)) {
+            lh_pulse_t *e = &d->rw[tail & LH_RW_MASK];
+            e->rise = t;
+            e->width = (uint16_t)w;
+            e->channel = (uint8_t)ch;
+            e->flags = LH_PULSE_F_MERGED;
+            d->rw_tail = tail + 1u;
+            d->rw_fi = tail & LH_RW_MASK;
+            d->rw_fi_ok = true;
+            d->rw_nflash = 1u;
+            d->stats.sync_copies++;
+            if (lh_sd(t, d->newest) > 0 || !d->rw_started) {
+                d->newest = t;
+                d->rw_started = true;
+            }
+            if (d->newest - d->rw[d->rw_head & LH_RW_MASK].rise > d->th.reorder_w) {
+                lh_release_due(d);
+                lh_fast_update(d);
+            } else {
+                d->fast_span = 0;      /* a flash entry is held */
+                d->fast_copy = true;   /* rw_fi_ok, no unwrapping */
+            }
+            return;
+        }
+    }
+    lh_push_slow(d, p);
 }
