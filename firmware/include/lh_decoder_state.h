@@ -114,7 +114,7 @@ typedef struct {
     uint32_t newest;      /* latest rise seen */
     uint32_t last_released;
     uint32_t t_ev;        /* a released pulse rising at or after this runs lh_events():
-                           * open flash closes, or the open slot closes (lh_classify.c) */
+                           * open flash closes, or the open slot closes (lh_lock.c) */
     uint32_t fast_span;   /* a sweep rising t with t - last_released < fast_span takes the
                            * fast path (lh_reorder.c, lh_fast_update); 0: none does */
     bool fast_copy;       /* rw_fi_ok without unwrapping: a copy may merge on the fast path */

@@ -59,15 +59,14 @@ static inline bool lh_near(uint32_t a, uint32_t b, uint32_t off, uint32_t tol)
 /* lh_reorder.c: the window (lh_decoder_push is the entry) */
 void lh_reorder_drain(lh_decoder_t *d);
 void lh_fast_update(lh_decoder_t *d);
-/* lh_classify.c: rare classes of a released pulse, time events, the sync code */
+/* lh_classify.c: rare classes of a released pulse, the sync code (lh_sync_code_at below) */
 void lh_process_other(lh_decoder_t *d, const lh_pulse_t *p);
-void lh_events(lh_decoder_t *d, uint32_t t);
-void lh_events_update(lh_decoder_t *d);
 int lh_sync_code(const lh_decoder_t *d, uint32_t width);
-/* lh_flash.c */
+/* lh_lock.c: flashes (merging, close), time events, lock and placement */
 void lh_flash_add(lh_decoder_t *d, const lh_pulse_t *p);
 void lh_flash_close(lh_decoder_t *d);
-/* lh_lock.c */
+void lh_events(lh_decoder_t *d, uint32_t t);
+void lh_events_update(lh_decoder_t *d);
 void lh_lock_on_flash(lh_decoder_t *d, const lh_flash_t *f);
 void lh_lock_tick(lh_decoder_t *d, uint32_t t);
 void lh_lock_lose(lh_decoder_t *d);
@@ -82,6 +81,23 @@ void lh_output_close(lh_decoder_t *d);
 static inline lh_frame_t *lh_output_frame(lh_decoder_t *d)
 {
     return d->cur_slot < LH_FRAME_QUEUE ? &d->q[d->cur_slot] : &d->cur;
+}
+
+/* The sync code of a flash whose longest copy is width ticks: 0..7, or -1 (too short). */
+static LH_ALWAYS_INLINE int lh_sync_code_at(const lh_decoder_t *d, uint32_t width)
+{
+    const uint32_t *e = d->th.code_edge;
+    if (width < e[0])
+        return -1;
+    /* largest k in 1..7 with e[k] <= width, else 0 (the edges ascend): binary search */
+    int k = 0;
+    if (width >= e[4])
+        k = 4;
+    if (width >= e[k + 2])
+        k += 2;
+    if (width >= e[k + 1])
+        k += 1;
+    return k;   /* up to the ambient limit (7000 at 48 MHz) reads as 7 */
 }
 
 /* The angle of a sweep centre c (internal ticks, whole) of a pulse of width w against the
@@ -112,7 +128,8 @@ static inline void lh_set_ref(lh_decoder_t *d, uint32_t t)
  * window opens 44444 ticks (48 MHz) after the reference flash, past every other flash
  * position of the slot, so every flash of the slot was placed before (a flash placed
  * later could only mark the slot bad, which drops its candidates). */
-static LH_ALWAYS_INLINE void lh_sweep_cand(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch)
+static LH_ALWAYS_INLINE void lh_sweep_cand(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch,
+                                          uint32_t mask)
 {
     const uint32_t c = t + (w >> 1);
     if (c - d->win_base > d->th.win_span) {
@@ -126,7 +143,7 @@ static LH_ALWAYS_INLINE void lh_sweep_cand(lh_decoder_t *d, uint32_t t, uint32_t
         d->cand_sum += w;
         d->cand_ch++;
         k->angle1 = lh_sweep_angle(d, c, w);
-        k->hit1 = c & d->mask;
+        k->hit1 = c & mask;
         k->width1 = (uint16_t)w;
         k->width2 = 0;
         k->n = 1;
@@ -143,7 +160,7 @@ static LH_ALWAYS_INLINE void lh_sweep_cand(lh_decoder_t *d, uint32_t t, uint32_t
         k->width2 = k->width1;
         k->width1 = (uint16_t)w;
         k->angle1 = lh_sweep_angle(d, c, w);
-        k->hit1 = c & d->mask;
+        k->hit1 = c & mask;
     } else if (w > k->width2) {
         k->width2 = (uint16_t)w;
     }
@@ -156,7 +173,7 @@ static LH_ALWAYS_INLINE void lh_sweep_add(lh_decoder_t *d, uint32_t t, uint32_t 
         d->stats.sweeps_no_station++;
         return;
     }
-    lh_sweep_cand(d, t, w, ch);
+    lh_sweep_cand(d, t, w, ch, d->mask);
 }
 
 #endif /* LH_INTERNAL_H */

@@ -36,7 +36,7 @@ void lh_slot_drop_candidates(lh_decoder_t *d)
 /* The sweeping station's flash time for the open slot: measured if its flash was placed;
  * else, when its partner's skip flash names it, its last measured flash plus whole nominal
  * slots (libsurvive's convention), at most LH_EXTRAP_MAX_SLOTS back. */
-static void lh_slot_update_ref(lh_decoder_t *d)
+static LH_ALWAYS_INLINE void lh_slot_update_ref(lh_decoder_t *d)
 {
     d->ref_ok = false;
     d->ref_extrap = false;
@@ -72,7 +72,7 @@ static void lh_ootx_missed(lh_decoder_t *d, unsigned s)
 }
 
 /* Try to place f in the open slot; false if it fits no free position. */
-static bool lh_place(lh_decoder_t *d, const lh_flash_t *f)
+static LH_ALWAYS_INLINE bool lh_place(lh_decoder_t *d, const lh_flash_t *f)
 {
     const uint32_t tol = d->th.place_tol;
     const unsigned n_st = d->cfg.n_stations;
@@ -230,4 +230,70 @@ void lh_lock_tick(lh_decoder_t *d, uint32_t t)
     const int32_t next = (int32_t)d->th.next_slot;
     while (d->locked && lh_sd(t, d->slot_t) >= next)
         lh_slot_close(d);
+}
+
+/* ---- flashes (formerly lh_flash.c: here so that a flash's close, placement and time
+ * events are one translation unit and inline) --------------------------------------
+ * Merge the copies of one sync flash seen on several photodiodes.  Flash time = earliest rise, length = longest copy (their falling edges line up; a weak
+ * copy rises late), libsurvive's rule.  A flash closes when a pulse rises more than
+ * th.merge after its first copy (lh_events) or at flush. */
+
+void lh_flash_close(lh_decoder_t *d)
+{
+    if (!d->flash_open)
+        return;
+    d->flash_open = false;
+    d->stats.flashes++;
+    int code = lh_sync_code_at(d, d->fa.width);
+    if (code < 0) {
+        d->stats.flashes_bad_code++;
+        return;
+    }
+    lh_flash_t f = {.t = d->fa.t, .code = (uint8_t)code};
+    lh_lock_on_flash(d, &f);
+}
+
+/* The time of the next event: th.merge past the open flash's first copy, or the open
+ * slot's end (slot_t + slot - place_tol), whichever comes first.  Without either, half a
+ * counter turn ahead (a spurious event only re-checks). */
+static LH_ALWAYS_INLINE void lh_events_update_at(lh_decoder_t *d)
+{
+    uint32_t ev = d->last_released + 0x7FFFFFFFu;
+    if (d->locked)
+        ev = d->slot_t + d->th.next_slot;
+    if (d->flash_open) {
+        const uint32_t f = d->fa.t + d->th.merge + 1u;
+        if (!d->locked || lh_sd(f, ev) < 0)
+            ev = f;
+    }
+    d->t_ev = ev;
+}
+
+void lh_events_update(lh_decoder_t *d) { lh_events_update_at(d); }
+
+void lh_flash_add(lh_decoder_t *d, const lh_pulse_t *p)
+{
+    /* pulses come in rise order, so the first copy has the earliest rise */
+    if (!d->flash_open) {
+        d->flash_open = true;
+        d->fa.t = p->rise;
+        d->fa.width = p->width;
+        d->fa.n = 1;
+        lh_events_update_at(d);
+        return;
+    }
+    if (p->width > d->fa.width)
+        d->fa.width = p->width;
+    if (d->fa.n < 255u)
+        d->fa.n++;
+}
+
+/* A released pulse rising at t reached t_ev (releases are in rise order). */
+void lh_events(lh_decoder_t *d, uint32_t t)
+{
+    if (d->flash_open && t - d->fa.t > d->th.merge)
+        lh_flash_close(d);
+    if (d->locked && lh_sd(t, d->slot_t) >= (int32_t)d->th.next_slot)
+        lh_lock_tick(d, t);
+    lh_events_update_at(d);
 }

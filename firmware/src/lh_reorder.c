@@ -333,6 +333,85 @@ void lh_fast_update(lh_decoder_t *d)
     d->fast_copy = d->rw_fi_ok && d->shift == 0u;
 }
 
+/* The two transitions of every flash, without lh_push_general's generic tests (each is
+ * exactly what lh_push_general, lh_insert_slow, lh_release_due and lh_fast_update do in
+ * that state; checked against the previous decoder, DECODER.md "Cost"):
+ *   (1) the window holds one entry, a merged flash E, and a sweep or the first copy of
+ *       another flash (not merging into E) rises at or after E and at least th.reorder_w
+ *       behind the newest rise: it goes to the tail, E is due and released (time events,
+ *       then E joins the open flash), the new entry is not due;
+ *   (2) a sweep while a flash is open and no flash entry is held, past the open flash's
+ *       copies (lh_push_general's bypass with the flash closing first).
+ * Unwrapping (shift != 0) and a pulse behind the last released one take the general
+ * path.  True: handled. */
+static LH_ALWAYS_INLINE bool lh_push_fused(lh_decoder_t *d, const lh_pulse_t *p)
+{
+    const uint32_t t = p->rise, w = p->width;
+    if (d->shift != 0u || (p->flags & LH_PULSE_F_WIDTH_SATURATED) || lh_sd(t, d->last_released) < 0)
+        return false;
+    const bool sweep = w - d->th.noise_max < d->th.sweep_span;
+    if (d->rw_nflash == 1u) {
+        const uint32_t h = d->rw_head;
+        if (d->rw_tail - h != 1u || !d->rw_fi_ok || d->rw_fi != (h & LH_RW_MASK) || !d->rw_started)
+            return false;
+        const lh_pulse_t e = d->rw[h & LH_RW_MASK];
+        if (lh_sd(e.rise, t) > 0)
+            return false;   /* not at the tail */
+        unsigned fl = 0;
+        if (!sweep) {
+            if (w - d->th.sync_min >= d->th.sync_span)
+                return false;   /* noise, ambient */
+            if (t - e.rise + d->th.merge <= 2u * d->th.merge)
+                return false;   /* merges into E */
+            fl = LH_PULSE_F_MERGED;
+        }
+        const uint32_t nw = lh_sd(t, d->newest) > 0 ? t : d->newest;
+        if (nw - e.rise <= d->th.reorder_w || nw - t > d->th.reorder_w)
+            return false;   /* E not due, or the new entry due too */
+        /* the new entry at the tail (lh_push_general / lh_insert_slow) */
+        const uint32_t tail = d->rw_tail;
+        lh_pulse_t *n = &d->rw[tail & LH_RW_MASK];
+        n->rise = t;
+        n->width = (uint16_t)w;
+        n->channel = p->channel;
+        n->flags = (uint8_t)fl;
+        d->rw_tail = tail + 1u;
+        if (fl) {
+            d->rw_fi = tail & LH_RW_MASK;
+            d->rw_nflash = 2u;
+            d->stats.sync_copies++;
+        } else {
+            d->rw_fi_ok = false;   /* E, the newest flash entry, leaves now */
+        }
+        d->newest = nw;
+        /* release E (lh_release_head) */
+        d->rw_head = h + 1u;
+        d->last_released = e.rise;
+        d->released_any = true;
+        if (lh_sd(e.rise, d->t_ev) >= 0)
+            lh_events(d, e.rise);
+        d->rw_nflash--;
+        lh_flash_add(d, &e);
+        /* lh_fast_update: a flash is open now */
+        d->fast_span = 0;
+        d->fast_copy = d->rw_fi_ok;
+        return true;
+    }
+    if (sweep && d->rw_nflash == 0u && d->flash_open && d->locked &&
+        lh_sd(t, d->slot_t) < (int32_t)d->th.next_slot &&
+        t - d->fa.t > d->th.merge + d->th.reorder_w) {
+        lh_events(d, t);   /* closes the flash */
+        if (d->locked)
+            lh_sweep_add(d, t, w, p->channel);
+        else
+            d->stats.sweeps_unlocked++;
+        lh_newest_and_release(d, t);
+        lh_fast_update(d);
+        return true;
+    }
+    return false;
+}
+
 static LH_NOINLINE void lh_push_slow(lh_decoder_t *d, const lh_pulse_t *p)
 {
     if (d->shift)
@@ -340,6 +419,13 @@ static LH_NOINLINE void lh_push_slow(lh_decoder_t *d, const lh_pulse_t *p)
     else
         lh_push_general(d, p->rise, p);   /* what lh_push_at's inline cases do too */
     lh_fast_update(d);
+}
+
+/* What the inline fast paths of lh_decoder_push do not take. */
+static LH_NOINLINE void lh_push_other(lh_decoder_t *d, const lh_pulse_t *p)
+{
+    if (!lh_push_fused(d, p))
+        lh_push_slow(d, p);
 }
 
 void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
@@ -355,7 +441,7 @@ void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
     if (!(p->flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.noise_max < d->th.sweep_span &&
         t - d->last_released < d->fast_span) {
         /* lh_push_at's bypass: a candidate of the open slot; the window stays empty */
-        lh_sweep_cand(d, t, w, ch);
+        lh_sweep_cand(d, t, w, ch, 0xFFFFFFFFu);   /* no unwrapping: the counter is 32 bits */
         if (lh_sd(t, d->newest) > 0)
             d->newest = t;
         return;
@@ -407,5 +493,5 @@ void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
             return;
         }
     }
-    lh_push_slow(d, p);
+    lh_push_other(d, p);
 }

@@ -47,31 +47,56 @@ void lh_sweep_resolve(lh_decoder_t *d)
     const uint32_t lo = (mean + 3u) / 4u, span = 3u * mean - lo;
     uint32_t n_ang = 0, n_amb = d->cand_extra, n_wid = 0;
     const uint32_t now = d->slot_idx;
-    while (m) {
-        const unsigned ch = (unsigned)__builtin_ctz(m);
-        m &= m - 1u;
-        const lh_cand_t *k = &d->cand[ch];
-        const uint32_t w1 = k->width1;
-        if (n_amb && k->n > 1u && (uint32_t)k->width2 * LH_AMBIG_DEN >= w1 * LH_AMBIG_NUM) {
-            n_amb++;   /* with its n - 1 others, counted in cand_extra */
-            continue;
+    if (n_amb == 0u) {
+        /* one candidate per channel (the common slot): only the width filters (below) */
+        do {
+            const unsigned ch = (unsigned)__builtin_ctz(m);
+            m &= m - 1u;
+            const lh_cand_t *k = &d->cand[ch];
+            const uint32_t w1 = k->width1;
+            lh_whist_t *hp = &d->whist[ch][s][a];
+            const uint32_t hw = hp->w;
+            if (w1 - lo > span ||
+                (hw && (uint16_t)(now - hp->slot) <= LH_WHIST_SLOTS &&
+                 (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM))) {
+                n_wid++;
+                continue;
+            }
+            hp->w = (uint16_t)w1;
+            hp->slot = (uint16_t)now;
+            fr->angle[ch][s][a] = k->angle1;
+            fr->t_hit[ch][s][a] = k->hit1;
+            fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
+        } while (m);
+        n_ang = cnt - n_wid;   /* cand_ch: the channels in ch_mask */
+    } else {
+        while (m) {
+            const unsigned ch = (unsigned)__builtin_ctz(m);
+            m &= m - 1u;
+            const lh_cand_t *k = &d->cand[ch];
+            const uint32_t w1 = k->width1;
+            if (k->n > 1u && (uint32_t)k->width2 * LH_AMBIG_DEN >= w1 * LH_AMBIG_NUM) {
+                n_amb++;   /* with its n - 1 others, counted in cand_extra */
+                continue;
+            }
+            /* the slot's width filter, and the channel's own recent width from this
+             * station: a sweep's width changes little from one turn to the next, a noise
+             * pulse's is anything (DECODER.md, "Sweep") */
+            lh_whist_t *hp = &d->whist[ch][s][a];
+            const uint32_t hw = hp->w;
+            if (w1 - lo > span ||
+                (hw && (uint16_t)(now - hp->slot) <= LH_WHIST_SLOTS &&
+                 (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM))) {
+                n_wid++;
+                continue;
+            }
+            hp->w = (uint16_t)w1;
+            hp->slot = (uint16_t)now;
+            fr->angle[ch][s][a] = k->angle1;
+            fr->t_hit[ch][s][a] = k->hit1;
+            fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
+            n_ang++;
         }
-        /* the slot's width filter, and the channel's own recent width from this station:
-         * a sweep's width changes little from one turn to the next, a noise pulse's is
-         * anything (DECODER.md, "Sweep") */
-        const uint32_t hw = d->whist[ch][s][a].w;
-        if (w1 - lo > span ||
-            (hw && (uint16_t)(now - d->whist[ch][s][a].slot) <= LH_WHIST_SLOTS &&
-             (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM))) {
-            n_wid++;
-            continue;
-        }
-        d->whist[ch][s][a].w = (uint16_t)w1;
-        d->whist[ch][s][a].slot = (uint16_t)now;
-        fr->angle[ch][s][a] = k->angle1;
-        fr->t_hit[ch][s][a] = k->hit1;
-        fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
-        n_ang++;
     }
     d->stats.sweeps_ambiguous += n_amb;
     d->stats.sweeps_width += n_wid;
