@@ -524,6 +524,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:   # `lhtwin ... | head`: the reader left, nothing went wrong
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

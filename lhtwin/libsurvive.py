@@ -18,10 +18,13 @@ from __future__ import annotations
 
 import gzip
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .errors import InputError
 
 from .firmware import PULSE_DTYPE, PULSE_F_WIDTH_SATURATED, Decoder
 
@@ -44,6 +47,8 @@ class Recording:
 
 def _open(path: Path):
     path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "file not found")
     with open(path, "rb") as f:
         gz = f.read(2) == b"\x1f\x8b"
     return gzip.open(path, "rt") if gz else open(path, "rt")
@@ -64,29 +69,44 @@ def read_recording(path, device: str = "HMD") -> Recording:
     """Pulses (C lines), reference angles (A lines) and channel count of one device."""
     pulses, angles, cfg, devices = [], [], None, []
     seen = set()
-    with _open(path) as f:
-        for line in f:
-            parts = line.split(None, 3)
-            if len(parts) < 3:
-                continue
-            dev, kind = parts[1], parts[2]
-            if dev not in seen:
-                seen.add(dev)
-                devices.append(dev)
-            if dev != device:
-                continue
-            if kind == "C":
-                s, r, w = parts[3].split()[:3]
-                pulses.append((int(s), int(r), int(w)))
-            elif kind == "A":
-                a = parts[3].split()
-                angles.append((int(a[0]), int(a[1]), int(a[2]), float(a[3]), float(a[4]),
-                               int(a[5])))
-            elif kind == "CONFIG" and cfg is None:
+    try:
+        with _open(path) as f:
+            for lineno, line in enumerate(f, start=1):
+                parts = line.split(None, 3)
+                if len(parts) < 3:
+                    continue
+                dev, kind = parts[1], parts[2]
+                if dev not in seen:
+                    seen.add(dev)
+                    devices.append(dev)
+                if dev != device:
+                    continue
+                if kind == "CONFIG":
+                    if cfg is None and len(parts) > 3:
+                        try:
+                            cfg = json.loads(parts[3])
+                        except json.JSONDecodeError:
+                            cfg = None
+                    continue
                 try:
-                    cfg = json.loads(parts[3])
-                except (json.JSONDecodeError, IndexError):
-                    cfg = None
+                    if kind == "C":
+                        s, r, w = parts[3].split()[:3]
+                        pulses.append((int(s), int(r), int(w)))
+                    elif kind == "A":
+                        a = parts[3].split()
+                        angles.append((int(a[0]), int(a[1]), int(a[2]), float(a[3]),
+                                       float(a[4]), int(a[5])))
+                except (ValueError, IndexError):
+                    raise InputError(path, f"line {lineno}", f"malformed {kind} line: "
+                                     f"{line.strip()[:80]!r}") from None
+    except EOFError:   # a .gz cut off mid-write: keep every line before the cut, and say so
+        print(f"warning: {path}: the recording ends mid-stream (truncated .gz); "
+              f"using the {len(pulses)} pulses before the cut", file=sys.stderr)
+    except (OSError, UnicodeDecodeError) as e:   # not gzip, or corrupt
+        raise InputError(path, None, f"cannot read the recording: {e}") from None
+    if not pulses:
+        raise InputError(path, "device", f"no C (pulse) lines for device {device!r}; "
+                         f"devices in the recording: {devices or 'none'}")
     raw = np.array(pulses, dtype=np.int64).reshape(-1, 3)
     p = np.zeros(len(raw), PULSE_DTYPE)
     p["rise"] = (raw[:, 1] & 0xFFFFFFFF).astype(np.uint32)

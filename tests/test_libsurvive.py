@@ -51,3 +51,27 @@ def test_ootx(result):
             assert got[k] == pytest.approx([float(x) for x in want[rk]], abs=1e-6)
         assert got["mode"] == int(want["mode"])
     assert result["stats"]["ootx_crc_errors"] == 0
+
+
+def test_bad_recordings_name_file_and_field(tmp_path):
+    from lhtwin.errors import InputError
+
+    with pytest.raises(InputError, match="file not found"):
+        read_recording(tmp_path / "nope.rec.gz", "HMD")
+    with pytest.raises(InputError, match="device 'NOPE'.*HMD"):
+        read_recording(REC, "NOPE")
+    bad = tmp_path / "bad.rec"
+    bad.write_text("0.1 HMD C 3 100 x\n")
+    with pytest.raises(InputError, match="line 1"):
+        read_recording(bad, "HMD")
+
+
+def test_truncated_gzip_keeps_the_lines_before_the_cut(tmp_path, capsys):
+    import gzip
+    with gzip.open(REC, "rb") as f:
+        head = f.read(2_000_000)
+    part = tmp_path / "part.rec.gz"
+    part.write_bytes(gzip.compress(head)[:300_000])   # a .gz cut mid-stream
+    rec = read_recording(part, "HMD")
+    assert len(rec.pulses) > 1000
+    assert "truncated" in capsys.readouterr().err
