@@ -120,6 +120,15 @@ def cmd_decode(a) -> int:
                                                              "flashes", "locks", "ootx_frames_ok")}
     print(f"{out}: {len(dec.angles)} angles in {dec.frames} frames from {s.get('pulses_in', 0)} "
           f"pulses; not turned into angles: {dropped or 'none'}")
+    names = {st.index: st.name for st in cap.stations}
+    for k, o in sorted(dec.ootx.items()):
+        who = f"station {names.get(k, k)}"
+        if not o:
+            print(f"{who}: no OOTX frame decoded (a frame takes ~3.5 s of flashes)")
+            continue
+        cal = ", ".join(f"{f} [{o[f][0]:+.6f}, {o[f][1]:+.6f}]"
+                        for f in ("phase", "tilt", "curve", "gibphase", "gibmag"))
+        print(f"{who}: OOTX id {o['id_hex']}, {cal}")
     rs = cap.reader_stats
     lost = {k: v for k, v in rs.items() if v and k != "frames_ok"}
     if lost:
