@@ -43,8 +43,8 @@ def parse_hostport(text: str) -> tuple[str, int]:
 
 
 def serial_chunks(port: str, baud: int, stop, ready=None):
-    """Byte chunks from a serial port until stop(); ready() once it is open (opening
-    discards what arrived before, as a port does)."""
+    """Byte chunks from a serial port until stop().  The port is open when this returns
+    (opening discards what arrived before, as a port does); ready() is called then."""
     import serial  # pyserial
 
     try:
@@ -53,34 +53,43 @@ def serial_chunks(port: str, baud: int, stop, ready=None):
         raise InputError(port, None, f"cannot open serial port: {e}") from None
     if ready is not None:
         ready()
-    with ser:
-        while not stop():
-            try:
-                data = ser.read(4096)
-            except serial.SerialException as e:
-                print(f"{port}: serial port closed: {e}", file=sys.stderr)
-                return
-            if data:
-                yield data
+
+    def chunks():
+        with ser:
+            while not stop():
+                try:
+                    data = ser.read(4096)
+                except serial.SerialException as e:
+                    print(f"{port}: serial port closed: {e}", file=sys.stderr)
+                    return
+                if data:
+                    yield data
+    return chunks()
 
 
 def udp_chunks(hostport: str, stop, ready=None):
+    """Datagrams from HOST:PORT until stop().  The socket is bound when this returns, so
+    nothing sent after it is missed; ready((host, port)) is called then (port 0: any)."""
     host, port = parse_hostport(hostport)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sock.bind((host, port))
     except OSError as e:
+        sock.close()
         raise InputError(hostport, None, f"cannot listen for UDP: {e}") from None
     sock.settimeout(0.05)
     if ready is not None:
         ready(sock.getsockname())
-    with sock:
-        while not stop():
-            try:
-                data = sock.recv(65535)
-            except socket.timeout:
-                continue
-            yield data
+
+    def chunks():
+        with sock:
+            while not stop():
+                try:
+                    data = sock.recv(65535)
+                except socket.timeout:
+                    continue
+                yield data
+    return chunks()
 
 
 def record(chunks, out_path, meta: dict, *, max_frames: int | None = None,

@@ -142,7 +142,7 @@ def test_record_command_stops_on_signal(capture, tmp_path, sig):
     deadline = time.monotonic() + 20
     while not out.exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    time.sleep(0.3)  # the socket is bound once META is written
+    # the socket is bound before META is written (lhtwin.live.udp_chunks)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     half = frames[: len(frames) // 2]
     stream(half, lambda b: sock.sendto(b, ("127.0.0.1", port)), speed=20.0)
