@@ -28,6 +28,29 @@ static void lh_frame_begin_slot(lh_decoder_t *d, unsigned key)
     d->cur_keys = (uint16_t)(d->cur_keys | key);
 }
 
+/* The channel's candidate through the width filters into the frame; false if rejected.
+ * The slot's filter (lo <= w <= 3 mean), and the channel's own recent width from this
+ * station: a sweep's width changes little from one turn to the next, a noise pulse's is
+ * anything (DECODER.md, "Sweep"). */
+static inline bool lh_take(lh_decoder_t *d, lh_frame_t *fr, unsigned ch, unsigned s,
+                           unsigned a, uint32_t lo, uint32_t span, uint32_t now, uint16_t vbits)
+{
+    const lh_cand_t *k = &d->cand[ch];
+    const uint32_t w1 = k->width1;
+    lh_whist_t *hp = &d->whist[ch][s][a];
+    const uint32_t hw = hp->w;
+    if (w1 - lo > span ||
+        (hw && (uint16_t)(now - hp->slot) <= LH_WHIST_SLOTS &&
+         (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM)))
+        return false;
+    hp->w = (uint16_t)w1;
+    hp->slot = (uint16_t)now;
+    fr->angle[ch][s][a] = k->angle1;
+    fr->t_hit[ch][s][a] = k->hit1;
+    fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
+    return true;
+}
+
 void lh_sweep_resolve(lh_decoder_t *d)
 {
     const unsigned s = (unsigned)d->sweeper;
@@ -52,21 +75,8 @@ void lh_sweep_resolve(lh_decoder_t *d)
         do {
             const unsigned ch = (unsigned)__builtin_ctz(m);
             m &= m - 1u;
-            const lh_cand_t *k = &d->cand[ch];
-            const uint32_t w1 = k->width1;
-            lh_whist_t *hp = &d->whist[ch][s][a];
-            const uint32_t hw = hp->w;
-            if (w1 - lo > span ||
-                (hw && (uint16_t)(now - hp->slot) <= LH_WHIST_SLOTS &&
-                 (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM))) {
+            if (!lh_take(d, fr, ch, s, a, lo, span, now, vbits))
                 n_wid++;
-                continue;
-            }
-            hp->w = (uint16_t)w1;
-            hp->slot = (uint16_t)now;
-            fr->angle[ch][s][a] = k->angle1;
-            fr->t_hit[ch][s][a] = k->hit1;
-            fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
         } while (m);
         n_ang = cnt - n_wid;   /* cand_ch: the channels in ch_mask */
     } else {
@@ -79,23 +89,10 @@ void lh_sweep_resolve(lh_decoder_t *d)
                 n_amb++;   /* with its n - 1 others, counted in cand_extra */
                 continue;
             }
-            /* the slot's width filter, and the channel's own recent width from this
-             * station: a sweep's width changes little from one turn to the next, a noise
-             * pulse's is anything (DECODER.md, "Sweep") */
-            lh_whist_t *hp = &d->whist[ch][s][a];
-            const uint32_t hw = hp->w;
-            if (w1 - lo > span ||
-                (hw && (uint16_t)(now - hp->slot) <= LH_WHIST_SLOTS &&
-                 (w1 * LH_WHIST_NUM < hw * LH_WHIST_DEN || w1 * LH_WHIST_DEN > hw * LH_WHIST_NUM))) {
+            if (lh_take(d, fr, ch, s, a, lo, span, now, vbits))
+                n_ang++;
+            else
                 n_wid++;
-                continue;
-            }
-            hp->w = (uint16_t)w1;
-            hp->slot = (uint16_t)now;
-            fr->angle[ch][s][a] = k->angle1;
-            fr->t_hit[ch][s][a] = k->hit1;
-            fr->valid[ch] = (uint16_t)(fr->valid[ch] | vbits);
-            n_ang++;
         }
     }
     d->stats.sweeps_ambiguous += n_amb;
