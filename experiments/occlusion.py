@@ -266,11 +266,17 @@ def occlusion_animation(res: OcclusionResult, scene, motion):
 
 def run_occlusion(scene_path, motion_arg, *, seconds=None, seed: int = 0, ideal: bool = False,
                   json_path=None, plot_path=None, rrd_path=None, usd_path=None,
-                  quiet: bool = False) -> OcclusionResult:
+                  quiet: bool = False, stations_path=None) -> OcclusionResult:
+    """stations_path: another station file in place of the scene's, to compare where to
+    mount the stations without writing a scene for each layout."""
+    from dataclasses import replace
+
     from lhtwin.formats import write_json
     from twin.motion import load_motion
 
     scene = config.load_scene(scene_path)
+    if stations_path is not None:
+        scene = replace(scene, stations=config.load_stations(stations_path))
     motion = load_motion(resolve_motion(motion_arg))
     res = occlusion_study(scene, motion, seconds, seed=seed, ideal=ideal)
     if not quiet:

@@ -93,7 +93,8 @@ def cmd_occlusion(a) -> int:
 
     run_occlusion(a.scene, a.motion, seconds=a.seconds, seed=a.seed, ideal=a.ideal,
                   json_path=a.json and _outfile(a.json), plot_path=a.plot and _outfile(a.plot),
-                  rrd_path=a.rrd and _outfile(a.rrd), usd_path=a.usd and _outfile(a.usd))
+                  rrd_path=a.rrd and _outfile(a.rrd), usd_path=a.usd and _outfile(a.usd),
+                  stations_path=a.stations)
     return 0
 
 
@@ -368,6 +369,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--plot", help="write the timeline plot (PNG)")
     s.add_argument("--rrd", help="write a rerun recording (.rrd)")
     s.add_argument("--usd", help="write a USD stage (.usda / .usdc)")
+    s.add_argument("--stations", help="a station file in place of the scene's: compare "
+                   "where to mount the stations (e.g. scenes/stations/room_4stations.toml)")
     s.set_defaults(func=cmd_occlusion)
 
     s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")

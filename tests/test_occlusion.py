@@ -130,3 +130,14 @@ def test_bench_twin_command(tmp_path, capsys):
     assert set(doc["stage_s"]) == {"setup", "kinematics", "ray_casts", "optics",
                                    "sweep_solving", "pulse_building"}
     assert "ray_casts" in capsys.readouterr().out
+
+
+def test_stations_option_compares_layouts_without_a_new_scene():
+    from experiments.occlusion import run_occlusion
+
+    root = Path(__file__).resolve().parent.parent / "scenes"
+    a = run_occlusion(root / "humanoid_2stations.toml", "turn_360", seconds=1.0, quiet=True,
+                      stations_path=root / "stations" / "room_4stations.toml").summary()
+    b = run_occlusion(root / "humanoid_4stations.toml", "turn_360", seconds=1.0,
+                      quiet=True).summary()
+    assert a == b and set(a["nodes"]["chest"]["stations"]) == {"A", "B", "C", "D"}
