@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from lhtwin.geometry import wrap_angle  # noqa: F401  (defined once, there; used across estimator/)
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     x, y, z = v
@@ -72,7 +74,3 @@ def euler_rate_matrix(euler: np.ndarray) -> np.ndarray:
                      [np.sin(g) * np.cos(b), np.cos(g), 0.0],
                      [-np.sin(b), 0.0, 1.0]])
 
-
-def wrap_angle(a: np.ndarray) -> np.ndarray:
-    """Wrap to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lhtwin.geometry import rotation_to_quat_wxyz
+from lhtwin.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR, estimate
 from .measurement import Measurement
 from .model import MeasurementModel
@@ -278,7 +278,7 @@ class TrackResult:
     def rotations(self) -> Rotation:
         q = np.nan_to_num(self.quat_wxyz, nan=0.0)
         q[np.all(q == 0, axis=1), 0] = 1.0
-        return Rotation.from_quat(q[:, [1, 2, 3, 0]])
+        return quat_wxyz_to_rotation(q)
 
 
 def track_node(model: MeasurementModel, stream: AngleStream, output_times,
@@ -328,7 +328,7 @@ def track_node(model: MeasurementModel, stream: AngleStream, output_times,
         if est is None:
             return False
         first = not trk.initialised
-        R = Rotation.from_quat(np.asarray(est.quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
+        R = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
         trk.initialise(t_mid, est.position, R, est.covariance)
         if not first:
             trk.n_reinit += 1

@@ -65,7 +65,7 @@ def bench_twin(scene_path=None, motion_arg=None, seconds: float = 20.0, seed: in
     import twin
     from twin.motion import load_motion
 
-    from .occlusion import resolve_motion
+    from twin.motion import resolve_motion
 
     scene = config.load_scene(scene_path or DEFAULT_SCENE)
     motion = load_motion(resolve_motion(motion_arg or DEFAULT_MOTION))

@@ -15,6 +15,44 @@ from lhtwin.pipeline import NodeMeasurements
 DEFAULT_SOLVER = "lm"       # Nelder-Mead ("nelder-mead") stays available: the paper's baseline
 
 
+def capture_and_decode(scene, seconds: float, seed: int, out, stem: str, *,
+                       ideal: bool = False, jig_pose: str | None = None,
+                       start_time_s: float = 0.0, extra: dict | None = None):
+    """Twin -> capture file -> read back -> C decoder, as `lhtwin simulate` and `decode` do.
+
+    Writes <stem>.lhc, .truth.csv, .stations_true.json and .angles.csv in out; returns
+    (capture, decoded, truth track, sim, truth path)."""
+    from pathlib import Path
+
+    import twin
+    from lhtwin.capture import make_meta, read_capture, write_capture
+    from lhtwin.formats import read_truth, write_angles, write_json, write_truth
+    from lhtwin.pipeline import decode_capture
+
+    out = Path(out)
+    sim = twin.simulate(scene, seconds, seed=seed, ideal=ideal, jig_pose=jig_pose,
+                        start_time_s=start_time_s)
+    sigma = 0.0 if ideal else scene.noise.sweep_angle_sigma_rad
+    cap_path = out / f"{stem}.lhc"
+    meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
+                     counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
+                     extra={"scene": str(scene.path), "seed": seed, "angle_noise_sigma_rad": sigma,
+                            **({"jig_pose": jig_pose} if jig_pose else {}),
+                            **({"motion": str(scene.motion)} if scene.motion else {}),
+                            **(extra or {})})
+    write_capture(cap_path, meta, sim.pulses)
+    t = sim.node_truth
+    truth_path = out / f"{stem}.truth.csv"
+    write_truth(truth_path, t.times, t.names, t.positions, t.quats)
+    write_json(out / f"{stem}.stations_true.json",
+               {"stations": [s.to_dict() for s in sim.stations_true],
+                "rig": sim.rig_true.to_dict(), "angle_noise_sigma_rad": sigma})
+    cap = read_capture(cap_path)
+    dec = decode_capture(cap)
+    write_angles(out / f"{stem}.angles.csv", dec.angles)
+    return cap, dec, read_truth(truth_path), sim, truth_path
+
+
 def stations_with_ootx(stations: list[Station], ootx: dict | None) -> tuple[list[Station], dict]:
     """Each station's calibration from the OOTX frame the decoder decoded for its index
     (lhtwin.pipeline.decode_capture(...).ootx) when there is a valid one, else the station

@@ -16,20 +16,19 @@ from pathlib import Path
 import numpy as np
 
 from lhtwin import config
-from lhtwin.capture import make_meta, read_capture, write_capture
-from lhtwin.formats import read_truth, write_angles, write_json, write_poses, write_truth
+from lhtwin.formats import write_json, write_poses
 from lhtwin.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
-from lhtwin.pipeline import NodeMeasurements, decode_capture, group_measurements
+from lhtwin.pipeline import NodeMeasurements, group_measurements
 from lhtwin.score import dof_stats, pose_errors, truth_at
 
 from estimator import Prior
+from twin.motion import resolve_motion
 
 from . import common
 from lhtwin.formats import PoseTable
 
 CYCLE_HZ = 30.0
 WARMUP_CYCLES = 2
-MOTIONS_DIR = Path(__file__).resolve().parents[1] / "scenes" / "motions"
 # Where each of the paper's two poses is held (s into the motion file): rest is still
 # throughout; right_leg_raise reaches the raised pose at 2.2 s and holds it until 5 s.
 HOLD_START_S = {"rest": 1.0, "right_leg_raise": 2.5}
@@ -96,27 +95,6 @@ def with_motion(scene: config.Scene, motion_path) -> config.Scene:
     return replace(scene, motion=Path(motion_path).resolve())
 
 
-def capture_and_decode(scene: config.Scene, seconds: float, seed: int, out: Path, stem: str, *,
-                       start_time_s: float = 0.0, ideal: bool = False, extra: dict | None = None):
-    """twin -> capture file -> read back -> C decoder.  Writes <stem>.lhc, .truth.csv,
-    .angles.csv in out; returns (capture, decoded, truth track, sim)."""
-    import twin
-
-    sim = twin.simulate(scene, seconds, seed=seed, ideal=ideal, start_time_s=start_time_s)
-    cap_path = out / f"{stem}.lhc"
-    meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
-                     counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
-                     extra={"scene": str(scene.path), "seed": seed,
-                            "motion": str(scene.motion), **(extra or {})})
-    write_capture(cap_path, meta, sim.pulses)
-    t = sim.node_truth
-    write_truth(out / f"{stem}.truth.csv", t.times, t.names, t.positions, t.quats)
-    cap = read_capture(cap_path)
-    dec = decode_capture(cap)
-    write_angles(out / f"{stem}.angles.csv", dec.angles)
-    return cap, dec, read_truth(out / f"{stem}.truth.csv"), sim
-
-
 def mean_pose(position: np.ndarray, quat_wxyz: np.ndarray):
     """Mean position and the chordal-L2 mean rotation (as a w-first quaternion)."""
     if len(position) == 0:
@@ -129,13 +107,12 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
                solver: str, sigma_deg: float = 2.5, start_s: float | None = None,
                ideal: bool = False, prior: Prior = BODY_PRIOR, progress=None,
                rrd=None, usd=None) -> dict:
-    motion_path = MOTIONS_DIR / f"{motion}.toml" if not str(motion).endswith(".toml") \
-        else Path(motion)
+    motion_path = resolve_motion(motion)
     name = Path(motion_path).stem
     sc = with_motion(scene, motion_path)
     t_start = HOLD_START_S.get(name, 0.0) if start_s is None else float(start_s)
     seconds = (measurements + WARMUP_CYCLES + 2) / CYCLE_HZ
-    cap, dec, truth, sim = capture_and_decode(sc, seconds, seed, out, name,
+    cap, dec, truth, sim, _ = common.capture_and_decode(sc, seconds, seed, out, name,
                                               start_time_s=t_start, ideal=ideal)
     groups = group_measurements(dec.angles, cap.rig, cap.stations, source=name)
     # The same cycles for every node: the stream's cycles after the warm-up.

@@ -26,20 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from lhtwin import config
-from lhtwin.errors import InputError
 from lhtwin.geometry import SLOT_S, quat_wxyz_to_rotation
 
-MOTIONS_DIR = Path(__file__).resolve().parent.parent / "scenes" / "motions"
-
-
-def resolve_motion(arg) -> Path:
-    """A motion file, or the name of one in scenes/motions (gait_in_place, turn_360, ...)."""
-    p = Path(arg)
-    for cand in (p, MOTIONS_DIR / p, MOTIONS_DIR / f"{p}.toml"):
-        if cand.is_file():
-            return cand
-    known = sorted(q.stem for q in MOTIONS_DIR.glob("*.toml"))
-    raise InputError(arg, None, f"no such motion file (or name in scenes/motions: {known})")
+from twin.motion import resolve_motion
 
 
 @dataclass

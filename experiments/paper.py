@@ -26,12 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from lhtwin import config
-from lhtwin.capture import make_meta, read_capture, write_capture
-from lhtwin.formats import read_truth, write_angles, write_json, write_poses, write_truth
-from lhtwin.pipeline import decode_capture, group_measurements
+from lhtwin.formats import read_truth, write_json, write_poses
+from lhtwin.pipeline import group_measurements
 from lhtwin.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
 
-from .common import DEFAULT_SOLVER, describe_calibration, estimate_nodes, masks_of, \
+from .common import DEFAULT_SOLVER, capture_and_decode, describe_calibration, estimate_nodes, masks_of, \
     stations_with_ootx
 from .report import paper_tables
 
@@ -66,28 +65,10 @@ def simulate_and_decode(scene: config.Scene, pose: str, measurements: int, seed:
                         *, ideal: bool):
     """Twin -> capture file -> C decoder for one jig pose.  Returns (capture, decoded, group of
     the jig node's measurements after the warm-up, truth path)."""
-    import twin
-
     seconds = (measurements + WARMUP_CYCLES + 2) / CYCLE_HZ
-    sim = twin.simulate(scene, seconds, seed=seed, ideal=ideal, jig_pose=pose)
-    cap_path = out / f"pose_{pose}.lhc"
-    sigma = 0.0 if ideal else scene.noise.sweep_angle_sigma_rad
-    meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
-                     counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
-                     extra={"scene": str(scene.path), "seed": seed, "jig_pose": pose,
-                            "angle_noise_sigma_rad": sigma})
-    write_capture(cap_path, meta, sim.pulses)
-    t = sim.node_truth
-    truth_path = out / f"pose_{pose}.truth.csv"
-    write_truth(truth_path, t.times, t.names, t.positions, t.quats)
-    write_json(out / f"pose_{pose}.stations_true.json",
-               {"stations": [s.to_dict() for s in sim.stations_true],
-                "rig": sim.rig_true.to_dict(), "angle_noise_sigma_rad": sigma})
-
-    cap = read_capture(cap_path)
-    dec = decode_capture(cap)
-    write_angles(out / f"pose_{pose}.angles.csv", dec.angles)
-    groups = group_measurements(dec.angles, cap.rig, cap.stations, source=str(cap_path))
+    cap, dec, _, _, truth_path = capture_and_decode(scene, seconds, seed, out, f"pose_{pose}",
+                                                    ideal=ideal, jig_pose=pose)
+    groups = group_measurements(dec.angles, cap.rig, cap.stations, source=cap.path)
     node = scene.jig.node
     g = groups[node]
     take = slice(WARMUP_CYCLES, WARMUP_CYCLES + measurements)

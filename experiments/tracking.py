@@ -20,20 +20,21 @@ import numpy as np
 
 from estimator import MeasurementModel
 from estimator.tracking import TrackerConfig, node_streams, track_node
+from twin.motion import resolve_motion
 from lhtwin import config
 from lhtwin.formats import write_json
 from lhtwin.geometry import quat_wxyz_to_rotation
 from lhtwin.pipeline import group_measurements
 from lhtwin.score import truth_at
 
-from .multinode import BODY_PRIOR, capture_and_decode, estimate_nodes, plain, with_motion
+from .common import capture_and_decode
+from .multinode import BODY_PRIOR, estimate_nodes, plain, with_motion
 from .paper import scene_noise
 
 CYCLE_S = 1.0 / 30.0
 WARMUP_S = 2 * CYCLE_S
 CHI2_6_95 = 12.592       # chi-square, 6 dof, 95 %
 CHI2_3_9973 = 14.156     # chi-square, 3 dof, 99.73 % ("3 sigma" for a 3-vector)
-MOTIONS_DIR = Path(__file__).resolve().parents[1] / "scenes" / "motions"
 
 
 # Process noise per segment (tuned on gait_in_place and turn_360 with angle noise only,
@@ -217,9 +218,7 @@ def run_tracking(scene_path, motion_path, seconds=None, seed: int = 0, out_dir="
     so NEES is meaningful) or "ideal".  Writes <motion>_<noise>.json/.png in out_dir."""
     from twin.motion import load_motion
 
-    motion_path = Path(motion_path)
-    if not motion_path.suffix:
-        motion_path = MOTIONS_DIR / f"{motion_path}.toml"
+    motion_path = resolve_motion(motion_path)
     scene = config.load_scene(scene_path)
     scene = scene_noise(with_motion(scene, motion_path), noise == "ideal", noise == "noise_only")
     motion = load_motion(motion_path)
@@ -227,7 +226,7 @@ def run_tracking(scene_path, motion_path, seconds=None, seed: int = 0, out_dir="
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{motion_path.stem}_{Path(scene_path).stem}_{noise}"
-    cap, dec, truth, sim = capture_and_decode(scene, seconds, seed, out, stem)
+    cap, dec, truth, sim, _ = capture_and_decode(scene, seconds, seed, out, stem)
     rig, stations = cap.rig, cap.stations
     groups = group_measurements(dec.angles, rig, stations, source=stem)
     poses = estimate_nodes(groups, rig, stations, solver=map_solver, sigma_deg=sigma_deg,

@@ -52,8 +52,7 @@ def cmd_simulate(a) -> int:
     out = _outfile(a.output)
     motion = None
     if getattr(a, "motion", None):
-        from experiments.occlusion import resolve_motion
-        from twin.motion import load_motion
+        from twin.motion import load_motion, resolve_motion
         motion = load_motion(resolve_motion(a.motion))
     sim = twin.simulate(scene, a.seconds, seed=a.seed, ideal=a.ideal, jig_pose=pose,
                         motion=motion)

@@ -21,9 +21,18 @@ FLASH_SPACING_S = 20000 / 48e6
 EULER_ORDER = "xyz"  # extrinsic X, then Y, then Z: R = Rz(gamma) Ry(beta) Rx(alpha)
 
 
+def quat_wxyz_to_xyzw(q) -> np.ndarray:
+    """w-first -> x-first (scipy, rerun)."""
+    return np.asarray(q, dtype=float)[..., [1, 2, 3, 0]]
+
+
+def wrap_angle(a):
+    """Wrap to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a), 2.0 * np.pi)
+
+
 def quat_wxyz_to_rotation(q) -> Rotation:
-    q = np.asarray(q, dtype=float)
-    return Rotation.from_quat(q[..., [1, 2, 3, 0]])
+    return Rotation.from_quat(quat_wxyz_to_xyzw(q))
 
 
 def rotation_to_quat_wxyz(r: Rotation) -> np.ndarray:

@@ -17,14 +17,14 @@ from __future__ import annotations
 import numpy as np
 
 from .animation import Animation
+from .geometry import quat_wxyz_to_xyzw
 
 # MuJoCo geom type codes (mjtGeom)
 PLANE, SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX = 0, 2, 3, 4, 5, 6
 RAY_COLORS = ([230, 40, 40, 160], [40, 90, 230, 160], [240, 170, 20, 160], [150, 40, 200, 160])
 
 
-def xyzw(q_wxyz: np.ndarray) -> np.ndarray:
-    return np.asarray(q_wxyz)[..., [1, 2, 3, 0]]
+xyzw = quat_wxyz_to_xyzw   # rerun takes x-first quaternions
 
 
 def _geom_shape(rr, gtype: int, size: np.ndarray, color):

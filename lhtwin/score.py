@@ -26,15 +26,11 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from .errors import InputError
 from .formats import PoseTable, TruthTrack
-from .geometry import quat_wxyz_to_rotation, rotation_to_euler
+from .geometry import quat_wxyz_to_rotation, rotation_to_euler, wrap_angle
 
 POSITION_DOFS = ("X", "Y", "Z")
 ANGLE_DOFS = ("alpha", "beta", "gamma")
 DOFS = POSITION_DOFS + ANGLE_DOFS
-
-
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
 def truth_at(track: tuple[np.ndarray, np.ndarray, np.ndarray], t: np.ndarray):
@@ -59,7 +55,7 @@ def pose_errors(poses: PoseTable, truth: TruthTrack, node: str):
     d_pos = poses.position[sel] - p_true
     e_est = rotation_to_euler(quat_wxyz_to_rotation(poses.quat_wxyz[sel]))
     e_true = rotation_to_euler(r_true)
-    return np.concatenate([d_pos, wrap(e_est - e_true)], axis=1), sel
+    return np.concatenate([d_pos, wrap_angle(e_est - e_true)], axis=1), sel
 
 
 def dof_stats(err: np.ndarray) -> dict:

@@ -31,6 +31,16 @@ SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 HUMANOID_XML = SCENES_DIR / "humanoid.xml"
 MOTIONS_DIR = SCENES_DIR / "motions"
 
+
+def resolve_motion(arg) -> Path:
+    """A motion file, or the name of one in scenes/motions (gait_in_place, turn_360, ...)."""
+    p = Path(arg)
+    for cand in (p, MOTIONS_DIR / p, MOTIONS_DIR / f"{p}.toml"):
+        if cand.is_file():
+            return cand
+    known = sorted(q.stem for q in MOTIONS_DIR.glob("*.toml"))
+    raise InputError(arg, None, f"no such motion file (or name in scenes/motions: {known})")
+
 _TOP_KEYS = {"description", "duration_s", "loop", "period_s", "root_velocity_mps", "keyframe", "prop"}
 _KEYFRAME_KEYS = {"time_s", "root_pos_m", "heading_deg", "pitch_deg", "roll_deg", "joints_deg"}
 _PROP_KEYS = {"name", "type", "pos_m", "size_m", "euler_deg", "rgba"}
