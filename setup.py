@@ -13,7 +13,7 @@ CORE = sorted(str(p) for p in Path("firmware/src").glob("lh_*.c"))
 setup(
     ext_modules=[] if not CORE else [
         Extension(
-            "lhtwin._lhcore",
+            "lighthouse._lhcore",
             sources=CORE,
             include_dirs=["firmware/include"],
             # the host build decodes the twin's 4-station what-if too (boards keep the

@@ -17,7 +17,7 @@ from typing import Iterable
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lhtwin.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
+from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .initial import multi_starts, triangulation_start
 from .lm import solve_lm
 from .measurement import Measurement, PoseEstimate

@@ -1,7 +1,7 @@
 """Benchmark: the paper's Nelder-Mead against LM on the same measurements, in one process.
 
 Synthetic data: the jig scene's node at its poses (scenes/jig.toml), angles from the model
-(lhtwin.geometry.measured_angles with the stations' calibration) plus Gaussian noise of the
+(lighthouse.geometry.measured_angles with the stations' calibration) plus Gaussian noise of the
 scene's sweep_angle_sigma_rad (65 urad).  Both solvers start from the same triangulation
 start (computed once, not timed) and minimise the same posterior (sigma = 2.5 deg, default
 prior).  Timed: the solver calls only; then, separately, the whole estimate() call.
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin.config import load_scene
-from lhtwin.geometry import euler_to_rotation
+from lighthouse.config import load_scene
+from lighthouse.geometry import euler_to_rotation
 from .api import DEFAULT_PRIOR, SIGMA_PAPER, estimate
 from .initial import triangulation_start
 from .lm import BatchObjective, solve_lm, solve_lm_batch

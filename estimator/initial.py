@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lhtwin.geometry import ideal_angles
+from lighthouse.geometry import ideal_angles
 from .model import MeasurementModel
 
 # A photodiode counts as triangulated when its planes' normals span 3D with the smallest

@@ -1,6 +1,6 @@
 """The measurement model C(P): a node pose -> the angles its photodiodes would measure.
 
-It is lhtwin.geometry.measured_angles (the same function the twin uses), evaluated for every
+It is lighthouse.geometry.measured_angles (the same function the twin uses), evaluated for every
 photodiode and station at once, plus its analytic Jacobian.  Pose = node position in the world
 and R = world_from_node; the Jacobian is with respect to [position (3), phi (3)], phi a
 world-frame rotation increment, R' = exp([phi]x) R.
@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lhtwin.config import Node, Station
-from lhtwin.geometry import (CURVE_SIGN, Calibration, ideal_angles, measured_angles,
+from lighthouse.config import Node, Station
+from lighthouse.geometry import (CURVE_SIGN, Calibration, ideal_angles, measured_angles,
                              measured_angles_and_jacobian, rotor_calibration)
 
 
@@ -60,7 +60,7 @@ class MeasurementModel:
 
         Column k = 2 s + rotor of K = 2 S columns: station s, rotor 0 or 1.  Each column has
         the rotation A_k from the world to that rotor's (a, b, c) frame (rotor 0: the station
-        frame (x, y, z); rotor 1: (x, z, -y), lhtwin.geometry.measured_angles) and the
+        frame (x, y, z); rotor 1: (x, z, -y), lighthouse.geometry.measured_angles) and the
         rotor's calibration.  One product u = p_world @ G - off gives, for every photodiode,
         the blocks [b | c | a | a] (K columns each), so that one arctan2 yields [ax | ay]
         and one sum of squares [a^2 + b^2 | a^2 + c^2].
@@ -85,7 +85,7 @@ class MeasurementModel:
         else:   # Calibration fields (2, S) [rotor][station] -> column order 2 s + rotor
             ph, ti, cv, gp, gm = (np.asarray(getattr(cal, f), float).T.reshape(-1)
                                   for f in ("phase", "tilt", "curve", "gibphase", "gibmag"))
-        # f = ... - (phase + _c_curve ay^2): the curve enters with lhtwin.geometry's sign
+        # f = ... - (phase + _c_curve ay^2): the curve enters with lighthouse.geometry's sign
         self._c_phase, self._c_tan, self._c_curve = ph.copy(), np.tan(ti), -CURVE_SIGN * cv
         self._c_m2curve = -2.0 * self._c_curve
         self._c_gibmag = gm.copy()
@@ -121,14 +121,14 @@ class MeasurementModel:
         return p.reshape(p.shape[:-1] + (self.n_st, 3))
 
     def angle_model(self, p_station: np.ndarray) -> np.ndarray:
-        """lhtwin.geometry's model: measured_angles with each station's calibration."""
+        """lighthouse.geometry's model: measured_angles with each station's calibration."""
         if self.cal is None:
             return ideal_angles(p_station)
         return measured_angles(p_station, self.cal)
 
     # ------------------------------------------------------------------ C(P), fused
     def _fused(self, position, rotation, jacobian: bool):
-        """lhtwin.geometry.measured_angles for all photodiodes, stations and rotors in a few
+        """lighthouse.geometry.measured_angles for all photodiodes, stations and rotors in a few
         dozen numpy calls (the cost of one evaluation is the number of calls, not the
         arithmetic); with jacobian, also d C / d[position, phi_world].  Same formula as
         geometry._rotor_angle (the tilt term's clip is dropped: |z tan(tilt) / r| < 1 holds

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lhtwin.geometry import wrap_angle  # noqa: F401  (defined once, there; used across estimator/)
+from lighthouse.geometry import wrap_angle  # noqa: F401  (defined once, there; used across estimator/)
 
 
 def skew(v: np.ndarray) -> np.ndarray:

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lhtwin.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
+from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR, estimate
 from .measurement import Measurement
 from .model import MeasurementModel

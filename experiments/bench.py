@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 
-from lhtwin import config
+from lighthouse import config
 
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 
@@ -23,9 +23,9 @@ def bench_pipeline(seconds: float = 5.0, scene_path=DEFAULT_SCENE, seed: int = 0
     realtime_factor is the pipeline as lhtwin runs it by default (LM); the paper's
     Nelder-Mead is timed on the same measurements in the same run."""
     import twin
-    from lhtwin.capture import make_meta, read_capture, write_capture
-    from lhtwin.pipeline import decode_capture, group_measurements
-    from experiments.common import estimate_nodes
+    from lighthouse.capture import make_meta, read_capture, write_capture
+    from lighthouse.pipeline import decode_capture, group_measurements
+    from estimator.nodes import estimate_nodes
 
     scene = config.load_scene(scene_path)
     pose = next(iter(scene.jig.poses))

@@ -45,8 +45,8 @@ def build(cc: str, out: Path) -> Path:
 def write_pulses(rec_path: Path, out: Path) -> tuple[Path, int, int, int]:
     """Raw records of the recording's HMD pulses; (file, n, first locked index, channels)."""
     sys.path.insert(0, str(ROOT))
-    from lhtwin.firmware import Decoder
-    from lhtwin.libsurvive import read_recording
+    from lighthouse.firmware import Decoder
+    from lighthouse.libsurvive import read_recording
     rec = read_recording(rec_path, "HMD")
     f = out / "pulses.bin"
     rec.pulses.tofile(f)

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin import config
+from lighthouse import config
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 DEFAULT_SCENE = SCENES / "humanoid_2stations.toml"

@@ -1,7 +1,7 @@
 """The error the stations' calibration correction removes (docs/experiments.md).
 
 The paper experiment (experiments/paper.py) with the twin applying every station's
-calibration errors (phase, tilt, curve, gibphase, gibmag per rotor; lhtwin.geometry.
+calibration errors (phase, tilt, curve, gibphase, gibmag per rotor; lighthouse.geometry.
 measured_angles), estimated twice on the same captures' seeds: once with the ideal atan2
 model (correction off) and once with the model corrected by the calibration decoded from the
 stations' OOTX (the station file's where no OOTX frame was decoded; the run says which).
@@ -12,12 +12,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lhtwin.formats import write_json
-from lhtwin.score import DOFS
+from lighthouse.formats import write_json
+from evaluation.score import DOFS
 
-from .common import DEFAULT_SOLVER
+from estimator.nodes import DEFAULT_SOLVER
 from .paper import run_paper
-from .report import LABELS, UNITS
+from evaluation.report import LABELS, UNITS
 
 
 def run_calibration(scene_path, *, measurements: int = 200, seed: int = 0, out_dir,
@@ -94,8 +94,8 @@ def real_capture_sign_check(data_dir=REAL_DIR, cycles: int = 120, quiet: bool = 
 
     from estimator import MeasurementModel, Prior
     from estimator.api import estimate_batch
-    from lhtwin.config import Node, Photodiode, Station
-    from lhtwin.geometry import Calibration, StationPose
+    from lighthouse.config import Node, Photodiode, Station
+    from lighthouse.geometry import Calibration, StationPose
 
     data_dir = Path(data_dir)
     cfg, rows = None, []

@@ -7,7 +7,7 @@ measurements per jig pose:
 - every error source (the default run): the station, rig and jig errors bias each pose by a
   constant, so the precision std / CRLB is the measure there.
 The CRLB is at the true pose, for the twin's 65 urad, over the angles each measurement had
-(lhtwin.score).  Target: <= 1.05 averaged over the DoFs, none above 1.12.
+(evaluation.score).  Target: <= 1.05 averaged over the DoFs, none above 1.12.
 """
 from __future__ import annotations
 
@@ -15,11 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin.formats import write_json
-from lhtwin.score import DOFS
+from lighthouse.formats import write_json
+from evaluation.score import DOFS
 
 from .paper import run_paper
-from .report import LABELS
+from evaluation.report import LABELS
 
 TARGET_MEAN, TARGET_MAX = 1.05, 1.12
 

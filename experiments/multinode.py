@@ -3,8 +3,8 @@
 A person with five nodes (chest, both thighs and shanks) stands at rest, then raises the
 right leg; for each pose 30 measurements of all five nodes come from one capture stream:
 the twin's pulses -> board bytes -> capture file -> the C decoder -> per-node measurements ->
-the same MAP estimator the single-node experiment uses (experiments.common.estimate_nodes).
-Each node's errors against the twin's truth are scored per DoF (lhtwin.score.dof_stats), and
+the same MAP estimator the single-node experiment uses (estimator.nodes.estimate_nodes).
+Each node's errors against the twin's truth are scored per DoF (evaluation.score.dof_stats), and
 the mean estimated poses are kept for the figures (experiments/figures.py).
 """
 from __future__ import annotations
@@ -15,24 +15,26 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin import config
-from lhtwin.formats import write_json, write_poses
-from lhtwin.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
-from lhtwin.pipeline import NodeMeasurements, group_measurements
-from lhtwin.score import dof_stats, pose_errors, truth_at
+from lighthouse import config
+from lighthouse.formats import write_json, write_poses
+from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
+from lighthouse.pipeline import NodeMeasurements, group_measurements
+from evaluation.score import dof_stats, pose_errors, truth_at
 
 from estimator import Prior
 from twin.motion import resolve_motion
 
+from estimator import nodes
+from estimator.nodes import DEFAULT_SOLVER
+
 from . import common
-from lhtwin.formats import PoseTable
+from lighthouse.formats import PoseTable
 
 CYCLE_HZ = 30.0
 WARMUP_CYCLES = 2
 # Where each of the paper's two poses is held (s into the motion file): rest is still
 # throughout; right_leg_raise reaches the raised pose at 2.2 s and holds it until 5 s.
 HOLD_START_S = {"rest": 1.0, "right_leg_raise": 2.5}
-DEFAULT_SOLVER = common.DEFAULT_SOLVER   # as lhtwin paper: LM; Nelder-Mead is the baseline
 # The estimator's DEFAULT_PRIOR (upright cone 60 deg) is the jig's: a board facing up.  The body
 # boards face forward (tilt of their z axis from world up: 90 deg at rest, 15..143 deg over the
 # shipped motions, the shank in late swing facing 53 deg down), so under the 60 deg cone and the
@@ -44,8 +46,8 @@ BODY_PRIOR = Prior.upright(cone_deg=150.0, width_deg=5.0)
 def estimate_nodes(groups: dict[str, NodeMeasurements], rig, stations, *,
                    solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5,
                    prior: Prior = BODY_PRIOR, warm_start: bool = True, progress=None) -> PoseTable:
-    """experiments.common.estimate_nodes with the body's prior (boards face any way but down)."""
-    return common.estimate_nodes(groups, rig, stations, solver=solver, sigma_deg=sigma_deg,
+    """estimator.nodes.estimate_nodes with the body's prior (boards face any way but down)."""
+    return nodes.estimate_nodes(groups, rig, stations, solver=solver, sigma_deg=sigma_deg,
                                  prior=prior, warm_start=warm_start, progress=progress)
 
 
@@ -161,14 +163,14 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
 def write_views(sim, scene, poses, *, rrd=None, usd=None) -> None:
     """The run as a rerun recording and a USD stage: body, stations, rays, true and
     estimated nodes (lhtwin/animation.py)."""
-    from lhtwin.animation import animation_from_sim
+    from visualisation.animation import animation_from_sim
 
     anim = animation_from_sim(sim, scene, estimates=poses)
     if rrd:
-        from lhtwin.rrd import write_rrd
+        from visualisation.rrd import write_rrd
         write_rrd(anim, rrd)
     if usd:
-        from lhtwin.usd import write_usd
+        from visualisation.usd import write_usd
         write_usd(anim, usd)
 
 
@@ -242,7 +244,7 @@ def main(argv=None) -> int:
     res = run_multinode(a.scene, a.out, a.measurements, a.seed, a.solver, ideal=a.ideal,
                         quiet=False)
     if a.figures:
-        from .figures import multinode_figures
+        from visualisation.figures import multinode_figures
         for p in multinode_figures(res, a.out):
             print(f"written: {p}")
     print(f"written: {Path(a.out) / 'multinode.json'}", file=sys.stderr)

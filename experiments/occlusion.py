@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin import config
-from lhtwin.geometry import SLOT_S, quat_wxyz_to_rotation
+from lighthouse import config
+from lighthouse.geometry import SLOT_S, quat_wxyz_to_rotation
 
 from twin.motion import resolve_motion
 
@@ -242,7 +242,7 @@ def plot_timeline(res: OcclusionResult, path) -> None:
 def occlusion_animation(res: OcclusionResult, scene, motion):
     """The study's run as an Animation, with per node and station 0/1 'seen' series and the
     per-cycle determinability (series/occlusion/...)."""
-    from lhtwin.animation import animation_from_visibility
+    from visualisation.animation import animation_from_visibility
 
     anim = animation_from_visibility(res.visibility, scene, motion)
     for n, r in res.nodes.items():
@@ -260,7 +260,7 @@ def run_occlusion(scene_path, motion_arg, *, seconds=None, seed: int = 0, ideal:
     mount the stations without writing a scene for each layout."""
     from dataclasses import replace
 
-    from lhtwin.formats import write_json
+    from lighthouse.formats import write_json
     from twin.motion import load_motion
 
     scene = config.load_scene(scene_path)
@@ -278,7 +278,7 @@ def run_occlusion(scene_path, motion_arg, *, seconds=None, seed: int = 0, ideal:
         plot_timeline(res, plot_path)
         written.append(str(plot_path))
     if rrd_path or usd_path:
-        from lhtwin.animation import write_outputs
+        from visualisation.animation import write_outputs
         written += write_outputs(occlusion_animation(res, scene, motion), rrd_path, usd_path)
     if written and not quiet:
         print("written: " + ", ".join(written))

@@ -13,7 +13,7 @@ OOTX frame the decoder decoded (the station file's where none was decoded), and 
 calibrated=False estimates with the ideal atan2 model while the twin still applies the
 calibration (experiments/calibration.py shows the difference).
 
-Scoring (lhtwin.score): MAE and std per DoF, and against the CRLB at the true pose for the
+Scoring (evaluation.score): MAE and std per DoF, and against the CRLB at the true pose for the
 twin's angle noise (scene.noise.sweep_angle_sigma_rad) over the angles each measurement had:
 rmse_over_crlb, std_over_crlb, nees_mean.
 """
@@ -25,14 +25,16 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin import config
-from lhtwin.formats import read_truth, write_json, write_poses
-from lhtwin.pipeline import group_measurements
-from lhtwin.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
+from lighthouse import config
+from lighthouse.formats import read_truth, write_json, write_poses
+from lighthouse.pipeline import group_measurements
+from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
 
-from .common import DEFAULT_SOLVER, capture_and_decode, describe_calibration, estimate_nodes, masks_of, \
-    stations_with_ootx
-from .report import paper_tables
+from estimator.nodes import (DEFAULT_SOLVER, describe_calibration, estimate_nodes, masks_of,
+                             stations_with_ootx)
+from evaluation.report import paper_tables
+
+from .common import capture_and_decode
 
 CYCLE_HZ = 30.0          # one measurement per 4-slot cycle
 WARMUP_CYCLES = 2        # the decoder's lock, and a first cycle that may start mid-way

@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
-from lhtwin import config
-from lhtwin.formats import PoseTable, read_truth, write_json
-from lhtwin.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors
+from lighthouse import config
+from lighthouse.formats import PoseTable, read_truth, write_json
+from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors
 
-from .common import masks_of, stations_with_ootx
+from estimator.nodes import masks_of, stations_with_ootx
 from .paper import PRIOR_TEXT, scene_noise, simulate_and_decode
-from .report import LABELS, UNITS
+from evaluation.report import LABELS, UNITS
 
 SIGMAS_RAD = (65e-6, 4e-4, np.radians(0.1), np.radians(0.5), np.radians(2.5), np.radians(10.0))
 TILT_DEG = 65.0
@@ -48,9 +48,9 @@ def _pose_table(ests, g) -> PoseTable:
 def synthetic_measurements(scene, pose: str, n: int, noise: float, seed: int):
     """n measurements of the jig node at a jig pose from the model itself, and its truth."""
     from estimator import MeasurementModel
-    from lhtwin.formats import TruthTrack
-    from lhtwin.geometry import euler_to_rotation, rotation_to_quat_wxyz
-    from lhtwin.pipeline import NodeMeasurements
+    from lighthouse.formats import TruthTrack
+    from lighthouse.geometry import euler_to_rotation, rotation_to_quat_wxyz
+    from lighthouse.pipeline import NodeMeasurements
 
     jig = scene.jig
     node = jig.node
@@ -114,7 +114,7 @@ def run_sigma_sweep(scene_path, *, measurements: int = 200, seed: int = 0, out_d
                                  for k, d in enumerate(DOFS)])
                 crlb = crlb / np.array([1e3] * 3 + [np.degrees(1.0)] * 3)
                 p_true, r_true = truth.nodes[g.node][1][0], None
-                from lhtwin.geometry import quat_wxyz_to_rotation
+                from lighthouse.geometry import quat_wxyz_to_rotation
                 r_true = quat_wxyz_to_rotation(truth.nodes[g.node][2][0]).as_matrix()
                 q = [float(np.concatenate([e.position - p_true, log_so3(
                     quat_wxyz_to_rotation(e.quat_wxyz).as_matrix() @ r_true.T)]) @ np.linalg.solve(

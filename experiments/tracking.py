@@ -21,11 +21,11 @@ import numpy as np
 from estimator import MeasurementModel
 from estimator.tracking import TrackerConfig, node_streams, track_node
 from twin.motion import resolve_motion
-from lhtwin import config
-from lhtwin.formats import write_json
-from lhtwin.geometry import quat_wxyz_to_rotation
-from lhtwin.pipeline import group_measurements
-from lhtwin.score import truth_at
+from lighthouse import config
+from lighthouse.formats import write_json
+from lighthouse.geometry import quat_wxyz_to_rotation
+from lighthouse.pipeline import group_measurements
+from evaluation.score import truth_at
 
 from .common import capture_and_decode
 from .multinode import BODY_PRIOR, estimate_nodes, plain, with_motion
@@ -252,7 +252,7 @@ def run_tracking(scene_path, motion_path, seconds=None, seed: int = 0, out_dir="
     result = plain(result)
     write_json(out / f"{stem}.json", result)
     if figure:
-        from .figures import tracking_figure
+        from visualisation.figures import tracking_figure
         result["figure"] = str(tracking_figure(series, out / f"{stem}.png",
                                                title=f"{motion_path.stem}, "
                                                f"{Path(scene_path).stem}, {noise}"))

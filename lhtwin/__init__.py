@@ -1,1 +1,1 @@
-"""lhtwin: shared types, file formats, the firmware binding and the command line."""
+"""lhtwin: the command line, the one composition root that may import every floor."""

@@ -10,7 +10,8 @@ import json
 import sys
 from pathlib import Path
 
-from .errors import InputError
+from lighthouse.errors import InputError
+from lighthouse.formats import sidecar
 
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 
@@ -18,12 +19,6 @@ DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 def _progress(total, desc, unit="it"):
     from tqdm import tqdm
     return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=False, file=sys.stderr)
-
-
-def sidecar(path: Path, suffix: str) -> Path:
-    """out/run.lhc + '.truth.csv' -> out/run.truth.csv"""
-    path = Path(path)
-    return path.with_name(path.stem + suffix)
 
 
 def _outfile(path) -> Path:
@@ -37,10 +32,9 @@ def _outfile(path) -> Path:
 
 # ---------------------------------------------------------------- simulate
 def cmd_simulate(a) -> int:
-    from . import config
-    from .capture import make_meta, write_capture
-    from .formats import write_json, write_truth
+    from lighthouse import config
     import twin
+    from twin.run import write_run
 
     scene = config.load_scene(a.scene)
     pose = a.pose
@@ -56,22 +50,12 @@ def cmd_simulate(a) -> int:
         motion = load_motion(resolve_motion(a.motion))
     sim = twin.simulate(scene, a.seconds, seed=a.seed, ideal=a.ideal, jig_pose=pose,
                         motion=motion)
-    meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
-                     counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks,
-                     extra={"scene": str(scene.path), "seed": a.seed, "ideal": a.ideal,
-                            "jig_pose": pose, "angle_noise_sigma_rad":
-                            0.0 if a.ideal else scene.noise.sweep_angle_sigma_rad})
-    n_bytes = write_capture(out, meta, sim.pulses)
-    truth = sim.node_truth
-    write_truth(sidecar(out, ".truth.csv"), truth.times, truth.names, truth.positions, truth.quats)
-    twin.write_pulse_truth(sidecar(out, ".pulses.csv"), sim.pulse_truth)
-    write_json(sidecar(out, ".stations_true.json"),
-               {"stations": [s.to_dict() for s in sim.stations_true], "rig": sim.rig_true.to_dict(),
-                "angle_noise_sigma_rad": meta["angle_noise_sigma_rad"]})
-    print(f"{out}: {len(sim.pulses)} pulse records, {n_bytes} bytes, {a.seconds:g} s "
+    files = write_run(sim, scene, out, seed=a.seed, ideal=a.ideal, jig_pose=pose,
+                      motion=getattr(a, "motion", None))
+    print(f"{out}: {len(sim.pulses)} pulse records, {files.n_bytes} bytes, {a.seconds:g} s "
           f"({'ideal' if a.ideal else 'with noise and errors'}); truth in "
-          f"{sidecar(out, '.truth.csv').name}, {sidecar(out, '.pulses.csv').name}")
-    from .animation import animation_from_sim
+          f"{files.truth.name}, {files.pulses.name}")
+    from visualisation.animation import animation_from_sim
     _write_viz(a, lambda: animation_from_sim(sim, scene, motion))
     return 0
 
@@ -81,7 +65,7 @@ def _write_viz(a, make_animation) -> None:
     rrd, usd = getattr(a, "rrd", None), getattr(a, "usd", None)
     if not (rrd or usd):
         return
-    from .animation import write_outputs
+    from visualisation.animation import write_outputs
     written = write_outputs(make_animation(), rrd and _outfile(rrd), usd and _outfile(usd))
     print("viewer files: " + ", ".join(written))
 
@@ -99,9 +83,9 @@ def cmd_occlusion(a) -> int:
 
 # ---------------------------------------------------------------- decode
 def cmd_decode(a) -> int:
-    from .capture import read_capture
-    from .formats import write_angles, write_json
-    from .pipeline import decode_capture
+    from lighthouse.capture import read_capture
+    from lighthouse.formats import write_angles, write_json
+    from lighthouse.pipeline import decode_capture
 
     cap = read_capture(a.capture)
     with _progress(len(cap.pulses), "decode", "pulse") as bar:
@@ -142,7 +126,7 @@ def cmd_decode(a) -> int:
 
 # ---------------------------------------------------------------- estimate
 def load_rig_and_stations(angles_path, rig_path, stations_path):
-    from . import config
+    from lighthouse import config
 
     meta_path = sidecar(Path(angles_path), ".meta.json")
     meta = None
@@ -158,11 +142,11 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
 
 
 def cmd_estimate(a) -> int:
-    from .formats import read_angles, write_poses
-    from .pipeline import group_measurements
-    from experiments.common import describe_calibration, estimate_nodes, stations_with_ootx
-    from .config import read_document
-    from .score import write_poses_meta
+    from lighthouse.formats import read_angles, write_poses
+    from lighthouse.pipeline import group_measurements
+    from estimator.nodes import describe_calibration, estimate_nodes, stations_with_ootx
+    from lighthouse.config import read_document
+    from evaluation.score import write_poses_meta
 
     table = read_angles(a.angles)
     rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
@@ -192,9 +176,9 @@ def cmd_estimate(a) -> int:
 
 # ---------------------------------------------------------------- score
 def cmd_score(a) -> int:
-    from .formats import read_poses, read_truth, write_json
-    from .score import load_uncertainty, score
-    from experiments.report import format_score
+    from lighthouse.formats import read_poses, read_truth, write_json
+    from evaluation.score import load_uncertainty, score
+    from evaluation.report import format_score
 
     poses, truth = read_poses(a.poses), read_truth(a.truth)
     unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
@@ -252,15 +236,15 @@ def cmd_bench(a) -> int:
     result = bench.run(a.what, a)
     print(json.dumps(result, indent=2))
     if a.json:
-        from .formats import write_json
+        from lighthouse.formats import write_json
         write_json(_outfile(a.json), result)
     return 0
 
 
 # ---------------------------------------------------------------- compare-libsurvive
 def cmd_compare_libsurvive(a) -> int:
-    from .formats import write_json
-    from .libsurvive import compare_libsurvive, format_comparison
+    from lighthouse.formats import write_json
+    from lighthouse.libsurvive import compare_libsurvive, format_comparison
 
     result = compare_libsurvive(a.recording, device=a.device)
     print(format_comparison(result))
@@ -276,7 +260,7 @@ def cmd_multinode(a) -> int:
     res = run_multinode(a.scene, a.out, a.measurements, a.seed, a.solver, ideal=a.ideal,
                         quiet=False, rrd=a.rrd, usd=a.usd)
     if not a.no_figures:
-        from experiments.figures import multinode_figures
+        from visualisation.figures import multinode_figures
         for p in multinode_figures(res, a.out):
             print(f"written: {p}")
     print(f"written: {Path(a.out) / 'multinode.json'}")
@@ -294,10 +278,10 @@ def cmd_tracking(a) -> int:
 
 # ---------------------------------------------------------------- record / stream
 def cmd_record(a) -> int:
-    from . import config
-    from .capture import make_meta
-    from .live import record, serial_chunks, udp_chunks
-    from . import firmware as fw
+    from lighthouse import config
+    from lighthouse.capture import make_meta
+    from lighthouse.live import record, serial_chunks, udp_chunks
+    from lighthouse import firmware as fw
 
     if a.scene:
         scene = config.load_scene(a.scene)
@@ -321,7 +305,7 @@ def cmd_record(a) -> int:
 
 
 def cmd_stream(a) -> int:
-    from .live import capture_frames, open_writer, stream
+    from lighthouse.live import capture_frames, open_writer, stream
 
     frames = capture_frames(a.capture)
     write, close = open_writer(serial_port=a.serial, baud=a.baud, udp=a.udp, pty=a.pty)

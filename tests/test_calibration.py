@@ -10,11 +10,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from experiments.calibration import run_calibration  # noqa: E402
-from experiments.common import stations_with_ootx  # noqa: E402
+from estimator.nodes import stations_with_ootx  # noqa: E402
 from experiments.paper import scene_noise  # noqa: E402
-from lhtwin.config import load_scene  # noqa: E402
-from lhtwin.geometry import Calibration  # noqa: E402
-from lhtwin.score import DOFS  # noqa: E402
+from lighthouse.config import load_scene  # noqa: E402
+from lighthouse.geometry import Calibration  # noqa: E402
+from evaluation.score import DOFS  # noqa: E402
 
 SCENE = load_scene(ROOT / "scenes" / "jig.toml")
 

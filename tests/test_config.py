@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lhtwin import config
-from lhtwin.errors import InputError
-from lhtwin.geometry import ideal_angles, measured_angles, Calibration
+from lighthouse import config
+from lighthouse.errors import InputError
+from lighthouse.geometry import ideal_angles, measured_angles, Calibration
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 

@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lhtwin.geometry import (measured_angles, measured_angles_and_jacobian,  # noqa: E402
+from lighthouse.geometry import (measured_angles, measured_angles_and_jacobian,  # noqa: E402
                              measured_angles_jacobian, rotor_calibration)
 from estimator import (DEFAULT_PRIOR, Measurement, MeasurementModel, Prior,  # noqa: E402
                        estimate, estimate_many)

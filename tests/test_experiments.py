@@ -16,8 +16,8 @@ from estimator.api import estimate_batch  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
 from estimator.initial import triangulation_start, triangulation_starts  # noqa: E402
 from lhtwin.cli import build_parser  # noqa: E402
-from lhtwin.geometry import quat_wxyz_to_rotation  # noqa: E402
-from lhtwin.score import DOFS  # noqa: E402
+from lighthouse.geometry import quat_wxyz_to_rotation  # noqa: E402
+from evaluation.score import DOFS  # noqa: E402
 
 MODEL, POSES, NOISE = jig_truth()
 JIG = ROOT / "scenes" / "jig.toml"
@@ -62,9 +62,9 @@ def test_batched_starts_and_estimates_equal_the_single_ones():
 
 
 def test_nelder_mead_and_lm_reach_the_same_optimum_through_estimate_nodes(tmp_path):
-    from experiments.common import estimate_nodes
-    from lhtwin.config import load_scene
-    from lhtwin.pipeline import NodeMeasurements
+    from estimator.nodes import estimate_nodes
+    from lighthouse.config import load_scene
+    from lighthouse.pipeline import NodeMeasurements
     sc = load_scene(JIG)
     a = noisy(2)
     g = {"node": NodeMeasurements("node", np.arange(len(a)), np.arange(len(a)) / 30.0, a)}
@@ -111,8 +111,8 @@ def test_paper_table_keys(paper_run):
 
 
 def test_paper_files_score_on_their_own(paper_run):
-    from lhtwin.formats import read_poses, read_truth
-    from lhtwin.score import load_uncertainty, score
+    from lighthouse.formats import read_poses, read_truth
+    from evaluation.score import load_uncertainty, score
     table = json.loads((paper_run / "paper_table.json").read_text())
     poses = paper_run / "pose_b.poses.csv"
     truth = paper_run / "pose_b.truth.csv"

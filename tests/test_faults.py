@@ -1,5 +1,5 @@
 """Faults the firmware decoder survives: the twin injects each one (twin.Faults, or the test
-edits the record stream), the C decoder (lhtwin.firmware) decodes, and the twin's truth
+edits the record stream), the C decoder (lighthouse.firmware) decodes, and the twin's truth
 judges.  In every case:
   * no wrong angle: every emitted angle maps back (channel, t_hit = the record's centre
     rise + width // 2) to exactly one record, whose truth is a sweep of the frame's
@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 
 import twin
-from lhtwin.config import load_scene
+from lighthouse.config import load_scene
 from twin import faults as F
-from lhtwin.geometry import ROTOR_PERIOD_S, SLOT_S
+from lighthouse.geometry import ROTOR_PERIOD_S, SLOT_S
 
-fw = pytest.importorskip("lhtwin.firmware")
+fw = pytest.importorskip("lighthouse.firmware")
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENE = ROOT / "scenes" / "jig.toml"
@@ -325,7 +325,7 @@ def test_every_fault_at_once(scene):
 def test_real_capture_noise():
     """The real recording's own noise pulses and shuffled USB reports: every angle
     libsurvive found, none that it gave another station or axis, every pulse counted."""
-    from lhtwin.libsurvive import compare_libsurvive, read_recording
+    from lighthouse.libsurvive import compare_libsurvive, read_recording
     r = compare_libsurvive(REC)
     assert r["matched_fraction"] == 1.0 and r["n_decoded_conflicting"] == 0
     rec = read_recording(REC)

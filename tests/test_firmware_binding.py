@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from lhtwin import firmware as fw
+from lighthouse import firmware as fw
 
 
 def test_layout_and_board_info():

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from lhtwin.errors import InputError
-from lhtwin.formats import (AngleTable, PoseTable, read_angles, read_poses, read_truth,
+from lighthouse.errors import InputError
+from lighthouse.formats import (AngleTable, PoseTable, read_angles, read_poses, read_truth,
                             write_angles, write_poses, write_truth)
-from lhtwin.pipeline import unwrap_ticks
+from lighthouse.pipeline import unwrap_ticks
 
 
 def test_angles_round_trip(tmp_path):

@@ -5,8 +5,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from lhtwin.errors import InputError
-from lhtwin.geometry import quat_wxyz_to_rotation
+from lighthouse.errors import InputError
+from lighthouse.geometry import quat_wxyz_to_rotation
 from twin.motion import HUMANOID_XML, MOTIONS_DIR, body_poses, load_model, load_motion
 
 NODES = ("chest", "thigh_r", "shank_r", "thigh_l", "shank_l")

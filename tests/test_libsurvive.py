@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from lhtwin.libsurvive import compare_libsurvive, read_recording, station_to_lh
+from lighthouse.libsurvive import compare_libsurvive, read_recording, station_to_lh
 
 DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "libsurvive-lh1"
 REC = DATA / "hmd.rec.gz"
@@ -54,7 +54,7 @@ def test_ootx(result):
 
 
 def test_bad_recordings_name_file_and_field(tmp_path):
-    from lhtwin.errors import InputError
+    from lighthouse.errors import InputError
 
     with pytest.raises(InputError, match="file not found"):
         read_recording(tmp_path / "nope.rec.gz", "HMD")

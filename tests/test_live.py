@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lhtwin import config
-from lhtwin import firmware as fw
-from lhtwin.capture import make_meta, read_capture, write_capture
-from lhtwin.live import capture_frames, record, serial_chunks, stream, udp_chunks
+from lighthouse import config
+from lighthouse import firmware as fw
+from lighthouse.capture import make_meta, read_capture, write_capture
+from lighthouse.live import capture_frames, record, serial_chunks, stream, udp_chunks
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -142,7 +142,7 @@ def test_record_command_stops_on_signal(capture, tmp_path, sig):
     deadline = time.monotonic() + 20
     while not out.exists() and time.monotonic() < deadline:
         time.sleep(0.05)
-    # the socket is bound before META is written (lhtwin.live.udp_chunks)
+    # the socket is bound before META is written (lighthouse.live.udp_chunks)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     half = frames[: len(frames) // 2]
     stream(half, lambda b: sock.sendto(b, ("127.0.0.1", port)), speed=20.0)

@@ -15,7 +15,7 @@ NODES = {"chest", "thigh_r", "shank_r", "thigh_l", "shank_l"}
 
 @pytest.fixture(scope="module")
 def result(tmp_path_factory):
-    pytest.importorskip("lhtwin.firmware")
+    pytest.importorskip("lighthouse.firmware")
     from experiments.multinode import run_multinode
     out = tmp_path_factory.mktemp("multinode")
     return run_multinode(SCENE, out, measurements=5, seed=0, solver="lm"), out
@@ -50,7 +50,7 @@ def test_right_leg_raise_standing_side_and_raised_leg(result):
 
 
 def test_figures(result):
-    from experiments.figures import multinode_figures
+    from visualisation.figures import multinode_figures
     res, out = result
     paths = multinode_figures(res, out)
     assert [p.name for p in paths] == ["multinode_rest.png", "multinode_right_leg_raise.png"]

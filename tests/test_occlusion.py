@@ -7,8 +7,8 @@ import pytest
 
 import twin
 from lhtwin.cli import main
-from lhtwin.config import load_scene
-from lhtwin.geometry import SLOT_S, quat_wxyz_to_rotation
+from lighthouse.config import load_scene
+from lighthouse.geometry import SLOT_S, quat_wxyz_to_rotation
 from twin.motion import load_motion
 from twin.visibility import sweep_visibility
 from experiments.occlusion import determinability, longest_blind, occlusion_study

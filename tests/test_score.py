@@ -15,10 +15,10 @@ sys.path.insert(0, str(ROOT))
 from estimator import Prior  # noqa: E402
 from estimator.api import estimate_batch  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
-from lhtwin.formats import PoseTable, TruthTrack  # noqa: E402
-from lhtwin.geometry import rotation_to_quat_wxyz  # noqa: E402
-from lhtwin.config import load_scene  # noqa: E402
-from lhtwin.score import DOFS, Uncertainty, score  # noqa: E402
+from lighthouse.formats import PoseTable, TruthTrack  # noqa: E402
+from lighthouse.geometry import rotation_to_quat_wxyz  # noqa: E402
+from lighthouse.config import load_scene  # noqa: E402
+from evaluation.score import DOFS, Uncertainty, score  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 MODEL, POSES, NOISE = jig_truth()

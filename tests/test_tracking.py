@@ -12,7 +12,7 @@ from estimator.rotations import exp_so3, log_so3  # noqa: E402
 from estimator.tracking import (AngleStream, TrackerConfig, synthetic_stream,  # noqa: E402
                                 track_node)
 from estimator.uncertainty import crlb  # noqa: E402
-from lhtwin import config  # noqa: E402
+from lighthouse import config  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 SIGMA = 65e-6

@@ -1,4 +1,4 @@
-"""The twin's stream through the firmware's C decoder (lhtwin.firmware): OOTX and angles."""
+"""The twin's stream through the firmware's C decoder (lighthouse.firmware): OOTX and angles."""
 import dataclasses
 from pathlib import Path
 
@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 
 import twin
-from lhtwin.config import Noise, load_scene
-from lhtwin.geometry import ROTOR_PERIOD_S
+from lighthouse.config import Noise, load_scene
+from lighthouse.geometry import ROTOR_PERIOD_S
 from twin import ootx
 
-fw = pytest.importorskip("lhtwin.firmware")
+fw = pytest.importorskip("lighthouse.firmware")
 
 SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 TICK_RAD = 2 * np.pi / ROTOR_PERIOD_S / twin.board().tick_hz   # one tick of sweep angle

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 import twin
-from lhtwin.config import load_scene
-from lhtwin.geometry import FLASH_SPACING_S, SLOT_S
+from lighthouse.config import load_scene
+from lighthouse.geometry import FLASH_SPACING_S, SLOT_S
 from twin import faults as F
 from twin.pulses import K_AMBIENT, K_NOISE, K_REFLECTION, K_SWEEP, K_SYNC
 

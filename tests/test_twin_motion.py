@@ -8,8 +8,8 @@ import pytest
 from scipy.optimize import brentq
 
 import twin
-from lhtwin.config import load_rig, load_scene
-from lhtwin.geometry import FLASH_SPACING_S, ROTOR_PERIOD_S, SLOT_S, ideal_angles
+from lighthouse.config import load_rig, load_scene
+from lighthouse.geometry import FLASH_SPACING_S, ROTOR_PERIOD_S, SLOT_S, ideal_angles
 from twin.pulses import K_SWEEP
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -4,8 +4,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lhtwin.config import load_scene
-from lhtwin.geometry import FLASH_SPACING_S, SLOT_S, Calibration
+from lighthouse.config import load_scene
+from lighthouse.geometry import FLASH_SPACING_S, SLOT_S, Calibration
 from twin import ootx, schedule
 
 SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import twin
-from lhtwin.config import Noise, load_scene
-from lhtwin.geometry import (FLASH_SPACING_S, ROTOR_PERIOD_S, SLOT_S, StationPose,
+from lighthouse.config import Noise, load_scene
+from lighthouse.geometry import (FLASH_SPACING_S, ROTOR_PERIOD_S, SLOT_S, StationPose,
                              euler_to_rotation, ideal_angles, look_at_rotation,
                              quat_wxyz_to_rotation, rotation_to_quat_wxyz)
 from twin.board import PULSE_DTYPE

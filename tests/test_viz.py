@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 import twin
-from lhtwin.animation import NodeTrack, animation_from_sim, write_outputs
+from visualisation.animation import NodeTrack, animation_from_sim, write_outputs
 from lhtwin.cli import main
-from lhtwin.config import load_scene
+from lighthouse.config import load_scene
 from twin.motion import load_motion
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,7 +56,7 @@ def test_animation_from_sim(run, anim):
 
 
 def test_rrd_is_a_valid_recording(anim, tmp_path):
-    from lhtwin.rrd import read_rrd_summary
+    from visualisation.rrd import read_rrd_summary
 
     path = tmp_path / "run.rrd"
     write_outputs(anim, rrd=path)

@@ -3,7 +3,7 @@ import random
 
 import pytest
 
-from lhtwin import firmware as fw
+from lighthouse import firmware as fw
 
 
 def test_constants_and_vectors():

@@ -1,7 +1,7 @@
 """The capture board's timer and pulse record, read from firmware/include/lh_wire.h.
 
 lh_wire.h is the one declaration of the board (design.md); this module is the twin's only
-reader of it.  If the firmware binding (lhtwin.firmware) offers board_info(), its values win.
+reader of it.  If the firmware binding (lighthouse.firmware) offers board_info(), its values win.
 """
 from __future__ import annotations
 
@@ -10,13 +10,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
-import numpy as np
+from lighthouse.firmware import PULSE_DTYPE  # noqa: F401  (the one declaration; re-exported)
 
 WIRE_H = Path(__file__).resolve().parent.parent / "firmware" / "include" / "lh_wire.h"
-
-# The pulse record (lh_pulse_t), little-endian, 8 bytes.
-PULSE_DTYPE = np.dtype([("rise", "<u4"), ("width", "<u2"), ("channel", "u1"), ("flags", "u1")])
-
 
 @dataclass(frozen=True)
 class Board:
@@ -42,12 +38,12 @@ def _defines(text: str) -> dict[str, int]:
 @lru_cache(maxsize=None)
 def board(path: str | None = None) -> Board:
     """The board's constants from lh_wire.h; tick rate and counter width from
-    lhtwin.firmware.board_info() instead when the binding offers it (it reads the same header)."""
+    lighthouse.firmware.board_info() instead when the binding offers it (it reads the same header)."""
     d = _defines(Path(path or WIRE_H).read_text(encoding="utf-8"))
     tick_hz, bits = d["LH_BOARD_TICK_HZ"], d["LH_BOARD_COUNTER_BITS"]
     if path is None:
         try:
-            from lhtwin import firmware as fw  # optional: the binding may not be built yet
+            from lighthouse import firmware as fw  # optional: the binding may not be built yet
             info = fw.board_info()
             get = info.get if isinstance(info, dict) else (lambda k: getattr(info, k))
             tick_hz, bits = int(get("tick_hz")), int(get("counter_bits"))

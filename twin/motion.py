@@ -24,8 +24,8 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
-from lhtwin.errors import InputError
-from lhtwin.geometry import EULER_ORDER, rotation_to_quat_wxyz
+from lighthouse.errors import InputError
+from lighthouse.geometry import EULER_ORDER, rotation_to_quat_wxyz
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 HUMANOID_XML = SCENES_DIR / "humanoid.xml"

@@ -14,7 +14,7 @@ import zlib
 
 import numpy as np
 
-from lhtwin.geometry import Calibration
+from lighthouse.geometry import Calibration
 
 PREAMBLE_ZEROS = 17
 V6_SIZE = 33

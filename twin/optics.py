@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lhtwin.config import Optics
+from lighthouse.config import Optics
 
 from .schedule import OMEGA
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lhtwin.geometry import FLASH_SPACING_S, ROTOR_PERIOD_S, SLOT_S
+from lighthouse.geometry import FLASH_SPACING_S, ROTOR_PERIOD_S, SLOT_S
 
 # Sync length code (lighthouse-v1.md "Timing"): nominal length in 48 MHz ticks.
 PROTOCOL_TICK_HZ = 48e6

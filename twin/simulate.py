@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lhtwin.config import Noise, Rig, Scene, Station
-from lhtwin.geometry import SLOT_S, measured_angles
+from lighthouse.config import Noise, Rig, Scene, Station
+from lighthouse.geometry import SLOT_S, measured_angles
 
 from . import faults as F
 from .board import board as board_constants
@@ -281,7 +281,7 @@ def expected_angles(stations: list[Station], rig: Rig, positions: np.ndarray,
     photodiode (rig order), with the station's calibration, for node poses (k, 3) and
     w-first quats (k, 4) (e.g. SimResult.node_truth at one time, with stations_true and
     rig_true)."""
-    from lhtwin.geometry import quat_wxyz_to_rotation
+    from lighthouse.geometry import quat_wxyz_to_rotation
     pts = []
     for i, nd in enumerate(rig.nodes):
         R = quat_wxyz_to_rotation(quats[i]).as_matrix()

@@ -16,8 +16,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from lhtwin.config import Rig
-from lhtwin.geometry import rotation_to_quat_wxyz
+from lighthouse.config import Rig
+from lighthouse.geometry import rotation_to_quat_wxyz
 
 from .world import Pose
 

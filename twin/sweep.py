@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lhtwin.config import Station
-from lhtwin.geometry import SLOT_S, measured_angles
+from lighthouse.config import Station
+from lighthouse.geometry import SLOT_S, measured_angles
 
 from .schedule import OMEGA, Schedule, rotor_angle_time
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from lhtwin.config import Rig, Scene, Station
+from lighthouse.config import Rig, Scene, Station
 
 from . import faults as F
 from .schedule import make_schedule

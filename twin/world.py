@@ -12,8 +12,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from lhtwin.config import Noise, Node, Photodiode, Rig, Scene, Station
-from lhtwin.geometry import Calibration, StationPose, euler_to_rotation
+from lighthouse.config import Noise, Node, Photodiode, Rig, Scene, Station
+from lighthouse.geometry import Calibration, StationPose, euler_to_rotation
 
 # One independent random stream per error source, so that switching one source off leaves
 # the draws of the others unchanged (an error budget compares like with like).

@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 
-from lhtwin.firmware import Decoder
-from lhtwin.libsurvive import read_recording
+from lighthouse.firmware import Decoder
+from lighthouse.libsurvive import read_recording
 
 
 def main() -> None:

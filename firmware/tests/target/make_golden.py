@@ -27,18 +27,18 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[2]
 sys.path.insert(0, str(ROOT))
 
-from lhtwin import firmware as fw  # noqa: E402  (the host build of the core)
+from lighthouse import firmware as fw  # noqa: E402  (the host build of the core)
 
 
 def pulses_from_capture(path: Path):
     """(pulses, tick_hz, counter_bits, n_channels) from a .lhc byte stream."""
-    from lhtwin.capture import read_capture
+    from lighthouse.capture import read_capture
     cap = read_capture(path)
     return cap.pulses, cap.tick_hz, cap.counter_bits, int(cap.meta["board"]["channels"])
 
 
 def pulses_from_scene(scene: Path, seconds: float, seed: int):
-    from lhtwin import config
+    from lighthouse import config
     import twin
     sc = config.load_scene(scene)
     pose = next(iter(sc.jig.poses)) if sc.jig is not None else None

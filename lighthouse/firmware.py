@@ -1,4 +1,4 @@
-"""ctypes binding of the firmware's portable core (firmware/src, built as lhtwin/_lhcore*.so).
+"""ctypes binding of the firmware's portable core (firmware/src, built as lighthouse/_lhcore*.so).
 
 The host runs the very C code the boards run: the pulse decoder (pulses -> angle frames,
 OOTX) and the wire (frame encoder, streaming frame reader).  Arrays in, arrays out: a batch
@@ -88,7 +88,7 @@ def _find_library() -> Path:
         sorted(here.glob("_lhcore*.dylib"))
     if not cands:
         raise LibraryMissing(
-            f"the firmware core library lhtwin/_lhcore*.so is missing in {here}: build it with "
+            f"the firmware core library lighthouse/_lhcore*.so is missing in {here}: build it with "
             "`pip install -e . --no-build-isolation` (or `python setup.py build_ext --inplace`) "
             "at the repository root")
     return max(cands, key=lambda p: p.stat().st_mtime)

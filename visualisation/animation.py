@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .geometry import SLOT_S
+from lighthouse.geometry import SLOT_S
 
 DEFAULT_RATE_HZ = 60.0   # body samples for viewing (the twin samples at 120 Hz)
 
@@ -53,7 +53,7 @@ class Animation:
         """(t, position error in mm, orientation error in deg) of a node's estimates."""
         from scipy.spatial.transform import Slerp
 
-        from .geometry import quat_wxyz_to_rotation
+        from lighthouse.geometry import quat_wxyz_to_rotation
 
         est, tru = self.nodes_est[node], self.nodes_true[node]
         ok = np.all(np.isfinite(est.position), axis=1)
@@ -87,7 +87,7 @@ def body_trajectory(scene, times: np.ndarray, motion=None, node_truth=None):
     from twin.stage import JigPoser, MotionPoser, StaticPoser
     from twin.world import Pose
 
-    from .geometry import quat_wxyz_to_rotation
+    from lighthouse.geometry import quat_wxyz_to_rotation
 
     motion = _resolve_motion(scene, motion)
     if motion is not None:
@@ -128,7 +128,7 @@ def _tracks_from_truth(node_truth) -> dict[str, NodeTrack]:
 
 
 def tracks_from_poses(poses) -> dict[str, NodeTrack]:
-    """A PoseTable (lhtwin.formats) -> estimated tracks; rows not "ok" become NaN."""
+    """A PoseTable (lighthouse.formats) -> estimated tracks; rows not "ok" become NaN."""
     out = {}
     for node in dict.fromkeys(poses.node):
         sel = poses.node == node
@@ -141,7 +141,7 @@ def tracks_from_poses(poses) -> dict[str, NodeTrack]:
 
 def _pd_world(node_truth, rig) -> np.ndarray:
     """(n, P, 3) every photodiode (rig order) at the node-truth samples."""
-    from .geometry import quat_wxyz_to_rotation
+    from lighthouse.geometry import quat_wxyz_to_rotation
 
     n, k = node_truth.positions.shape[:2]
     R = quat_wxyz_to_rotation(node_truth.quats.reshape(-1, 4)).as_matrix().reshape(n, k, 3, 3)

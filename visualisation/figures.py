@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
-from lhtwin.geometry import quat_wxyz_to_rotation  # noqa: E402
+from lighthouse.geometry import quat_wxyz_to_rotation  # noqa: E402
 
 NODES = ("chest", "thigh_r", "shank_r", "thigh_l", "shank_l")
 BOARD_HALF = (0.025, 0.025, 0.0015)        # humanoid.xml's node boards, m

@@ -24,9 +24,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from .errors import InputError
-from .formats import PoseTable, TruthTrack
-from .geometry import quat_wxyz_to_rotation, rotation_to_euler, wrap_angle
+from lighthouse.errors import InputError
+from lighthouse.formats import PoseTable, TruthTrack, sidecar
+from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_euler, wrap_angle
 
 POSITION_DOFS = ("X", "Y", "Z")
 ANGLE_DOFS = ("alpha", "beta", "gamma")
@@ -225,8 +225,7 @@ def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None =
 # ---------------------------------------------------------------- the poses' sidecar
 def poses_meta_path(poses_path) -> Path:
     """out/run.poses.csv -> out/run.poses.meta.json"""
-    p = Path(poses_path)
-    return p.with_name(p.stem + ".meta.json")
+    return sidecar(poses_path, ".meta.json")
 
 
 def write_poses_meta(poses_path, *, rig, stations, angles_path=None, angle_noise_sigma_rad=None,
@@ -237,8 +236,8 @@ def write_poses_meta(poses_path, *, rig, stations, angles_path=None, angle_noise
     measurement had), the true angle noise when known (the twin's), the likelihood sigma of
     the covariance columns."""
     import os
-    from .config import stations_to_dict
-    from .formats import write_json
+    from lighthouse.config import stations_to_dict
+    from lighthouse.formats import write_json
     path = poses_meta_path(poses_path)
     ang = None
     if angles_path is not None:
@@ -259,9 +258,9 @@ def load_uncertainty(poses_path, truth_path, *, rig_path=None, stations_path=Non
     (<poses stem>.meta.json, written by lhtwin estimate); the truth's sidecar
     (<capture stem>.stations_true.json, written by lhtwin simulate: true rig, stations and
     the twin's angle noise).  Nothing found: ratios null, and the reason says what is missing."""
-    from . import config
-    from .formats import read_angles
-    from .pipeline import group_measurements
+    from lighthouse import config
+    from lighthouse.formats import read_angles
+    from lighthouse.pipeline import group_measurements
 
     rig = stations = sigma = angles = None
     calibrated = True

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .animation import Animation
-from .geometry import quat_wxyz_to_xyzw
+from lighthouse.geometry import quat_wxyz_to_xyzw
 
 # MuJoCo geom type codes (mjtGeom)
 PLANE, SPHERE, CAPSULE, ELLIPSOID, CYLINDER, BOX = 0, 2, 3, 4, 5, 6

@@ -1,7 +1,7 @@
 """Text tables for the terminal, in the paper's layout."""
 from __future__ import annotations
 
-from lhtwin.score import DOFS
+from evaluation.score import DOFS
 
 # The seed paper's Table I (MAE) and Table II (standard deviation), single node, poses a-c.
 PAPER_MAE = {"a": [18.9, 15.8, 17.9, 0.49, 1.85, 5.44],

@@ -24,6 +24,12 @@ COV_COLUMNS = [f"cov_{i}{j}" for i in range(6) for j in range(i, 6)]
 TRUTH_COLUMNS = ["t_s", "node", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"]
 
 
+def sidecar(path, suffix: str) -> Path:
+    """A file's sidecar: out/run.lhc + '.truth.csv' -> out/run.truth.csv (docs/design.md)."""
+    path = Path(path)
+    return path.with_name(path.stem + suffix)
+
+
 @dataclass
 class AngleTable:
     cycle: np.ndarray       # (n,) int

@@ -1,0 +1,1 @@
+"""Scoring estimated poses against truth, and the reports that print the scores."""
