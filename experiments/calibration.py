@@ -74,9 +74,6 @@ def format_summary(summary: dict) -> str:
 
 # ---------------------------------------------------------------- the real capture
 REAL_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "libsurvive-lh1"
-# our station axes (x forward, y left, z up) in libsurvive's base-station frame (which looks
-# along -z with y up): found by fitting the ideal model over the 24 axis permutations
-LIBSURVIVE_TO_STATION = ((0.0, 0.0, -1.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
 
 
 def real_capture_sign_check(data_dir=REAL_DIR, cycles: int = 120, quiet: bool = False) -> dict:
@@ -90,12 +87,12 @@ def real_capture_sign_check(data_dir=REAL_DIR, cycles: int = 120, quiet: bool = 
     import json
 
     import numpy as np
-    from scipy.spatial.transform import Rotation
 
     from estimator import MeasurementModel, Prior
     from estimator.api import estimate_batch
     from lighthouse.config import Node, Photodiode, Station
     from lighthouse.geometry import Calibration, StationPose
+    from lighthouse.libsurvive import lh_to_station, station_rotation_from_libsurvive
 
     data_dir = Path(data_dir)
     cfg, rows = None, []
@@ -113,17 +110,18 @@ def real_capture_sign_check(data_dir=REAL_DIR, cycles: int = 120, quiet: bool = 
     node = Node("hmd", [Photodiode(f"p{i}", i, pts[i], nrm[i] / np.linalg.norm(nrm[i]))
                         for i in range(len(pts))])
     lh = json.loads((data_dir / "lighthouses.json").read_text())
-    m = np.array(LIBSURVIVE_TO_STATION)
 
     def stations(variant):
         out = []
         for k in (0, 1):
             d = lh[f"lighthouse{k}"]
             pose = np.array(d["pose"], float)
-            r = Rotation.from_quat(pose[[4, 5, 6, 3]]).as_matrix() @ m.T
+            # the station frame conversion and the index rule: lighthouse/libsurvive.py;
+            # the model's columns are this list's order, i.e. libsurvive's lh
+            r = station_rotation_from_libsurvive(pose[3:7])
             cal = Calibration(*(np.array(d[n], float) for n in
                                 ("fcalphase", "fcaltilt", "fcalcurve", "fcalgibpha", "fcalgibmag")))
-            out.append(Station(f"L{k}", k, StationPose(pose[:3], Rotation.from_matrix(r)),
+            out.append(Station(f"L{k}", lh_to_station(k), StationPose(pose[:3], r),
                                variant(cal)))
         return out
 

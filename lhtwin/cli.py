@@ -85,8 +85,13 @@ def cmd_occlusion(a) -> int:
 def cmd_decode(a) -> int:
     from lighthouse.capture import read_capture
     from lighthouse.formats import write_angles, write_json
+    from lighthouse.libsurvive import is_recording
     from lighthouse.pipeline import decode_capture
 
+    if is_recording(a.capture):
+        return _decode_recording(a)
+    if a.device:
+        raise InputError(a.capture, "--device", "only a libsurvive recording has devices")
     cap = read_capture(a.capture)
     with _progress(len(cap.pulses), "decode", "pulse") as bar:
         dec = decode_capture(cap, progress=bar.update)
@@ -124,6 +129,46 @@ def cmd_decode(a) -> int:
     return 0
 
 
+def _decode_recording(a) -> int:
+    """lhtwin decode REC --device NAME: one device of a libsurvive recording."""
+    from lighthouse.formats import write_angles, write_json
+    from lighthouse.libsurvive import angles_meta, decode_device, read_recordings
+
+    recs = read_recordings(a.capture, [a.device] if a.device else None)
+    if len(recs) > 1 and not a.device:
+        raise InputError(a.capture, "--device", f"devices with pulses: {sorted(recs)}: name one")
+    rec = next(iter(recs.values()))
+    d = decode_device(rec, a.stations_json)
+    out = _outfile(a.output)
+    write_angles(out, d.angles)
+    write_json(sidecar(out, ".meta.json"), angles_meta(d, a.capture))
+    st = ", ".join(f"{k}: pose {v['pose'] or 'missing'}" for k, v in d.station_info.items())
+    print(f"{out}: {len(d.angles)} angles of {rec.device} from {len(rec.pulses)} pulses; "
+          f"stations {st}")
+    if d.note:
+        print(f"warning: {d.note}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------- import-libsurvive
+def cmd_import_libsurvive(a) -> int:
+    from lighthouse.libsurvive import import_recording
+
+    res = import_recording(a.recording, _outfile(Path(a.output) / "x").parent,
+                           devices=a.device or None, stations_json=a.stations)
+    for dev, r in res.items():
+        if "skipped" in r:
+            print(f"{dev}: skipped: {r['skipped']}")
+            continue
+        st = ", ".join(f"{k} ({v['id'] or 'no OOTX'}): pose {v['pose'] or 'missing'}, "
+                       f"calibration {v['calibration']}" for k, v in r["station_sources"].items())
+        print(f"{dev}: {r['n_angles']} angles from {r['n_pulses']} pulses -> {r['angles']}; "
+              f"stations {st}; libsurvive poses {r['n_truth']} -> {r['truth'] or 'none'}")
+        for n in r["notes"]:
+            print(f"{dev}: note: {n}")
+    return 0
+
+
 # ---------------------------------------------------------------- estimate
 def load_rig_and_stations(angles_path, rig_path, stations_path):
     from lighthouse import config
@@ -136,6 +181,9 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
                              f"or keep {meta_path.name} beside it")
         meta = config.read_document(meta_path)
     rig = config.load_rig(rig_path) if rig_path else config.parse_rig(meta["rig"], meta_path)
+    if stations_path is None and not meta.get("stations"):
+        raise InputError(meta_path, "stations", meta.get("stations_note") or
+                         "missing: give --stations")
     stations = (config.load_stations(stations_path) if stations_path
                 else config.parse_stations({"stations": meta["stations"]}, meta_path))
     return rig, stations
@@ -356,12 +404,26 @@ def build_parser() -> argparse.ArgumentParser:
                    "where to mount the stations (e.g. scenes/stations/room_4stations.toml)")
     s.set_defaults(func=cmd_occlusion)
 
-    s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")
-    s.add_argument("capture")
+    s = sub.add_parser("decode", help="capture (or libsurvive recording) -> angles, through "
+                       "the firmware's C decoder")
+    s.add_argument("capture", help="capture (.lhc) or libsurvive recording (.rec / .rec.gz)")
     s.add_argument("-o", "--output", required=True, help="angles file to write (.csv)")
+    s.add_argument("--device", help="recording: the device to decode (default: the only one)")
+    s.add_argument("--stations-json", help="recording: libsurvive's config sidecar "
+                   "(lighthouses.json) for the station poses")
     s.add_argument("--allow-truncated", action="store_true",
                    help="exit 0 on a capture whose last frame was cut off")
     s.set_defaults(func=cmd_decode)
+
+    s = sub.add_parser("import-libsurvive", help="libsurvive recording -> per device the open "
+                       "format: angles (our decoder), rig, stations, OOTX, libsurvive's poses")
+    s.add_argument("recording", help="libsurvive .rec or .rec.gz")
+    s.add_argument("-o", "--output", required=True, help="folder to write into")
+    s.add_argument("--device", action="append", help="device to import (repeatable; default: "
+                   "every device with pulses)")
+    s.add_argument("--stations", help="libsurvive's config sidecar (lighthouses.json): station "
+                   "poses, in place of the recording's LH_POSE lines")
+    s.set_defaults(func=cmd_import_libsurvive)
 
     s = sub.add_parser("estimate", help="angles -> node poses (MAP estimate)")
     s.add_argument("angles")

@@ -115,6 +115,13 @@ class Fields:
             raise self.error(key, "expected a non-empty array of tables")
         return [Fields(x, self.path, f"{self.name(key)}[{i}]") for i, x in enumerate(v)]
 
+    def only(self, *known: str) -> "Fields":
+        """Unknown keys are errors, not ignored (a misspelt key would silently fall back)."""
+        unknown = sorted(set(self.t) - set(known))
+        if unknown:
+            raise self.error(unknown[0], f"unknown key (known: {', '.join(known)})")
+        return self
+
     def path_to(self, key: str) -> Path:
         return (Path(self.path).parent / self.string(key)).resolve()
 
@@ -137,6 +144,10 @@ class Node:
     # that its z axis (the board normal) stays in; None: the estimator's default (60 deg, a
     # board lying face up as on the jig).  A board strapped to a body faces any way but down.
     prior_cone_deg: float | None = None
+    # Named body frames of the node (e.g. an HMD's "head" and "imu"): name -> the frame's
+    # origin and axes in the node frame, {"position": (3,), "quat_wxyz": (4,)}; a pose of the
+    # node frame composed with one is the pose of that frame (node_from_frame).
+    frames: dict = field(default_factory=dict)
 
     @property
     def positions(self) -> np.ndarray:
@@ -173,6 +184,9 @@ class Rig:
         return {"nodes": [{
             "name": n.name, **({"body": n.body} if n.body else {}),
             **({"prior_cone_deg": n.prior_cone_deg} if n.prior_cone_deg is not None else {}),
+            **({"frames": {k: {"position": [float(v) for v in f["position"]],
+                               "quat_wxyz": [float(v) for v in f["quat_wxyz"]]}
+                           for k, f in n.frames.items()}} if n.frames else {}),
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
@@ -182,6 +196,7 @@ class Rig:
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
     out = []
     for pf in f.tables("photodiodes"):
+        pf.only("name", "channel", "position", "normal")
         normal = pf.vector("normal", 3)
         norm = np.linalg.norm(normal)
         if norm < 1e-9:
@@ -192,16 +207,19 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 
 def parse_rig(doc: dict, path) -> Rig:
-    top = Fields(doc, path, "")
+    top = Fields(doc, path, "").only("nodes")
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
+        nf.only("name", "array", "channel_base", "photodiodes", "body", "prior_cone_deg",
+                "frames")
         name = nf.string("name")
         if "/" in name or name in names:
             raise nf.error("name", f"node names must be unique and contain no '/': {name!r}")
         names.add(name)
         if nf.has("array"):  # a shared photodiode-array file, channels offset by channel_base
             array_path = nf.path_to("array")
-            pds = _parse_photodiodes(Fields(read_document(array_path), array_path, ""),
+            pds = _parse_photodiodes(Fields(read_document(array_path), array_path,
+                                            "").only("photodiodes"),
                                      nf.integer("channel_base", 0, min=0))
         else:
             pds = _parse_photodiodes(nf, 0)
@@ -218,7 +236,17 @@ def parse_rig(doc: dict, path) -> Rig:
         if body is not None and not isinstance(body, str):
             raise nf.error("body", "expected a string")
         cone = nf.number("prior_cone_deg", min=1.0, max=180.0) if nf.has("prior_cone_deg") else None
-        nodes.append(Node(name, pds, body, cone))
+        frames = {}
+        if nf.has("frames"):
+            ff = nf.table("frames")
+            for fname in ff.t:
+                fr = ff.table(fname).only("position", "quat_wxyz")
+                q = fr.vector("quat_wxyz", 4)
+                if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+                    raise fr.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
+                frames[fname] = {"position": fr.vector("position", 3),
+                                 "quat_wxyz": q / np.linalg.norm(q)}
+        nodes.append(Node(name, pds, body, cone, frames))
     return Rig(nodes, str(path))
 
 
@@ -249,6 +277,8 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
+    sf.only("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
+            "fov_phase_deg")
     position = sf.vector("position", 3)
     if sf.has("quat_wxyz"):
         q = sf.vector("quat_wxyz", 4)
@@ -264,12 +294,12 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
         raise sf.error("quat_wxyz", "missing (give quat_wxyz or look_at)")
     cal = Calibration()
     if sf.has("calibration"):
-        cf = sf.table("calibration")
+        cf = sf.table("calibration").only(*Calibration.FIELDS)
         for k in Calibration.FIELDS:
             setattr(cal, k, cf.vector(k, 2, [0.0, 0.0]))
     ootx = dict(OOTX_DEFAULTS)
     if sf.has("ootx"):
-        of = sf.table("ootx")
+        of = sf.table("ootx").only(*OOTX_DEFAULTS)
         for k, default in OOTX_DEFAULTS.items():
             if k == "accel_dir":
                 ootx[k] = [int(v) for v in of.vector(k, 3, default)]

@@ -222,3 +222,18 @@ def measured_angles_and_jacobian(p_station: np.ndarray, rotor_cal: Calibration |
     gy = np.stack([gb[..., 0], -gc[..., 1]], axis=-1)
     gz = np.stack([gc[..., 0], gb[..., 1]], axis=-1)
     return angles, np.stack([ga, gy, gz], axis=-1)
+
+
+# ---------------------------------------------------------------- body frames of a node
+def pose_in_frame(position, quat_wxyz, frame: dict, inverse: bool = False):
+    """Poses of a node frame -> poses of one of its named body frames (config.Node.frames:
+    {"position", "quat_wxyz"}, the frame in the node frame), or back with inverse=True.
+    position (n, 3), quat_wxyz (n, 4) w-first -> the same shapes (w >= 0)."""
+    p = np.asarray(position, float).reshape(-1, 3)
+    r = quat_wxyz_to_rotation(np.asarray(quat_wxyz, float).reshape(-1, 4))
+    t = np.asarray(frame["position"], float)
+    rf = quat_wxyz_to_rotation(frame["quat_wxyz"])
+    if not inverse:   # world_from_frame = world_from_node * node_from_frame
+        return p + r.apply(t), rotation_to_quat_wxyz(r * rf)
+    r_node = r * rf.inv()   # world_from_node = world_from_frame * frame_from_node
+    return p - r_node.apply(t), rotation_to_quat_wxyz(r_node)

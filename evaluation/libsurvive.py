@@ -1,0 +1,129 @@
+"""Our poses of a libsurvive recording's device against libsurvive's own (`POSE` lines), in
+the frame libsurvive reports (`lhtwin compare-libsurvive --poses`, docs/formats.md).
+
+The device's angles come from the firmware decoder (lighthouse.libsurvive.decode_device), the
+poses from the estimate stage exactly as `lhtwin estimate` runs it (estimator.nodes), the
+stations from the recording.  Each libsurvive pose time is matched with our nearest ok pose
+within one cycle; our pose is carried into libsurvive's reported body frame by the transform
+CONFIG gives (`trackref_from_head`), or, where CONFIG has none, by the constant transform
+fitted to the matched pairs (the JSON says which).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lighthouse.geometry import pose_in_frame, quat_wxyz_to_rotation, rotation_to_quat_wxyz
+from lighthouse.libsurvive import LIBSURVIVE_POSE_FRAME, DeviceImport, libsurvive_poses, time_base
+
+# One cycle of the decoder: a slot group of 4 sweeps (2 rotors x 2 stations) at 120 slots/s.
+CYCLE_S = 4.0 / 120.0
+
+
+def nearest_within(t_ref: np.ndarray, t: np.ndarray, tol: float):
+    """For each t_ref, the index of the nearest t within tol (-1: none).  t sorted."""
+    if len(t) == 0:
+        return np.full(len(t_ref), -1)
+    j = np.clip(np.searchsorted(t, t_ref), 1, max(len(t) - 1, 1))
+    j0 = np.clip(j - 1, 0, len(t) - 1)
+    j = np.where(np.abs(t[j0] - t_ref) <= np.abs(t[np.minimum(j, len(t) - 1)] - t_ref), j0,
+                 np.minimum(j, len(t) - 1))
+    return np.where(np.abs(t[j] - t_ref) <= tol, j, -1)
+
+
+def fit_body_transform(p_ours, q_ours, p_ref, q_ref) -> dict:
+    """The constant node_from_body transform T with ref = ours * T, least squares: rotation the
+    chordal mean of R_ours^-1 R_ref, translation the mean of R_ours^-1 (p_ref - p_ours)."""
+    r_o = quat_wxyz_to_rotation(q_ours)
+    rel = (r_o.inv() * quat_wxyz_to_rotation(q_ref)).mean()
+    t = np.mean(r_o.inv().apply(p_ref - p_ours), axis=0)
+    return {"position": [float(v) for v in t], "quat_wxyz": [float(v) for v in
+                                                             rotation_to_quat_wxyz(rel)]}
+
+
+def compare_poses(rec, d: DeviceImport, poses, cycle_s: float = CYCLE_S,
+                  span: tuple[float, float] | None = None) -> dict:
+    """Our PoseTable of the device against libsurvive's POSE lines: the `poses` object of
+    compare-libsurvive's JSON (docs/formats.md).  span: only libsurvive's poses in this time
+    span count (ours estimated on a subset of the cycles)."""
+    tb, ticks = time_base(rec)
+    t_ref, p_ref, q_ref = libsurvive_poses(rec, tb, ticks)
+    if span is not None:
+        m = (t_ref >= span[0]) & (t_ref <= span[1])
+        t_ref, p_ref, q_ref = t_ref[m], p_ref[m], q_ref[m]
+    node = d.rig.nodes[0]
+    ok = (poses.status == "ok") & (poses.node == node.name)
+    order = np.argsort(poses.t_s[ok], kind="stable")
+    t_o, p_o, q_o = poses.t_s[ok][order], poses.position[ok][order], poses.quat_wxyz[ok][order]
+    j = nearest_within(t_ref, t_o, cycle_s)
+    hit = j >= 0
+    n_ref = int(len(t_ref))
+    out = {"matched": int(hit.sum()), "libsurvive_poses": n_ref,
+           "ours_ok": int(ok.sum()), "ours_total": int((poses.node == node.name).sum()),
+           "coverage": float(hit.mean()) if n_ref else None, "match_window_s": cycle_s}
+    if LIBSURVIVE_POSE_FRAME in node.frames:
+        frame = node.frames[LIBSURVIVE_POSE_FRAME]
+        body = {"source": f"CONFIG trackref_from_{LIBSURVIVE_POSE_FRAME}",
+                "frame": LIBSURVIVE_POSE_FRAME,
+                "position": [float(v) for v in frame["position"]],
+                "quat_wxyz": [float(v) for v in frame["quat_wxyz"]]}
+    elif hit.any():
+        body = {"source": "fitted", "frame": None,
+                **fit_body_transform(p_o[j[hit]], q_o[j[hit]], p_ref[hit], q_ref[hit])}
+    else:
+        body = {"source": "none (no matched poses)", "frame": None}
+    out["body_transform"] = body
+    keys = ("median_position_diff_mm", "p95_position_diff_mm", "median_orientation_diff_deg",
+            "p95_orientation_diff_deg")
+    if not hit.any():
+        return {**out, **{k: None for k in keys}}
+    p_b, q_b = pose_in_frame(p_o[j[hit]], q_o[j[hit]], body)
+    dp = np.linalg.norm(p_b - p_ref[hit], axis=1) * 1e3
+    dr = np.degrees((quat_wxyz_to_rotation(q_b) * quat_wxyz_to_rotation(q_ref[hit]).inv())
+                    .magnitude())
+    out.update({"median_position_diff_mm": float(np.median(dp)),
+                "p95_position_diff_mm": float(np.percentile(dp, 95)),
+                "median_orientation_diff_deg": float(np.median(dr)),
+                "p95_orientation_diff_deg": float(np.percentile(dr, 95)),
+                "median_time_diff_ms": float(np.median(np.abs(t_o[j[hit]] - t_ref[hit])) * 1e3)})
+    return out
+
+
+def estimate_device(d: DeviceImport, *, cycles: slice | None = None, progress=None,
+                    solver: str = "lm"):
+    """The device's poses as `lhtwin estimate` makes them from the imported angles (calibration
+    from the decoded OOTX).  cycles: a subset of the angle table's cycles (tests)."""
+    from dataclasses import replace as dc_replace
+    from estimator.nodes import estimate_nodes, stations_with_ootx
+    from lighthouse.pipeline import group_measurements
+    if d.stations is None:
+        return None
+    table = d.angles
+    if cycles is not None:
+        keep = np.unique(table.cycle)[cycles]
+        m = np.isin(table.cycle, keep)
+        table = dc_replace(table, **{f: getattr(table, f)[m] for f in
+                                     ("cycle", "t_s", "station", "rotor", "photodiode", "angle")})
+    stations, _ = stations_with_ootx(d.stations, {k: v for k, v in d.ootx.items() if v})
+    groups = group_measurements(table, d.rig, stations, source=d.device)
+    return estimate_nodes(groups, d.rig, stations, solver=solver, progress=progress)
+
+
+def compare_device_poses(rec, d: DeviceImport, *, cycles: slice | None = None,
+                         progress=None) -> dict:
+    """Estimate and compare one device (compare-libsurvive --poses)."""
+    if d.stations is None:
+        return {"matched": 0, "coverage": None, "body_transform": None,
+                "median_position_diff_mm": None, "p95_position_diff_mm": None,
+                "median_orientation_diff_deg": None, "p95_orientation_diff_deg": None,
+                "note": d.note}
+    if not len(rec.poses):
+        return {"matched": 0, "coverage": None, "body_transform": None,
+                "median_position_diff_mm": None, "p95_position_diff_mm": None,
+                "median_orientation_diff_deg": None, "p95_orientation_diff_deg": None,
+                "note": "the recording has no POSE lines for this device"}
+    poses = estimate_device(d, cycles=cycles, progress=progress)
+    span = None if cycles is None or not len(poses) else (float(poses.t_s.min()),
+                                                           float(poses.t_s.max()))
+    return {**compare_poses(rec, d, poses, span=span),
+            **({"cycles_estimated": int(len(np.unique(poses.cycle)))} if cycles is not None else {})}

@@ -1,0 +1,148 @@
+"""A libsurvive recording, any device, into the open format and on to poses (issue 11)."""
+import gzip
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from lighthouse import libsurvive as ls
+from lighthouse.errors import InputError
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = ROOT / ".." / "shared" / "data" / "libsurvive-lh1"
+REC = DATA / "hmd.rec.gz"
+pytestmark = pytest.mark.skipif(not REC.exists(), reason="real capture not available")
+
+
+def _run(*args, cwd=None):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run([sys.executable, "-m", "lhtwin.cli", *map(str, args)], env=env,
+                          capture_output=True, text=True, cwd=cwd)
+
+
+@pytest.fixture(scope="module")
+def remapped(tmp_path_factory):
+    """The headset's own data as a device with a channel map: every raw channel moved
+    (C lines), the map in CONFIG, libsurvive's A lines (model indices) unchanged."""
+    perm = np.random.default_rng(7).permutation(32)     # new raw channel of model index
+    out = []
+    with gzip.open(REC, "rt") as f:
+        for line in f:
+            p = line.split(None, 3)
+            if len(p) > 3 and p[2] == "C":
+                s, rest = p[3].split(None, 1)
+                line = f"{p[0]} {p[1]} C {perm[int(s)]} {rest}"
+            elif len(p) > 3 and p[2] == "CONFIG":
+                cfg = json.loads(p[3])
+                cm = [0] * 32
+                for model in range(32):
+                    cm[perm[model]] = model
+                cfg["lighthouse_config"]["channelMap"] = cm
+                line = f"{p[0]} {p[1]} CONFIG {json.dumps(cfg)}\n"
+            out.append(line)
+    path = tmp_path_factory.mktemp("remap") / "remapped.rec"
+    path.write_text("".join(out))
+    return path, perm
+
+
+def test_channel_map_is_honoured(remapped):
+    path, perm = remapped
+    r = ls.compare_libsurvive(path, "HMD")
+    # measured: 22315 of 22315, as on the identity map; differences as there (6-decimal print
+    # + float32; one tick on 13 angles after the 32-bit wrap)
+    assert r["matched_fraction"] >= 0.995
+    assert r["max_abs_diff_rad"] <= 1e-5 and r["median_abs_diff_rad"] <= 1e-6
+    assert r["n_decoded_conflicting"] == 0
+    assert r["channel_map"] != "identity"
+    rig, _ = ls.device_rig(ls.read_recording(path, "HMD"))
+    by_name = {p.name: p.channel for p in rig.nodes[0].photodiodes}
+    assert all(by_name[f"s{m}"] == perm[m] for m in range(32))
+
+
+def test_import_writes_what_estimate_needs(tmp_path):
+    res = ls.import_recording(REC, tmp_path)
+    r = res["HMD"]
+    assert r["n_angles"] > 22000 and r["notes"] == []
+    meta = json.loads(r["meta"].read_text())
+    assert {s["name"] for s in meta["stations"]} == {"LH0", "LH1"}
+    assert meta["ootx"]["0"]["id_hex"] == "f77e21f3"    # flash position 0 is libsurvive's lh 1
+    node = meta["rig"]["nodes"][0]
+    assert len(node["photodiodes"]) == 32 and node["prior_cone_deg"] > 90
+    head = node["frames"]["head"]             # [qx, qy, qz, qw, x, y, z] in CONFIG
+    assert head["quat_wxyz"] == pytest.approx([0, 0, -1, 0])
+    assert head["position"][2] == pytest.approx(-0.02163, abs=1e-5)
+    lines = r["truth"].read_text().splitlines()
+    assert lines[0].startswith("t_s,node,") and len(lines) - 1 == r["n_truth"] > 4000
+    # the angles' time base is the recording's host clock: libsurvive's poses start at 6.3 s
+    t = np.array([float(x.split(",")[0]) for x in lines[1:]])
+    assert 6.0 < t[0] < 6.6 and np.all(np.diff(t) > 0)
+    # lhtwin estimate runs with no further options (a short subset of the cycles)
+    angles = r["angles"].read_text().splitlines()
+    cyc = np.array([int(x.split(",", 1)[0]) for x in angles[1:]])
+    keep = [angles[0]] + [a for a, c in zip(angles[1:], cyc) if 250 <= c < 262]
+    sub = tmp_path / "sub.angles.csv"
+    sub.write_text("\n".join(keep) + "\n")
+    (tmp_path / "sub.angles.meta.json").write_text(r["meta"].read_text())
+    run = _run("estimate", sub, "-o", tmp_path / "P.csv")
+    assert run.returncode == 0, run.stderr
+    assert "12 of 12 poses determined" in run.stdout
+
+
+def test_stations_missing_say_so(tmp_path):
+    # a recording without LH_POSE lines: angles and OOTX ids, and a clear message
+    src = tmp_path / "nolh.rec"
+    with gzip.open(REC, "rt") as f:
+        src.write_text("".join(l for l in f if " LH_POSE " not in l))
+    r = ls.import_recording(src, tmp_path / "out")["HMD"]
+    assert r["stations"] is None
+    assert "station poses missing" in r["notes"][0] and "f77e21f3" in r["notes"][0]
+    run = _run("estimate", r["angles"], "-o", tmp_path / "P.csv")
+    assert run.returncode == 2 and "station poses missing" in run.stderr
+    # the sidecar gives them
+    r2 = ls.import_recording(src, tmp_path / "out2", stations_json=DATA / "lighthouses.json")
+    assert r2["HMD"]["stations"] is not None
+
+
+def test_one_home_for_station_rules():
+    from scipy.spatial.transform import Rotation
+    assert [ls.lh_to_station(ls.station_to_lh(s)) for s in (0, 1)] == [0, 1]
+    # libsurvive's station looks along -z: our boresight x is its -z, our z its y
+    r = ls.station_rotation_from_libsurvive([1, 0, 0, 0]).as_matrix()
+    assert r[:, 0] == pytest.approx([0, 0, -1]) and r[:, 2] == pytest.approx([0, 1, 0])
+    assert isinstance(ls.station_rotation_from_libsurvive([1, 0, 0, 0]), Rotation)
+
+
+def test_decode_accepts_a_recording(tmp_path):
+    run = _run("decode", REC, "--device", "HMD", "-o", tmp_path / "a.csv")
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "a.meta.json").is_file()
+    bad = _run("decode", REC, "--device", "WM9", "-o", tmp_path / "b.csv")
+    assert bad.returncode == 2 and "WM9" in bad.stderr and "HMD" in bad.stderr
+
+
+def test_bad_config_names_the_field(tmp_path):
+    rec = ls.read_recording(REC, "HMD")
+    rec.config = json.loads(json.dumps(rec.config))
+    rec.config["lighthouse_config"]["channelMap"][3] = 0     # two raw inputs on model 0
+    with pytest.raises(InputError, match="channelMap"):
+        ls.device_rig(rec)
+    rec.config["lighthouse_config"]["channelMap"][3] = 3
+    rec.config["trackref_from_head"] = [0, 0, 2, 0, 0, 0, 0]
+    with pytest.raises(InputError, match="trackref_from_head"):
+        ls.device_rig(rec)
+
+
+def test_pose_comparison_on_a_subset():
+    from evaluation.libsurvive import compare_device_poses
+    rec = ls.read_recording(REC, "HMD")
+    d = ls.decode_device(rec)
+    r = compare_device_poses(rec, d, cycles=slice(250, 270))
+    # measured on these 20 cycles: every libsurvive pose in their span has one of ours within
+    # a cycle; 3 mm / 0.8 deg through CONFIG's head transform (the full run: docs/formats.md)
+    assert r["body_transform"]["source"] == "CONFIG trackref_from_head"
+    assert r["coverage"] > 0.95 and r["matched"] > 100
+    assert r["median_position_diff_mm"] < 6 and r["median_orientation_diff_deg"] < 1.5
