@@ -56,21 +56,25 @@ def euler_to_matrix(alpha: float, beta: float, gamma: float) -> np.ndarray:
 
 
 def matrix_to_euler(r: np.ndarray) -> np.ndarray:
-    """Inverse of euler_to_matrix, beta in [-pi/2, pi/2]."""
-    beta = -np.arcsin(np.clip(r[2, 0], -1.0, 1.0))
-    alpha = np.arctan2(r[2, 1], r[2, 2])
-    gamma = np.arctan2(r[1, 0], r[0, 0])
-    return np.array([alpha, beta, gamma])
+    """Inverse of euler_to_matrix, beta in [-pi/2, pi/2]; (..., 3, 3) -> (..., 3)."""
+    r = np.asarray(r, float)
+    beta = -np.arcsin(np.clip(r[..., 2, 0], -1.0, 1.0))
+    alpha = np.arctan2(r[..., 2, 1], r[..., 2, 2])
+    gamma = np.arctan2(r[..., 1, 0], r[..., 0, 0])
+    return np.stack([alpha, beta, gamma], axis=-1)
 
 
 def euler_rate_matrix(euler: np.ndarray) -> np.ndarray:
     """E with phi = E d(alpha, beta, gamma): world-frame rotation per Euler-angle change.
 
     Columns: the world directions of the x axis after Ry Rz, of Rz's y axis, and world z.
-    Singular at beta = +-90 degrees (gimbal lock of this Euler order).
+    Singular at beta = +-90 degrees (gimbal lock of this Euler order).  (..., 3) -> (..., 3, 3).
     """
-    _, b, g = euler
-    return np.array([[np.cos(g) * np.cos(b), -np.sin(g), 0.0],
-                     [np.sin(g) * np.cos(b), np.cos(g), 0.0],
-                     [-np.sin(b), 0.0, 1.0]])
+    euler = np.asarray(euler, float)
+    b, g = euler[..., 1], euler[..., 2]
+    e = np.zeros(euler.shape[:-1] + (3, 3))
+    e[..., 0, 0], e[..., 0, 1] = np.cos(g) * np.cos(b), -np.sin(g)
+    e[..., 1, 0], e[..., 1, 1] = np.sin(g) * np.cos(b), np.cos(g)
+    e[..., 2, 0], e[..., 2, 2] = -np.sin(b), 1.0
+    return e
 

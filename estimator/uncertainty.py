@@ -14,10 +14,21 @@ from .rotations import euler_rate_matrix, log_so3, matrix_to_euler
 
 
 def data_jacobian(model: MeasurementModel, position, rotation, mask=None) -> np.ndarray:
-    """(n, 6) d C / d[position, phi] over the present angles (all if mask is None)."""
+    """(m, 6) d C / d[position, phi] over the present angles (all if mask is None)."""
     _, j = model.predict_with_jacobian(position, rotation)
     j = j.reshape(-1, 6)
     return j if mask is None else j[np.asarray(mask).reshape(-1)]
+
+
+def _masked_jacobians(model: MeasurementModel, positions, rotations, masks=None) -> np.ndarray:
+    """(n, m, 6) for n poses: rows of absent angles zeroed (they add nothing to J^T J)."""
+    p = np.asarray(positions, float).reshape(-1, 3)
+    r = np.asarray(rotations, float).reshape(-1, 3, 3)
+    _, j = model.predict_with_jacobian(p, r)
+    j = j.reshape(len(p), -1, 6)
+    if masks is not None:
+        j = j * np.asarray(masks, bool).reshape(len(p), -1)[..., None]
+    return j
 
 
 def laplace_covariance(obj: Objective, position, rotation) -> np.ndarray:
@@ -28,26 +39,33 @@ def laplace_covariance(obj: Objective, position, rotation) -> np.ndarray:
 
 def fisher_information(model: MeasurementModel, position, rotation, sigma_true: float,
                        mask=None) -> np.ndarray:
-    j = data_jacobian(model, position, rotation, mask)
-    return j.T @ j / sigma_true ** 2
+    """J^T J / sigma^2 over the present angles: (6, 6) for one pose, (n, 6, 6) for n poses
+    (position (n, 3), rotation (n, 3, 3), mask (n, P, S, 2) or None)."""
+    single = np.ndim(position) == 1
+    j = _masked_jacobians(model, position, rotation,
+                          None if mask is None else np.asarray(mask)[None] if single else mask)
+    f = np.swapaxes(j, -1, -2) @ j / sigma_true ** 2
+    return f[0] if single else f
 
 
 def crlb(model: MeasurementModel, position, rotation, sigma_true: float, mask=None) -> np.ndarray:
-    """Cramer-Rao lower bound (6x6) at a true pose for angle noise sigma_true (rad, 1 sigma)."""
+    """Cramer-Rao lower bound (6x6, or (n, 6, 6) for n poses) at true poses for angle noise
+    sigma_true (rad, 1 sigma)."""
     return np.linalg.inv(fisher_information(model, position, rotation, sigma_true, mask))
 
 
 def euler_jacobian(rotation: np.ndarray) -> np.ndarray:
-    """6x6 d[X, Y, Z, alpha, beta, gamma] / d[x, y, z, phi]."""
-    e = matrix_to_euler(rotation)
-    t = np.eye(6)
-    t[3:, 3:] = np.linalg.inv(euler_rate_matrix(e))
+    """6x6 d[X, Y, Z, alpha, beta, gamma] / d[x, y, z, phi]; (n, 6, 6) for (n, 3, 3)."""
+    rotation = np.asarray(rotation, float)
+    t = np.zeros(rotation.shape[:-2] + (6, 6))
+    t[..., :3, :3] = np.eye(3)
+    t[..., 3:, 3:] = np.linalg.inv(euler_rate_matrix(matrix_to_euler(rotation)))
     return t
 
 
 def to_euler_covariance(cov: np.ndarray, rotation: np.ndarray) -> np.ndarray:
     t = euler_jacobian(rotation)
-    return t @ cov @ t.T
+    return t @ cov @ np.swapaxes(t, -1, -2)
 
 
 def per_dof_sigma(cov: np.ndarray, rotation: np.ndarray | None = None) -> dict:

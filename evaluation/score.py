@@ -106,23 +106,12 @@ class Uncertainty:
         return ""
 
 
-def _euler_jacobians(rot: np.ndarray) -> np.ndarray:
-    """(n, 3, 3) d(alpha, beta, gamma) / d phi_world = inv(E), E = rotations.euler_rate_matrix."""
-    b = -np.arcsin(np.clip(rot[:, 2, 0], -1.0, 1.0))
-    g = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])
-    e = np.zeros((len(rot), 3, 3))
-    e[:, 0, 0], e[:, 0, 1] = np.cos(g) * np.cos(b), -np.sin(g)
-    e[:, 1, 0], e[:, 1, 1] = np.sin(g) * np.cos(b), np.cos(g)
-    e[:, 2, 0], e[:, 2, 2] = -np.sin(b), 1.0
-    return np.linalg.inv(e)
-
-
 def crlb_stats(poses: PoseTable, truth: TruthTrack, node: str, err: np.ndarray, sel: np.ndarray,
                unc: Uncertainty) -> dict:
     """Per DoF rmse_over_crlb, std_over_crlb and crlb sigma (mm / deg), and nees_mean, for one
     node's ok estimates (err, sel from pose_errors)."""
     from estimator import MeasurementModel
-    from estimator.rotations import log_so3
+    from estimator.uncertainty import euler_jacobian, fisher_information, pose_error
 
     empty = {"per_dof": {d: {"rmse_over_crlb": None, "std_over_crlb": None} for d in DOFS},
              "nees_mean": None, "crlb_estimates": 0}
@@ -151,17 +140,12 @@ def crlb_stats(poses: PoseTable, truth: TruthTrack, node: str, err: np.ndarray, 
         return {**empty, "note": "which angles each measurement had is unknown (n_angles below "
                 "the full set and no angles file): give --angles or keep the poses' .meta.json"}
     rows, e = rows[use], err[use]
-    w = np.array(masks, float)                                     # (n, m)
+    w = np.array(masks, bool)                                      # (n, m)
     p_true, r_true = truth_at(truth.nodes[node], poses.t_s[rows])
     R_true = r_true.as_matrix().reshape(-1, 3, 3)
     sig = unc.sigma_rad
-    _, j = model.predict_with_jacobian(p_true, R_true)
-    j = j.reshape(len(rows), -1, 6) * w[..., None]
-    fisher = (j.transpose(0, 2, 1) @ j) / sig ** 2
-    bound = np.linalg.inv(fisher)                                  # (n, 6, 6) [p, phi]
-    t = np.zeros((len(rows), 6, 6))
-    t[:, :3, :3] = np.eye(3)
-    t[:, 3:, 3:] = _euler_jacobians(R_true)
+    bound = np.linalg.inv(fisher_information(model, p_true, R_true, sig, w))   # (n, 6, 6)
+    t = euler_jacobian(R_true)
     eb = t @ bound @ t.transpose(0, 2, 1)
     s = np.sqrt(np.clip(np.einsum("nii->ni", eb), 0, None))      # (n, 6) per-DoF sigma
     z = e / s
@@ -174,10 +158,8 @@ def crlb_stats(poses: PoseTable, truth: TruthTrack, node: str, err: np.ndarray, 
     # NEES with the estimate's covariance at the true noise: J at the estimate, same angles
     p_est = poses.position[rows]
     R_est = quat_wxyz_to_rotation(poses.quat_wxyz[rows]).as_matrix().reshape(-1, 3, 3)
-    _, je = model.predict_with_jacobian(p_est, R_est)
-    je = je.reshape(len(rows), -1, 6) * w[..., None]
-    info = (je.transpose(0, 2, 1) @ je) / sig ** 2
-    ev = np.array([np.concatenate([p_est[i] - p_true[i], log_so3(R_est[i] @ R_true[i].T)])
+    info = fisher_information(model, p_est, R_est, sig, w)
+    ev = np.array([pose_error(p_est[i], R_est[i], p_true[i], R_true[i])
                    for i in range(len(rows))])
     q = np.einsum("ni,nij,nj->n", ev, info, ev)
     return {"per_dof": per, "nees_mean": float(np.mean(q)), "crlb_estimates": int(len(rows)),
