@@ -57,6 +57,13 @@ class Fields:
     def has(self, key: str) -> bool:
         return key in self.t
 
+    def only(self, allowed) -> "Fields":
+        """Raises InputError for a key outside `allowed` (a misspelt key is never ignored)."""
+        unknown = sorted(set(self.t) - set(allowed))
+        if unknown:
+            raise self.error(unknown[0], f"unknown key (allowed: {', '.join(sorted(allowed))})")
+        return self
+
     def get(self, key: str, default=None):
         return self.t.get(key, default)
 

@@ -14,8 +14,6 @@ the body a full circle. The format is documented in scenes/motions/README.md.
 """
 from __future__ import annotations
 
-import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -24,6 +22,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
+from lighthouse.config import Fields, read_document
 from lighthouse.errors import InputError
 from lighthouse.geometry import EULER_ORDER, rotation_to_quat_wxyz
 
@@ -48,6 +47,7 @@ _PROP_TYPES = {"box": mujoco.mjtGeom.mjGEOM_BOX, "sphere": mujoco.mjtGeom.mjGEOM
                "capsule": mujoco.mjtGeom.mjGEOM_CAPSULE, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
                "ellipsoid": mujoco.mjtGeom.mjGEOM_ELLIPSOID}
 PROP_GEOM_GROUP = 1  # props occlude like the body does
+_POSITIVE = 1e-9    # durations and periods must be > 0
 
 
 @dataclass(frozen=True, eq=False)  # holds arrays: compare by identity
@@ -193,56 +193,39 @@ def load_model(xml_path: str | Path = HUMANOID_XML, motion: Motion | None = None
 
 
 def load_motion(path: str | Path) -> Motion:
-    """Reads and validates a motion file; raises InputError naming the bad field."""
+    """Reads and validates a motion file (lighthouse.config's field checks); raises
+    InputError naming the bad field."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except OSError as e:
-        raise InputError(path, None, f"cannot read motion file: {e.strerror or e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(path, None, f"not valid TOML: {e}") from None
-
-    _no_unknown_keys(path, "", doc, _TOP_KEYS)
-    duration = _number(path, "duration_s", doc.get("duration_s"), positive=True)
-    loop = doc.get("loop", False)
-    if not isinstance(loop, bool):
-        raise InputError(path, "loop", "must be true or false")
+    f = Fields(read_document(path), path, "").only(_TOP_KEYS)
+    duration = f.number("duration_s", min=_POSITIVE)
+    loop = f.boolean("loop", False)
     period = None
     if loop:
-        period = _number(path, "period_s", doc.get("period_s"), positive=True)
-    elif "period_s" in doc:
-        raise InputError(path, "period_s", "only a looping motion (loop = true) has a period")
-    velocity = _vector(path, "root_velocity_mps", doc.get("root_velocity_mps", [0.0, 0.0, 0.0]), 3)
-    description = doc.get("description", "")
+        period = f.number("period_s", min=_POSITIVE)
+    elif f.has("period_s"):
+        raise f.error("period_s", "only a looping motion (loop = true) has a period")
+    velocity = f.vector("root_velocity_mps", 3, [0.0, 0.0, 0.0])
+    description = f.get("description", "")
     if not isinstance(description, str):
-        raise InputError(path, "description", "must be a string")
+        raise f.error("description", "must be a string")
 
-    frames = doc.get("keyframe")
-    if not isinstance(frames, list) or not frames:
-        raise InputError(path, "keyframe", "at least one [[keyframe]] table is required")
+    if not isinstance(f.get("keyframe"), list) or not f.get("keyframe"):
+        raise f.error("keyframe", "at least one [[keyframe]] table is required")
+    frames = f.tables("keyframe")
     times = np.empty(len(frames))
     root_pos = np.full((len(frames), 3), np.nan)
     euler = np.zeros((len(frames), 3))
     joint_values: dict[str, list] = {}
     for i, frame in enumerate(frames):
-        where = f"keyframe[{i}]"
-        if not isinstance(frame, dict):
-            raise InputError(path, where, "must be a table")
-        _no_unknown_keys(path, where + ".", frame, _KEYFRAME_KEYS)
-        times[i] = _number(path, where + ".time_s", frame.get("time_s"))
-        if "root_pos_m" in frame:
-            root_pos[i] = _vector(path, where + ".root_pos_m", frame["root_pos_m"], 3)
+        frame.only(_KEYFRAME_KEYS)
+        times[i] = frame.number("time_s")
+        if frame.has("root_pos_m"):
+            root_pos[i] = frame.vector("root_pos_m", 3)
         for k, key in enumerate(("roll_deg", "pitch_deg", "heading_deg")):
-            euler[i, k] = _number(path, f"{where}.{key}", frame.get(key, 0.0))
-        joints = frame.get("joints_deg", {})
-        if not isinstance(joints, dict):
-            raise InputError(path, where + ".joints_deg", "must be a table of joint name = degrees")
-        for name, value in joints.items():
-            field_name = f"{where}.joints_deg.{name}"
-            if isinstance(value, list):
-                value = _vector(path, field_name, value, 3)
-            else:
-                value = _number(path, field_name, value)
+            euler[i, k] = frame.number(key, 0.0)
+        joints = frame.table("joints_deg", {})
+        for name, value in joints.t.items():
+            value = joints.vector(name, 3) if isinstance(value, list) else joints.number(name)
             joint_values.setdefault(name, [None] * len(frames))[i] = value
 
     if times[0] < 0 or np.any(np.diff(times) <= 0):
@@ -264,7 +247,9 @@ def load_motion(path: str | Path) -> Motion:
         zero = np.zeros(shapes.pop())
         joints_deg[name] = np.array([zero if v is None else v for v in per_frame], dtype=float)
 
-    props = tuple(_prop(path, i, p) for i, p in enumerate(_table_list(path, "prop", doc.get("prop", []))))
+    if f.has("prop") and not isinstance(f.get("prop"), list):
+        raise f.error("prop", "must be an array of tables ([[prop]])")
+    props = tuple(_prop(p) for p in f.tables("prop")) if f.get("prop") else ()
     return Motion(path=path, description=description, duration_s=duration, loop=loop, period_s=period,
                   root_velocity=velocity, times=times, root_pos=root_pos, root_euler_deg=euler,
                   joints_deg=joints_deg, props=props)
@@ -277,51 +262,18 @@ def _root_qpos_adr(model: mujoco.MjModel, path: Path) -> int:
     return int(model.jnt_qposadr[free[0]])
 
 
-def _prop(path: Path, i: int, p) -> Prop:
-    where = f"prop[{i}]"
-    if not isinstance(p, dict):
-        raise InputError(path, where, "must be a table")
-    _no_unknown_keys(path, where + ".", p, _PROP_KEYS)
-    name = p.get("name")
-    if not isinstance(name, str) or not name:
-        raise InputError(path, where + ".name", "a prop needs a name")
+def _prop(p: Fields) -> Prop:
+    p.only(_PROP_KEYS)
+    name = p.string("name")
     kind = p.get("type", "box")
     if kind not in _PROP_TYPES:
-        raise InputError(path, where + ".type", f"must be one of {sorted(_PROP_TYPES)}")
-    size = p.get("size_m")
+        raise p.error("type", f"must be one of {sorted(_PROP_TYPES)}")
+    size = p.require("size_m")
     if not isinstance(size, list) or not 1 <= len(size) <= 3:
-        raise InputError(path, where + ".size_m", "must be a list of 1 to 3 half-sizes in metres")
-    size = _vector(path, where + ".size_m", size, len(size))
+        raise p.error("size_m", "must be a list of 1 to 3 half-sizes in metres")
+    size = p.vector("size_m", len(size))
     if np.any(size <= 0):
-        raise InputError(path, where + ".size_m", "half-sizes must be positive")
-    return Prop(name=name, type=kind, pos=_vector(path, where + ".pos_m", p.get("pos_m"), 3), size=size,
-                euler_deg=_vector(path, where + ".euler_deg", p.get("euler_deg", [0, 0, 0]), 3),
-                rgba=_vector(path, where + ".rgba", p.get("rgba", [0.45, 0.3, 0.2, 1.0]), 4))
-
-
-def _table_list(path: Path, key: str, value) -> list:
-    if not isinstance(value, list):
-        raise InputError(path, key, f"must be an array of tables ([[{key}]])")
-    return value
-
-
-def _no_unknown_keys(path: Path, prefix: str, table: dict, allowed: set[str]) -> None:
-    unknown = sorted(set(table) - allowed)
-    if unknown:
-        raise InputError(path, prefix + unknown[0], f"unknown key (allowed: {', '.join(sorted(allowed))})")
-
-
-def _number(path: Path, field_name: str, value, positive: bool = False) -> float:
-    if value is None:
-        raise InputError(path, field_name, "is required")
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(path, field_name, f"must be a finite number, not {value!r}")
-    if positive and value <= 0:
-        raise InputError(path, field_name, f"must be positive, not {value!r}")
-    return float(value)
-
-
-def _vector(path: Path, field_name: str, value, n: int) -> np.ndarray:
-    if not isinstance(value, list) or len(value) != n:
-        raise InputError(path, field_name, f"must be a list of {n} numbers")
-    return np.array([_number(path, f"{field_name}[{k}]", v) for k, v in enumerate(value)])
+        raise p.error("size_m", "half-sizes must be positive")
+    return Prop(name=name, type=kind, pos=p.vector("pos_m", 3), size=size,
+                euler_deg=p.vector("euler_deg", 3, [0, 0, 0]),
+                rgba=p.vector("rgba", 4, [0.45, 0.3, 0.2, 1.0]))
