@@ -2,7 +2,7 @@
      the node's X in 5 cm and Y in 10 cm steps and a protractor that turns gamma about Z.
      World frame: origin at the jig's (0, 0) peg on the floor, z up, metres.
      The node is a mocap body: the twin places it at each jig pose.  Geom groups:
-     0 floor, 1 occluding structure, 2 node boards, 3 base-station housings (visual only). -->
+     0 floor, 1 occluding structure, 2 node boards (higher groups would be visual only). -->
 <mujoco model="jig">
   <option timestep="0.002"/>
   <visual><global offwidth="1280" offheight="960"/></visual>

@@ -214,7 +214,7 @@ def test_occlusion_by_a_geom_between_station_and_node(scene, tmp_path):
     tr = twin.simulate(blocked, 0.2, ideal=True, jig_pose="a").pulse_truth
     assert len(tr) and set(tr["station"]) == {1}                 # all of A's pulses gone
     assert ((tr["kind"] == K_SWEEP) & (tr["station"] == 1)).sum() == 3 * 12
-    # the same box in the visual-only group (3, station housings) occludes nothing
+    # the same box in a visual-only group (3) occludes nothing
     visual = _scene_with_box(scene, tmp_path, mid, group=3)
     full = twin.simulate(visual, 0.2, ideal=True, jig_pose="a").pulse_truth
     assert set(full["station"]) == {0, 1}

@@ -6,7 +6,7 @@ A Stage owns one MjModel/MjData and a *poser* that puts the model in its state a
   e.g. a humanoid playing a motion; the stage runs mj_kinematics per sample;
 - StaticPoser: the model as loaded.
 The node frame is its MuJoCo body's frame.  Geom groups (scenes/*.xml): 0 floor,
-1 structure and bodies, 2 node boards, 3 station housings (visual only): rays test 0..2.
+1 structure and bodies, 2 node boards; rays test groups 0..2, any higher group is visual only.
 """
 from __future__ import annotations
 
