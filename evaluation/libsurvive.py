@@ -86,6 +86,21 @@ def compare_poses(rec, d: DeviceImport, poses, cycle_s: float = CYCLE_S,
                 "median_orientation_diff_deg": float(np.median(dr)),
                 "p95_orientation_diff_deg": float(np.percentile(dr, 95)),
                 "median_time_diff_ms": float(np.median(np.abs(t_o[j[hit]] - t_ref[hit])) * 1e3)})
+    if body["source"] != "fitted":
+        # what a constant transform fitted to the pairs leaves: tells a constant offset
+        # between the two solvers' body frames from pose-to-pose disagreement
+        fit = fit_body_transform(p_o[j[hit]], q_o[j[hit]], p_ref[hit], q_ref[hit])
+        p_f, q_f = pose_in_frame(p_o[j[hit]], q_o[j[hit]], fit)
+        dpf = np.linalg.norm(p_f - p_ref[hit], axis=1) * 1e3
+        drf = np.degrees((quat_wxyz_to_rotation(q_f) * quat_wxyz_to_rotation(q_ref[hit]).inv())
+                         .magnitude())
+        off = quat_wxyz_to_rotation(body["quat_wxyz"]).inv() * quat_wxyz_to_rotation(fit["quat_wxyz"])
+        out["with_fitted_transform"] = {
+            **fit, "median_position_diff_mm": float(np.median(dpf)),
+            "median_orientation_diff_deg": float(np.median(drf)),
+            "offset_from_config_mm": float(np.linalg.norm(np.subtract(fit["position"],
+                                                                      body["position"])) * 1e3),
+            "offset_from_config_deg": float(np.degrees(off.magnitude()))}
     return out
 
 
@@ -127,3 +142,43 @@ def compare_device_poses(rec, d: DeviceImport, *, cycles: slice | None = None,
                                                            float(poses.t_s.max()))
     return {**compare_poses(rec, d, poses, span=span),
             **({"cycles_estimated": int(len(np.unique(poses.cycle)))} if cycles is not None else {})}
+
+
+def compare_recording(rec_path, device: str = "all", *, poses: bool = False,
+                      stations_json=None, progress=None, cycles: slice | None = None) -> dict:
+    """`lhtwin compare-libsurvive`: per device, our decoder's angles against libsurvive's
+    (lighthouse.libsurvive.compare_libsurvive) and, with poses=True, our poses against its
+    POSE lines ("poses": compare_poses).  device "all": every device with pulses, the result
+    {"devices": {name: ...}}; a name: that device's object.  Raises InputError as
+    lighthouse.libsurvive.read_recordings."""
+    from lighthouse.errors import InputError
+    from lighthouse.libsurvive import compare_libsurvive, decode_device, read_recordings
+    recs = read_recordings(rec_path, None if device == "all" else [device])
+    out = {}
+    for name, rec in recs.items():
+        r = compare_libsurvive(rec_path, name, rec=rec)
+        if poses:
+            try:
+                d = decode_device(rec, stations_json)
+            except InputError as e:
+                if device != "all":
+                    raise
+                r["poses"] = {"matched": 0, "coverage": None, "body_transform": None,
+                              "note": f"not estimated: {e}"}
+            else:
+                r["poses"] = compare_device_poses(rec, d, cycles=cycles, progress=progress)
+        out[name] = r
+    return out[device] if device != "all" else {"devices": out}
+
+
+def format_poses(name: str, p: dict) -> str:
+    """The pose comparison as one or two lines for the terminal."""
+    if p.get("median_position_diff_mm") is None:
+        return f"{name}: poses not compared: {p.get('note', 'no matched poses')}"
+    b = p["body_transform"]
+    return (f"{name}: poses: {p['matched']} of libsurvive's {p['libsurvive_poses']} pose times "
+            f"matched by an ok pose of ours within a cycle (coverage {p['coverage']:.3f}); "
+            f"position difference median {p['median_position_diff_mm']:.2f} mm, p95 "
+            f"{p['p95_position_diff_mm']:.2f} mm; orientation median "
+            f"{p['median_orientation_diff_deg']:.3f} deg, p95 {p['p95_orientation_diff_deg']:.3f} "
+            f"deg (body transform: {b['source']})")

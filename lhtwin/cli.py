@@ -292,10 +292,17 @@ def cmd_bench(a) -> int:
 # ---------------------------------------------------------------- compare-libsurvive
 def cmd_compare_libsurvive(a) -> int:
     from lighthouse.formats import write_json
-    from lighthouse.libsurvive import compare_libsurvive, format_comparison
+    from lighthouse.libsurvive import format_comparison
+    from evaluation.libsurvive import compare_recording, format_poses
 
-    result = compare_libsurvive(a.recording, device=a.device)
-    print(format_comparison(result))
+    with _progress(None, "estimate", "pose") as bar:
+        result = compare_recording(a.recording, a.device, poses=a.poses,
+                                   stations_json=a.stations, progress=bar.update)
+    per = result["devices"] if a.device == "all" else {a.device: result}
+    for name, r in per.items():
+        print(format_comparison(r))
+        if "poses" in r:
+            print(format_poses(name, r["poses"]))
     if a.json:
         write_json(_outfile(a.json), result)
     return 0
@@ -509,8 +516,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("compare-libsurvive",
                        help="real pulses from a libsurvive recording through the decoder")
     s.add_argument("recording", help="libsurvive .rec or .rec.gz")
-    s.add_argument("--device", default="HMD")
-    s.add_argument("--json")
+    s.add_argument("--device", default="all", help="a device name, or all (default)")
+    s.add_argument("--poses", action="store_true", help="also estimate the device's poses "
+                   "(stations from the recording) and compare them with libsurvive's POSE lines")
+    s.add_argument("--stations", help="libsurvive's config sidecar (lighthouses.json): station "
+                   "poses in place of the recording's LH_POSE lines")
+    s.add_argument("--json", help="write the comparison as JSON")
     s.set_defaults(func=cmd_compare_libsurvive)
     humanoid = str(DEFAULT_SCENE.parent / "humanoid_2stations.toml")
     s = sub.add_parser("multinode", help="the paper's multi-node experiment (V.B): five nodes "

@@ -146,3 +146,24 @@ def test_pose_comparison_on_a_subset():
     assert r["body_transform"]["source"] == "CONFIG trackref_from_head"
     assert r["coverage"] > 0.95 and r["matched"] > 100
     assert r["median_position_diff_mm"] < 6 and r["median_orientation_diff_deg"] < 1.5
+
+
+def test_compare_all_devices_json(tmp_path):
+    run = _run("compare-libsurvive", REC, "--device", "all", "--json", tmp_path / "c.json")
+    assert run.returncode == 0, run.stderr
+    doc = json.loads((tmp_path / "c.json").read_text())
+    assert list(doc["devices"]) == ["HMD"]
+    assert doc["devices"]["HMD"]["matched_fraction"] >= 0.995
+
+
+def test_compare_poses_keys_on_a_subset():
+    from evaluation.libsurvive import compare_recording
+    r = compare_recording(REC, "all", poses=True, cycles=slice(300, 312))
+    p = r["devices"]["HMD"]["poses"]
+    for k in ("matched", "coverage", "median_position_diff_mm", "p95_position_diff_mm",
+              "median_orientation_diff_deg", "p95_orientation_diff_deg", "body_transform"):
+        assert p[k] is not None, k
+    # the head transform from CONFIG, and what a fitted one would leave: a constant offset
+    # between the two solvers (measured 0.8 deg, 3 mm), not pose-to-pose scatter
+    assert p["with_fitted_transform"]["median_orientation_diff_deg"] < \
+        p["median_orientation_diff_deg"]
