@@ -90,6 +90,25 @@ def format_score(result: dict) -> str:
         lines.append(f"{node:12}{_r(r.get('nees_mean'), '{:.2f}'):>8}  "
                      + "".join(f"{c:>18}" for c in cells)
                      + (f"   ({r['crlb_note']})" if r.get("crlb_note") else ""))
+    lines.append("")
+    for node, r in result["nodes"].items():
+        e = r.get("euclidean_mm") or {}
+        if e.get("mean") is None:
+            lines.append(f"{node:12}position error: no scored estimates")
+            continue
+        un = r.get("unscored") or {}
+        lines.append(f"{node:12}position error mean {e['mean']:.3f} mm, median {e['median']:.3f} "
+                     f"mm, max {e['max']:.3f} mm; jitter {_r(r.get('jitter_mm'), '{:.3f}')} mm; "
+                     f"ok {r['ok_fraction']:.3f} of {r['estimates']} cycles; unscored: "
+                     f"{un.get('outside_truth', 0)} outside the truth, {un.get('in_truth_gap', 0)} "
+                     "in its gaps")
+    reg = result.get("registration") or {}
+    if reg.get("applied"):
+        lines.append(f"world frames registered (Arun/Umeyama, {reg['pairs']} pairs): rotation "
+                     f"wxyz {[round(v, 6) for v in reg['quat_wxyz']]}, translation "
+                     f"{[round(v, 4) for v in reg['translation_m']]} m, rms {reg['rms_mm']:.3f} mm")
+    if result.get("time_offset_s") is not None:
+        lines.append(f"clocks aligned: truth time = pose time + {result['time_offset_s']:.6f} s")
     u = result.get("uncertainty") or {}
     if u and not u.get("available"):
         lines.append(f"CRLB ratios null: {u.get('reason')}")

@@ -15,10 +15,21 @@ each error is normalised by it, z = e_k / sigma_k, and
                    Hessian is zero inside its cone), expected 6 (chi-square, 6 dof).
 Normalising each error by its own bound keeps the ratio meaningful on a moving node whose
 geometry (and bound) changes; for a static pose it equals RMSE / CRLB-sigma.
+
+Against a real reference (motion capture): the truth may carry positions only (markers have
+no orientation; the quaternion cells empty or absent), in its own world frame and on its own
+clock.  score() then finds the rigid transform between the two world frames (Arun/Umeyama,
+no scale: rigid_transform) and, when asked, the offset between the clocks (align_clocks).
+The truth is interpolated only inside its span and never across a gap longer than max_gap_s
+(a truth of one sample per node is a static pose, valid at all times); estimates elsewhere
+are counted as unscored.  Per node: the Euclidean position error's mean / median / max,
+the jitter (rms of the consecutive differences of the position error of the scored
+estimates in time order: the estimate's frame-to-frame noise, the motion cancelled), and the
+fraction of cycles with an ok pose.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +37,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from lighthouse.errors import InputError
 from lighthouse.formats import PoseTable, TruthTrack, sidecar
-from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_euler, wrap_angle
+from lighthouse.geometry import (quat_wxyz_to_rotation, rotation_to_euler, rotation_to_quat_wxyz,
+                                 wrap_angle)
 
 POSITION_DOFS = ("X", "Y", "Z")
 ANGLE_DOFS = ("alpha", "beta", "gamma")
@@ -44,14 +56,111 @@ def truth_at(track: tuple[np.ndarray, np.ndarray, np.ndarray], t: np.ndarray):
     return p, Slerp(times, rots)(tq)
 
 
-def pose_errors(poses: PoseTable, truth: TruthTrack, node: str):
-    """Errors of one node's ok estimates: (n, 6) [dx, dy, dz (m), dalpha, dbeta, dgamma (rad)]."""
+DEFAULT_MAX_GAP_S = 0.1   # a longer truth gap is not interpolated (a marker occluded)
+
+
+def has_orientation(track) -> bool:
+    return not np.isnan(track[2]).any()
+
+
+def truth_valid(track, t: np.ndarray, max_gap_s: float = DEFAULT_MAX_GAP_S) -> np.ndarray:
+    """Where the truth may be interpolated at times t: inside its span and between two
+    samples at most max_gap_s apart (one sample: a static pose, valid everywhere)."""
+    times = track[0]
+    t = np.asarray(t, float)
+    if len(times) == 1:
+        return np.ones(len(t), bool)
+    j = np.clip(np.searchsorted(times, t), 1, len(times) - 1)
+    gap = times[j] - times[j - 1]
+    exact = (times[j] == t) | (times[j - 1] == t)
+    return (t >= times[0]) & (t <= times[-1]) & ((gap <= max_gap_s) | exact)
+
+
+def truth_positions(track, t: np.ndarray) -> np.ndarray:
+    times, pos, _ = track
+    return np.stack([np.interp(t, times, pos[:, k]) for k in range(3)], axis=1)
+
+
+def rigid_transform(src: np.ndarray, dst: np.ndarray):
+    """The rotation R and translation t minimising sum |R src_i + t - dst_i|^2 (Arun 1987 /
+    Umeyama 1991 without scale): (Rotation, (3,)).  Needs 3 or more points not on a line."""
+    src, dst = np.asarray(src, float), np.asarray(dst, float)
+    cs, cd = src.mean(axis=0), dst.mean(axis=0)
+    h = (src - cs).T @ (dst - cd)
+    u, sv, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return Rotation.from_matrix(r), cd - r @ cs
+
+
+def _pairs(poses: PoseTable, truth: TruthTrack, offset: float, max_gap_s: float):
+    """Pooled over nodes: our ok positions and the truth's at t + offset where valid."""
+    src, dst = [], []
+    for node, track in truth.nodes.items():
+        sel = (poses.node == node) & (poses.status == "ok")
+        t = poses.t_s[sel] + offset
+        v = truth_valid(track, t, max_gap_s)
+        src.append(poses.position[sel][v])
+        dst.append(truth_positions(track, t[v]))
+    return np.concatenate(src) if src else np.zeros((0, 3)), \
+        np.concatenate(dst) if dst else np.zeros((0, 3))
+
+
+def _rms_after(poses, truth, offset, max_gap_s, register, min_pairs):
+    src, dst = _pairs(poses, truth, offset, max_gap_s)
+    if len(src) < min_pairs:
+        return np.inf
+    if register:
+        r, t = rigid_transform(src, dst)
+        src = r.apply(src) + t
+    return float(np.sqrt(np.mean(np.sum((src - dst) ** 2, axis=1))))
+
+
+def align_clocks(poses: PoseTable, truth: TruthTrack, *, search_s: float = 2.0,
+                 max_gap_s: float = DEFAULT_MAX_GAP_S, register: bool = True) -> float:
+    """The offset (s) to add to the poses' times to put them on the truth's clock: the one
+    leaving the smallest rms position error (after the rigid transform when register), on a
+    grid of half the sampling interval over +-search_s, refined between its neighbours.
+    Needs half of the ok estimates inside the truth at that offset."""
+    from scipy.optimize import minimize_scalar
+    n_ok = int(np.sum(poses.status == "ok"))
+    if n_ok < 3:
+        raise InputError(None, "--align", f"{n_ok} ok poses: too few to align the clocks")
+    dts = [np.median(np.diff(tr[0])) for tr in truth.nodes.values() if len(tr[0]) > 1]
+    t_ok = np.sort(poses.t_s[poses.status == "ok"])
+    dts.append(np.median(np.diff(t_ok)) if len(t_ok) > 1 else 0.01)
+    step = max(min(dts) / 2.0, 1e-4)
+    grid = np.arange(-search_s, search_s + step / 2, step)
+    cost = np.array([_rms_after(poses, truth, g, max_gap_s, register, max(3, n_ok // 2))
+                     for g in grid])
+    if not np.isfinite(cost).any():
+        raise InputError(None, "--align", f"no offset within +-{search_s:g} s puts half of the "
+                         "poses inside the truth")
+    k = int(np.argmin(cost))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    if hi > lo:
+        res = minimize_scalar(lambda g: _rms_after(poses, truth, g, max_gap_s, register,
+                                                   max(3, n_ok // 2)),
+                              bounds=(lo, hi), method="bounded", options={"xatol": 1e-5})
+        if res.success and res.fun <= cost[k]:
+            return float(res.x)
+    return float(grid[k])
+
+
+def pose_errors(poses: PoseTable, truth: TruthTrack, node: str, mask=None):
+    """Errors of one node's ok estimates (those in mask, when given): (n, 6) [dx, dy, dz (m),
+    dalpha, dbeta, dgamma (rad)]; the angles NaN against position-only truth."""
     sel = (poses.node == node) & (poses.status == "ok")
+    if mask is not None:
+        sel &= mask
     if node not in truth.nodes:
         raise InputError(None, "node", f"no truth for node {node!r} (truth has {sorted(truth.nodes)})")
-    p_true, r_true = truth_at(truth.nodes[node], poses.t_s[sel])
     if not sel.any():
         return np.zeros((0, 6)), sel
+    if not has_orientation(truth.nodes[node]):
+        d_pos = poses.position[sel] - truth_positions(truth.nodes[node], poses.t_s[sel])
+        return np.concatenate([d_pos, np.full((len(d_pos), 3), np.nan)], axis=1), sel
+    p_true, r_true = truth_at(truth.nodes[node], poses.t_s[sel])
     d_pos = poses.position[sel] - p_true
     e_est = rotation_to_euler(quat_wxyz_to_rotation(poses.quat_wxyz[sel]))
     e_true = rotation_to_euler(r_true)
@@ -64,6 +173,7 @@ def dof_stats(err: np.ndarray) -> dict:
     for k, dof in enumerate(DOFS):
         scale, unit = (1e3, "mm") if k < 3 else (np.degrees(1.0), "deg")
         e = err[:, k] * scale
+        e = e[np.isfinite(e)]
         n = len(e)
         out[dof] = {f"mae_{unit}": float(np.mean(np.abs(e))) if n else None,
                     f"std_{unit}": float(np.std(e, ddof=1)) if n > 1 else None,
@@ -167,11 +277,13 @@ def crlb_stats(poses: PoseTable, truth: TruthTrack, node: str, err: np.ndarray, 
                     "they had is unknown"}
 
 
-def rotation_error_stats(poses: PoseTable, truth: TruthTrack, node: str) -> dict:
+def rotation_error_stats(poses: PoseTable, truth: TruthTrack, node: str, mask=None) -> dict:
     """The angle of R_est R_true^T (deg): an orientation error that, unlike the Euler angles,
     means the same at every pose (at beta = +-90 deg alpha and gamma are not separable)."""
     sel = (poses.node == node) & (poses.status == "ok")
-    if not sel.any():
+    if mask is not None:
+        sel &= mask
+    if not sel.any() or not has_orientation(truth.nodes[node]):
         return {"mae_deg": None, "rmse_deg": None, "max_deg": None}
     _, r_true = truth_at(truth.nodes[node], poses.t_s[sel])
     ang = np.degrees((quat_wxyz_to_rotation(poses.quat_wxyz[sel]) * r_true.inv()).magnitude())
@@ -179,21 +291,79 @@ def rotation_error_stats(poses: PoseTable, truth: TruthTrack, node: str) -> dict
             "max_deg": float(ang.max())}
 
 
-def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None = None) -> dict:
+def position_stats(err: np.ndarray, t: np.ndarray) -> dict:
+    """Euclidean position error (mm) mean / median / max, and the jitter (module docstring)."""
+    if not len(err):
+        return {"euclidean_mm": {"mean": None, "median": None, "max": None}, "jitter_mm": None}
+    d = np.linalg.norm(err[:, :3], axis=1) * 1e3
+    e = err[np.argsort(t, kind="stable"), :3] * 1e3
+    jit = float(np.sqrt(np.mean(np.sum(np.diff(e, axis=0) ** 2, axis=1)))) if len(e) > 1 else None
+    return {"euclidean_mm": {"mean": float(d.mean()), "median": float(np.median(d)),
+                             "max": float(d.max())}, "jitter_mm": jit}
+
+
+def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None = None, *,
+          max_gap_s: float = DEFAULT_MAX_GAP_S, register: str = "auto", align: bool = False,
+          align_search_s: float = 2.0) -> dict:
+    """Score poses against truth (module docstring).  register: "auto" (the rigid transform
+    between the world frames is fitted when the truth has no orientation), "yes", "no".
+    align: also find the clocks' offset.  Raises InputError (a node without truth, too few
+    poses to register or align)."""
     unc = uncertainty if uncertainty is not None else Uncertainty(reason="not requested")
-    result = {"nodes": {}}
     for node in sorted(set(poses.node)):
-        err, sel = pose_errors(poses, truth, node)
+        if node not in truth.nodes:
+            raise InputError(None, "node", f"no truth for node {node!r} (truth has "
+                             f"{sorted(truth.nodes)})")
+    position_only = not all(has_orientation(truth.nodes[n]) for n in set(poses.node))
+    do_register = register == "yes" or (register == "auto" and position_only)
+    result = {"nodes": {}}
+    offset = 0.0
+    if align:
+        offset = align_clocks(poses, truth, search_s=align_search_s, max_gap_s=max_gap_s,
+                              register=do_register)
+        poses = replace(poses, t_s=poses.t_s + offset)
+    result["time_offset_s"] = offset if align else None
+    if do_register:
+        src, dst = _pairs(poses, truth, 0.0, max_gap_s)
+        if len(src) < 3:
+            raise InputError(None, "truth", f"{len(src)} ok poses inside the truth: too few to "
+                             "fit the transform between the world frames")
+        r_w, t_w = rigid_transform(src, dst)
+        rms = float(np.sqrt(np.mean(np.sum((r_w.apply(src) + t_w - dst) ** 2, axis=1))) * 1e3)
+        q = poses.quat_wxyz.copy()
+        ok = np.all(np.isfinite(q), axis=1)
+        q[ok] = rotation_to_quat_wxyz(r_w * quat_wxyz_to_rotation(q[ok]))
+        poses = replace(poses, position=r_w.apply(poses.position) + t_w, quat_wxyz=q)
+        result["registration"] = {"applied": True, "pairs": int(len(src)),
+                                  "quat_wxyz": [float(v) for v in rotation_to_quat_wxyz(r_w)],
+                                  "translation_m": [float(v) for v in t_w], "rms_mm": rms}
+    else:
+        result["registration"] = {"applied": False}
+    result["max_gap_s"] = max_gap_s
+    result["truth_orientation"] = not position_only
+    if position_only:
+        unc = Uncertainty(reason="position-only truth: the CRLB needs the true orientation")
+    for node in sorted(set(poses.node)):
+        track = truth.nodes[node]
+        valid = truth_valid(track, poses.t_s, max_gap_s)
+        err, sel = pose_errors(poses, truth, node, valid)
         total = int(np.sum(poses.node == node))
+        ok = (poses.node == node) & (poses.status == "ok")
+        inside = truth_valid(track, poses.t_s, np.inf)
         stats = dof_stats(err)
         cs = crlb_stats(poses, truth, node, err, sel, unc) if sel.any() else \
             {"per_dof": {d: {"rmse_over_crlb": None, "std_over_crlb": None} for d in DOFS},
              "nees_mean": None, "crlb_estimates": 0, "note": "no ok estimates"}
         for dof in DOFS:
             stats[dof].update(cs["per_dof"][dof])
-        result["nodes"][node] = {"estimates": total, "ok": int(sel.sum()),
-                                 "failed": total - int(sel.sum()), **stats,
-                                 "rotation": rotation_error_stats(poses, truth, node),
+        result["nodes"][node] = {"estimates": total, "ok": int(ok.sum()),
+                                 "failed": total - int(ok.sum()),
+                                 "ok_fraction": float(ok.sum() / total) if total else None,
+                                 "scored": int(sel.sum()),
+                                 "unscored": {"outside_truth": int((ok & ~inside).sum()),
+                                              "in_truth_gap": int((ok & inside & ~valid).sum())},
+                                 **position_stats(err, poses.t_s[sel]), **stats,
+                                 "rotation": rotation_error_stats(poses, truth, node, valid),
                                  "nees_mean": cs["nees_mean"],
                                  "crlb_estimates": cs["crlb_estimates"],
                                  **({"crlb_note": cs["note"]} if cs.get("note") else {})}

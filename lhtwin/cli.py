@@ -232,7 +232,8 @@ def cmd_score(a) -> int:
     unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
                            sigma_rad=a.sigma_rad, angles_path=a.angles)
     try:
-        result = score(poses, truth, unc)
+        result = score(poses, truth, unc, max_gap_s=a.max_gap_s, register=a.register,
+                       align=a.align, align_search_s=a.align_search_s)
     except InputError as e:
         raise InputError(a.truth, e.field, e.message) from None
     print(format_score(result))
@@ -445,7 +446,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore the stations' calibration in the measurement model")
     s.set_defaults(func=cmd_estimate)
 
-    s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")
+    s = sub.add_parser("score", help="poses vs ground truth (the twin's, or a real reference: "
+                       "position-only motion capture): MAE and standard deviation per DoF, "
+                       "Euclidean error, jitter")
     s.add_argument("poses")
     s.add_argument("--truth", required=True, help="truth poses (CSV, t_s,node,x_m,...,qz)")
     s.add_argument("--json", help="also write the result as JSON")
@@ -456,6 +459,16 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the sidecars'; the twin's is 65e-6)")
     s.add_argument("--angles", help="the angles file the poses came from (which angles each "
                    "measurement had; default: the poses' .meta.json)")
+    s.add_argument("--max-gap-s", type=float, default=0.1,
+                   help="never interpolate the truth across a gap longer than this (s; "
+                   "default 0.1); estimates there are counted as unscored")
+    s.add_argument("--register", choices=["auto", "yes", "no"], default="auto",
+                   help="fit the rigid transform between the two world frames (Arun/Umeyama); "
+                   "auto: when the truth has positions only (motion-capture markers)")
+    s.add_argument("--align", action="store_true",
+                   help="also find the offset between the poses' clock and the truth's")
+    s.add_argument("--align-search-s", type=float, default=2.0,
+                   help="--align: search the offset within +- this (s; default 2)")
     s.set_defaults(func=cmd_score)
 
     s = sub.add_parser("paper", help="the paper's single-node experiment: Tables I and II")

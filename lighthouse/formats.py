@@ -168,7 +168,8 @@ def read_poses(path) -> PoseTable:
 
 @dataclass
 class TruthTrack:
-    """True poses of the nodes over time: per node, times (n,), positions (n,3), quats (n,4)."""
+    """True poses of the nodes over time: per node, times (n,), positions (n,3), quats (n,4)
+    (NaN where the truth has no orientation)."""
 
     nodes: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -186,15 +187,29 @@ def write_truth(path, t_s: np.ndarray, names: list[str], positions: np.ndarray,
 
 
 def read_truth(path) -> TruthTrack:
-    f, reader = _open_rows(path, TRUTH_COLUMNS)
+    """Truth poses; the quaternion columns may be absent or empty (position-only truth, e.g.
+    motion-capture markers): the quaternion is then NaN.  Raises InputError."""
+    f, reader = _open_rows(path, TRUTH_COLUMNS[:5])
+    quat_cols = [c for c in TRUTH_COLUMNS[5:] if c in reader.fieldnames]
+    if quat_cols and len(quat_cols) != 4:
+        f.close()
+        raise InputError(path, "header", f"quaternion columns: give all of qw,qx,qy,qz or none "
+                         f"(found {','.join(quat_cols)})")
     per: dict[str, list] = {}
     with f:
         for line, row in enumerate(reader, start=2):
-            vals = [_cell(path, line, row, c, float) for c in TRUTH_COLUMNS if c != "node"]
-            q = np.array(vals[4:])
-            if abs(np.linalg.norm(q) - 1) > 1e-3:
-                raise InputError(path, f"line {line}, columns qw..qz", "not a unit quaternion")
-            per.setdefault(row["node"], []).append(vals)
+            vals = [_cell(path, line, row, c, float) for c in TRUTH_COLUMNS[:5] if c != "node"]
+            empty = [not (row.get(c) or "").strip() for c in quat_cols]
+            if quat_cols and not all(empty):
+                if any(empty):
+                    raise InputError(path, f"line {line}, columns qw..qz",
+                                     "give all four quaternion cells or none")
+                q = np.array([_cell(path, line, row, c, float) for c in quat_cols])
+                if abs(np.linalg.norm(q) - 1) > 1e-3:
+                    raise InputError(path, f"line {line}, columns qw..qz", "not a unit quaternion")
+            else:
+                q = np.full(4, np.nan)
+            per.setdefault(row["node"], []).append(vals + list(q))
     if not per:
         raise InputError(path, None, "no rows")
     nodes = {}
@@ -202,6 +217,8 @@ def read_truth(path) -> TruthTrack:
         a = np.array(rows)
         order = np.argsort(a[:, 0], kind="stable")
         a = a[order]
+        keep = np.append(np.diff(a[:, 0]) > 0, True)   # one sample per time: the last
+        a = a[keep]
         nodes[name] = (a[:, 0], a[:, 1:4], a[:, 4:8])
     return TruthTrack(nodes)
 
