@@ -352,7 +352,8 @@ def cmd_record(a) -> int:
     import time
     deadline = time.monotonic() + a.seconds if a.seconds else None
     stop = (lambda: time.monotonic() > deadline) if deadline else (lambda: False)
-    chunks = (serial_chunks(a.serial, a.baud, stop) if a.serial else udp_chunks(a.udp, stop))
+    baud = a.baud or fw.uart_baud()
+    chunks = (serial_chunks(a.serial, baud, stop) if a.serial else udp_chunks(a.udp, stop))
     out = _outfile(a.output)
     stats, reader = record(chunks, out, meta, max_frames=a.frames)
     print(f"{out}: {stats.frames} frames, {stats.pulses} pulse records; dropped on the wire: "
@@ -363,8 +364,11 @@ def cmd_record(a) -> int:
 def cmd_stream(a) -> int:
     from lighthouse.live import capture_frames, open_writer, stream
 
+    from lighthouse.firmware import uart_baud
+
     frames = capture_frames(a.capture)
-    write, close = open_writer(serial_port=a.serial, baud=a.baud, udp=a.udp, pty=a.pty)
+    write, close = open_writer(serial_port=a.serial, baud=a.baud or uart_baud(), udp=a.udp,
+                               pty=a.pty)
     try:
         while True:
             stream(frames, write, speed=a.speed)
@@ -565,7 +569,8 @@ def build_parser() -> argparse.ArgumentParser:
     src = s.add_mutually_exclusive_group(required=True)
     src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")
     src.add_argument("--udp", metavar="HOST:PORT", help="listen for UDP datagrams")
-    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("--baud", type=int, help="serial rate (default: the board's, LH_UART_BAUD "
+                   "in the firmware: 2000000)")
     s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
     s.add_argument("--scene", help="scene whose rig and stations go into the capture "
                    "(default: the jig's hardware stack, scenes/jig.toml)")
@@ -584,7 +589,8 @@ def build_parser() -> argparse.ArgumentParser:
     dst.add_argument("--serial", metavar="PORT")
     dst.add_argument("--udp", metavar="HOST:PORT")
     dst.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its name")
-    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("--baud", type=int, help="serial rate (default: the board's, LH_UART_BAUD "
+                   "in the firmware: 2000000)")
     s.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
     s.add_argument("--loop", action="store_true")
     s.set_defaults(func=cmd_stream)

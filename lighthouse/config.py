@@ -122,13 +122,6 @@ class Fields:
             raise self.error(key, "expected a non-empty array of tables")
         return [Fields(x, self.path, f"{self.name(key)}[{i}]") for i, x in enumerate(v)]
 
-    def only(self, *known: str) -> "Fields":
-        """Unknown keys are errors, not ignored (a misspelt key would silently fall back)."""
-        unknown = sorted(set(self.t) - set(known))
-        if unknown:
-            raise self.error(unknown[0], f"unknown key (known: {', '.join(known)})")
-        return self
-
     def path_to(self, key: str) -> Path:
         return (Path(self.path).parent / self.string(key)).resolve()
 
@@ -203,7 +196,7 @@ class Rig:
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
     out = []
     for pf in f.tables("photodiodes"):
-        pf.only("name", "channel", "position", "normal")
+        pf.only(("name", "channel", "position", "normal"))
         normal = pf.vector("normal", 3)
         norm = np.linalg.norm(normal)
         if norm < 1e-9:
@@ -214,11 +207,11 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 
 def parse_rig(doc: dict, path) -> Rig:
-    top = Fields(doc, path, "").only("nodes")
+    top = Fields(doc, path, "").only(("nodes",))
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
-        nf.only("name", "array", "channel_base", "photodiodes", "body", "prior_cone_deg",
-                "frames")
+        nf.only(("name", "array", "channel_base", "photodiodes", "body", "prior_cone_deg",
+                 "frames"))
         name = nf.string("name")
         if "/" in name or name in names:
             raise nf.error("name", f"node names must be unique and contain no '/': {name!r}")
@@ -226,7 +219,7 @@ def parse_rig(doc: dict, path) -> Rig:
         if nf.has("array"):  # a shared photodiode-array file, channels offset by channel_base
             array_path = nf.path_to("array")
             pds = _parse_photodiodes(Fields(read_document(array_path), array_path,
-                                            "").only("photodiodes"),
+                                            "").only(("photodiodes",)),
                                      nf.integer("channel_base", 0, min=0))
         else:
             pds = _parse_photodiodes(nf, 0)
@@ -247,7 +240,7 @@ def parse_rig(doc: dict, path) -> Rig:
         if nf.has("frames"):
             ff = nf.table("frames")
             for fname in ff.t:
-                fr = ff.table(fname).only("position", "quat_wxyz")
+                fr = ff.table(fname).only(("position", "quat_wxyz"))
                 q = fr.vector("quat_wxyz", 4)
                 if abs(np.linalg.norm(q) - 1.0) > 1e-3:
                     raise fr.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
@@ -284,8 +277,8 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
-    sf.only("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
-            "fov_phase_deg")
+    sf.only(("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
+             "fov_phase_deg"))
     position = sf.vector("position", 3)
     if sf.has("quat_wxyz"):
         q = sf.vector("quat_wxyz", 4)
@@ -301,12 +294,12 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
         raise sf.error("quat_wxyz", "missing (give quat_wxyz or look_at)")
     cal = Calibration()
     if sf.has("calibration"):
-        cf = sf.table("calibration").only(*Calibration.FIELDS)
+        cf = sf.table("calibration").only(Calibration.FIELDS)
         for k in Calibration.FIELDS:
             setattr(cal, k, cf.vector(k, 2, [0.0, 0.0]))
     ootx = dict(OOTX_DEFAULTS)
     if sf.has("ootx"):
-        of = sf.table("ootx").only(*OOTX_DEFAULTS)
+        of = sf.table("ootx").only(OOTX_DEFAULTS)
         for k, default in OOTX_DEFAULTS.items():
             if k == "accel_dir":
                 ootx[k] = [int(v) for v in of.vector(k, 3, default)]

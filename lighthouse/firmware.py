@@ -15,6 +15,7 @@ a layout change in firmware/include that is not mirrored here fails loudly.
 from __future__ import annotations
 
 import ctypes as ct
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -428,3 +429,29 @@ def decode_angles_payload(payload: bytes, n_channels: int, n_stations: int) -> F
     if not _LIB.lh_angles_payload_decode(src, len(payload), raw.ctypes.data):
         raise ValueError("malformed ANGLES payload")
     return _frames_from_raw(raw, n_channels, n_stations)
+
+
+# ---- the board's constants in its headers ------------------------------------------------------
+FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
+# The board's UART rate is declared once, in the target firmware (lh_output.h LH_UART_BAUD).
+UART_H = FIRMWARE_DIR / "target" / "include" / "lh_output.h"
+
+
+def header_defines(path) -> dict[str, int]:
+    """The integer `#define LH_...` constants of a firmware header (the one reader of them:
+    twin/board.py uses it for lh_wire.h)."""
+    out = {}
+    for name, value in re.findall(r"^\s*#define\s+(LH_\w+)\s+(0[xX][0-9a-fA-F]+|\d+)[uUlL]*\b",
+                                  Path(path).read_text(encoding="utf-8"), flags=re.M):
+        out[name] = int(value, 0)
+    return out
+
+
+def uart_baud() -> int:
+    """The board's serial rate: the binding's when it exports one, else LH_UART_BAUD from the
+    target firmware's header (lh_output.h), the same number the board is built with."""
+    info = board_info()
+    for key in ("uart_baud", "LH_UART_BAUD"):
+        if key in info:
+            return int(info[key])
+    return header_defines(UART_H)["LH_UART_BAUD"]

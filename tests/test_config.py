@@ -136,3 +136,18 @@ def test_node_prior_cone_round_trips(tmp_path):
     bad["nodes"][0]["prior_cone_deg"] = 400
     with pytest.raises(InputError, match="prior_cone_deg"):
         config.parse_rig(bad, "meta")
+
+
+def test_unknown_keys_in_rig_and_station_files_are_errors(tmp_path):
+    from lighthouse.errors import InputError
+    rig = tmp_path / "r.toml"
+    rig.write_text('[[nodes]]\nname = "n"\nprior_cone = 30\n' + "".join(
+        f'[[nodes.photodiodes]]\nname = "p{i}"\nchannel = {i}\nposition = [{i}, 0, 0]\n'
+        'normal = [0, 0, 1]\n' for i in range(3)))
+    with pytest.raises(InputError, match=r"nodes\[0\]\.prior_cone: unknown key"):
+        config.load_rig(rig)
+    st = tmp_path / "s.toml"
+    st.write_text('[[stations]]\nname = "A"\nposition = [0, 0, 2]\nlook_at = [1, 0, 0]\n'
+                  '[stations.calibration]\ncurv = [0.001, 0]\n')
+    with pytest.raises(InputError, match=r"calibration\.curv: unknown key"):
+        config.load_stations(st)

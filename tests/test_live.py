@@ -168,3 +168,65 @@ def test_cut_capture_keeps_complete_frames(capture, tmp_path):
         n = len(cap.pulses)
         assert n > 0 and same_pulses(cap.pulses, sim.pulses[:n])
         assert cap.truncated_bytes > 0
+
+
+def _pty_speed(fd) -> int:
+    import termios
+    return termios.tcgetattr(fd)[5]     # ospeed
+
+
+def test_record_and_stream_at_the_boards_rate_over_a_pty(capture, tmp_path):
+    """lhtwin record --serial and lhtwin stream --serial open the port at the board's rate
+    (LH_UART_BAUD, one constant in the firmware), not a guess: a real board sends at it."""
+    import termios
+
+    from lighthouse.firmware import uart_baud
+    baud = uart_baud()
+    assert baud == 2_000_000
+    want = getattr(termios, f"B{baud}")
+    path, sim, scene = capture
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # stream: the twin as the board, writing at the board's rate into a pty
+    m2, s2 = os.openpty()
+    tty.setraw(s2)
+    try:
+        run = subprocess.run([sys.executable, "-m", "lhtwin.cli", "stream", str(path),
+                              "--serial", os.ttyname(s2), "--speed", "0"], env=env,
+                             capture_output=True, text=True, timeout=60)
+        assert run.returncode == 0, run.stderr
+        assert _pty_speed(s2) == want
+        os.set_blocking(m2, False)
+        got = b""
+        while True:
+            try:
+                part = os.read(m2, 65536)
+            except BlockingIOError:
+                break
+            if not part:
+                break
+            got += part
+        assert got == b"".join(f for _, f in capture_frames(path))
+    finally:
+        os.close(m2)
+        os.close(s2)
+    # record: the host reading a board through a serial port at the board's rate
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    out = tmp_path / "rec.lhc"
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "lhtwin.cli", "record", "--serial",
+                                 os.ttyname(slave), "--seconds", "20", "--frames",
+                                 str(len(capture_frames(path))), "-o", str(out)], env=env,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 15
+        while _pty_speed(slave) != want and time.monotonic() < deadline:
+            time.sleep(0.05)       # the recorder has opened the port (pyserial set its rate)
+        assert _pty_speed(slave) == want
+        time.sleep(0.2)
+        stream(capture_frames(path), lambda b: os.write(master, b), speed=0)
+        stdout, stderr = proc.communicate(timeout=30)
+        assert proc.returncode == 0, stderr
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert same_pulses(read_capture(out).pulses, sim.pulses)

@@ -11,6 +11,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from lighthouse.firmware import PULSE_DTYPE  # noqa: F401  (the one declaration; re-exported)
+from lighthouse.firmware import header_defines
 
 WIRE_H = Path(__file__).resolve().parent.parent / "firmware" / "include" / "lh_wire.h"
 
@@ -27,19 +28,11 @@ class Board:
         return 1 << self.counter_bits
 
 
-def _defines(text: str) -> dict[str, int]:
-    out = {}
-    for name, value in re.findall(r"^\s*#define\s+(LH_\w+)\s+(0[xX][0-9a-fA-F]+|\d+)[uUlL]*\b",
-                                  text, flags=re.M):
-        out[name] = int(value, 0)
-    return out
-
-
 @lru_cache(maxsize=None)
 def board(path: str | None = None) -> Board:
     """The board's constants from lh_wire.h; tick rate and counter width from
     lighthouse.firmware.board_info() instead when the binding offers it (it reads the same header)."""
-    d = _defines(Path(path or WIRE_H).read_text(encoding="utf-8"))
+    d = header_defines(path or WIRE_H)
     tick_hz, bits = d["LH_BOARD_TICK_HZ"], d["LH_BOARD_COUNTER_BITS"]
     if path is None:
         try:
