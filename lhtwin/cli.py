@@ -264,6 +264,13 @@ def cmd_calibration(a) -> int:
     return 0
 
 
+def cmd_clock(a) -> int:
+    from experiments.clock import run_clock
+
+    run_clock(a.scene, ppms=a.ppm, seconds=a.seconds, seed=a.seed, out_dir=a.out)
+    return 0
+
+
 def cmd_sigma_sweep(a) -> int:
     from experiments.sigma_sweep import run_sigma_sweep
 
@@ -504,6 +511,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "(../shared/data/libsurvive-lh1; ~30 s)")
     s.add_argument("--out", required=True, help="folder for the two runs and calibration.json")
     s.set_defaults(func=cmd_calibration)
+
+    s = sub.add_parser("clock", help="angle error against the receiver's crystal error (ppm), "
+                       "the decoder's clock correction off and on, and the rate it measures")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--ppm", type=float, nargs="+", default=[0.0, 20.0, 50.0, 100.0])
+    s.add_argument("--seconds", type=float, default=1.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", help="folder for clock.json")
+    s.set_defaults(func=cmd_clock)
 
     s = sub.add_parser("sigma-sweep", help="the likelihood's sigma against accuracy and the "
                        "covariance scale, with and without the upright prior")

@@ -352,10 +352,18 @@ class Noise:
     jig_position_sigma_m: float = 0.002          # jig fabrication tolerance (paper, V.A)
     jig_angle_sigma_deg: float = 0.3
     calibration: bool = True                    # stations' calibration errors applied
+    # The receiver's own crystal error: its capture timer runs at (1 + ppm 1e-6) times the
+    # nominal rate, while the stations' rotors keep theirs.  A plain crystal is specified to
+    # +-20..50 ppm (e.g. Abracon ABM8: +-20 ppm at 25 C); the real headset capture's clock
+    # runs -6.8 ppm against its stations (lighthouse.pipeline.frames_clock_ppm on the decoded
+    # frames: 1,599,989 ticks per 1,600,000-tick cycle).  Signed: a slow crystal is negative.
+    receiver_clock_ppm: float = 20.0
+
+    SIGNED = ("receiver_clock_ppm",)
 
     @staticmethod
     def ideal() -> "Noise":
-        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0.0)
 
 
 @dataclass
@@ -400,7 +408,7 @@ def _fill(obj, f: Fields):
         if isinstance(v, bool):
             setattr(obj, k, f.boolean(k, v))
         else:
-            setattr(obj, k, f.number(k, v, min=0.0))
+            setattr(obj, k, f.number(k, v, min=None if k in getattr(obj, "SIGNED", ()) else 0.0))
     unknown = set(f.t) - set(vars(obj))
     if unknown:
         raise f.error(sorted(unknown)[0], f"unknown key (known: {', '.join(vars(obj))})")

@@ -1,7 +1,9 @@
 """Pulses as the board records them: edges on the capture timer, one record per pulse.
 
-The capture timer latches the counter at each edge: tick = counter_start + floor(t * tick_hz)
-modulo 2**counter_bits.  A channel is one digital line, so pulses that overlap on a channel
+The capture timer latches the counter at each edge:
+tick = counter_start + floor(t * tick_hz * (1 + clock_ppm 1e-6)) modulo 2**counter_bits, the
+board's crystal off by clock_ppm (config.Noise.receiver_clock_ppm) while t is the stations'
+time.  A channel is one digital line, so pulses that overlap on a channel
 become one record (first rise, last fall).  The ISR writes a record at the falling edge:
 records are in falling-edge order (ties: lower channel first).  A width beyond the board's
 maximum saturates and is flagged.
@@ -40,8 +42,9 @@ def empty_events(n: int = 0) -> np.ndarray:
     return ev
 
 
-def quantise(t: np.ndarray, board: Board, counter_start: int) -> np.ndarray:
-    return counter_start + np.floor(np.asarray(t) * board.tick_hz).astype(np.int64)
+def quantise(t: np.ndarray, board: Board, counter_start: int, clock_ppm: float = 0.0) -> np.ndarray:
+    rate = board.tick_hz * (1.0 + clock_ppm * 1e-6)
+    return counter_start + np.floor(np.asarray(t) * rate).astype(np.int64)
 
 
 def _merge_overlaps(ev: np.ndarray) -> np.ndarray:
@@ -71,11 +74,14 @@ def _merge_overlaps(ev: np.ndarray) -> np.ndarray:
 
 
 def build_records(ev: np.ndarray, board: Board, counter_start: int = 0,
-                  shuffle_window: int = 0, rng=None) -> tuple[np.ndarray, np.ndarray]:
-    """Pulse events (TRUTH_DTYPE with t_rise/t_fall set) -> (records, truth), same order."""
+                  shuffle_window: int = 0, rng=None,
+                  clock_ppm: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Pulse events (TRUTH_DTYPE with t_rise/t_fall set) -> (records, truth), same order.
+    clock_ppm: the board's crystal error (module docstring)."""
     ev = ev.copy()
-    ev["rise_ticks"] = quantise(ev["t_rise"], board, counter_start)
-    ev["fall_ticks"] = np.maximum(quantise(ev["t_fall"], board, counter_start), ev["rise_ticks"])
+    ev["rise_ticks"] = quantise(ev["t_rise"], board, counter_start, clock_ppm)
+    ev["fall_ticks"] = np.maximum(quantise(ev["t_fall"], board, counter_start, clock_ppm),
+                                  ev["rise_ticks"])
     ev = _merge_overlaps(ev)
     ev = ev[np.lexsort((ev["channel"], ev["fall_ticks"]))]
     if shuffle_window > 0:

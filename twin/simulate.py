@@ -259,7 +259,8 @@ def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
     events = np.concatenate(parts) if parts else empty_events(0)
     # the capture runs from start_time_s for `seconds`: edges outside it are not recorded
     events = events[(events["t_rise"] >= start_time_s) & (events["t_fall"] < t_end)]
-    rec, truth = build_records(events, bd, faults.counter_start, faults.shuffle_window, f_rng)
+    rec, truth = build_records(events, bd, faults.counter_start, faults.shuffle_window, f_rng,
+                               clock_ppm=noise.receiver_clock_ppm)
     truth = attach_names(truth, rig_true)
     for key, bit in (("reordered", F.F_REORDERED), ("merged", F.F_MERGED),
                      ("saturated", F.F_SATURATED)):
