@@ -53,6 +53,7 @@ def run_calibration(scene_path, *, measurements: int = 200, seed: int = 0, out_d
         if not quiet:
             print("== the calibration model's signs on the real capture (libsurvive HMD) ==")
         result["real_capture_sign_check"] = real_capture_sign_check(quiet=quiet)
+        result["curve_sign_with_a_free_station"] = curve_sign_with_a_free_station(quiet=quiet)
     write_json(out / "calibration.json", result)
     if not quiet:
         print(format_summary(summary))
@@ -156,3 +157,86 @@ def real_capture_sign_check(data_dir=REAL_DIR, cycles: int = 120, quiet: bool = 
             print(f"{name:22s} {v['ok']:4d}/{len(ests)} fitted; rms residual median "
                   f"{v['median_rms_mrad']:.3f} mrad (quartiles {v['q25_mrad']:.3f}-{v['q75_mrad']:.3f})")
     return result
+
+
+def curve_sign_with_a_free_station(cycles: int = 40, signs=(1.0, -1.0, 0.0),
+                                   quiet: bool = False) -> dict:
+    """Does the real capture tell the curve term's sign once the stations' poses are not
+    libsurvive's?  libsurvive solved its LH_POSE with its own "+ curve" model, so a check at
+    those poses (real_capture_sign_check) favours "+" by construction.  Here the HMD's poses
+    over `cycles` cycles and station LH1's pose (LH0 fixed: the gauge) are fitted jointly by
+    least squares under each sign (lighthouse.geometry.CURVE_SIGN set for the run); the rms
+    residuals say whether the data separate the signs."""
+    import numpy as np
+    from dataclasses import replace
+    from scipy.optimize import least_squares
+    from scipy.sparse import lil_matrix
+    from scipy.spatial.transform import Rotation
+
+    import lighthouse.geometry as geometry
+    from estimator.nodes import estimate_nodes, stations_with_ootx
+    from lighthouse import libsurvive as ls
+    from lighthouse.pipeline import group_measurements
+
+    rec = ls.read_recording(REAL_DIR / "hmd.rec.gz", "HMD")
+    d = ls.decode_device(rec)
+    stations, _ = stations_with_ootx(d.stations, {k: v for k, v in d.ootx.items() if v})
+    g = group_measurements(d.angles, d.rig, stations)["HMD"]
+    sel = np.linspace(30, len(g.cycle) - 1, cycles).astype(int)
+    g = replace(g, cycle=g.cycle[sel], t_s=g.t_s[sel], angles=g.angles[sel])
+    a = g.angles
+    mask = ~np.isnan(a)
+    pts = d.rig.nodes[0].positions
+    free = 1                                    # LH1's column; LH0 fixed
+    n = len(sel)
+    rows = np.argwhere(mask)
+    sparsity = lil_matrix((len(rows), 6 * n + 6), dtype=int)
+    for k, (i, _, s, _) in enumerate(rows):
+        sparsity[k, 6 * i:6 * i + 6] = 1
+        if s == free:
+            sparsity[k, 6 * n:] = 1
+    saved = geometry.CURVE_SIGN
+    out = {"cycles": int(n), "free_station": stations[free].name, "signs": {}}
+    try:
+        for sign in signs:
+            geometry.CURVE_SIGN = float(sign)
+            poses = estimate_nodes({"HMD": g}, d.rig, stations)
+            ok = poses.status == "ok"
+            first = int(np.argmax(ok))
+            x0 = np.concatenate([np.concatenate([poses.position[i if ok[i] else first],
+                                                 geometry.quat_wxyz_to_rotation(
+                                                     poses.quat_wxyz[i if ok[i] else first]).as_rotvec()])
+                                 for i in range(n)]
+                                + [stations[free].pose.position,
+                                   stations[free].pose.rotation.as_rotvec()])
+
+            def residuals(x):
+                pw = Rotation.from_rotvec(x[:6 * n].reshape(n, 6)[:, 3:]).as_matrix() @ pts.T
+                pw = pw.transpose(0, 2, 1) + x[:6 * n].reshape(n, 6)[:, None, :3]   # (n, P, 3)
+                pred = np.empty(a.shape)
+                for s, st in enumerate(stations):
+                    c, r = ((x[6 * n:6 * n + 3], Rotation.from_rotvec(x[6 * n + 3:]))
+                            if s == free else (st.pose.position, st.pose.rotation))
+                    pred[:, :, s, :] = geometry.measured_angles((pw - c) @ r.as_matrix(),
+                                                                st.calibration)
+                return (pred - np.nan_to_num(a))[mask]
+            r0 = residuals(x0)
+            sol = least_squares(residuals, x0, jac_sparsity=sparsity, x_scale="jac")
+            moved = (np.linalg.norm(sol.x[6 * n:6 * n + 3] - stations[free].pose.position),
+                     (Rotation.from_rotvec(sol.x[6 * n + 3:]) * stations[free].pose.rotation.inv())
+                     .magnitude())
+            out["signs"][f"{sign:+g}"] = {
+                "rms_start_mrad": float(np.sqrt(np.mean(r0 ** 2)) * 1e3),
+                "rms_station_refitted_mrad": float(np.sqrt(np.mean(sol.fun ** 2)) * 1e3),
+                "station_moved_mm": float(moved[0] * 1e3),
+                "station_turned_deg": float(np.degrees(moved[1]))}
+            if not quiet:
+                v = out["signs"][f"{sign:+g}"]
+                print(f"curve sign {sign:+g}: rms {v['rms_start_mrad']:.3f} mrad at "
+                      f"libsurvive's stations (the per-cycle estimates: the fit's start), "
+                      f"{v['rms_station_refitted_mrad']:.3f} mrad with "
+                      f"{out['free_station']} refitted (moved {v['station_moved_mm']:.0f} mm, "
+                      f"{v['station_turned_deg']:.2f} deg)")
+    finally:
+        geometry.CURVE_SIGN = saved
+    return out

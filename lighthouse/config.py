@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
-from .geometry import Calibration, StationPose, look_at_rotation, quat_wxyz_to_rotation
+from .geometry import (CURVE_SIGN, Calibration, StationPose, look_at_rotation,
+                       quat_wxyz_to_rotation)
 
 
 # ---------------------------------------------------------------- reading and field checks
@@ -294,9 +295,15 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
         raise sf.error("quat_wxyz", "missing (give quat_wxyz or look_at)")
     cal = Calibration()
     if sf.has("calibration"):
-        cf = sf.table("calibration").only(Calibration.FIELDS)
+        cf = sf.table("calibration").only(Calibration.FIELDS + ("curve_sign",))
         for k in Calibration.FIELDS:
             setattr(cal, k, cf.vector(k, 2, [0.0, 0.0]))
+        # the sign with which this file's curve enters the model (geometry.CURVE_SIGN): +1
+        # libsurvive's and the project's, -1 the Crazyflie's; stored in the project's
+        sign = cf.number("curve_sign", CURVE_SIGN)
+        if sign not in (1.0, -1.0):
+            raise cf.error("curve_sign", f"expected 1 or -1, got {sign:g}")
+        cal.curve = cal.curve * sign * CURVE_SIGN
     ootx = dict(OOTX_DEFAULTS)
     if sf.has("ootx"):
         of = sf.table("ootx").only(OOTX_DEFAULTS)

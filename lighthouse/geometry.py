@@ -99,12 +99,23 @@ def ideal_angles(p_station: np.ndarray) -> np.ndarray:
     return np.stack([np.arctan2(y, x), np.arctan2(z, x)], axis=-1)
 
 
-# The sign of the curve term.  lighthouse-v1.md gives the Crazyflie form with
-# "- curve ay^2" and libsurvive's with "+ curve ay^2" (and warns the two differ by frame
-# conventions).  On the real capture (`lhtwin calibration --real-capture`: libsurvive's
-# solved station and HMD poses, the decoded OOTX, 120 cycles) the median rms residual is
-# 0.271 mrad with "-", 0.225 mrad with no curve term and 0.191 mrad with "+"; every other
-# term's sign is confirmed there (flipping one costs 2 to 39 mrad).  So "+", libsurvive's.
+# The sign of the curve term: the project's convention, measured = ... + CURVE_SIGN curve ay^2
+# (ay: the *other* rotor's angle, atan2(z, x) for the horizontal rotor, atan2(-y, x) for the
+# vertical).  The two published models have this same form and multiply the same angle once
+# libsurvive's station frame (-z forward, y up) is mapped onto ours (LIBSURVIVE_TO_STATION):
+# libsurvive (src/survive_reproject.c) adds the curve term, the Crazyflie
+# (lighthouse_calibration.c) subtracts it; every other term agrees.  Valve never published the
+# stations' model: Bitcraze's maintainers call both formulas approximations (crazyflie-firmware
+# issue #1423), and both read the same OOTX numbers unchanged.  The evidence each way is
+# circular: on the real headset capture at libsurvive's solved station poses (solved with "+")
+# the median rms residual is 0.191 mrad with "+", 0.225 with none, 0.271 with "-"; with one
+# station's pose refitted jointly with the headset's (lhtwin calibration --real-capture,
+# experiments/calibration.curve_sign_with_a_free_station) it is 0.101 / 0.102 / 0.104 mrad:
+# the capture cannot tell the signs apart (a near-static headset spans a few degrees of ay,
+# over which curve ay^2 is a station offset and tilt).  The Crazyflie dataset's "-" preference
+# comes from station poses its own "-" model solved.  "+" stays (libsurvive's, whose station
+# poses the real capture carries); a station file whose values follow the Crazyflie's
+# convention says so with `curve_sign = -1` in its calibration table (config.py).
 CURVE_SIGN = 1.0
 
 

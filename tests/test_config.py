@@ -151,3 +151,24 @@ def test_unknown_keys_in_rig_and_station_files_are_errors(tmp_path):
                   '[stations.calibration]\ncurv = [0.001, 0]\n')
     with pytest.raises(InputError, match=r"calibration\.curv: unknown key"):
         config.load_stations(st)
+
+
+def test_curve_sign_convention_of_a_station_file(tmp_path):
+    from lighthouse.errors import InputError
+    from lighthouse.geometry import CURVE_SIGN, measured_angles
+    body = ('[[stations]]\nname = "A"\nposition = [0, 0, 2]\nlook_at = [1, 0, 0]\n'
+            '[stations.calibration]\ncurve = [0.004, -0.002]\n')
+    for sign in (1, -1):
+        p = tmp_path / f"s{sign}.toml"
+        p.write_text(body + f"curve_sign = {sign}\n")
+        st = config.load_stations(p)[0]
+        # the model then applies the file's own convention: + sign curve ay^2
+        pt = np.array([[2.0, 0.3, 0.8]])
+        ay = np.arctan2(0.8, 2.0)
+        got = measured_angles(pt, st.calibration)[0, 0] - np.arctan2(0.3, 2.0)
+        assert got == pytest.approx(sign * 0.004 * ay * ay, rel=1e-9)
+    p = tmp_path / "bad.toml"
+    p.write_text(body + "curve_sign = 2\n")
+    with pytest.raises(InputError, match="curve_sign"):
+        config.load_stations(p)
+    assert CURVE_SIGN == 1.0
