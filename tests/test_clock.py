@@ -51,7 +51,7 @@ def test_the_decoder_sees_the_crystal_and_its_rate_is_measured():
     e0, e50 = np.abs(angle_errors(res0, f0)), np.abs(angle_errors(res50, f50))
     assert e0.max() < tick
     # 50 ppm of an angle's flash-to-hit time (a quarter to three quarters of a slot): tens of
-    # ticks, as measured (18.8 ticks max on pose b)
+    # ticks, as measured (18.0 ticks max on pose b, 18.8 on pose a)
     assert np.median(e50) > 10 * tick
     assert frames_clock_ppm(f50, res50.tick_hz, res50.counter_bits) == pytest.approx(50, abs=0.5)
     assert frames_clock_ppm(f0, res0.tick_hz, res0.counter_bits) == pytest.approx(0, abs=0.5)
