@@ -756,6 +756,14 @@ def compare_libsurvive(rec_path, device: str = "HMD", n_stations: int | None = N
     dec_keys, dec_ang = _decoded_table(frames, rule, cmap)
     ri, di = _match(ref_keys, dec_keys)
     diff = np.abs(dec_ang[di] - ref["angle"][ri])
+    # what a difference can be without being an error: the A line's 6-decimal print (5e-7)
+    # plus float32 rounding on both sides (half a spacing each: our frame's angle, and
+    # libsurvive's own single-precision arithmetic); or one whole tick (pi / 400000 at 48 MHz:
+    # libsurvive's wrap arithmetic uses 0xFFFFFFFF, not 2^32, across a rollover)
+    rounding = 5e-7 + np.spacing(np.abs(dec_ang[di]).astype(np.float32)).astype(float) + 1e-12
+    tick = np.pi / 400000
+    within = diff <= rounding
+    one_tick = ~within & (np.abs(diff - tick) <= rounding)
     # data-driven check of the station mapping: the other assignment
     mapping_check = {"rule_matches": int(len(ri))}
     if n_stations == 2:
@@ -786,6 +794,10 @@ def compare_libsurvive(rec_path, device: str = "HMD", n_stations: int | None = N
         "matched_fraction": float(len(ri) / n_ref) if n_ref else float("nan"),
         "max_abs_diff_rad": float(diff.max()) if len(diff) else float("nan"),
         "median_abs_diff_rad": float(np.median(diff)) if len(diff) else float("nan"),
+        "diff_breakdown": {"within_print_rounding": int(within.sum()),
+                           "beyond_5.3e-7": int((diff > 5.3e-7).sum()),
+                           "one_tick": int(one_tick.sum()),
+                           "unexplained": int((~within & ~one_tick).sum())},
         "n_frames": len(frames),
         "station_to_lh": {str(s): rule[s] for s in range(n_stations)},
         "mapping_check": mapping_check,
@@ -801,7 +813,10 @@ def format_comparison(r: dict) -> str:
              f"matched_fraction {r['matched_fraction']:.4f} ({r['n_matched']} matched, "
              f"{r['n_reference_unmatched']} of libsurvive's missing, {r['n_decoded_conflicting']} "
              f"conflicting, {r['n_decoded_extra']} extra before libsurvive's lock)",
-             f"|difference| median {r['median_abs_diff_rad']:.3g} rad, max {r['max_abs_diff_rad']:.3g} rad"]
+             f"|difference| median {r['median_abs_diff_rad']:.3g} rad, max {r['max_abs_diff_rad']:.3g} rad"
+             + (f" ({r['diff_breakdown']['within_print_rounding']} within the print's rounding, "
+                f"{r['diff_breakdown']['one_tick']} at one tick, "
+                f"{r['diff_breakdown']['unexplained']} unexplained)" if "diff_breakdown" in r else "")]
     for lh, o in sorted(r["ootx"].items()):
         if o is None:
             lines.append(f"station lh{lh}: no OOTX frame decoded")

@@ -58,6 +58,13 @@ def test_channel_map_is_honoured(remapped):
     assert r["max_abs_diff_rad"] <= 1e-5 and r["median_abs_diff_rad"] <= 1e-6
     assert r["n_decoded_conflicting"] == 0
     assert r["channel_map"] != "identity"
+    # the differences, all explained (measured: 22302 within the A lines' 6-decimal print plus
+    # float32 on both sides, 41 of them beyond 5.3e-7 rad and 157 beyond 5e-7: the tail a
+    # by-hand match within 5.3e-7 misses; 13 at exactly one tick after the 32-bit wrap;
+    # none unexplained)
+    b = r["diff_breakdown"]
+    assert b["unexplained"] == 0 and b["one_tick"] <= 20
+    assert b["within_print_rounding"] + b["one_tick"] == r["n_matched"]
     rig, _ = ls.device_rig(ls.read_recording(path, "HMD"))
     by_name = {p.name: p.channel for p in rig.nodes[0].photodiodes}
     assert all(by_name[f"s{m}"] == perm[m] for m in range(32))
