@@ -166,7 +166,7 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
     pulses)."""
     want = None if devices is None else set(devices)
     per: dict[str, dict] = {}
-    order, lh_poses, has_pulses = [], {}, []
+    order, lh_poses, has_pulses = [], {}, {}     # has_pulses: an ordered set
 
     def dev_data(dev):
         d = per.get(dev)
@@ -189,9 +189,8 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
                     except (ValueError, IndexError):
                         raise InputError(path, f"line {lineno}", "malformed LH_POSE line") from None
                     continue
-                if kind == "C" and (not has_pulses or has_pulses[-1] != dev) \
-                        and dev not in has_pulses:
-                    has_pulses.append(dev)
+                if kind == "C":
+                    has_pulses.setdefault(dev, None)
                 if want is not None and dev not in want:
                     continue
                 try:
@@ -226,7 +225,7 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
               f"using the {n} pulses before the cut", file=sys.stderr)
     except (OSError, UnicodeDecodeError) as e:   # not gzip, or corrupt
         raise InputError(path, None, f"cannot read the recording: {e}") from None
-    with_pulses = has_pulses
+    with_pulses = list(has_pulses)
     for dev in (devices or []):
         if dev not in with_pulses:
             raise InputError(path, "device", f"no C (pulse) lines for device {dev!r}; devices "
