@@ -208,6 +208,9 @@ def cmd_estimate(a) -> int:
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
                                calibrated=not a.no_calibration, progress=bar.update)
+    if a.frame:
+        from lighthouse.pipeline import poses_in_frame
+        poses = poses_in_frame(poses, rig, a.frame)
     out = _outfile(a.output)
     write_poses(out, poses)
     import numpy as np
@@ -215,7 +218,8 @@ def cmd_estimate(a) -> int:
                      angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
                      likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
                      calibrated=not a.no_calibration, calibration_source=cal_used,
-                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes})
+                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes},
+                     extra={"frame": a.frame or "node"})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")
@@ -455,6 +459,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--no-calibration", action="store_true",
                    help="ignore the stations' calibration in the measurement model")
+    s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
+                   "frames, e.g. an imported headset's head or imu) instead of the node frame")
     s.set_defaults(func=cmd_estimate)
 
     s = sub.add_parser("score", help="poses vs ground truth (the twin's, or a real reference: "

@@ -134,3 +134,36 @@ def frames_clock_ppm(frames: "fw.Frames", tick_hz: int, counter_bits: int) -> fl
     per = float(np.median(step))
     nominal = max(round(per / slot), 1) * slot
     return (per / nominal - 1.0) * 1e6
+
+
+def poses_in_frame(poses, rig: Rig, frame: str, source="--frame"):
+    """A pose table of node frames -> the same poses of each node's body frame `frame`
+    (config.Node.frames, e.g. an imported headset's "head"), covariance carried along
+    ([x, y, z, rx, ry, rz], world-frame rotation vector: the frame's origin moves with the
+    rotation by -[R t]x).  Raises InputError when a node has no such frame."""
+    from dataclasses import replace
+
+    from .formats import PoseTable
+    from .geometry import pose_in_frame, quat_wxyz_to_rotation
+    out = replace(poses, position=poses.position.copy(), quat_wxyz=poses.quat_wxyz.copy(),
+                  cov=None if poses.cov is None else poses.cov.copy())
+    for node in sorted(set(poses.node)):
+        nd = rig.node(node)
+        if frame not in nd.frames:
+            raise InputError(source, "frame", f"node {node!r} has no frame {frame!r} "
+                             f"(it has: {sorted(nd.frames) or 'none'})")
+        rows = np.nonzero((poses.node == node) & (poses.status == "ok"))[0]
+        if not len(rows):
+            continue
+        p, q = pose_in_frame(poses.position[rows], poses.quat_wxyz[rows], nd.frames[frame])
+        out.position[rows], out.quat_wxyz[rows] = p, q
+        if out.cov is not None:
+            lever = quat_wxyz_to_rotation(poses.quat_wxyz[rows]).apply(nd.frames[frame]["position"])
+            j = np.tile(np.eye(6), (len(rows), 1, 1))
+            skew = np.zeros((len(rows), 3, 3))
+            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -lever[:, 2], lever[:, 1], -lever[:, 0]
+            skew = skew - skew.transpose(0, 2, 1)
+            j[:, :3, 3:] = -skew
+            out.cov[rows] = j @ poses.cov[rows] @ j.transpose(0, 2, 1)
+    assert isinstance(out, PoseTable)
+    return out

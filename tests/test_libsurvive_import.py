@@ -174,3 +174,34 @@ def test_compare_poses_keys_on_a_subset():
     # between the two solvers (measured 0.8 deg, 3 mm), not pose-to-pose scatter
     assert p["with_fitted_transform"]["median_orientation_diff_deg"] < \
         p["median_orientation_diff_deg"]
+
+
+def test_poses_in_a_body_frame():
+    from dataclasses import replace
+    from lighthouse.formats import PoseTable
+    from lighthouse.pipeline import poses_in_frame
+    from scipy.spatial.transform import Rotation
+    rig, _ = ls.device_rig(ls.read_recording(REC, "HMD"))
+    r = Rotation.from_rotvec([0.3, -0.2, 1.0])
+    q = np.roll(r.as_quat(), 1)
+    cov = np.diag([1e-6, 2e-6, 3e-6, 1e-4, 2e-4, 3e-4])[None]
+    poses = PoseTable(np.array([0]), np.array([0.0]), np.array(["HMD"], object),
+                      np.array(["ok"], object), np.array([[1.0, 2.0, 3.0]]), q[None],
+                      np.array([40]), cov)
+    h = poses_in_frame(poses, rig, "head")
+    # the head's origin is 21.6 mm along the node's -z
+    assert h.position[0] == pytest.approx([1, 2, 3] + r.apply([0, 0, -0.02163]), abs=1e-6)
+    # the covariance of the moved origin: a small rotation dphi moves it by dphi x (R t),
+    # so dp' = dp + dphi x l = dp - [l]x dphi (checked against finite rotations)
+    lever = r.apply(rig.nodes[0].frames["head"]["position"])
+    dphi = np.array([1e-5, -2e-5, 0.5e-5])
+    moved = poses_in_frame(replace(poses, quat_wxyz=np.roll(
+        (Rotation.from_rotvec(dphi) * r).as_quat(), 1)[None]), rig, "head").position[0]
+    j = h.cov[0]   # the Jacobian's action: compare the position block with the linear map
+    lx = np.array([[0, -lever[2], lever[1]], [lever[2], 0, -lever[0]], [-lever[1], lever[0], 0]])
+    assert moved - h.position[0] == pytest.approx(-lx @ dphi, rel=1e-3)
+    want = cov[0][:3, :3] + lx @ cov[0][3:, 3:] @ lx.T
+    assert j[:3, :3] == pytest.approx(want, rel=1e-9, abs=1e-15)
+    assert j[3:, 3:] == pytest.approx(cov[0][3:, 3:])
+    with pytest.raises(InputError, match="no frame 'chin'"):
+        poses_in_frame(poses, rig, "chin")
