@@ -93,17 +93,53 @@ def rigid_transform(src: np.ndarray, dst: np.ndarray):
     return Rotation.from_matrix(r), cd - r @ cs
 
 
-def _pairs(poses: PoseTable, truth: TruthTrack, offset: float, max_gap_s: float):
-    """Pooled over nodes: our ok positions and the truth's at t + offset where valid."""
-    src, dst = [], []
+def _pairs(poses: PoseTable, truth: TruthTrack, offset: float, max_gap_s: float,
+           with_nodes: bool = False):
+    """Pooled over nodes: our ok positions and the truth's at t + offset where valid (and,
+    with_nodes, each pair's node name and our quaternion)."""
+    src, dst, names, quats = [], [], [], []
     for node, track in truth.nodes.items():
         sel = (poses.node == node) & (poses.status == "ok")
         t = poses.t_s[sel] + offset
         v = truth_valid(track, t, max_gap_s)
         src.append(poses.position[sel][v])
         dst.append(truth_positions(track, t[v]))
-    return np.concatenate(src) if src else np.zeros((0, 3)), \
-        np.concatenate(dst) if dst else np.zeros((0, 3))
+        names.append(np.full(int(v.sum()), node, dtype=object))
+        quats.append(poses.quat_wxyz[sel][v])
+    cat = (lambda parts, k: np.concatenate(parts) if parts else np.zeros((0, k)))
+    if with_nodes:
+        return cat(src, 3), cat(dst, 3), np.concatenate(names) if names else np.zeros(0, object), \
+            cat(quats, 4)
+    return cat(src, 3), cat(dst, 3)
+
+
+def fit_marker_offsets(src, dst, names, quats):
+    """Registration with a marker offset per node: dst = R_w (src + R_est l_node) + t_w, the
+    markers' point l_node fixed in each node frame (a motion-capture marker cluster is not at
+    the node's origin).  Least squares over (R_w, t_w, every l) from Arun/Umeyama at l = 0.
+    Returns (R_w, t_w, {node: l or None}); None where the node turned too little for its
+    offset to be told from the translation (its offset is then held at 0)."""
+    from scipy.optimize import least_squares
+    r_est = quat_wxyz_to_rotation(quats)
+    nodes = list(np.unique(names))
+    free = []
+    for n in nodes:
+        m = r_est[names == n].as_matrix()
+        # l shows only through how R_est varies: the spread of R_est about its mean, per axis
+        spread = np.linalg.svd((m - m.mean(axis=0)).reshape(-1, 3), compute_uv=False)
+        if len(m) >= 3 and spread.min() > 0.05 * np.sqrt(len(m)):
+            free.append(n)
+    col = np.array([free.index(n) if n in free else -1 for n in names])
+    r0, t0 = rigid_transform(src, dst)
+
+    def residuals(x):
+        lev = np.vstack([x[6:].reshape(-1, 3), np.zeros((1, 3))])[col]   # -1: held at 0
+        return (Rotation.from_rotvec(x[:3]).apply(src + r_est.apply(lev)) + x[3:6] - dst).ravel()
+    sol = least_squares(residuals, np.concatenate([r0.as_rotvec(), t0, np.zeros(3 * len(free))]),
+                        x_scale="jac")
+    lev = sol.x[6:].reshape(-1, 3)
+    return (Rotation.from_rotvec(sol.x[:3]), sol.x[3:6],
+            {n: (lev[free.index(n)] if n in free else None) for n in nodes})
 
 
 def _rms_after(poses, truth, offset, max_gap_s, register, min_pairs):
@@ -304,10 +340,12 @@ def position_stats(err: np.ndarray, t: np.ndarray) -> dict:
 
 def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None = None, *,
           max_gap_s: float = DEFAULT_MAX_GAP_S, register: str = "auto", align: bool = False,
-          align_search_s: float = 2.0) -> dict:
+          align_search_s: float = 2.0, marker_offset=None) -> dict:
     """Score poses against truth (module docstring).  register: "auto" (the rigid transform
     between the world frames is fitted when the truth has no orientation), "yes", "no".
-    align: also find the clocks' offset.  Raises InputError (a node without truth, too few
+    align: also find the clocks' offset.  marker_offset: where the truth's point sits in each
+    node frame: None (its origin), a 3-vector (m, every node), or "fit" (fitted with the
+    registration: fit_marker_offsets).  Raises InputError (a node without truth, too few
     poses to register or align)."""
     unc = uncertainty if uncertainty is not None else Uncertainty(reason="not requested")
     for node in sorted(set(poses.node)):
@@ -323,22 +361,52 @@ def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None =
                               register=do_register)
         poses = replace(poses, t_s=poses.t_s + offset)
     result["time_offset_s"] = offset if align else None
+    offsets = None
+    if marker_offset is not None and not isinstance(marker_offset, str):
+        offsets = {n: np.asarray(marker_offset, float) for n in set(poses.node)}
+        result["marker_offset"] = {"source": "given",
+                                   "node_frame_m": [float(v) for v in offsets[next(iter(offsets))]]}
+    elif marker_offset == "fit" and not do_register:
+        raise InputError(None, "--marker-offset", "fit needs the registration (--register)")
     if do_register:
-        src, dst = _pairs(poses, truth, 0.0, max_gap_s)
+        src, dst, names, quats = _pairs(poses, truth, 0.0, max_gap_s, with_nodes=True)
         if len(src) < 3:
             raise InputError(None, "truth", f"{len(src)} ok poses inside the truth: too few to "
                              "fit the transform between the world frames")
-        r_w, t_w = rigid_transform(src, dst)
+        if marker_offset == "fit":
+            r_w, t_w, fitted = fit_marker_offsets(src, dst, names, quats)
+            offsets = {n: (np.zeros(3) if v is None else v) for n, v in fitted.items()}
+            result["marker_offset"] = {"source": "fit", "node_frame_m": {
+                n: None if v is None else [float(x) for x in v] for n, v in fitted.items()},
+                **({"note": "null: the node turned too little to tell its marker offset from "
+                    "the translation (scored at the node origin)"}
+                   if any(v is None for v in fitted.values()) else {})}
+        if offsets is not None:
+            src = src + quat_wxyz_to_rotation(quats).apply(
+                np.array([offsets.get(n, np.zeros(3)) for n in names]).reshape(-1, 3))
+        if marker_offset != "fit":
+            r_w, t_w = rigid_transform(src, dst)
         rms = float(np.sqrt(np.mean(np.sum((r_w.apply(src) + t_w - dst) ** 2, axis=1))) * 1e3)
         q = poses.quat_wxyz.copy()
         ok = np.all(np.isfinite(q), axis=1)
+        pos = poses.position.copy()
+        if offsets is not None:
+            lever = np.array([offsets.get(n, np.zeros(3)) for n in poses.node[ok]]).reshape(-1, 3)
+            pos[ok] = pos[ok] + quat_wxyz_to_rotation(q[ok]).apply(lever)
         q[ok] = rotation_to_quat_wxyz(r_w * quat_wxyz_to_rotation(q[ok]))
-        poses = replace(poses, position=r_w.apply(poses.position) + t_w, quat_wxyz=q)
+        poses = replace(poses, position=r_w.apply(pos) + t_w, quat_wxyz=q)
         result["registration"] = {"applied": True, "pairs": int(len(src)),
                                   "quat_wxyz": [float(v) for v in rotation_to_quat_wxyz(r_w)],
                                   "translation_m": [float(v) for v in t_w], "rms_mm": rms}
     else:
         result["registration"] = {"applied": False}
+        if offsets is not None:
+            q = poses.quat_wxyz
+            ok = np.all(np.isfinite(q), axis=1)
+            pos = poses.position.copy()
+            lever = np.array([offsets[n] for n in poses.node[ok]]).reshape(-1, 3)
+            pos[ok] = pos[ok] + quat_wxyz_to_rotation(q[ok]).apply(lever)
+            poses = replace(poses, position=pos)
     result["max_gap_s"] = max_gap_s
     result["truth_orientation"] = not position_only
     if position_only:

@@ -237,13 +237,26 @@ def cmd_score(a) -> int:
                            sigma_rad=a.sigma_rad, angles_path=a.angles)
     try:
         result = score(poses, truth, unc, max_gap_s=a.max_gap_s, register=a.register,
-                       align=a.align, align_search_s=a.align_search_s)
+                       align=a.align, align_search_s=a.align_search_s,
+                       marker_offset=_marker_offset(a.marker_offset))
     except InputError as e:
         raise InputError(a.truth, e.field, e.message) from None
     print(format_score(result))
     if a.json:
         write_json(_outfile(a.json), result)
     return 0
+
+
+def _marker_offset(text):
+    if text is None or text == "fit":
+        return text
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise InputError("--marker-offset", None, f"expected fit or X,Y,Z (m), got {text!r}")
+    return v
 
 
 # ---------------------------------------------------------------- paper
@@ -484,6 +497,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "auto: when the truth has positions only (motion-capture markers)")
     s.add_argument("--align", action="store_true",
                    help="also find the offset between the poses' clock and the truth's")
+    s.add_argument("--marker-offset", metavar="fit|X,Y,Z",
+                   help="where the truth's point (a marker cluster) sits in the node frame, m; "
+                   "fit: fitted with the registration (needs the node to turn)")
     s.add_argument("--align-search-s", type=float, default=2.0,
                    help="--align: search the offset within +- this (s; default 2)")
     s.set_defaults(func=cmd_score)

@@ -92,3 +92,33 @@ def test_cli_score_position_only(tmp_path):
     assert run.returncode == 0, run.stderr
     assert "clocks aligned" in run.stdout and "registered" in run.stdout
     assert "jitter" in run.stdout
+
+
+def test_marker_offset_fitted_when_the_node_turns(tmp_path):
+    """A marker cluster 4 cm from the node origin: fitted, and the error drops to the noise."""
+    rng = np.random.default_rng(4)
+    t = np.arange(0, 6, 1 / 30)
+    p = trajectory(t)
+    rots = Rotation.from_rotvec(np.stack([0.4 * np.sin(t), 0.3 * np.cos(1.3 * t), t], axis=1))
+    lever = np.array([0.03, -0.02, 0.02])
+    poses = PoseTable(np.arange(len(t)), t, np.array(["n"] * len(t), object),
+                      np.array(["ok"] * len(t), object), p + rng.normal(0, 5e-4, p.shape),
+                      np.roll(rots.as_quat(), 1, axis=1), np.full(len(t), 12))
+    r_w, t_w = Rotation.from_rotvec([0, 0, 0.7]), np.array([1.0, 0.0, -0.3])
+    marker = r_w.apply(p + rots.apply(lever)) + t_w
+    path = tmp_path / "m.truth.csv"
+    with path.open("w") as f:
+        f.write("t_s,node,x_m,y_m,z_m\n")
+        for ti, m in zip(t, marker):
+            f.write(f"{ti:.6f},n,{m[0]:.6f},{m[1]:.6f},{m[2]:.6f}\n")
+    truth = read_truth(path)
+    plain = score(poses, truth)["nodes"]["n"]["euclidean_mm"]["median"]
+    r = score(poses, truth, marker_offset="fit")
+    got = np.array(r["marker_offset"]["node_frame_m"]["n"])
+    assert np.linalg.norm(got - lever) < 1e-3
+    assert r["nodes"]["n"]["euclidean_mm"]["median"] < 1.5 < plain
+    # a node that does not turn: the offset cannot be told from the translation, and is not
+    still = PoseTable(poses.cycle, t, poses.node, poses.status, poses.position,
+                      np.tile([1.0, 0, 0, 0], (len(t), 1)), poses.n_angles)
+    r2 = score(still, truth, marker_offset="fit")
+    assert r2["marker_offset"]["node_frame_m"]["n"] is None and "note" in r2["marker_offset"]
