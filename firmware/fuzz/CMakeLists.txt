@@ -20,15 +20,28 @@ target_include_directories(lh_core_fuzz PUBLIC ${LH_FW_DIR}/include)
 target_compile_options(lh_core_fuzz PRIVATE -std=c11 -O1 -g -fno-omit-frame-pointer
                        -fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined)
 
-foreach(t decoder reader)
+# The fast-path oracle's reference build (LH_REFERENCE_PATH=1, symbols lhref_*), same flags.
+include(${LH_FW_DIR}/cmake/lh_reference_core.cmake)
+lh_reference_core(lh_core_ref_fuzz SOURCES ${LH_CORE_SOURCES}
+                  OPTIONS -std=c11 -O1 -g -fno-omit-frame-pointer
+                          -fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined)
+
+foreach(t decoder reader diff)
   add_executable(fuzz_${t} fuzz_${t}.c)
   target_compile_options(fuzz_${t} PRIVATE -std=c11 -O1 -g -fno-omit-frame-pointer ${LH_SAN})
   target_link_options(fuzz_${t} PRIVATE ${LH_SAN})
   target_link_libraries(fuzz_${t} PRIVATE lh_core_fuzz m)
   set(corpus ${CMAKE_CURRENT_BINARY_DIR}/corpus_${t})
   file(MAKE_DIRECTORY ${corpus})
+  set(seeds ${t})
+  if(t STREQUAL "diff")
+    target_sources(fuzz_diff PRIVATE ${LH_FW_DIR}/tests/host/lh_diff.c)
+    target_include_directories(fuzz_diff PRIVATE ${LH_FW_DIR}/tests/host ${CMAKE_CURRENT_SOURCE_DIR})
+    target_link_libraries(fuzz_diff PRIVATE lh_core_ref_fuzz)
+    set(seeds decoder)   # the decoder's input format and corpus
+  endif()
   add_test(NAME fuzz_${t}
            COMMAND fuzz_${t} -max_total_time=${LH_FUZZ_SECONDS} -print_final_stats=1
-                   ${corpus} ${CMAKE_CURRENT_SOURCE_DIR}/corpus/${t})
+                   ${corpus} ${CMAKE_CURRENT_SOURCE_DIR}/corpus/${seeds})
   set_tests_properties(fuzz_${t} PROPERTIES TIMEOUT 600 LABELS fuzz)
 endforeach()

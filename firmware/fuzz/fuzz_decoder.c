@@ -2,10 +2,7 @@
  * fuzz_decoder.c - libFuzzer target: bytes -> decoder configuration + pulse records ->
  * lh_decoder_* -> frames -> ANGLES payload round trip.
  *
- * Input: 4 bytes of configuration (tick rate choice, counter bits, channels, stations),
- * then 8-byte records as on the wire.  Rise ticks are taken as deltas from the previous
- * record when bit 7 of the flags byte is set (so the fuzzer reaches plausible, locked
- * streams from the seed corpus and still explores wraps and garbage), absolute otherwise.
+ * Input: lh_fuzz_input.h (4 bytes of configuration, then 8-byte records as on the wire).
  * Checks beyond the sanitizers: every pulse is counted in pulses_in; valid bits only for
  * configured stations; every valid angle is finite; the ANGLES payload decodes back to
  * the same frame.
@@ -17,6 +14,7 @@
 
 #include "lh_decoder.h"
 #include "lh_frame.h"
+#include "lh_fuzz_input.h"
 
 #define CHECK(c)                                                                          \
     do {                                                                                  \
@@ -62,38 +60,18 @@ static void check_frame(const lh_config_t *cfg)
 
 int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
 {
-    if (size < 4)
+    if (size < LH_FUZZ_CONFIG_SIZE)
         return 0;
-    static const uint32_t rates[4] = {LH_BOARD_TICK_HZ, 48000000u, 24000000u, 168000000u};
     lh_config_t cfg;
-    lh_config_default(&cfg);
-    cfg.tick_hz = rates[data[0] & 3u];
-    cfg.counter_bits = (uint8_t)(data[1] % 32u + 1u);
-    if (data[1] & 0x80u)
-        cfg.counter_bits = (uint8_t)(data[0] & 4u ? 24u : 32u); /* the real widths, often */
-    cfg.n_channels = (uint8_t)(data[2] % LH_MAX_CHANNELS + 1u);
-    cfg.n_stations = (uint8_t)(data[3] % LH_MAX_STATIONS + 1u);
-    data += 4;
-    size -= 4;
+    lh_fuzz_config(data, &cfg);
+    data += LH_FUZZ_CONFIG_SIZE;
+    size -= LH_FUZZ_CONFIG_SIZE;
     lh_decoder_init(&dec, &cfg);
 
     uint32_t t = 0;
     size_t pushed = 0;
-    for (; size >= LH_PULSE_RECORD_SIZE; data += 8, size -= 8) {
-        lh_pulse_t p;
-        uint32_t r;
-        memcpy(&r, data, 4);
-        memcpy(&p.width, data + 4, 2);
-        p.channel = data[6];
-        p.flags = data[7];
-        if (p.flags & 0x80u) {
-            t += r & 0x3FFFFu; /* delta up to ~3 ms */
-            p.rise = t;
-            p.flags &= 0x7Fu;
-        } else {
-            p.rise = r;
-            t = r;
-        }
+    for (; size >= LH_PULSE_RECORD_SIZE; data += LH_PULSE_RECORD_SIZE, size -= LH_PULSE_RECORD_SIZE) {
+        const lh_pulse_t p = lh_fuzz_record(data, &t);
         lh_decoder_push(&dec, &p);
         pushed++;
         while (lh_decoder_pop(&dec, &frame))

@@ -25,6 +25,16 @@
  * window late.  Otherwise the sweep takes the window like any pulse. */
 #include "lh_internal.h"
 
+/* LH_REFERENCE_PATH=1: every pulse takes lh_push_general, and lh_push_general itself
+ * neither merges through the cached newest flash entry (rw_fi) nor appends at the tail:
+ * copies search the window (lh_merge_search), records are inserted by lh_insert_slow.
+ * The window bypass of a sweep is the decoder's rule (DECODER.md, "Reorder") and stays,
+ * written once, in lh_push_general.  Only the oracle builds this (tests/host/lh_diff.c,
+ * fuzz/fuzz_diff.c): it must give what the default build gives, bit for bit. */
+#ifndef LH_REFERENCE_PATH
+#define LH_REFERENCE_PATH 0
+#endif
+
 #define LH_RW_MASK (LH_REORDER_CAP - 1u)
 
 /* Release the oldest entry and hand it to its stage.  Sweep pulses go straight to
@@ -218,7 +228,7 @@ static LH_NOINLINE void lh_push_general(lh_decoder_t *d, uint32_t t, const lh_pu
         }
     } else if (!fl && w - d->th.sync_min < d->th.sync_span) {
         /* a sync copy: merge it into its flash's entry (newest first) */
-        if (d->rw_fi_ok) {
+        if (!LH_REFERENCE_PATH && d->rw_fi_ok) {
             lh_pulse_t *e = &d->rw[d->rw_fi];
             if (t - e->rise + d->th.merge <= 2u * d->th.merge) {
                 if (w > e->width)
@@ -229,12 +239,13 @@ static LH_NOINLINE void lh_push_general(lh_decoder_t *d, uint32_t t, const lh_pu
                 return;   /* newest unchanged, as for every merged copy */
             }
         }
-        if (d->rw_nflash > (d->rw_fi_ok ? 1u : 0u) && lh_merge_search(d, t, w))
+        if (d->rw_nflash > (d->rw_fi_ok && !LH_REFERENCE_PATH ? 1u : 0u) &&
+            lh_merge_search(d, t, w))
             return;
         fl = LH_PULSE_F_MERGED;   /* the first copy of a flash: a new entry */
     }
     const uint32_t tail = d->rw_tail;
-    if (tail - d->rw_head < LH_REORDER_CAP && !(fl & LH_PULSE_F_MERGED) &&
+    if (!LH_REFERENCE_PATH && tail - d->rw_head < LH_REORDER_CAP && !(fl & LH_PULSE_F_MERGED) &&
         (tail == d->rw_head || lh_sd(d->rw[(tail - 1u) & LH_RW_MASK].rise, t) <= 0)) {
         lh_pulse_t *e = &d->rw[tail & LH_RW_MASK];
         e->rise = t;
@@ -434,6 +445,10 @@ void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
     const unsigned ch = p->channel;
     if (ch >= d->cfg.n_channels) {
         d->stats.bad_channel++;
+        return;
+    }
+    if (LH_REFERENCE_PATH) {
+        lh_push_general(d, d->shift ? lh_unwrap(d, p->rise) : p->rise, p);
         return;
     }
     const uint32_t t = p->rise;
