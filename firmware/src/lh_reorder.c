@@ -100,9 +100,18 @@ static LH_NOINLINE uint32_t lh_unwrap(lh_decoder_t *d, uint32_t raw)
     return t;
 }
 
+/* rw_fi_ok holds only while rw_fi is the LAST merged entry of the window: a copy in reach
+ * of it is then the one lh_merge_search finds first (scanning from the tail), so the
+ * cached merge agrees with the search.  `last`: no merged entry lies after ring index j. */
+static inline void lh_fi_set(lh_decoder_t *d, unsigned j, bool last)
+{
+    d->rw_fi = j;
+    d->rw_fi_ok = last;
+}
+
 /* The merged entry at ring index j took a copy rising earlier (t): move it back to its
- * place (pos = entries before it). */
-static LH_NOINLINE void lh_merge_earlier(lh_decoder_t *d, unsigned j, uint32_t t)
+ * place (pos = entries before it); `last` as in lh_fi_set, before the move. */
+static LH_NOINLINE void lh_merge_earlier(lh_decoder_t *d, unsigned j, uint32_t t, bool last)
 {
     d->rw[j].rise = t;
     for (unsigned pos = (j - d->rw_head) & LH_RW_MASK; pos > 0u; pos--) {
@@ -110,37 +119,41 @@ static LH_NOINLINE void lh_merge_earlier(lh_decoder_t *d, unsigned j, uint32_t t
         if (lh_sd(d->rw[prev].rise, t) <= 0)
             break;
         const lh_pulse_t x = d->rw[prev];
+        if (x.flags & LH_PULSE_F_MERGED)
+            last = false;   /* passed another flash entry */
         d->rw[prev] = d->rw[j];
         d->rw[j] = x;
         j = prev;
     }
-    d->rw_fi = j;
-    d->rw_fi_ok = true;
+    lh_fi_set(d, j, last);
 }
 
-/* A sync copy whose flash is not the newest merged entry: search from the newest entry
- * back, down to th.merge before t.  False: no entry (the copy starts one). */
+/* A sync copy: the latest-rising flash entry within th.merge of t, searched from the
+ * tail back, down to th.merge before t.  False: no entry (the copy starts one). */
 static LH_NOINLINE bool lh_merge_search(lh_decoder_t *d, uint32_t t, uint32_t w)
 {
     const int32_t mg = (int32_t)d->th.merge;
+    bool last = true;   /* no flash entry after i */
     for (uint32_t i = d->rw_tail; i != d->rw_head;) {
         i--;
         lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
         const int32_t dt = lh_sd(t, e->rise);
         if (dt > mg)
             break;
-        if ((e->flags & LH_PULSE_F_MERGED) && dt >= -mg) {
-            if (w > e->width)
-                e->width = (uint16_t)w;
-            d->stats.sync_copies++;
-            if (dt < 0)
-                lh_merge_earlier(d, i & LH_RW_MASK, t);
-            else {
-                d->rw_fi = i & LH_RW_MASK;
-                d->rw_fi_ok = true;
-            }
-            return true;
+        if (!(e->flags & LH_PULSE_F_MERGED))
+            continue;
+        if (dt < -mg) {
+            last = false;
+            continue;
         }
+        if (w > e->width)
+            e->width = (uint16_t)w;
+        d->stats.sync_copies++;
+        if (dt < 0)
+            lh_merge_earlier(d, i & LH_RW_MASK, t, last);
+        else
+            lh_fi_set(d, i & LH_RW_MASK, last);
+        return true;
     }
     return false;
 }
@@ -159,11 +172,14 @@ static LH_NOINLINE bool lh_insert_slow(lh_decoder_t *d, uint32_t t, uint32_t w, 
         }
     }
     uint32_t i = d->rw_tail;
+    bool last = true;   /* no flash entry after the new one */
     while (i != d->rw_head) {
         const unsigned prev = (i - 1u) & LH_RW_MASK;
         if (lh_sd(d->rw[prev].rise, t) <= 0)
             break;
         d->rw[i & LH_RW_MASK] = d->rw[prev];
+        if (d->rw[prev].flags & LH_PULSE_F_MERGED)
+            last = false;
         if (d->rw_fi == prev)
             d->rw_fi = i & LH_RW_MASK;
         i--;
@@ -175,8 +191,7 @@ static LH_NOINLINE bool lh_insert_slow(lh_decoder_t *d, uint32_t t, uint32_t w, 
     e->flags = (uint8_t)fl;
     d->rw_tail++;
     if (fl & LH_PULSE_F_MERGED) {
-        d->rw_fi = i & LH_RW_MASK;
-        d->rw_fi_ok = true;
+        lh_fi_set(d, i & LH_RW_MASK, last);
         d->rw_nflash++;
         d->stats.sync_copies++;
     }
@@ -235,7 +250,7 @@ static LH_NOINLINE void lh_push_general(lh_decoder_t *d, uint32_t t, const lh_pu
                     e->width = (uint16_t)w;
                 d->stats.sync_copies++;
                 if (lh_sd(t, e->rise) < 0)
-                    lh_merge_earlier(d, d->rw_fi, t);
+                    lh_merge_earlier(d, d->rw_fi, t, true);
                 return;   /* newest unchanged, as for every merged copy */
             }
         }
