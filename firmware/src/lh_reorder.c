@@ -37,8 +37,8 @@
 
 #define LH_RW_MASK (LH_REORDER_CAP - 1u)
 
-/* Release the oldest entry and hand it to its stage.  Sweep pulses go straight to
- * lh_sweep_add; everything else to lh_process_other (lh_classify.c). */
+/* Release the oldest entry and hand it to its stage: sweep pulses to lh_sweep_add, flash
+ * entries to lh_flash_add, the rest to lh_process_other (lh_classify.c). */
 static LH_ALWAYS_INLINE void lh_release_head(lh_decoder_t *d)
 {
     const uint32_t h = d->rw_head;
@@ -59,6 +59,8 @@ static LH_ALWAYS_INLINE void lh_release_head(lh_decoder_t *d)
         d->rw_nflash--;
         if ((h & LH_RW_MASK) == d->rw_fi)
             d->rw_fi_ok = false;
+        lh_flash_add(d, &p);   /* its copies were counted on arrival */
+        return;
     }
     lh_process_other(d, &p);
 }
@@ -100,6 +102,23 @@ static LH_NOINLINE uint32_t lh_unwrap(lh_decoder_t *d, uint32_t raw)
     return t;
 }
 
+/* The width classes the window tells apart (a saturated record is neither). */
+static inline bool lh_is_sweep(const lh_decoder_t *d, uint32_t w, unsigned flags)
+{
+    return !(flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.noise_max < d->th.sweep_span;
+}
+
+static inline bool lh_is_copy(const lh_decoder_t *d, uint32_t w, unsigned flags)
+{
+    return !(flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.sync_min < d->th.sync_span;
+}
+
+/* A copy rising at t belongs to the flash entry rising at `rise`: within th.merge. */
+static inline bool lh_in_reach(const lh_decoder_t *d, uint32_t rise, uint32_t t)
+{
+    return t - rise + d->th.merge <= 2u * d->th.merge;
+}
+
 /* rw_fi_ok holds only while rw_fi is the LAST merged entry of the window: a copy in reach
  * of it is then the one lh_merge_search finds first (scanning from the tail), so the
  * cached merge agrees with the search.  `last`: no merged entry lies after ring index j. */
@@ -128,6 +147,35 @@ static LH_NOINLINE void lh_merge_earlier(lh_decoder_t *d, unsigned j, uint32_t t
     lh_fi_set(d, j, last);
 }
 
+/* A copy (rise t, width w) into the flash entry at ring index j, which is in reach. */
+static LH_ALWAYS_INLINE void lh_merge_into(lh_decoder_t *d, unsigned j, uint32_t t, uint32_t w,
+                                           bool last)
+{
+    lh_pulse_t *e = &d->rw[j];
+    if (w > e->width)
+        e->width = (uint16_t)w;
+    d->stats.sync_copies++;
+    if (lh_sd(t, e->rise) >= 0) {
+        lh_fi_set(d, j, last);
+    } else if (j == (d->rw_head & LH_RW_MASK) || lh_sd(d->rw[(j - 1u) & LH_RW_MASK].rise, t) <= 0) {
+        e->rise = t;   /* earlier, and still in order: keeps its place */
+        lh_fi_set(d, j, last);
+    } else {
+        lh_merge_earlier(d, j, t, last);
+    }
+}
+
+/* The cached merge: a copy in reach of the newest flash entry (rw_fi_ok) joins it.  True:
+ * merged.  The window's fast paths change none of their own conditions here (a flash
+ * entry is held, so fast_span stays 0; rw_fi_ok stays). */
+static LH_ALWAYS_INLINE bool lh_merge_newest(lh_decoder_t *d, uint32_t t, uint32_t w)
+{
+    if (!lh_in_reach(d, d->rw[d->rw_fi].rise, t))
+        return false;
+    lh_merge_into(d, d->rw_fi, t, w, true);
+    return true;
+}
+
 /* A sync copy: the latest-rising flash entry within th.merge of t, searched from the
  * tail back, down to th.merge before t.  False: no entry (the copy starts one). */
 static LH_NOINLINE bool lh_merge_search(lh_decoder_t *d, uint32_t t, uint32_t w)
@@ -136,7 +184,7 @@ static LH_NOINLINE bool lh_merge_search(lh_decoder_t *d, uint32_t t, uint32_t w)
     bool last = true;   /* no flash entry after i */
     for (uint32_t i = d->rw_tail; i != d->rw_head;) {
         i--;
-        lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
+        const lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
         const int32_t dt = lh_sd(t, e->rise);
         if (dt > mg)
             break;
@@ -146,19 +194,47 @@ static LH_NOINLINE bool lh_merge_search(lh_decoder_t *d, uint32_t t, uint32_t w)
             last = false;
             continue;
         }
-        if (w > e->width)
-            e->width = (uint16_t)w;
-        d->stats.sync_copies++;
-        if (dt < 0)
-            lh_merge_earlier(d, i & LH_RW_MASK, t, last);
-        else
-            lh_fi_set(d, i & LH_RW_MASK, last);
+        lh_merge_into(d, i & LH_RW_MASK, t, w, last);
         return true;
     }
     return false;
 }
 
-/* Insert a record that does not go to the tail, or into a full window.  False: late. */
+/* A record rising at t goes to the window's tail: room, and nothing held rose later. */
+static inline bool lh_at_tail(const lh_decoder_t *d, uint32_t t)
+{
+    const uint32_t tail = d->rw_tail;
+    return tail - d->rw_head < LH_REORDER_CAP &&
+           (tail == d->rw_head || lh_sd(d->rw[(tail - 1u) & LH_RW_MASK].rise, t) <= 0);
+}
+
+/* Write a record at ring position i, the free place at its rise (the tail, or the gap
+ * lh_insert_slow opened); a flash entry (fl LH_PULSE_F_MERGED) counts its first copy and
+ * becomes the cached one, `last` as in lh_fi_set. */
+static LH_ALWAYS_INLINE void lh_store(lh_decoder_t *d, uint32_t i, uint32_t t, uint32_t w,
+                                      unsigned ch, unsigned fl, bool last)
+{
+    lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
+    e->rise = t;
+    e->width = (uint16_t)w;
+    e->channel = (uint8_t)ch;
+    e->flags = (uint8_t)fl;
+    d->rw_tail++;
+    if (fl & LH_PULSE_F_MERGED) {
+        lh_fi_set(d, i & LH_RW_MASK, last);
+        d->rw_nflash++;
+        d->stats.sync_copies++;
+    }
+}
+
+/* Store a record at the tail (lh_at_tail): nothing after it. */
+static LH_ALWAYS_INLINE void lh_append(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch,
+                                       unsigned fl)
+{
+    lh_store(d, d->rw_tail, t, w, ch, fl, true);
+}
+
+/* Insert a record anywhere, also into a full window.  False: late. */
 static LH_NOINLINE bool lh_insert_slow(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch,
                                        unsigned fl)
 {
@@ -184,17 +260,7 @@ static LH_NOINLINE bool lh_insert_slow(lh_decoder_t *d, uint32_t t, uint32_t w, 
             d->rw_fi = i & LH_RW_MASK;
         i--;
     }
-    lh_pulse_t *e = &d->rw[i & LH_RW_MASK];
-    e->rise = t;
-    e->width = (uint16_t)w;
-    e->channel = (uint8_t)ch;
-    e->flags = (uint8_t)fl;
-    d->rw_tail++;
-    if (fl & LH_PULSE_F_MERGED) {
-        lh_fi_set(d, i & LH_RW_MASK, last);
-        d->rw_nflash++;
-        d->stats.sync_copies++;
-    }
+    lh_store(d, i, t, w, ch, fl, last);
     return true;
 }
 
@@ -206,18 +272,46 @@ static LH_NOINLINE void lh_release_due(lh_decoder_t *d)
         lh_release_head(d);
 }
 
-static LH_ALWAYS_INLINE void lh_newest_and_release(lh_decoder_t *d, uint32_t t)
+/* A record rising at t was taken: the newest rise, and the release of what is due.  True
+ * if something was released. */
+static LH_ALWAYS_INLINE bool lh_newest_and_release(lh_decoder_t *d, uint32_t t)
 {
     if (lh_sd(t, d->newest) > 0 || !d->rw_started) {
         d->newest = t;
         d->rw_started = true;
     }
     if (d->rw_head != d->rw_tail &&
-        d->newest - d->rw[d->rw_head & LH_RW_MASK].rise > d->th.reorder_w)
+        d->newest - d->rw[d->rw_head & LH_RW_MASK].rise > d->th.reorder_w) {
         lh_release_due(d);
+        return true;
+    }
+    return false;
 }
 
-/* Every case, internal time t. */
+/* The window bypass of a sweep rising at t (the rule above): no flash entry held, not past
+ * the open slot's end, and the open flash (if any) either has copies to come or is due
+ * to close by more than a window. */
+static inline bool lh_bypass_ok(const lh_decoder_t *d, uint32_t t)
+{
+    return d->rw_nflash == 0u &&
+           (!d->locked || lh_sd(t, d->slot_t) < (int32_t)d->th.next_slot) &&
+           (!d->flash_open || t - d->fa.t <= d->th.merge ||
+            t - d->fa.t > d->th.merge + d->th.reorder_w);
+}
+
+static LH_ALWAYS_INLINE void lh_sweep_bypass(lh_decoder_t *d, uint32_t t, uint32_t w, unsigned ch)
+{
+    if (d->flash_open && t - d->fa.t > d->th.merge)
+        lh_events(d, t);   /* closes the flash (and the slot only if the flash moved its end
+                            * before t, as a release would) */
+    if (d->locked)
+        lh_sweep_add(d, t, w, ch);
+    else
+        d->stats.sweeps_unlocked++;
+    (void)lh_newest_and_release(d, t);
+}
+
+/* The general path: every case, internal time t. */
 static LH_NOINLINE void lh_push_general(lh_decoder_t *d, uint32_t t, const lh_pulse_t *p)
 {
     if (lh_sd(t, d->last_released) < 0 && lh_behind(d, t))
@@ -225,116 +319,36 @@ static LH_NOINLINE void lh_push_general(lh_decoder_t *d, uint32_t t, const lh_pu
     const unsigned ch = p->channel;
     const uint32_t w = p->width;
     unsigned fl = p->flags & LH_PULSE_F_WIDTH_SATURATED;
-    if (!fl && w - d->th.noise_max < d->th.sweep_span) {
-        /* a sweep pulse: straight to its slot when the window cannot matter (above) */
-        if (d->rw_nflash == 0u &&
-            (!d->locked || lh_sd(t, d->slot_t) < (int32_t)d->th.next_slot) &&
-            (!d->flash_open || t - d->fa.t <= d->th.merge ||
-             t - d->fa.t > d->th.merge + d->th.reorder_w)) {
-            if (d->flash_open && t - d->fa.t > d->th.merge)
-                lh_events(d, t);   /* closes the flash (and the slot only if the flash
-                                    * moved its end before t, as a release would) */
-            if (d->locked)
-                lh_sweep_add(d, t, w, ch);
-            else
-                d->stats.sweeps_unlocked++;
-            lh_newest_and_release(d, t);
+    if (lh_is_sweep(d, w, fl)) {
+        if (lh_bypass_ok(d, t)) {
+            lh_sweep_bypass(d, t, w, ch);
             return;
         }
-    } else if (!fl && w - d->th.sync_min < d->th.sync_span) {
-        /* a sync copy: merge it into its flash's entry (newest first) */
-        if (!LH_REFERENCE_PATH && d->rw_fi_ok) {
-            lh_pulse_t *e = &d->rw[d->rw_fi];
-            if (t - e->rise + d->th.merge <= 2u * d->th.merge) {
-                if (w > e->width)
-                    e->width = (uint16_t)w;
-                d->stats.sync_copies++;
-                if (lh_sd(t, e->rise) < 0)
-                    lh_merge_earlier(d, d->rw_fi, t, true);
-                return;   /* newest unchanged, as for every merged copy */
-            }
-        }
+    } else if (lh_is_copy(d, w, fl)) {
+        /* merge it into its flash's entry: the cached newest, else by search */
+        if (!LH_REFERENCE_PATH && d->rw_fi_ok && lh_merge_newest(d, t, w))
+            return;   /* newest unchanged, as for every merged copy */
         if (d->rw_nflash > (d->rw_fi_ok && !LH_REFERENCE_PATH ? 1u : 0u) &&
             lh_merge_search(d, t, w))
             return;
         fl = LH_PULSE_F_MERGED;   /* the first copy of a flash: a new entry */
     }
-    const uint32_t tail = d->rw_tail;
-    if (!LH_REFERENCE_PATH && tail - d->rw_head < LH_REORDER_CAP && !(fl & LH_PULSE_F_MERGED) &&
-        (tail == d->rw_head || lh_sd(d->rw[(tail - 1u) & LH_RW_MASK].rise, t) <= 0)) {
-        lh_pulse_t *e = &d->rw[tail & LH_RW_MASK];
-        e->rise = t;
-        e->width = (uint16_t)w;
-        e->channel = (uint8_t)ch;
-        e->flags = (uint8_t)fl;
-        d->rw_tail = tail + 1u;
-    } else if (!lh_insert_slow(d, t, w, ch, fl)) {
+    if (!LH_REFERENCE_PATH && lh_at_tail(d, t))
+        lh_append(d, t, w, ch, fl);
+    else if (!lh_insert_slow(d, t, w, ch, fl))
         return;
-    }
-    lh_newest_and_release(d, t);
-}
-
-/* The common cases inline, without calls but in tail position: a sweep pulse that skips
- * the window while no flash is open, a sync copy that joins the newest flash entry. */
-static LH_ALWAYS_INLINE void lh_push_at(lh_decoder_t *d, uint32_t t, const lh_pulse_t *p)
-{
-    if (lh_sd(t, d->last_released) < 0) {
-        lh_push_general(d, t, p);
-        return;
-    }
-    const uint32_t w = p->width;
-    const unsigned fl = p->flags & LH_PULSE_F_WIDTH_SATURATED;
-    if (!fl && w - d->th.noise_max < d->th.sweep_span) {
-        if (d->rw_nflash == 0u && !d->flash_open) {
-            if (d->locked) {
-                if (lh_sd(t, d->slot_t) >= (int32_t)d->th.next_slot) {
-                    lh_push_general(d, t, p);
-                    return;
-                }
-                lh_sweep_add(d, t, w, p->channel);
-            } else {
-                d->stats.sweeps_unlocked++;
-            }
-            lh_newest_and_release(d, t);
-            return;
-        }
-    } else if (!fl && w - d->th.sync_min < d->th.sync_span && d->rw_fi_ok) {
-        const unsigned j = d->rw_fi;
-        lh_pulse_t *e = &d->rw[j];
-        if (t - e->rise + d->th.merge <= 2u * d->th.merge) {
-            if (lh_sd(t, e->rise) < 0) {
-                /* an earlier copy: the entry keeps its place if it is the oldest or its
-                 * predecessor rose no later than t */
-                if (j != (d->rw_head & LH_RW_MASK) &&
-                    lh_sd(d->rw[(j - 1u) & LH_RW_MASK].rise, t) > 0) {
-                    lh_push_general(d, t, p);
-                    return;
-                }
-                e->rise = t;
-            }
-            if (w > e->width)
-                e->width = (uint16_t)w;
-            d->stats.sync_copies++;
-            return;
-        }
-    }
-    lh_push_general(d, t, p);
-}
-
-static LH_NOINLINE void lh_push_unwrap(lh_decoder_t *d, const lh_pulse_t *p)
-{
-    lh_push_at(d, lh_unwrap(d, p->rise), p);
+    (void)lh_newest_and_release(d, t);
 }
 
 /* The fast path's condition, recomputed after every pulse that took the other paths (and
  * at init and flush; the fast path changes none of its inputs but `newest`, which it keeps
  * within the bound below): a sweep rising at t takes it iff t - last_released < fast_span,
- * which holds only where lh_push_at takes its bypass and releases nothing: locked with a
- * usable reference, no flash open or held, no unwrapping, t not behind the last released
- * pulse, before the open slot's end (slot_t + next_slot) and, if the window holds pulses
- * (sweeps of this slot, noise), no later than th.reorder_w past its oldest (so that none
- * is due).  All distances are kept below 2^30, where the unsigned range check agrees with
- * the signed comparisons of lh_push_at. */
+ * which holds only where lh_push_general takes its bypass and releases nothing: locked
+ * with a usable reference, no flash open or held, no unwrapping, t not behind the last
+ * released pulse, before the open slot's end (slot_t + next_slot) and, if the window
+ * holds pulses (sweeps of this slot, noise), no later than th.reorder_w past its oldest
+ * (so that none is due).  All distances are kept below 2^30, where the unsigned range
+ * check agrees with the signed comparisons of lh_push_general. */
 void lh_fast_update(lh_decoder_t *d)
 {
     uint32_t span = 0;
@@ -359,99 +373,60 @@ void lh_fast_update(lh_decoder_t *d)
     d->fast_copy = d->rw_fi_ok && d->shift == 0u;
 }
 
-/* The two transitions of every flash, without lh_push_general's generic tests (each is
- * exactly what lh_push_general, lh_insert_slow, lh_release_due and lh_fast_update do in
- * that state; checked against the previous decoder, DECODER.md "Cost"):
- *   (1) the window holds one entry, a merged flash E, and a sweep or the first copy of
- *       another flash (not merging into E) rises at or after E and at least th.reorder_w
- *       behind the newest rise: it goes to the tail, E is due and released (time events,
- *       then E joins the open flash), the new entry is not due;
- *   (2) a sweep while a flash is open and no flash entry is held, past the open flash's
- *       copies (lh_push_general's bypass with the flash closing first).
- * Unwrapping (shift != 0) and a pulse behind the last released one take the general
- * path.  True: handled. */
-static LH_ALWAYS_INLINE bool lh_push_fused(lh_decoder_t *d, const lh_pulse_t *p)
+/* A flash's release without the general path's generic tests: the window holds one
+ * entry, the flash entry E, and a sweep or the first copy of another flash (not in reach
+ * of E) rises at or after E and at least th.reorder_w behind the newest rise: it goes to
+ * the tail (lh_append), E is due and released (lh_release_head: time events, then E joins
+ * the open flash), the new entry is not due.  Exactly lh_push_general's steps in that
+ * state; t is not behind the last released pulse, no unwrapping, not saturated.  True:
+ * handled. */
+static LH_ALWAYS_INLINE bool lh_push_fused(lh_decoder_t *d, const lh_pulse_t *p, bool sweep)
 {
     const uint32_t t = p->rise, w = p->width;
-    if (d->shift != 0u || (p->flags & LH_PULSE_F_WIDTH_SATURATED) || lh_sd(t, d->last_released) < 0)
+    const uint32_t h = d->rw_head;
+    if (d->rw_nflash != 1u || d->rw_tail - h != 1u || !d->rw_fi_ok ||
+        d->rw_fi != (h & LH_RW_MASK) || !d->rw_started)
         return false;
-    const bool sweep = w - d->th.noise_max < d->th.sweep_span;
-    if (d->rw_nflash == 1u) {
-        const uint32_t h = d->rw_head;
-        if (d->rw_tail - h != 1u || !d->rw_fi_ok || d->rw_fi != (h & LH_RW_MASK) || !d->rw_started)
-            return false;
-        const lh_pulse_t e = d->rw[h & LH_RW_MASK];
-        if (lh_sd(e.rise, t) > 0)
-            return false;   /* not at the tail */
-        unsigned fl = 0;
-        if (!sweep) {
-            if (w - d->th.sync_min >= d->th.sync_span)
-                return false;   /* noise, ambient */
-            if (t - e.rise + d->th.merge <= 2u * d->th.merge)
-                return false;   /* merges into E */
-            fl = LH_PULSE_F_MERGED;
-        }
-        const uint32_t nw = lh_sd(t, d->newest) > 0 ? t : d->newest;
-        if (nw - e.rise <= d->th.reorder_w || nw - t > d->th.reorder_w)
-            return false;   /* E not due, or the new entry due too */
-        /* the new entry at the tail (lh_push_general / lh_insert_slow) */
-        const uint32_t tail = d->rw_tail;
-        lh_pulse_t *n = &d->rw[tail & LH_RW_MASK];
-        n->rise = t;
-        n->width = (uint16_t)w;
-        n->channel = p->channel;
-        n->flags = (uint8_t)fl;
-        d->rw_tail = tail + 1u;
-        if (fl) {
-            d->rw_fi = tail & LH_RW_MASK;
-            d->rw_nflash = 2u;
-            d->stats.sync_copies++;
-        } else {
-            d->rw_fi_ok = false;   /* E, the newest flash entry, leaves now */
-        }
-        d->newest = nw;
-        /* release E (lh_release_head) */
-        d->rw_head = h + 1u;
-        d->last_released = e.rise;
-        d->released_any = true;
-        if (lh_sd(e.rise, d->t_ev) >= 0)
-            lh_events(d, e.rise);
-        d->rw_nflash--;
-        lh_flash_add(d, &e);
-        /* lh_fast_update: a flash is open now */
-        d->fast_span = 0;
-        d->fast_copy = d->rw_fi_ok;
-        return true;
+    const uint32_t e = d->rw[h & LH_RW_MASK].rise;
+    if (lh_sd(e, t) > 0)
+        return false;   /* not at the tail */
+    unsigned fl = 0;
+    if (!sweep) {
+        if (!lh_is_copy(d, w, 0u) || lh_in_reach(d, e, t))
+            return false;   /* noise, ambient, or a copy of E */
+        fl = LH_PULSE_F_MERGED;
     }
-    if (sweep && d->rw_nflash == 0u && d->flash_open && d->locked &&
-        lh_sd(t, d->slot_t) < (int32_t)d->th.next_slot &&
-        t - d->fa.t > d->th.merge + d->th.reorder_w) {
-        lh_events(d, t);   /* closes the flash */
-        if (d->locked)
-            lh_sweep_add(d, t, w, p->channel);
-        else
-            d->stats.sweeps_unlocked++;
-        lh_newest_and_release(d, t);
-        lh_fast_update(d);
-        return true;
-    }
-    return false;
-}
-
-static LH_NOINLINE void lh_push_slow(lh_decoder_t *d, const lh_pulse_t *p)
-{
-    if (d->shift)
-        lh_push_unwrap(d, p);
-    else
-        lh_push_general(d, p->rise, p);   /* what lh_push_at's inline cases do too */
-    lh_fast_update(d);
+    const uint32_t nw = lh_sd(t, d->newest) > 0 ? t : d->newest;
+    if (nw - e <= d->th.reorder_w || nw - t > d->th.reorder_w)
+        return false;   /* E not due, or the new entry due too */
+    lh_append(d, t, w, p->channel, fl);
+    d->newest = nw;
+    lh_release_head(d);
+    /* lh_fast_update: a flash is open now */
+    d->fast_span = 0;
+    d->fast_copy = d->rw_fi_ok;
+    return true;
 }
 
 /* What the inline fast paths of lh_decoder_push do not take. */
 static LH_NOINLINE void lh_push_other(lh_decoder_t *d, const lh_pulse_t *p)
 {
-    if (!lh_push_fused(d, p))
-        lh_push_slow(d, p);
+    uint32_t t = p->rise;
+    if (d->shift) {
+        t = lh_unwrap(d, t);
+    } else if (!(p->flags & LH_PULSE_F_WIDTH_SATURATED) && lh_sd(t, d->last_released) >= 0) {
+        const bool sweep = lh_is_sweep(d, p->width, 0u);
+        if (lh_push_fused(d, p, sweep))
+            return;
+        if (sweep && lh_bypass_ok(d, t)) {
+            /* lh_push_general's bypass, without its tests (the flash closes here) */
+            lh_sweep_bypass(d, t, p->width, p->channel);
+            lh_fast_update(d);
+            return;
+        }
+    }
+    lh_push_general(d, t, p);
+    lh_fast_update(d);
 }
 
 void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
@@ -468,53 +443,21 @@ void lh_decoder_push(lh_decoder_t *d, const lh_pulse_t *p)
     }
     const uint32_t t = p->rise;
     const uint32_t w = p->width;
-    if (!(p->flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.noise_max < d->th.sweep_span &&
-        t - d->last_released < d->fast_span) {
-        /* lh_push_at's bypass: a candidate of the open slot; the window stays empty */
+    if (lh_is_sweep(d, w, p->flags) && t - d->last_released < d->fast_span) {
+        /* the bypass where it releases nothing: a candidate of the open slot */
         lh_sweep_cand(d, t, w, ch, 0xFFFFFFFFu);   /* no unwrapping: the counter is 32 bits */
         if (lh_sd(t, d->newest) > 0)
             d->newest = t;
         return;
     }
-    if (d->fast_copy && !(p->flags & LH_PULSE_F_WIDTH_SATURATED) &&
-        w - d->th.sync_min < d->th.sync_span && lh_sd(t, d->last_released) >= 0) {
-        /* lh_push_at's merge into the newest flash entry (no input of fast_span changes) */
-        const unsigned j = d->rw_fi;
-        lh_pulse_t *e = &d->rw[j];
-        if (t - e->rise + d->th.merge <= 2u * d->th.merge &&
-            (lh_sd(t, e->rise) >= 0 || j == (d->rw_head & LH_RW_MASK) ||
-             lh_sd(d->rw[(j - 1u) & LH_RW_MASK].rise, t) <= 0)) {
-            if (lh_sd(t, e->rise) < 0)
-                e->rise = t;
-            if (w > e->width)
-                e->width = (uint16_t)w;
-            d->stats.sync_copies++;
-            return;
-        }
-    } else if (!d->rw_fi_ok && d->rw_nflash == 0u && d->shift == 0u &&
-               !(p->flags & LH_PULSE_F_WIDTH_SATURATED) && w - d->th.sync_min < d->th.sync_span &&
-               lh_sd(t, d->last_released) >= 0) {
-        /* the first copy of a flash with no flash entry held: lh_push_general's new merged
-         * entry, at the tail when it goes there (lh_insert_slow without its shifting) */
-        const uint32_t tail = d->rw_tail;
-        if (tail - d->rw_head < LH_REORDER_CAP &&
-            (tail == d->rw_head || lh_sd(d->rw[(tail - 1u) & LH_RW_MASK].rise, t) <= 0)) {
-            lh_pulse_t *e = &d->rw[tail & LH_RW_MASK];
-            e->rise = t;
-            e->width = (uint16_t)w;
-            e->channel = (uint8_t)ch;
-            e->flags = LH_PULSE_F_MERGED;
-            d->rw_tail = tail + 1u;
-            d->rw_fi = tail & LH_RW_MASK;
-            d->rw_fi_ok = true;
-            d->rw_nflash = 1u;
-            d->stats.sync_copies++;
-            if (lh_sd(t, d->newest) > 0 || !d->rw_started) {
-                d->newest = t;
-                d->rw_started = true;
-            }
-            if (d->newest - d->rw[d->rw_head & LH_RW_MASK].rise > d->th.reorder_w) {
-                lh_release_due(d);
+    if (lh_is_copy(d, w, p->flags) && lh_sd(t, d->last_released) >= 0) {
+        if (d->fast_copy) {
+            if (lh_merge_newest(d, t, w))
+                return;
+        } else if (d->rw_nflash == 0u && d->shift == 0u && lh_at_tail(d, t)) {
+            /* the first copy of a flash with no flash entry held (no cache, no search) */
+            lh_append(d, t, w, ch, LH_PULSE_F_MERGED);
+            if (lh_newest_and_release(d, t)) {
                 lh_fast_update(d);
             } else {
                 d->fast_span = 0;      /* a flash entry is held */
