@@ -4,18 +4,21 @@
  * C11, no heap, no hardware access: the same code runs on the STM32F407 boards and, through
  * the Python binding (lhtwin/firmware.py), on the host for the twin and for real recordings.
  *
- * Stages (one file each in firmware/src/):
- *   reorder   pulse records arrive in falling-edge order and out of order across channels;
- *             a fixed window puts them back in rising-edge order (late ones are counted)
- *   classify  noise (too short), sweep, sync copy (with its 3-bit code), ambient (too long)
- *   flash     sync copies of one flash on several photodiodes are merged: time = earliest
- *             rising edge, length = longest copy (libsurvive's rule; a weak copy starts late)
- *   lock      flashes are placed in the slot pattern by their spacing (~417 us between the
- *             stations' flashes of one slot, 8.333 ms between slots); a lone flash is
- *             placed only once the pattern is locked
- *   sweep     angle = (centre of sweep pulse - sweeping station's flash) * 2 pi / T - pi / 2,
- *             T = 1/60 s, the time of one rotor turn
- *   ootx      each station's data bits are framed and checked (lh_ootx.h)
+ * Stages (firmware/src/; lh_decoder.c holds the configuration and the entry points):
+ *   reorder   lh_reorder.c: pulse records arrive in falling-edge order and out of order
+ *             across channels; a fixed window puts them back in rising-edge order (late
+ *             ones are counted)
+ *   classify  lh_classify.c: noise (too short), sweep, sync copy (with its 3-bit code),
+ *             ambient (too long)
+ *   lock      lh_lock.c: sync copies of one flash on several photodiodes are merged (time =
+ *             earliest rising edge, length = longest copy: libsurvive's rule; a weak copy
+ *             starts late); flashes are placed in the slot pattern by their spacing (~417 us
+ *             between the stations' flashes of one slot, 8.333 ms between slots); a lone
+ *             flash is placed only once the pattern is locked
+ *   sweep     lh_sweep.c: angle = (centre of sweep pulse - sweeping station's flash) *
+ *             2 pi / T - pi / 2, T = 1/60 s, the time of one rotor turn
+ *   output    lh_output.c: the frame being filled and the output queue
+ *   ootx      lh_ootx.c: each station's data bits are framed and checked (lh_ootx.h)
  *
  * A frame holds, for every channel, the angle from each station and rotor seen since the
  * last frame, with a bit for each one that is there; a frame closes when a slot would
