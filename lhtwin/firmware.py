@@ -39,6 +39,8 @@ FRAME_TYPES = {"PULSES": FRAME_PULSES, "ANGLES": FRAME_ANGLES, "STATUS": FRAME_S
 PULSE_F_WIDTH_SATURATED = 0x01
 #: lh_config_t.flags: sweep centre at whole ticks, as libsurvive (lh_decoder.h)
 CFG_CENTRE_FLOOR = 0x01
+#: lh_config_t.flags: angles from the nominal rotor period, no receiver clock-rate correction
+CFG_NOMINAL_RATE = 0x02
 
 #: One pulse record exactly as on the wire (lh_pulse_t, little-endian, 8 bytes).
 PULSE_DTYPE = np.dtype([("rise", "<u4"), ("width", "<u2"), ("channel", "u1"), ("flags", "u1")])
@@ -155,6 +157,7 @@ def _load():
         "lh_decoder_pop": (ct.c_bool, [ct.c_void_p, ct.c_void_p]),
         "lh_decoder_stats": (ct.POINTER(_Stats), [ct.c_void_p]),
         "lh_decoder_locked": (ct.c_bool, [ct.c_void_p]),
+        "lh_decoder_rate_ppm": (ct.c_float, [ct.c_void_p]),
         "lh_decoder_ootx": (ct.POINTER(Ootx), [ct.c_void_p, ct.c_uint]),
         "lh_frame_encode": (ct.c_size_t, [ct.c_uint8, ct.c_uint16, u8p, ct.c_size_t, u8p,
                                           ct.c_size_t]),
@@ -254,13 +257,15 @@ def as_pulses(pulses) -> np.ndarray:
 
 
 class Decoder:
-    """The firmware's pulse decoder.  tick_hz/counter_bits default to the board's."""
+    """The firmware's pulse decoder.  tick_hz/counter_bits default to the board's.
+    rate_correction=False: angles from the nominal rotor period (as libsurvive computes
+    them) instead of the one measured in receiver ticks (rate_ppm)."""
 
     CHUNK = 8192
 
     def __init__(self, tick_hz: int | None = None, counter_bits: int | None = None,
                  n_channels: int | None = None, n_stations: int = 2,
-                 centre_floor: bool = False):
+                 centre_floor: bool = False, rate_correction: bool = True):
         self.tick_hz = int(tick_hz if tick_hz is not None else _INFO["tick_hz"])
         self.counter_bits = int(counter_bits if counter_bits is not None else _INFO["counter_bits"])
         if n_channels is None:
@@ -274,8 +279,9 @@ class Decoder:
         if not 1 <= self.counter_bits <= 32 or self.tick_hz <= 0:
             raise ValueError("counter_bits must be 1..32 and tick_hz > 0")
         self._state = ct.create_string_buffer(int(_LIB.lh_decoder_size()))
-        cfg = _Config(self.tick_hz, self.counter_bits, self.n_channels, self.n_stations,
-                      CFG_CENTRE_FLOOR if centre_floor else 0)
+        flags = (CFG_CENTRE_FLOOR if centre_floor else 0) | \
+            (0 if rate_correction else CFG_NOMINAL_RATE)
+        cfg = _Config(self.tick_hz, self.counter_bits, self.n_channels, self.n_stations, flags)
         _LIB.lh_decoder_init(self._state, ct.byref(cfg))
         self._out = np.zeros(self.CHUNK + _INFO["frame_queue"], FRAME_DTYPE)
 
@@ -303,6 +309,12 @@ class Decoder:
     @property
     def locked(self) -> bool:
         return bool(_LIB.lh_decoder_locked(self._state))
+
+    @property
+    def rate_ppm(self) -> float:
+        """The receiver's clock rate against the stations', measured from the slot period
+        (ppm, positive: receiver ticks fast); NaN before it was measured."""
+        return float(_LIB.lh_decoder_rate_ppm(self._state))
 
     @property
     def stats(self) -> dict:
@@ -397,6 +409,12 @@ class FrameReader:
         """Generator over (type, seq, payload) for an iterable of byte chunks."""
         for c in chunks:
             yield from self.feed(c)
+
+    @property
+    def rate_ppm(self) -> float:
+        """The receiver's clock rate against the stations', measured from the slot period
+        (ppm, positive: receiver ticks fast); NaN before it was measured."""
+        return float(_LIB.lh_decoder_rate_ppm(self._state))
 
     @property
     def stats(self) -> dict:

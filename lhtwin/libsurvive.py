@@ -123,9 +123,12 @@ def read_recording(path, device: str = "HMD") -> Recording:
 
 def decode_recording(rec: Recording, n_stations: int = 2):
     # centre_floor: libsurvive takes the pulse centre at whole ticks; matching its convention
-    # is what makes a difference an error rather than a rounding.
+    # is what makes a difference an error rather than a rounding.  rate_correction off:
+    # libsurvive uses the nominal rotor period (the capture's clock is ~-6 ppm off, up to
+    # 7.6e-5 rad of difference with the decoder's correction on).
     dec = Decoder(tick_hz=LIBSURVIVE_TICK_HZ, counter_bits=LIBSURVIVE_COUNTER_BITS,
-                  n_channels=rec.n_channels, n_stations=n_stations, centre_floor=True)
+                  n_channels=rec.n_channels, n_stations=n_stations, centre_floor=True,
+                  rate_correction=False)
     frames = dec.feed(rec.pulses)
     frames = frames + dec.flush()
     return dec, frames

@@ -62,6 +62,9 @@ typedef struct {
  * (survive_process_gen1.c); without it the centre keeps its half tick (rise + width / 2
  * exactly), which halves the quantisation bias of an odd-width pulse. */
 #define LH_CFG_CENTRE_FLOOR 0x01u
+/* Angles from the nominal rotor period (tick_hz / 60 ticks), without the receiver clock-
+ * rate correction (DECODER.md, "Clock rate"): as libsurvive computes them. */
+#define LH_CFG_NOMINAL_RATE 0x02u
 
 /* The boards' values, from lh_wire.h. */
 void lh_config_default(lh_config_t *cfg);
@@ -126,6 +129,10 @@ size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t
                       size_t cap);
 const lh_stats_t *lh_decoder_stats(const lh_decoder_t *d);
 bool lh_decoder_locked(const lh_decoder_t *d);
+/* The receiver's clock rate against the stations', measured from the slot period: in ppm,
+ * positive when the receiver's ticks are fast (a slot takes more of them than tick_hz /
+ * 120).  NaN until a station's flash was measured twice in a row while locked. */
+float lh_decoder_rate_ppm(const lh_decoder_t *d);
 /* Last good OOTX frame of a station (info->valid false until one arrived), or NULL if
  * station >= LH_MAX_STATIONS.  Per-station OOTX counters are in the lh_ootx_t. */
 const lh_ootx_t *lh_decoder_ootx(const lh_decoder_t *d, unsigned station);

@@ -60,6 +60,9 @@ typedef struct {
     float rad_per_half;     /* 2 pi / (T tick_hz) / 2: radians per half tick */
     uint32_t half_mask;     /* 1: an odd width puts the centre on a half tick; 0 with
                              * LH_CFG_CENTRE_FLOOR */
+    int32_t rate_clip;      /* clock rate: innovation clip, 2^-16 ticks (lh_lock.c) */
+    int32_t rate_band;      /* |deviation| up to this is not corrected, 2^-16 ticks */
+    int32_t rate_max;       /* the deviation is held within this, 2^-16 ticks */
 } lh_thresholds_t;
 
 typedef struct {
@@ -142,7 +145,20 @@ typedef struct {
     bool ref_extrap;      /* ref_t extrapolated from the sweeper's last flash */
     uint32_t ref_t;       /* the sweeping station's flash time for this slot */
     uint32_t win_base;    /* ref_t + th.win_lo: the laser-on window's start */
-    uint32_t ang_base;    /* 2 ref_t + th.half_quarter: the angle's offset in half ticks */
+    uint32_t ang_base;    /* 2 ref_t + ang_quarter: the angle's offset in half ticks */
+    /* receiver clock rate (lh_lock.c, lh_rate_sample): the measured slot period is
+     * th.slot + rate_dev / 2^16 ticks; the angle uses T/4 = ang_quarter + ang_frac half
+     * ticks and ang_scale radians per half tick (th.half_quarter, th.half_quarter_frac,
+     * th.rad_per_half while the deviation is within th.rate_band or not corrected) */
+    int32_t rate_dev;
+    uint32_t rate_n;      /* samples so far (held at 1024) */
+    uint16_t rate_k[LH_MAX_STATIONS];   /* per station: samples since its phase started */
+    int32_t rate_ph[LH_MAX_STATIONS];   /* per station: tracked flash phase minus last_t,
+                                         * 2^-16 ticks */
+    uint32_t ang_quarter;
+    float ang_frac;
+    float ang_scale;
+    int32_t rate_slot_adj;/* whole ticks a slot's extrapolation adds to th.slot */
     bool have_last[LH_MAX_STATIONS];
     uint32_t last_t[LH_MAX_STATIONS];    /* each station's last measured flash */
     uint32_t last_slot[LH_MAX_STATIONS]; /* and its slot_idx */

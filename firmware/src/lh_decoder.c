@@ -1,4 +1,5 @@
 /* lh_decoder.c - configuration, thresholds and the public entry points. */
+#include <math.h>
 #include <string.h>
 
 #include "lh_frame.h"
@@ -21,6 +22,10 @@ static uint32_t lh_t48(const lh_config_t *c, uint32_t t48)
 {
     return (uint32_t)(((uint64_t)t48 * c->tick_hz + LH_T48_HZ / 2u) / LH_T48_HZ);
 }
+
+/* a clock-rate bound in 2^-16 ticks, held below 2^30 so that no sum of two overflows
+ * (only an absurd tick_hz reaches it) */
+static int32_t lh_q16_ticks(uint64_t v) { return (int32_t)(v < 0x40000000u ? v : 0x40000000u); }
 
 void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
 {
@@ -63,8 +68,13 @@ void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
     th->half_quarter_frac = (float)(c.tick_hz % 120u) / 120.0f;
     th->rad_per_half = 0.5f * (6.28318531f * 60.0f / (float)c.tick_hz);
     th->half_mask = (c.flags & LH_CFG_CENTRE_FLOOR) ? 0u : 1u;
+    /* clock rate, in 2^-16 ticks (per slot) */
+    th->rate_clip = lh_q16_ticks((uint64_t)lh_t48(&c, LH_T48_RATE_CLIP) << 16);
+    th->rate_band = lh_q16_ticks(((uint64_t)th->slot << 16) * LH_RATE_BAND_PPM / 1000000u);
+    th->rate_max = lh_q16_ticks(((uint64_t)th->slot << 16) * LH_RATE_MAX_PPM / 1000000u);
 
     d->sweeper = -1;
+    lh_rate_reset(d);
     for (unsigned s = 0; s < LH_MAX_STATIONS; s++)
         lh_ootx_init(&d->ootx[s]);
     lh_output_close(d);   /* points the first frame at the queue */
@@ -108,6 +118,19 @@ size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t
 const lh_stats_t *lh_decoder_stats(const lh_decoder_t *d) { return &d->stats; }
 
 bool lh_decoder_locked(const lh_decoder_t *d) { return d->locked; }
+
+float lh_decoder_rate_ppm(const lh_decoder_t *d)
+{
+    if (d->rate_n == 0u)
+        return NAN;
+    /* (th.slot + rate_dev / 2^16) / (tick_hz / 120) - 1; tick_hz / 120 = half_quarter +
+     * half_quarter_frac (lh_decoder_init), th.slot its rounding */
+    const lh_thresholds_t *th = &d->th;
+    const float nominal = (float)th->half_quarter + th->half_quarter_frac;
+    const float dev = (float)(int32_t)(th->slot - th->half_quarter) - th->half_quarter_frac +
+                      (float)d->rate_dev / 65536.0f;
+    return dev / nominal * 1e6f;
+}
 
 const lh_ootx_t *lh_decoder_ootx(const lh_decoder_t *d, unsigned station)
 {

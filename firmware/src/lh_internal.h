@@ -35,6 +35,17 @@
 #define LH_WHIST_SLOTS 24u         /* a channel's last width from a station counts this long */
 #define LH_WHIST_NUM 3u            /* and a new winner must lie within 2/3 .. 3/2 of it */
 #define LH_WHIST_DEN 2u
+#define LH_RATE_ALPHA 64           /* clock rate (lh_lock.c): phase gain down to 1/64 */
+#define LH_RATE_BETA 16384         /* period gain down to 1/16384 (about critically damped
+                                    * with the phase gain; ~0.5 s of flashes) */
+#define LH_RATE_MIN_SAMPLES 64u    /* corrected from 64 samples on (32 slots, 0.27 s) */
+#define LH_T48_RATE_CLIP 256u      /* innovation clipped to 256 ticks: a weak flash ~650
+                                    * ticks late moves the period by 1/8 tick (0.3 ppm) */
+#define LH_RATE_BAND_PPM 2u        /* deviations up to 2 ppm are not corrected (at most 0.7
+                                    * tick at the field's edge): a perfect clock keeps its
+                                    * angles bit for bit */
+#define LH_RATE_MAX_PPM 1000u      /* the estimate is held within +-1000 ppm */
+#define LH_RATE_MAX_GAP 4u         /* samples from flashes up to 4 slots apart */
 
 #if defined(__GNUC__)
 #define LH_ALWAYS_INLINE inline __attribute__((always_inline))
@@ -49,6 +60,12 @@
  * is implementation-defined in C11; gcc, clang and arm-none-eabi-gcc wrap (two's
  * complement), as every target of this code does. */
 static inline int32_t lh_sd(uint32_t a, uint32_t b) { return (int32_t)(a - b); }
+
+/* floor(x / 2^16) without relying on the shift of a negative value */
+static inline int32_t lh_floor_q16(int32_t x)
+{
+    return x >= 0 ? x / 65536 : -((65535 - x) / 65536);
+}
 
 /* |a - b - off| <= tol without signed overflow (a, b internal times; tol < 2^31) */
 static inline bool lh_near(uint32_t a, uint32_t b, uint32_t off, uint32_t tol)
@@ -73,6 +90,7 @@ void lh_lock_lose(lh_decoder_t *d);
 void lh_slot_reset(lh_decoder_t *d);
 void lh_slot_close(lh_decoder_t *d);
 void lh_slot_drop_candidates(lh_decoder_t *d);
+void lh_rate_reset(lh_decoder_t *d);
 /* lh_sweep.c */
 void lh_sweep_resolve(lh_decoder_t *d);
 /* lh_output.c */
@@ -102,13 +120,14 @@ static LH_ALWAYS_INLINE int lh_sync_code_at(const lh_decoder_t *d, uint32_t widt
 
 /* The angle of a sweep centre c (internal ticks, whole) of a pulse of width w against the
  * slot's reference: (centre - flash - T/4) * 2 pi / T, the exact integer difference in
- * half ticks first, then one float multiply (error < 2e-7 rad). */
+ * half ticks first, then one float multiply (error < 2e-7 rad); T is the rotor period in
+ * receiver ticks, measured (lh_rate_sample) or nominal. */
 static LH_ALWAYS_INLINE float lh_sweep_angle(const lh_decoder_t *d, uint32_t c, uint32_t w)
 {
     /* ang_base = 2 ref_t + T/4 (half ticks, lh_set_ref): the same wrapping sum as
      * 2 (c - ref_t) - T/4 */
     const int32_t x = (int32_t)(2u * c - d->ang_base + (w & d->th.half_mask));
-    return ((float)x - d->th.half_quarter_frac) * d->th.rad_per_half;
+    return ((float)x - d->ang_frac) * d->ang_scale;
 }
 
 /* The sweeping station's flash time of the open slot, and what the sweeps derive from it. */
@@ -116,7 +135,7 @@ static inline void lh_set_ref(lh_decoder_t *d, uint32_t t)
 {
     d->ref_t = t;
     d->win_base = t + d->th.win_lo;
-    d->ang_base = 2u * t + d->th.half_quarter;
+    d->ang_base = 2u * t + d->ang_quarter;
     d->ref_ok = true;
 }
 

@@ -50,8 +50,93 @@ static LH_ALWAYS_INLINE void lh_slot_update_ref(lh_decoder_t *d)
     uint32_t n = d->slot_idx - d->last_slot[s];
     if (!d->have_last[s] || n == 0u || n > LH_EXTRAP_MAX_SLOTS)
         return;
-    lh_set_ref(d, d->last_t[s] + n * d->th.slot);
+    lh_set_ref(d, d->last_t[s] + n * (d->th.slot + (uint32_t)d->rate_slot_adj));
     d->ref_extrap = true;
+}
+
+/* ---- receiver clock rate --------------------------------------------------------
+ * The receiver's crystal is not the stations': a slot takes th.slot (1 + e) receiver
+ * ticks, and an angle computed with the nominal rotor period is off by e (angle + pi/2),
+ * 1.3e-4 rad at the field's edge for 50 ppm.  An alpha-beta tracker per station follows
+ * its flash times: predicted = phase + n measured slots (n since its last flash,
+ * 1..LH_RATE_MAX_GAP; else the phase restarts at the flash), the innovation clipped to
+ * th.rate_clip (a weak-only flash starts up to ~650 ticks late; the capture's flashes
+ * jitter by tens of ticks).  The gains are those of a least-squares line through the
+ * samples so far (alpha = 2 (2k - 1) / (k (k + 1)), beta = 6 / (k (k + 1)): k the station's
+ * samples for the phase, all samples for the period, which both stations share), down to
+ * 1/LH_RATE_ALPHA and 1/LH_RATE_BETA: fast from the first slots, then a long baseline in
+ * which each flash time enters once.  Fixed point: phases relative to the last flash and
+ * the period as th.slot + rate_dev, in 2^-16 ticks (int32: +-1000 ppm of a 168 MHz slot is
+ * 9.2e7).  The angle uses T = 2 measured slots (lh_rate_apply, at each slot close) from
+ * LH_RATE_MIN_SAMPLES on, unless LH_CFG_NOMINAL_RATE or the deviation is within
+ * th.rate_band. */
+/* The angle's constants for the estimate (once per slot, at its close). */
+static void lh_rate_apply(lh_decoder_t *d)
+{
+    const lh_thresholds_t *th = &d->th;
+    const int32_t dev = d->rate_dev;
+    if ((d->cfg.flags & LH_CFG_NOMINAL_RATE) || d->rate_n < LH_RATE_MIN_SAMPLES ||
+        (dev <= th->rate_band && dev >= -th->rate_band)) {
+        d->ang_quarter = th->half_quarter;
+        d->ang_frac = th->half_quarter_frac;
+        d->ang_scale = th->rad_per_half;
+        d->rate_slot_adj = 0;
+        return;
+    }
+    /* T/4 = one measured slot in half ticks: th.slot + dev / 2^16, split at the tick */
+    const int32_t whole = lh_floor_q16(dev);
+    d->ang_quarter = th->slot + (uint32_t)whole;
+    d->ang_frac = (float)(dev - whole * 65536) / 65536.0f;
+    /* radians per half tick: 2 pi / T / 2 = pi / (2 slot) */
+    d->ang_scale = 3.14159265f / (2.0f * ((float)d->ang_quarter + d->ang_frac));
+    d->rate_slot_adj = lh_floor_q16(dev + 32768);   /* rounded */
+}
+
+void lh_rate_reset(lh_decoder_t *d)
+{
+    d->rate_dev = 0;
+    d->rate_n = 0;
+    lh_rate_apply(d);
+}
+
+/* e / g with the least-squares gain g = num / den of sample k, or 1/floor once smaller */
+static int32_t lh_rate_gain(int32_t e, int32_t num, int32_t den, int32_t floor)
+{
+    return num * floor < den ? e / floor : e / den * num;
+}
+
+/* Station j's flash at t, placed in slot_idx (before last_t / last_slot are updated).
+ * rate_ph[j] is the tracked phase minus the station's last flash, so the prediction is
+ * last_t + n th.slot + (rate_ph + n rate_dev) 2^-16 ticks; after the update the phase is
+ * again relative to this flash. */
+static LH_NOINLINE void lh_rate_sample(lh_decoder_t *d, unsigned j, uint32_t t)
+{
+    const uint32_t n = d->slot_idx - d->last_slot[j];
+    if (!d->have_last[j] || n - 1u >= LH_RATE_MAX_GAP) {
+        d->rate_ph[j] = 0;   /* (re)start the phase at this flash */
+        d->rate_k[j] = 0;
+        return;
+    }
+    /* the innovation in 2^-16 ticks, held within 2^29 (8192 ticks) so that no sum below
+     * overflows (|x 2^16| <= 2^29, |rate_ph| <= 2^29 + 2^27, |n rate_dev| <= 4 x 9.2e7) */
+    const int32_t big = 1 << 29;
+    int32_t x = (int32_t)(t - d->last_t[j] - n * d->th.slot);
+    x = x > 8192 ? 8192 : (x < -8192 ? -8192 : x);
+    int32_t e = x * 65536 - d->rate_ph[j] - (int32_t)n * d->rate_dev;
+    e = e > big ? big : (e < -big ? -big : e);
+    /* clipped for the updates */
+    const int32_t c = d->th.rate_clip, m = d->th.rate_max;
+    const int32_t ec = e > c ? c : (e < -c ? -c : e);
+    /* gains of sample k (from 1; held at 1024, past both floors) */
+    if (d->rate_k[j] < 1024u)
+        d->rate_k[j]++;
+    if (d->rate_n < 1024u)
+        d->rate_n++;
+    const int32_t k = (int32_t)d->rate_k[j], kv = (int32_t)d->rate_n;
+    /* the new phase, prediction + alpha ec, relative to t (= prediction + e) */
+    d->rate_ph[j] = lh_rate_gain(ec, 2 * (2 * k - 1), k * (k + 1), LH_RATE_ALPHA) - e;
+    const int32_t dev = d->rate_dev + lh_rate_gain(ec, 6, kv * (kv + 1), LH_RATE_BETA) / (int32_t)n;
+    d->rate_dev = dev > m ? m : (dev < -m ? -m : dev);
 }
 
 static void lh_ootx_result(lh_decoder_t *d, int r)
@@ -100,6 +185,7 @@ static LH_ALWAYS_INLINE bool lh_place(lh_decoder_t *d, const lh_flash_t *f)
     }
     d->sflash[j] = *f;
     d->placed = (uint8_t)(placed | bit);
+    lh_rate_sample(d, j, f->t);
     d->have_last[j] = true;
     d->last_t[j] = f->t;
     d->last_slot[j] = d->slot_idx;
@@ -221,6 +307,7 @@ void lh_slot_close(lh_decoder_t *d)
     d->slot_t += d->th.slot;
     d->slot_idx++;
     lh_slot_reset(d);
+    lh_rate_apply(d);   /* the next slot's angles use this slot's estimate */
     if (d->blind >= LH_LOCK_LOSS_SLOTS)
         lh_lock_lose(d);
 }
