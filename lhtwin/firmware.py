@@ -25,7 +25,7 @@ __all__ = [
     "FRAME_OOTX", "FRAME_META", "FRAME_TYPES", "STATS_FIELDS", "READER_STATS_FIELDS",
     "board_info", "Decoder", "Frames", "encode_frame", "FrameReader",
     "encode_angles_payload", "decode_angles_payload", "crc32", "cobs_encode", "cobs_decode",
-    "LibraryMissing",
+    "LibraryMissing", "UART_BAUD",
 ]
 
 # ---- constants of lh_wire.h (checked against the library at load) ----------------------
@@ -59,7 +59,7 @@ READER_STATS_FIELDS = ("frames_ok", "crc_errors", "framing_errors", "oversize", 
 _SZ_PULSE, _SZ_FRAME, _SZ_STATS, _SZ_OOTX_INFO, _SZ_MAXCH, _SZ_MAXST, _SZ_DEC, _SZ_OOTX, \
     _SZ_READER, _SZ_READER_STATS = range(10)
 _C_TICK_HZ, _C_COUNTER_BITS, _C_MAX_CHANNELS, _C_WIRE_VERSION, _C_MAX_PAYLOAD, \
-    _C_MAX_ENCODED, _C_FRAME_QUEUE, _C_OOTX_MAX = range(10, 18)
+    _C_MAX_ENCODED, _C_FRAME_QUEUE, _C_OOTX_MAX, _C_UART_BAUD = range(10, 19)
 
 
 class LibraryMissing(ImportError):
@@ -181,11 +181,16 @@ def _load():
         "max_payload": sz(_C_MAX_PAYLOAD), "max_encoded": sz(_C_MAX_ENCODED),
         "LH_MAX_CHANNELS": max_ch, "LH_MAX_STATIONS": max_st,
         "frame_queue": sz(_C_FRAME_QUEUE), "pulse_record_size": sz(_SZ_PULSE),
+        "uart_baud": sz(_C_UART_BAUD),
     }
     return lib, frame_dtype, Ootx, Reader, info
 
 
 _LIB, FRAME_DTYPE, _Ootx, _Reader, _INFO = _load()
+
+
+#: the hardware stack's serial rate (LH_UART_BAUD, lh_wire.h): what a host serial reader opens
+UART_BAUD = _INFO["uart_baud"]
 
 
 def _u8(buf) -> ct.POINTER(ct.c_uint8):

@@ -157,6 +157,7 @@ enum {
     LH_CONST_WIRE_MAX_ENCODED = 15,
     LH_CONST_FRAME_QUEUE = 16,
     LH_CONST_OOTX_MAX_PAYLOAD = 17,
+    LH_CONST_UART_BAUD = 18,
 };
 size_t lh_sizeof(unsigned what);
 

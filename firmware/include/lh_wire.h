@@ -29,6 +29,12 @@ extern "C" {
  * input of the board, never a node or photodiode name: the rig file maps them. */
 #define LH_BOARD_MAX_CHANNELS 16u
 
+/* Serial link of the hardware stack (USART1 -> FT232H -> USB), 8N1: the board sends at this
+ * rate and the host's serial reader opens the port at it.  USART1 runs on APB2 = 84 MHz and
+ * with OVER8 = 0 BRR = f_PCLK2 / baud (RM0090 section 30.3.4): 2 Mbaud is BRR = 42 exactly
+ * (no rate error); the FT232H takes up to 12 Mbaud (FT232H datasheet, section 4.2). */
+#define LH_UART_BAUD 2000000u
+
 /* ---- pulse record -----------------------------------------------------------------------
  * One photodiode pulse: the rising edge and the width, as the capture ISR records them when
  * the falling edge arrives (so records are in falling-edge order, not rising-edge order). */

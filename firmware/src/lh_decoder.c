@@ -158,6 +158,7 @@ size_t lh_sizeof(unsigned what)
     case LH_CONST_WIRE_MAX_ENCODED: return LH_WIRE_MAX_ENCODED;
     case LH_CONST_FRAME_QUEUE: return LH_FRAME_QUEUE;
     case LH_CONST_OOTX_MAX_PAYLOAD: return LH_OOTX_MAX_PAYLOAD;
+    case LH_CONST_UART_BAUD: return LH_UART_BAUD;
     default: return 0;
     }
 }

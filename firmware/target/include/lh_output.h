@@ -20,11 +20,9 @@ typedef struct {
     void *ctx;
 } lh_output_t;
 
-/* USART1 at LH_UART_BAUD, TX on PA9 (AF7), by DMA2 stream 7 channel 4, or polled when
- * LH_UART_POLLED is defined (the qemu model has no DMA). */
-#ifndef LH_UART_BAUD
-#define LH_UART_BAUD 2000000u
-#endif
+/* USART1 at LH_UART_BAUD (lh_wire.h: the host opens the port at the same rate), TX on PA9
+ * (AF7), by DMA2 stream 7 channel 4, or polled when LH_UART_POLLED is defined (the qemu
+ * model has no DMA). */
 void lh_uart_output_init(lh_output_t *out);
 
 #endif /* LH_OUTPUT_H */
