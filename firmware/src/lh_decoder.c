@@ -23,9 +23,9 @@ static uint32_t lh_t48(const lh_config_t *c, uint32_t t48)
     return (uint32_t)(((uint64_t)t48 * c->tick_hz + LH_T48_HZ / 2u) / LH_T48_HZ);
 }
 
-/* a clock-rate bound in 2^-16 ticks, held below 2^30 so that no sum of two overflows
- * (only an absurd tick_hz reaches it) */
-static int32_t lh_q16_ticks(uint64_t v) { return (int32_t)(v < 0x40000000u ? v : 0x40000000u); }
+/* a clock-rate bound in 2^-16 ticks, held within 2^27 for lh_rate_sample's sums (168 MHz
+ * needs 9.2e7; only an absurd tick_hz reaches the cap) */
+static int32_t lh_q16_ticks(uint64_t v) { return (int32_t)(v < 0x8000000u ? v : 0x8000000u); }
 
 void lh_decoder_init(lh_decoder_t *d, const lh_config_t *cfg)
 {

@@ -118,7 +118,8 @@ static LH_NOINLINE void lh_rate_sample(lh_decoder_t *d, unsigned j, uint32_t t)
         return;
     }
     /* the innovation in 2^-16 ticks, held within 2^29 (8192 ticks) so that no sum below
-     * overflows (|x 2^16| <= 2^29, |rate_ph| <= 2^29 + 2^27, |n rate_dev| <= 4 x 9.2e7) */
+     * overflows (|x 2^16| <= 2^29, |rate_ph| <= 2^29 + 2^27, |n rate_dev| <= 2^29: the
+     * thresholds are within 2^27, lh_decoder_init) */
     const int32_t big = 1 << 29;
     int32_t x = (int32_t)(t - d->last_t[j] - n * d->th.slot);
     x = x > 8192 ? 8192 : (x < -8192 ? -8192 : x);
