@@ -1,6 +1,6 @@
 """Builds the firmware's portable decoder core as a shared library for the ctypes binding.
 
-The library is the same C code the boards run (firmware/src); lhtwin/firmware.py loads it.
+The library is the same C code the boards run (firmware/src); lighthouse/firmware.py loads it.
 It is built as a setuptools extension so that `pip install -e .` builds it, but it exports
 a plain C API, not a Python module: ctypes opens it by path.
 """

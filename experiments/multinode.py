@@ -5,7 +5,7 @@ right leg; for each pose 30 measurements of all five nodes come from one capture
 the twin's pulses -> board bytes -> capture file -> the C decoder -> per-node measurements ->
 the same MAP estimator the single-node experiment uses (estimator.nodes.estimate_nodes).
 Each node's errors against the twin's truth are scored per DoF (evaluation.score.dof_stats), and
-the mean estimated poses are kept for the figures (experiments/figures.py).
+the mean estimated poses are kept for the figures (visualisation/figures.py).
 """
 from __future__ import annotations
 
@@ -162,7 +162,7 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
 
 def write_views(sim, scene, poses, *, rrd=None, usd=None) -> None:
     """The run as a rerun recording and a USD stage: body, stations, rays, true and
-    estimated nodes (lhtwin/animation.py)."""
+    estimated nodes (visualisation/animation.py)."""
     from visualisation.animation import animation_from_sim
 
     anim = animation_from_sim(sim, scene, estimates=poses)

@@ -1,7 +1,7 @@
 """Capture files (.lhc): the board's wire bytes, preceded by one META frame.
 
 Writing goes through the firmware's own frame encoder and reading through its frame reader
-(lhtwin/firmware.py -> firmware/src), so a capture is byte for byte what a board sends.  A
+(lighthouse/firmware.py -> firmware/src), so a capture is byte for byte what a board sends.  A
 capture is append-only: a recording cut off mid-write loses only its last, partial frame.
 """
 from __future__ import annotations

@@ -143,7 +143,7 @@ def _load():
     for name, sizes in checks.items():
         if len(set(sizes)) != 1:
             raise ImportError(f"{name}: C sizeof and the binding's mirror differ {sizes}: "
-                              "rebuild with `pip install -e .` or update lhtwin/firmware.py")
+                              "rebuild with `pip install -e .` or update lighthouse/firmware.py")
     if sz(_C_WIRE_VERSION) != 1:
         raise ImportError(f"wire version {sz(_C_WIRE_VERSION)} unknown to this binding")
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lhtwin import firmware as fw
+from lighthouse import firmware as fw
 
 REC = Path(__file__).resolve().parents[2] / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 
@@ -20,7 +20,7 @@ def test_rate_unknown_before_lock():
 
 @pytest.mark.skipif(not REC.exists(), reason=f"{REC} not present")
 def test_real_capture_rate():
-    from lhtwin.libsurvive import read_recording
+    from lighthouse.libsurvive import read_recording
     rec = read_recording(REC, "HMD")
     out = {}
     for corr in (True, False):

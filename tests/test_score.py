@@ -1,4 +1,4 @@
-"""Scoring against the CRLB: rmse/std over the bound per DoF and NEES (lhtwin/score.py), from
+"""Scoring against the CRLB: rmse/std over the bound per DoF and NEES (evaluation/score.py), from
 memory and through `lhtwin score` with and without the sidecars."""
 import json
 import shutil

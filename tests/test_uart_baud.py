@@ -3,7 +3,7 @@ image uses it for USART1 and the host gets it from the built library."""
 import re
 from pathlib import Path
 
-from lhtwin import firmware as fw
+from lighthouse import firmware as fw
 
 FW = Path(__file__).resolve().parent.parent / "firmware"
 

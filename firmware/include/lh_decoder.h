@@ -2,7 +2,7 @@
  * lh_decoder.h - portable Lighthouse V1 pulse decoder: pulses in, measurement frames out.
  *
  * C11, no heap, no hardware access: the same code runs on the STM32F407 boards and, through
- * the Python binding (lhtwin/firmware.py), on the host for the twin and for real recordings.
+ * the Python binding (lighthouse/firmware.py), on the host for the twin and for real recordings.
  *
  * Stages (firmware/src/; lh_decoder.c holds the configuration and the entry points):
  *   reorder   lh_reorder.c: pulse records arrive in falling-edge order and out of order

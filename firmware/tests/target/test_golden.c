@@ -1,7 +1,7 @@
 /*
  * test_golden.c - the Cortex-M4 build of the decoder against the host build's output.
  * The vectors (GOLDEN_HEADER, made by make_golden.py) hold a pulse stream and every frame
- * the host decoder (x86-64, lhtwin/firmware.py) produced for it.  Two passes:
+ * the host decoder (x86-64, lighthouse/firmware.py) produced for it.  Two passes:
  *   direct   pulses -> lh_decoder_push/pop
  *   wire     pulses -> lh_ring -> lh_uplink (PULSES frames, bytes) -> lh_frame_reader ->
  *            lh_decoder: the board's whole output path, then the host's input path
