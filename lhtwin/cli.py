@@ -376,7 +376,7 @@ def cmd_record(a) -> int:
     import time
     deadline = time.monotonic() + a.seconds if a.seconds else None
     stop = (lambda: time.monotonic() > deadline) if deadline else (lambda: False)
-    baud = a.baud or fw.uart_baud()
+    baud = a.baud or fw.UART_BAUD
     chunks = (serial_chunks(a.serial, baud, stop) if a.serial else udp_chunks(a.udp, stop))
     out = _outfile(a.output)
     stats, reader = record(chunks, out, meta, max_frames=a.frames)
@@ -388,10 +388,10 @@ def cmd_record(a) -> int:
 def cmd_stream(a) -> int:
     from lighthouse.live import capture_frames, open_writer, stream
 
-    from lighthouse.firmware import uart_baud
+    from lighthouse.firmware import UART_BAUD
 
     frames = capture_frames(a.capture)
-    write, close = open_writer(serial_port=a.serial, baud=a.baud or uart_baud(), udp=a.udp,
+    write, close = open_writer(serial_port=a.serial, baud=a.baud or UART_BAUD, udp=a.udp,
                                pty=a.pty)
     try:
         while True:
@@ -608,7 +608,7 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")
     src.add_argument("--udp", metavar="HOST:PORT", help="listen for UDP datagrams")
     s.add_argument("--baud", type=int, help="serial rate (default: the board's, LH_UART_BAUD "
-                   "in the firmware: 2000000)")
+                   "in firmware/include/lh_wire.h: 2000000)")
     s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
     s.add_argument("--scene", help="scene whose rig and stations go into the capture "
                    "(default: the jig's hardware stack, scenes/jig.toml)")
@@ -628,7 +628,7 @@ def build_parser() -> argparse.ArgumentParser:
     dst.add_argument("--udp", metavar="HOST:PORT")
     dst.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its name")
     s.add_argument("--baud", type=int, help="serial rate (default: the board's, LH_UART_BAUD "
-                   "in the firmware: 2000000)")
+                   "in firmware/include/lh_wire.h: 2000000)")
     s.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
     s.add_argument("--loop", action="store_true")
     s.set_defaults(func=cmd_stream)

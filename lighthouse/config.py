@@ -362,8 +362,8 @@ class Noise:
     # The receiver's own crystal error: its capture timer runs at (1 + ppm 1e-6) times the
     # nominal rate, while the stations' rotors keep theirs.  A plain crystal is specified to
     # +-20..50 ppm (e.g. Abracon ABM8: +-20 ppm at 25 C); the real headset capture's clock
-    # runs -6.8 ppm against its stations (lighthouse.pipeline.frames_clock_ppm on the decoded
-    # frames: 1,599,989 ticks per 1,600,000-tick cycle).  Signed: a slow crystal is negative.
+    # runs -6.85 ppm against its stations (the decoder's Decoder.rate_ppm; firmware/DECODER.md
+    # "Clock rate").  Signed: a slow crystal is negative.
     receiver_clock_ppm: float = 20.0
 
     SIGNED = ("receiver_clock_ppm",)

@@ -455,11 +455,6 @@ def decode_angles_payload(payload: bytes, n_channels: int, n_stations: int) -> F
 
 
 # ---- the board's constants in its headers ------------------------------------------------------
-FIRMWARE_DIR = Path(__file__).resolve().parent.parent / "firmware"
-# The board's UART rate is declared once, in the target firmware (lh_output.h LH_UART_BAUD).
-UART_H = FIRMWARE_DIR / "target" / "include" / "lh_output.h"
-
-
 def header_defines(path) -> dict[str, int]:
     """The integer `#define LH_...` constants of a firmware header (the one reader of them:
     twin/board.py uses it for lh_wire.h)."""
@@ -468,13 +463,3 @@ def header_defines(path) -> dict[str, int]:
                                   Path(path).read_text(encoding="utf-8"), flags=re.M):
         out[name] = int(value, 0)
     return out
-
-
-def uart_baud() -> int:
-    """The board's serial rate: the binding's when it exports one, else LH_UART_BAUD from the
-    target firmware's header (lh_output.h), the same number the board is built with."""
-    info = board_info()
-    for key in ("uart_baud", "LH_UART_BAUD"):
-        if key in info:
-            return int(info[key])
-    return header_defines(UART_H)["LH_UART_BAUD"]

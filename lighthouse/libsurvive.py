@@ -258,21 +258,23 @@ def read_recording(path, device: str = "HMD") -> Recording:
     return read_recordings(path, [device])[device]
 
 
-def decode_recording(rec: Recording, n_stations: int = 2):
+def decode_recording(rec: Recording, n_stations: int = 2, rate_correction: bool = False):
     """The firmware decoder (through the binding) over one device's pulses: (decoder, frames).
-    Raises InputError when the device has more inputs than the decoder takes."""
+    rate_correction: angles corrected by the receiver's measured clock rate (the project's
+    angles, decode_device) or not (libsurvive's, to compare with).  Raises InputError when
+    the device has more inputs than the decoder takes."""
     from .firmware import board_info
     limit = board_info()["LH_MAX_CHANNELS"]
     if rec.n_channels > limit:
         raise InputError(rec.path or None, "device", f"{rec.device}: {rec.n_channels} inputs, "
                          f"the decoder takes at most {limit} (LH_MAX_CHANNELS)")
     # centre_floor: libsurvive takes the pulse centre at whole ticks; matching its convention
-    # is what makes a difference an error rather than a rounding.  rate_correction off:
-    # libsurvive uses the nominal rotor period (the capture's clock is ~-6 ppm off, up to
-    # 7.6e-5 rad of difference with the decoder's correction on).
+    # is what makes a difference an error rather than a rounding.  libsurvive uses the nominal
+    # rotor period (the capture's clock is -6.8 ppm off: up to 1.7e-5 rad of difference with
+    # the decoder's correction on).
     dec = Decoder(tick_hz=LIBSURVIVE_TICK_HZ, counter_bits=LIBSURVIVE_COUNTER_BITS,
                   n_channels=rec.n_channels, n_stations=n_stations, centre_floor=True,
-                  rate_correction=False)
+                  rate_correction=rate_correction)
     frames = dec.feed(rec.pulses)
     frames = frames + dec.flush()
     return dec, frames
@@ -564,6 +566,7 @@ class DeviceImport:
     truth: tuple | None       # (t_s, positions, quats) of the node frame, from libsurvive's POSE
     truth_frame: str
     n_angles_unmapped: int
+    receiver_clock_ppm: float   # the decoder's measured rate (its angles corrected by it)
 
 
 # libsurvive's POSE lines give the pose of this body frame of the device (CONFIG
@@ -582,7 +585,7 @@ def decode_device(rec: Recording, stations_json=None) -> DeviceImport:
     sidecar = read_stations_json(stations_json) if stations_json else None
     rig, rig_doc = device_rig(rec)
     n_st = station_count(rec, sidecar)
-    dec, frames = decode_recording(rec, n_st)
+    dec, frames = decode_recording(rec, n_st, rate_correction=True)
     ootx = {k: ({f: v for f, v in o.items() if f != "payload"} if o else None)
             for k, o in dec.ootx.items()}
     stations, info, note = recording_stations(rec, ootx, n_st, sidecar, stations_json)
@@ -607,7 +610,7 @@ def decode_device(rec: Recording, stations_json=None) -> DeviceImport:
                      f"{LIBSURVIVE_POSE_FRAME}: not converted to the node frame)")
         truth = (t, pos, q)
     return DeviceImport(rec.device, table, rig, rig_doc, stations, info, note, ootx, dec.stats,
-                        tb, truth, frame, unmapped)
+                        tb, truth, frame, unmapped, dec.rate_ppm)
 
 
 def angles_meta(d: DeviceImport, rec_path) -> dict:
@@ -625,6 +628,8 @@ def angles_meta(d: DeviceImport, rec_path) -> dict:
                           "first_tick": d.time_base.first_tick, "host_s": d.time_base.host_s,
                           "tick_hz": d.time_base.tick_hz},
             "decoder_stats": d.stats,
+            "receiver_clock_ppm": None if np.isnan(d.receiver_clock_ppm) else d.receiver_clock_ppm,
+            "angles_rate_corrected": True,
             "angles_on_unmapped_channels": d.n_angles_unmapped}
 
 
@@ -804,6 +809,7 @@ def compare_libsurvive(rec_path, device: str = "HMD", n_stations: int | None = N
         "station_to_lh": {str(s): rule[s] for s in range(n_stations)},
         "mapping_check": mapping_check,
         "stats": dec.stats,
+        "receiver_clock_ppm": None if np.isnan(dec.rate_ppm) else float(dec.rate_ppm),
         "ootx": _ootx_out(dec, n_stations),
     }
 

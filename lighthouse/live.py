@@ -169,7 +169,7 @@ def stream(frames: list[tuple[float, bytes]], write, *, speed: float = 1.0, stop
 
 def open_writer(serial_port=None, baud=None, udp=None, pty=False):
     """A write(bytes) function for the chosen output, and a closer.  baud: the serial rate,
-    default the board's (firmware.uart_baud)."""
+    default the board's (firmware.UART_BAUD, LH_UART_BAUD in lh_wire.h)."""
     if pty:
         import tty
 
@@ -184,7 +184,7 @@ def open_writer(serial_port=None, baud=None, udp=None, pty=False):
     import serial
 
     try:
-        ser = serial.Serial(serial_port, baudrate=baud or fw.uart_baud(), write_timeout=5)
+        ser = serial.Serial(serial_port, baudrate=baud or fw.UART_BAUD, write_timeout=5)
     except (serial.SerialException, OSError) as e:
         raise InputError(serial_port, None, f"cannot open serial port: {e}") from None
     return ser.write, ser.close

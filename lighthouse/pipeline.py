@@ -120,22 +120,6 @@ def group_measurements(table: AngleTable, rig: Rig, stations: list[Station],
     return out
 
 
-def frames_clock_ppm(frames: "fw.Frames", tick_hz: int, counter_bits: int) -> float | None:
-    """The receiver's clock rate against the stations', from the decoder's frames: the median
-    of the cycle reference's step per cycle (t_ref, one station-0 flash a cycle) against its
-    nominal length (a whole number of 1/120 s slots), as (rate / nominal - 1) 1e6.  Positive:
-    the receiver's crystal runs fast.  None with fewer than 3 frames."""
-    from .geometry import SLOT_S
-    if len(frames) < 3:
-        return None
-    ref = unwrap_ticks(frames.t_ref, int(frames.t_ref[0]), counter_bits).astype(float)
-    step = np.diff(ref) / np.maximum(np.diff(frames.cycle.astype(np.int64)), 1)
-    slot = SLOT_S * tick_hz
-    per = float(np.median(step))
-    nominal = max(round(per / slot), 1) * slot
-    return (per / nominal - 1.0) * 1e6
-
-
 def poses_in_frame(poses, rig: Rig, frame: str, source="--frame"):
     """A pose table of node frames -> the same poses of each node's body frame `frame`
     (config.Node.frames, e.g. an imported headset's "head"), covariance carried along

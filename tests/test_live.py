@@ -177,11 +177,10 @@ def _pty_speed(fd) -> int:
 
 def test_record_and_stream_at_the_boards_rate_over_a_pty(capture, tmp_path):
     """lhtwin record --serial and lhtwin stream --serial open the port at the board's rate
-    (LH_UART_BAUD, one constant in the firmware), not a guess: a real board sends at it."""
+    (LH_UART_BAUD, one constant in lh_wire.h), not a guess: a real board sends at it."""
     import termios
 
-    from lighthouse.firmware import uart_baud
-    baud = uart_baud()
+    baud = fw.UART_BAUD
     assert baud == 2_000_000
     want = getattr(termios, f"B{baud}")
     path, sim, scene = capture
