@@ -417,12 +417,6 @@ class FrameReader:
             yield from self.feed(c)
 
     @property
-    def rate_ppm(self) -> float:
-        """The receiver's clock rate against the stations', measured from the slot period
-        (ppm, positive: receiver ticks fast); NaN before it was measured."""
-        return float(_LIB.lh_decoder_rate_ppm(self._state))
-
-    @property
     def stats(self) -> dict:
         s = self._r.stats
         return {n: int(getattr(s, n)) for n in READER_STATS_FIELDS}

@@ -798,9 +798,10 @@ def compare_libsurvive(rec_path, device: str = "HMD", n_stations: int | None = N
         "n_reference_unmatched": n_ref - int(len(ri)),
         "n_decoded_extra": int(len(dec_keys) - len(di)),
         "n_decoded_conflicting": n_conflict,
-        "matched_fraction": float(len(ri) / n_ref) if n_ref else float("nan"),
-        "max_abs_diff_rad": float(diff.max()) if len(diff) else float("nan"),
-        "median_abs_diff_rad": float(np.median(diff)) if len(diff) else float("nan"),
+        # null, not NaN, where undefined (no A lines: nothing to compare with): valid JSON
+        "matched_fraction": float(len(ri) / n_ref) if n_ref else None,
+        "max_abs_diff_rad": float(diff.max()) if len(diff) else None,
+        "median_abs_diff_rad": float(np.median(diff)) if len(diff) else None,
         "diff_breakdown": {"within_print_rounding": int(within.sum()),
                            "beyond_5.3e-7": int((diff > 5.3e-7).sum()),
                            "one_tick": int(one_tick.sum()),
@@ -816,8 +817,12 @@ def compare_libsurvive(rec_path, device: str = "HMD", n_stations: int | None = N
 
 def format_comparison(r: dict) -> str:
     """The comparison as a few lines for the terminal."""
-    lines = [f"{r['device']}: {r['n_pulses']} pulses on {r['n_channels']} channels; "
-             f"libsurvive angles {r['n_reference']}, ours {r['n_decoded']}",
+    head = (f"{r['device']}: {r['n_pulses']} pulses on {r['n_channels']} channels; "
+            f"libsurvive angles {r['n_reference']}, ours {r['n_decoded']}")
+    if r["matched_fraction"] is None or r["median_abs_diff_rad"] is None:
+        return head + "\n" + ("no libsurvive angles (A lines) to compare with" if not
+                              r["n_reference"] else "none of libsurvive's angles matched")
+    lines = [head,
              f"matched_fraction {r['matched_fraction']:.4f} ({r['n_matched']} matched, "
              f"{r['n_reference_unmatched']} of libsurvive's missing, {r['n_decoded_conflicting']} "
              f"conflicting, {r['n_decoded_extra']} extra before libsurvive's lock)",

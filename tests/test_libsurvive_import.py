@@ -205,3 +205,23 @@ def test_poses_in_a_body_frame():
     assert j[3:, 3:] == pytest.approx(cov[0][3:, 3:])
     with pytest.raises(InputError, match="no frame 'chin'"):
         poses_in_frame(poses, rig, "chin")
+
+
+def test_every_device_with_pulses(tmp_path):
+    """A second device with pulses but no CONFIG: import takes the headset and skips it with
+    the reason; compare --device all covers both (the second has no angles to compare with)."""
+    lines = gzip.open(REC, "rt").read().splitlines(keepends=True)
+    extra = [l.replace(" HMD C ", " WM0 C ", 1) for l in lines[:20000] if " HMD C " in l]
+    src = tmp_path / "two.rec"
+    src.write_text("".join(lines + extra))
+    res = ls.import_recording(src, tmp_path / "out")
+    assert res["HMD"]["n_angles"] > 20000
+    assert "no CONFIG" in res["WM0"]["skipped"]
+    with pytest.raises(InputError, match="CONFIG"):
+        ls.import_recording(src, tmp_path / "out2", devices=["WM0"])
+    run = _run("compare-libsurvive", src, "--json", tmp_path / "c.json")
+    assert run.returncode == 0, run.stderr
+    doc = json.loads((tmp_path / "c.json").read_text())
+    assert set(doc["devices"]) == {"HMD", "WM0"}
+    assert doc["devices"]["WM0"]["matched_fraction"] is None
+    assert "no libsurvive angles" in run.stdout
