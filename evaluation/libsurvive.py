@@ -16,8 +16,20 @@ from scipy.spatial.transform import Rotation
 from lighthouse.geometry import pose_in_frame, quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from lighthouse.libsurvive import LIBSURVIVE_POSE_FRAME, DeviceImport, libsurvive_poses, time_base
 
-# One cycle of the decoder: a slot group of 4 sweeps (2 rotors x 2 stations) at 120 slots/s.
+# One cycle of the decoder with two stations: a slot group of 4 sweeps (2 rotors x 2
+# stations) at 120 slots/s; with another station count, the poses' own cycle spacing.
 CYCLE_S = 4.0 / 120.0
+
+
+def cycle_seconds(poses) -> float:
+    """The cycle's length from the poses: the median time per cycle number between
+    consecutive rows of one node (CYCLE_S with fewer than two)."""
+    if len(poses) < 2:
+        return CYCLE_S
+    o = np.argsort(poses.cycle, kind="stable")
+    dc, dt = np.diff(poses.cycle[o]), np.diff(poses.t_s[o])
+    ok = dc > 0
+    return float(np.median(dt[ok] / dc[ok])) if ok.any() else CYCLE_S
 
 
 def nearest_within(t_ref: np.ndarray, t: np.ndarray, tol: float):
@@ -31,6 +43,13 @@ def nearest_within(t_ref: np.ndarray, t: np.ndarray, tol: float):
     return np.where(np.abs(t[j] - t_ref) <= tol, j, -1)
 
 
+def _rows(poses, mask):
+    from dataclasses import replace
+    return replace(poses, **{f: getattr(poses, f)[mask] for f in
+                             ("cycle", "t_s", "node", "status", "position", "quat_wxyz",
+                              "n_angles")}, cov=None)
+
+
 def fit_body_transform(p_ours, q_ours, p_ref, q_ref) -> dict:
     """The constant node_from_body transform T with ref = ours * T, least squares: rotation the
     chordal mean of R_ours^-1 R_ref, translation the mean of R_ours^-1 (p_ref - p_ours)."""
@@ -41,7 +60,7 @@ def fit_body_transform(p_ours, q_ours, p_ref, q_ref) -> dict:
                                                              rotation_to_quat_wxyz(rel)]}
 
 
-def compare_poses(rec, d: DeviceImport, poses, cycle_s: float = CYCLE_S,
+def compare_poses(rec, d: DeviceImport, poses, cycle_s: float | None = None,
                   span: tuple[float, float] | None = None) -> dict:
     """Our PoseTable of the device against libsurvive's POSE lines: the `poses` object of
     compare-libsurvive's JSON (docs/formats.md).  span: only libsurvive's poses in this time
@@ -55,6 +74,8 @@ def compare_poses(rec, d: DeviceImport, poses, cycle_s: float = CYCLE_S,
     ok = (poses.status == "ok") & (poses.node == node.name)
     order = np.argsort(poses.t_s[ok], kind="stable")
     t_o, p_o, q_o = poses.t_s[ok][order], poses.position[ok][order], poses.quat_wxyz[ok][order]
+    if cycle_s is None:
+        cycle_s = cycle_seconds(_rows(poses, poses.node == node.name))
     j = nearest_within(t_ref, t_o, cycle_s)
     hit = j >= 0
     n_ref = int(len(t_ref))
