@@ -26,10 +26,12 @@ from .nelder_mead import solve_nelder_mead
 from .objective import Objective
 from .prior import Prior
 from .rotations import euler_to_matrix, log_so3, matrix_to_euler
-from .uncertainty import laplace_covariance, to_euler_covariance
+from .uncertainty import to_euler_covariance
 
 SIGMA_PAPER = np.radians(2.5)      # the paper's likelihood width (eq. 4)
-DEFAULT_PRIOR = Prior.upright(cone_deg=60.0, width_deg=5.0)
+DEFAULT_SOLVER = "lm"              # the paper's Nelder-Mead ("nelder-mead") stays the baseline
+DEFAULT_PRIOR_CONE_DEG = 60.0      # a board lying face up, as on the jig (rig: prior_cone_deg)
+DEFAULT_PRIOR = Prior.upright(cone_deg=DEFAULT_PRIOR_CONE_DEG, width_deg=5.0)
 # Rank test: smallest / largest singular value of the data Jacobian with the position columns
 # in units of the array's size (so both blocks are "radians of angle per radian of pose").
 # Genuine unobservability gives ratios at rounding level (< 1e-9); the weakest well-posed
@@ -108,19 +110,51 @@ def explore(model: MeasurementModel, angles, sigma, prior: Prior):
     like = Objective(model, angles, sigma, Prior.none())
     minima = _cluster([solve_lm(like, s.position, s.rotation, max_iter=60)
                        for s in multi_starts(model, angles)])
-    cands = [{"result": m, "rms": like.rms_residual(m.position, m.rotation),
-              "prior_nll": prior.nll(m.position, m.rotation)}
-             for m in minima if plausible(model, like, m.position, m.rotation)]
+    def cand(m, ok):
+        return {"result": m, "position": m.position, "rotation": m.rotation, "plausible": ok,
+                "rms": like.rms_residual(m.position, m.rotation),
+                "prior_nll": prior.nll(m.position, m.rotation)}
+    cands = [cand(m, True) for m in minima if plausible(model, like, m.position, m.rotation)]
     if not cands:  # nothing plausible: keep the raw best so that the caller can report it
-        cands = [{"result": minima[0], "rms": like.rms_residual(minima[0].position,
-                                                                 minima[0].rotation),
-                  "prior_nll": prior.nll(minima[0].position, minima[0].rotation)}]
+        cands = [cand(minima[0], False)]
     best_rms = min(c["rms"] for c in cands)
     fit = [c for c in cands if c["rms"] ** 2 - best_rms ** 2 < AMBIGUITY_RMS_RAD ** 2]
     accepted = [c for c in fit if c["prior_nll"] < AMBIGUITY_NATS]
     ordered = sorted(accepted, key=lambda c: c["rms"]) + \
         sorted([c for c in cands if not any(c is a for a in accepted)], key=lambda c: c["rms"])
     return ordered, len(fit), len(accepted)
+
+
+def rank_status(sv: np.ndarray, n: int) -> str:
+    """'' when the scaled data Jacobian has full rank, else the status.  All singular values
+    zero (every photodiode at one point, nothing observed) is rank-deficient too."""
+    if sv[-1] <= RANK_RTOL * sv[0]:
+        ratio = sv[-1] / sv[0] if sv[0] > 0 else 0.0
+        return (f"rank-deficient: singular value ratio {ratio:.1e} <= {RANK_RTOL:g} "
+                f"({n} angles)")
+    return ""
+
+
+def prior_status(prior: Prior, R) -> str:
+    tilt = np.degrees(prior.tilt(np.asarray(R)))
+    return (f"rejected by the prior ({prior.describe()}): the fit tilts {tilt:.0f} deg from "
+            f"upright (--prior-cone-deg or the rig's prior_cone_deg)")
+
+
+def ambiguity_status(n_like: int, n_post: int, prior: Prior, best: dict) -> str:
+    """The status explore's counts give: '' (ok), 'note: ...' (ok, with a note) or why not."""
+    if n_post > 1:
+        return (f"ambiguous: {n_post} plausible minima fit the angles equally well (rms "
+                f"within {AMBIGUITY_RMS_RAD:g} rad; prior: {prior.describe()})")
+    if n_post == 0:
+        if best.get("plausible", True) is False:
+            return ("no plausible minimum: every fit puts a photodiode behind, beyond "
+                    f"{MAX_RANGE_M:g} m of or facing away from a station that saw it")
+        return prior_status(prior, best["rotation"])
+    if n_like > 1:
+        return (f"note: ambiguity among {n_like} plausible minima of the likelihood resolved "
+                f"by the prior ({prior.describe()})")
+    return ""
 
 
 def scaled_singular_values(model: MeasurementModel, obj: Objective, p, R) -> np.ndarray:
@@ -139,10 +173,16 @@ def _fill(est: PoseEstimate, obj: Objective, res, model: MeasurementModel):
     est.rms_residual_rad = obj.rms_residual(res.position, res.rotation)
 
 
-def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str = "nelder-mead",
+def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str = DEFAULT_SOLVER,
              sigma: float = SIGMA_PAPER, prior: Prior | None = DEFAULT_PRIOR, x0=None,
-             covariance: bool = True) -> PoseEstimate:
+             covariance: bool = True, errors=None) -> PoseEstimate:
+    """One measurement's pose (the module docstring's pipeline): the reference the batched
+    path (batch.estimate_batch) is tested equal to.  errors: consistency.DeclaredErrors for
+    the residual test and the covariance (default: the model's files, typical angle noise)."""
+    from .consistency import DeclaredErrors, consistency, inconsistent_status
+
     prior = prior if prior is not None else Prior.none()
+    errors = errors if errors is not None else DeclaredErrors.of(model)
     if measurement.stations is not None and tuple(measurement.stations) != model.station_names:
         raise ValueError(f"measurement stations {measurement.stations} != model's "
                          f"{model.station_names}")
@@ -172,15 +212,11 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
         else:
             cands, n_like, n_post = explore(model, angles, sigma, prior)
             best = cands[0]["result"]
-            if n_post > 1:
-                est.status = (f"ambiguous: {n_post} plausible minima fit the angles equally "
-                              f"well (rms within {AMBIGUITY_RMS_RAD:g} rad; prior: "
-                              f"{prior.describe()})")
-            elif n_post == 0:
-                est.status = "no plausible minimum"
-            elif n_like > 1:
-                est.note = (f"ambiguity among {n_like} plausible minima of the likelihood "
-                            f"resolved by the prior ({prior.describe()})")
+            st = ambiguity_status(n_like, n_post, prior, cands[0])
+            if st.startswith("note:"):
+                est.note = st[5:].strip()
+            elif st:
+                est.status = st
             est.alternatives = [
                 {"position": c["result"].position, "quat_wxyz": rotation_to_quat_wxyz(
                     Rotation.from_matrix(c["result"].rotation)), "rms_residual_rad": c["rms"],
@@ -191,11 +227,20 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
 
     sv = scaled_singular_values(model, obj, res.position, res.rotation)
     est.singular_values = sv
-    if sv[-1] < RANK_RTOL * sv[0]:
-        est.status = (f"rank-deficient: singular value ratio {sv[-1] / sv[0]:.1e} "
-                      f"< {RANK_RTOL:g} ({n} angles)")
+    if est.status == "ok":
+        est.status = rank_status(sv, n) or "ok"
+    _, jac = obj.residuals_and_jacobian(res.position, res.rotation)
+    jp = jac[obj.n:]
+    expected, cons, cov = consistency(
+        model, errors, res.position[None], res.rotation[None], obj.mask[None],
+        [est.rms_residual_rad], prior_hessian=(jp.T @ jp)[None] if len(jp) else None)
+    est.expected_rms_rad = float(expected[0])
+    if est.status == "ok" and not cons[0]:
+        est.status = (prior_status(prior, res.rotation)
+                      if prior.nll(res.position, res.rotation) >= AMBIGUITY_NATS else
+                      inconsistent_status(est.rms_residual_rad, est.expected_rms_rad))
     if covariance:
-        est.covariance = laplace_covariance(obj, res.position, res.rotation)
+        est.covariance = cov[0]
         est.euler_covariance = to_euler_covariance(est.covariance, res.rotation)
     return est
 
@@ -217,70 +262,6 @@ def estimate_many(measurements: Iterable[Measurement], model: MeasurementModel |
     return out
 
 
-def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
-                   cycles=None, times=None, sigma: float = SIGMA_PAPER,
-                   prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
-                   progress=None) -> list[PoseEstimate]:
-    """estimate(..., solver="lm") for N measurements of one node at once: (N, P, S, 2) angles.
 
-    The same pipeline, vectorised: triangulation starts (initial.triangulation_starts), one
-    batched LM (lm.solve_lm_batch, the single solver's algorithm and stopping rules), the rank
-    test and the Laplace covariance on stacked matrices.  A measurement the batch cannot take
-    as is (no triangulation start, so the multi-start exploration and its ambiguity checks are
-    needed; or not converged) goes through estimate() one at a time.  The result equals
-    estimate(solver="lm", x0=None) to rounding (tests/test_experiments.py)."""
-    from .initial import triangulation_starts
-    from .lm import BatchObjective, solve_lm_batch
 
-    prior = prior if prior is not None else Prior.none()
-    angles = np.asarray(angles, float)
-    n = len(angles)
-    node = node or model.node.name
-    cycles = np.arange(n) if cycles is None else np.asarray(cycles)
-    times = np.zeros(n) if times is None else np.asarray(times, float)
-    out: list[PoseEstimate | None] = [None] * n
-    present = ~np.isnan(angles)
-    n_angles = present.reshape(n, -1).sum(axis=1) if n else np.zeros(0, int)
-    ok_start, p0, r0 = (triangulation_starts(model, angles) if n else
-                        (np.zeros(0, bool), np.zeros((0, 3)), np.zeros((0, 3, 3))))
-    batch = np.flatnonzero(ok_start & (n_angles >= 6))
-    if batch.size:
-        bobj = BatchObjective(model, angles[batch], sigma, prior)
-        pb, rb, cost, iters, conv = solve_lm_batch(bobj, p0[batch], r0[batch])
-        r, jac = bobj.residuals_and_jacobian(pb, rb)
-        m_data = bobj.mask.shape[1]
-        rd = r[:, :m_data] * sigma
-        rms = np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
-        jd = jac[:, :m_data].copy() * (-sigma)          # data Jacobian d C / d[p, phi]
-        jd[..., :3] *= model.array_scale_m
-        sv = np.linalg.svd(jd, compute_uv=False)
-        cov = np.linalg.pinv(jac.transpose(0, 2, 1) @ jac) if covariance else None
-        quats = rotation_to_quat_wxyz(Rotation.from_matrix(rb))
-        for k, i in enumerate(batch):
-            if not conv[k]:
-                continue                                # one at a time below
-            est = PoseEstimate(node, int(cycles[i]), float(times[i]), "ok",
-                               n_angles=int(n_angles[i]), solver="lm", note="batched")
-            est.position, est.quat_wxyz = pb[k].copy(), quats[k]
-            est.euler = matrix_to_euler(rb[k])
-            est.nll = float(cost[k])
-            est.iterations, est.fevals = int(iters[k]), int(iters[k]) + 1
-            est.rms_residual_rad = float(rms[k])
-            est.singular_values = sv[k]
-            if sv[k][-1] < RANK_RTOL * sv[k][0]:
-                est.status = (f"rank-deficient: singular value ratio {sv[k][-1] / sv[k][0]:.1e} "
-                              f"< {RANK_RTOL:g} ({int(n_angles[i])} angles)")
-            if covariance:
-                est.covariance = cov[k]
-                est.euler_covariance = to_euler_covariance(cov[k], rb[k])
-            out[i] = est
-    done = sum(e is not None for e in out)
-    if progress is not None and done:
-        progress(done)
-    for i in range(n):
-        if out[i] is None:
-            out[i] = estimate(Measurement(node, int(cycles[i]), float(times[i]), angles[i]),
-                              model, solver="lm", sigma=sigma, prior=prior, covariance=covariance)
-            if progress is not None:
-                progress(1)
-    return out
+from .batch import estimate_batch  # noqa: E402  (the batched pipeline; it imports from here)

@@ -90,7 +90,7 @@ def triangulation_start(model: MeasurementModel, angles: np.ndarray) -> Start | 
         return None
     body = model.pd[ok]
     s = np.linalg.svd(body - body.mean(axis=0), compute_uv=False)
-    if s[1] < 1e-3 * s[0]:   # collinear photodiodes: rotation about their line undetermined
+    if s[1] <= 1e-3 * s[0]:  # collinear (or coincident) photodiodes: rotation undetermined
         return None
     p, R = rigid_fit(body, pts[ok])
     return Start(p, R, "triangulation", pts, n)
@@ -212,7 +212,7 @@ def triangulation_starts(model: MeasurementModel, angles: np.ndarray):
     bc = (body - cb[:, None]) * wgt[..., None]
     wc = (np.nan_to_num(pts) - cw[:, None]) * wgt[..., None]
     sb = np.linalg.svd(bc, compute_uv=False)                      # collinearity of the body
-    ok = (cnt >= 3) & (sb[:, 1] >= 1e-3 * sb[:, 0])
+    ok = (cnt >= 3) & (sb[:, 1] > 1e-3 * sb[:, 0])
     h = np.swapaxes(bc, 1, 2) @ wc                                # sum b w^T
     u, _, vt = np.linalg.svd(h)
     det = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))

@@ -72,6 +72,7 @@ class PoseEstimate:
     solver: str = ""
     note: str = ""                # e.g. how an ambiguity was resolved
     rms_residual_rad: float = np.nan
+    expected_rms_rad: float = np.nan   # what the declared errors give (consistency.py)
     singular_values: np.ndarray | None = None   # of the scaled data Jacobian (rank test)
     alternatives: list = field(default_factory=list)  # competing minima: dicts
 

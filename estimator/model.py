@@ -131,8 +131,8 @@ class MeasurementModel:
         """lighthouse.geometry.measured_angles for all photodiodes, stations and rotors in a few
         dozen numpy calls (the cost of one evaluation is the number of calls, not the
         arithmetic); with jacobian, also d C / d[position, phi_world].  Same formula as
-        geometry._rotor_angle (the tilt term's clip is dropped: |z tan(tilt) / r| < 1 holds
-        for any point off the rotor axis of a station with |tilt| < 45 deg)."""
+        geometry._rotor_angle, the tilt term's argument clipped to [-1, 1] as there (it leaves
+        that range within |tilt| of the rotor axis; the slope is 0 where clipped)."""
         r = _as_matrix(rotation)
         p = np.asarray(position, float)
         K = self._K
@@ -145,7 +145,7 @@ class MeasurementModel:
         b, c, a = u[..., :K], u[..., K:2 * K], u[..., 2 * K:3 * K]
         iab, iac = den[..., :K], den[..., K:]
         inv_r = np.sqrt(iab)
-        ut = c * inv_r * self._c_tan
+        ut = np.clip(c * inv_r * self._c_tan, -1.0, 1.0)
         tilt = np.arcsin(ut)
         phase_g = ax + self._c_gibphase
         f = (ax - tilt) + self._c_gibmag * np.sin(phase_g) - (self._c_phase
@@ -153,7 +153,8 @@ class MeasurementModel:
         shape = f.shape[:-1] + (self.n_st, 2)
         if not jacobian:
             return f.reshape(shape)
-        dasin = 1.0 / np.sqrt(1.0 - ut * ut)
+        one_m = 1.0 - ut * ut
+        dasin = np.where(one_m > 0.0, 1.0 / np.sqrt(np.maximum(one_m, 1e-300)), 0.0)
         k1 = (1.0 + self._c_gibmag * np.cos(phase_g)) * iab        # f_ax / (a^2 + b^2)
         k2 = self._c_m2curve * ay * iac                            # f_ay / (a^2 + c^2)
         k3 = dasin * self._c_tan * inv_r

@@ -13,12 +13,13 @@ from lighthouse.formats import PoseTable
 from lighthouse.geometry import Calibration
 from lighthouse.pipeline import NodeMeasurements
 
-from .api import DEFAULT_PRIOR, estimate, estimate_batch
+from .api import DEFAULT_PRIOR, DEFAULT_SOLVER, estimate, estimate_batch
+from .batch import flag_jumps
+from .consistency import DeclaredErrors
 from .measurement import Measurement
 from .model import MeasurementModel
 from .prior import Prior
 
-DEFAULT_SOLVER = "lm"       # Nelder-Mead ("nelder-mead") stays available: the paper's baseline
 
 
 def stations_with_ootx(stations: list[Station], ootx: dict | None) -> tuple[list[Station], dict]:
@@ -44,18 +45,29 @@ def describe_calibration(used: dict, calibrated: bool) -> str:
     return "calibration from " + ", ".join(f"{k}: {v}" for k, v in used.items())
 
 
+def node_prior(node, cone_deg: float | None = None) -> Prior:
+    """The upright prior for a node: cone_deg if given (--prior-cone-deg), else the rig's
+    prior_cone_deg for the node, else the estimator's default (api.DEFAULT_PRIOR_CONE_DEG)."""
+    cone = cone_deg if cone_deg is not None else node.prior_cone_deg
+    if cone is None:
+        return DEFAULT_PRIOR
+    return Prior.upright(cone_deg=float(cone), width_deg=DEFAULT_PRIOR.upright_width_deg)
+
+
 def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list[Station], *,
                    solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5, calibrated: bool = True,
                    progress=None, warm_start: bool = True, batch: bool = True,
-                   sigma_rad: float | None = None, prior=None) -> PoseTable:
+                   sigma_rad: float | None = None, prior=None, prior_cone_deg=None,
+                   angle_noise_sigma_rad: float | None = None, stream: bool = True) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
-    (estimator.api.estimate_batch: every measurement from its own triangulation start, one
-    batched LM); otherwise one estimate() per measurement, warm-started from the node's last
-    good pose.  Both reach the same optimum (tests/test_experiments.py).  sigma_rad, when
-    given, overrides sigma_deg (the likelihood's width).  prior: unless given, each node's
-    upright cone from the rig (config.Node.prior_cone_deg), else the estimator's default."""
+    (estimator.batch.estimate_batch; stream: warm starts from the node's neighbouring poses,
+    checked, and the jump test along the stream); otherwise one estimate() per measurement,
+    warm-started from the node's last good pose.  sigma_rad, when given, overrides sigma_deg
+    (the likelihood's width).  prior: unless given, node_prior(node, prior_cone_deg).
+    angle_noise_sigma_rad: the angle noise the consistency test and covariance assume (with
+    the stations' and rig's declared uncertainty); default the typical 65 urad."""
     given = prior
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
@@ -63,12 +75,14 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     for node_name, g in groups.items():
         node = rig.node(node_name)
         model = MeasurementModel(node, stations, calibrated=calibrated)
-        prior = given if given is not None else (
-            DEFAULT_PRIOR if node.prior_cone_deg is None else
-            Prior.upright(cone_deg=node.prior_cone_deg, width_deg=DEFAULT_PRIOR.upright_width_deg))
+        errors = DeclaredErrors.of(model, angle_noise_sigma_rad)
+        prior = given if given is not None else node_prior(node, prior_cone_deg)
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
-                                  sigma=sigma, prior=prior, progress=progress)
+                                  sigma=sigma, prior=prior, progress=progress, errors=errors,
+                                  stream=stream and warm_start)
+            if stream:
+                flag_jumps(ests)
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
             continue
         previous = None
@@ -76,7 +90,7 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
             m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
                             angles=g.angles[i])
             est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
-                           x0=previous if warm_start else None)
+                           x0=previous if warm_start else None, errors=errors)
             if est.status == "ok":
                 previous = est
             rows.append((g.cycle[i], g.t_s[i], node_name, est))
@@ -95,7 +109,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         position=np.array([r[3].position for r in rows], dtype=float).reshape(n, 3),
         quat_wxyz=np.array([r[3].quat_wxyz for r in rows], dtype=float).reshape(n, 4),
         n_angles=np.array([r[3].n_angles for r in rows], dtype=int),
-        cov=cov)
+        cov=cov,
+        rms_residual_rad=np.array([r[3].rms_residual_rad for r in rows], dtype=float))
 
 
 def masks_of(groups: dict[str, NodeMeasurements]) -> dict:

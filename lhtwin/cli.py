@@ -144,7 +144,8 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
 def cmd_estimate(a) -> int:
     from lighthouse.formats import read_angles, write_poses
     from lighthouse.pipeline import group_measurements
-    from estimator.nodes import describe_calibration, estimate_nodes, stations_with_ootx
+    from estimator.nodes import (describe_calibration, estimate_nodes, node_prior,
+                                 stations_with_ootx)
     from lighthouse.config import read_document
     from evaluation.score import write_poses_meta
 
@@ -159,7 +160,9 @@ def cmd_estimate(a) -> int:
     total = sum(len(g.cycle) for g in groups.values())
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
-                               calibrated=not a.no_calibration, progress=bar.update)
+                               calibrated=not a.no_calibration, progress=bar.update,
+                               prior_cone_deg=a.prior_cone_deg,
+                               angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"))
     out = _outfile(a.output)
     write_poses(out, poses)
     import numpy as np
@@ -167,7 +170,7 @@ def cmd_estimate(a) -> int:
                      angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
                      likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
                      calibrated=not a.no_calibration, calibration_source=cal_used,
-                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes})
+                     prior={n.name: node_prior(n, a.prior_cone_deg).describe() for n in rig.nodes})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")
@@ -374,6 +377,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--no-calibration", action="store_true",
                    help="ignore the stations' calibration in the measurement model")
+    s.add_argument("--prior-cone-deg", type=float, default=None,
+                   help="upright prior: half-angle (deg) of the cone around world up the node's "
+                        "z axis stays in, for every node (default: the rig's prior_cone_deg per "
+                        "node, else 60); 180 switches it off")
     s.set_defaults(func=cmd_estimate)
 
     s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")

@@ -137,6 +137,10 @@ class Node:
     # that its z axis (the board normal) stays in; None: the estimator's default (60 deg, a
     # board lying face up as on the jig).  A board strapped to a body faces any way but down.
     prior_cone_deg: float | None = None
+    # How far each photodiode may sit from its stated position (1 sigma per axis, m): the
+    # rig file's `photodiode_position_sigma_m` (top level, or per node to override); 0 = exact.
+    # The estimator's consistency test and covariance take it into account.
+    photodiode_position_sigma_m: float = 0.0
 
     @property
     def positions(self) -> np.ndarray:
@@ -173,6 +177,8 @@ class Rig:
         return {"nodes": [{
             "name": n.name, **({"body": n.body} if n.body else {}),
             **({"prior_cone_deg": n.prior_cone_deg} if n.prior_cone_deg is not None else {}),
+            **({"photodiode_position_sigma_m": n.photodiode_position_sigma_m}
+               if n.photodiode_position_sigma_m else {}),
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
@@ -193,6 +199,7 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 def parse_rig(doc: dict, path) -> Rig:
     top = Fields(doc, path, "")
+    pd_sigma = top.number("photodiode_position_sigma_m", 0.0, min=0.0, max=1.0)
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
         name = nf.string("name")
@@ -218,7 +225,8 @@ def parse_rig(doc: dict, path) -> Rig:
         if body is not None and not isinstance(body, str):
             raise nf.error("body", "expected a string")
         cone = nf.number("prior_cone_deg", min=1.0, max=180.0) if nf.has("prior_cone_deg") else None
-        nodes.append(Node(name, pds, body, cone))
+        nodes.append(Node(name, pds, body, cone,
+                          nf.number("photodiode_position_sigma_m", pd_sigma, min=0.0, max=1.0)))
     return Rig(nodes, str(path))
 
 
@@ -235,11 +243,18 @@ class Station:
     calibration: Calibration = field(default_factory=Calibration)
     ootx: dict = field(default_factory=dict)  # id, fw_version, hw_version, ... (OOTX v6)
     fov_phase_deg: tuple[float, float] = (32.0, 156.0)  # laser-on rotor phase (LighthouseRedox)
+    # How well the pose is known (1 sigma per axis): the station file's `position_sigma_m` and
+    # `orientation_sigma_deg`, 0 = exact.  The estimator's consistency test and covariance use them.
+    position_sigma_m: float = 0.0
+    orientation_sigma_deg: float = 0.0
 
     def to_dict(self) -> dict:
         return {"name": self.name, "index": self.index, **self.pose.to_dict(),
                 "calibration": self.calibration.to_dict(), "ootx": dict(self.ootx),
-                "fov_phase_deg": list(self.fov_phase_deg)}
+                "fov_phase_deg": list(self.fov_phase_deg),
+                **({"position_sigma_m": self.position_sigma_m} if self.position_sigma_m else {}),
+                **({"orientation_sigma_deg": self.orientation_sigma_deg}
+                   if self.orientation_sigma_deg else {})}
 
 
 # fw_version: bits 15..6 firmware build, bits 5..0 protocol version 6 (OOTX v6; libsurvive
@@ -279,7 +294,9 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
     if not 0 <= fov[0] < fov[1] <= 180:
         raise sf.error("fov_phase_deg", f"expected 0 <= start < end <= 180, got {list(fov)}")
     return Station(sf.string("name"), sf.integer("index", default_index, min=0, max=7),
-                   StationPose(position, rotation), cal, ootx, fov)
+                   StationPose(position, rotation), cal, ootx, fov,
+                   sf.number("position_sigma_m", 0.0, min=0.0, max=100.0),
+                   sf.number("orientation_sigma_deg", 0.0, min=0.0, max=180.0))
 
 
 def parse_stations(doc: dict, path) -> list[Station]:

@@ -17,7 +17,10 @@ from .errors import InputError
 
 ANGLE_COLUMNS = ["cycle", "t_s", "station", "rotor", "photodiode", "angle_rad"]
 POSE_COLUMNS = ["cycle", "t_s", "node", "status", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz",
-                "n_angles"]
+                "n_angles", "rms_residual_rad"]
+# rms of the fit's angle residuals (rad), written for every fitted row, ok or not; files
+# written before it existed are read without it.
+OPTIONAL_POSE_COLUMNS = ("rms_residual_rad",)
 # Covariance of [x, y, z, rx, ry, rz] (position, then a world-frame rotation vector), the
 # 21 upper-triangle entries row by row; optional columns.
 COV_COLUMNS = [f"cov_{i}{j}" for i in range(6) for j in range(i, 6)]
@@ -53,6 +56,7 @@ class PoseTable:
     quat_wxyz: np.ndarray  # (n, 4)
     n_angles: np.ndarray
     cov: np.ndarray | None = None  # (n, 6, 6)
+    rms_residual_rad: np.ndarray | None = None  # (n,), NaN where no fit
 
     def __len__(self):
         return len(self.cycle)
@@ -129,16 +133,18 @@ def write_poses(path, table: PoseTable) -> None:
         for i in range(len(table)):
             ok = table.status[i] == "ok"
             nums = [f"{v:.9f}" if ok else "" for v in (*table.position[i], *table.quat_wxyz[i])]
+            rms = np.nan if table.rms_residual_rad is None else table.rms_residual_rad[i]
             row = [int(table.cycle[i]), f"{table.t_s[i]:.9f}", table.node[i], table.status[i],
-                   *nums, int(table.n_angles[i])]
+                   *nums, int(table.n_angles[i]), "" if not np.isfinite(rms) else f"{rms:.6e}"]
             if table.cov is not None:
                 row += [f"{v:.6e}" if ok else "" for v in table.cov[i][iu]]
             w.writerow(row)
 
 
 def read_poses(path) -> PoseTable:
-    f, reader = _open_rows(path, POSE_COLUMNS)
+    f, reader = _open_rows(path, [c for c in POSE_COLUMNS if c not in OPTIONAL_POSE_COLUMNS])
     has_cov = all(c in reader.fieldnames for c in COV_COLUMNS)
+    has_rms = "rms_residual_rad" in reader.fieldnames
     rows = []
     with f:
         for line, row in enumerate(reader, start=2):
@@ -149,8 +155,11 @@ def read_poses(path) -> PoseTable:
             cov = None
             if has_cov:
                 cov = [_cell(path, line, row, c, float) if ok else np.nan for c in COV_COLUMNS]
+            rms = (_cell(path, line, row, "rms_residual_rad", float)
+                   if has_rms and row["rms_residual_rad"] else np.nan)
             rows.append((_cell(path, line, row, "cycle", int), _cell(path, line, row, "t_s", float),
-                         row["node"], status, nums, _cell(path, line, row, "n_angles", int), cov))
+                         row["node"], status, nums, _cell(path, line, row, "n_angles", int), cov,
+                         rms))
     n = len(rows)
     cov = None
     if has_cov:
@@ -163,7 +172,8 @@ def read_poses(path) -> PoseTable:
     return PoseTable(np.array([r[0] for r in rows], dtype=np.int64), np.array([r[1] for r in rows]),
                      np.array([r[2] for r in rows], dtype=object),
                      np.array([r[3] for r in rows], dtype=object), nums[:, :3], nums[:, 3:],
-                     np.array([r[5] for r in rows], dtype=int), cov)
+                     np.array([r[5] for r in rows], dtype=int), cov,
+                     np.array([r[7] for r in rows], dtype=float))
 
 
 @dataclass

@@ -22,7 +22,7 @@ from .schedule import make_schedule, sync_nominal_s
 from .stage import JigPoser, MotionPoser, Stage, StaticPoser
 from .sweep import angle_noise_s, crossings
 from .truthfile import attach_names
-from .world import believed_stations, jig_pose, rngs, true_jig_pose, true_rig, true_stations
+from .world import believed_rig, believed_stations, jig_pose, rngs, true_jig_pose, true_rig, true_stations
 
 
 @dataclass
@@ -267,7 +267,8 @@ def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
 
     nt_times = smp.times if not smp.static else np.array([start_time_s])
     node_truth = NodeTruth(nt_times, stage.node_names, smp.node_pos, smp.node_quat)
-    return SimResult(rec, truth, node_truth, st_true, st_believed, rig_true, scene.rig,
+    return SimResult(rec, truth, node_truth, st_true, st_believed, rig_true,
+                     believed_rig(scene.rig, noise),
                      bd.tick_hz, bd.counter_bits, seconds, start_time_s, faults.counter_start, log)
 
 

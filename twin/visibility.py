@@ -25,6 +25,7 @@ from lighthouse.config import Rig, Scene, Station
 from . import faults as F
 from .schedule import make_schedule
 from .simulate import NodeTruth, sweep_reach, true_world
+from .world import believed_rig
 
 
 @dataclass
@@ -83,6 +84,7 @@ def sweep_visibility(scene: Scene, seconds: float, seed: int = 0, ideal: bool = 
     node_truth = NodeTruth(nt_times, stage.node_names, smp.node_pos, smp.node_quat)
     return Visibility(S, sched.slot, sched.t_start, sched.sweeper, sched.rotor, ok, cr.t,
                       cr.angle, cr.pd_world, pd_node.astype(int), pd_in_node.astype(int),
-                      node_truth, w.stations_true, w.stations_believed, rig_true, scene.rig,
+                      node_truth, w.stations_true, w.stations_believed, rig_true,
+                      believed_rig(scene.rig, w.noise),
                       start_time_s,
                       seconds)

@@ -37,10 +37,21 @@ def true_stations(stations: list[Station], noise: Noise, rng) -> list[Station]:
 
 
 def believed_stations(stations: list[Station], noise: Noise) -> list[Station]:
-    """What the user knows: surveyed poses, and the calibration the stations' OOTX sends
-    (zero when the twin's calibration errors are off, so believing it stays right)."""
+    """What the user knows: surveyed poses with the survey's uncertainty (the twin's station
+    errors, declared as position_sigma_m / orientation_sigma_deg), and the calibration the
+    stations' OOTX sends (zero when the twin's calibration errors are off, so believing it
+    stays right)."""
     return [replace(s, calibration=copy.deepcopy(s.calibration) if noise.calibration
-                    else Calibration(), ootx=dict(s.ootx)) for s in stations]
+                    else Calibration(), ootx=dict(s.ootx),
+                    position_sigma_m=float(noise.station_position_sigma_m),
+                    orientation_sigma_deg=float(noise.station_orientation_sigma_deg))
+            for s in stations]
+
+
+def believed_rig(rig: Rig, noise: Noise) -> Rig:
+    """The rig as designed, declaring the placement tolerance the twin applies to it."""
+    return Rig([replace(n, photodiode_position_sigma_m=float(noise.photodiode_position_sigma_m))
+                for n in rig.nodes], rig.source)
 
 
 def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
@@ -49,7 +60,7 @@ def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
         pds = [Photodiode(p.name, p.channel,
                           p.position + rng.normal(0.0, noise.photodiode_position_sigma_m, 3),
                           p.normal.copy()) for p in n.photodiodes]
-        nodes.append(Node(n.name, pds, n.body))
+        nodes.append(Node(n.name, pds, n.body, n.prior_cone_deg))
     return Rig(nodes, rig.source)
 
 

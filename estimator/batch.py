@@ -1,0 +1,300 @@
+"""estimate() for many measurements of one node at once: the fast path `lhtwin estimate` runs.
+
+The single-measurement pipeline (api.estimate, docs/estimator.md), vectorised:
+1. every measurement with 3 or more triangulated photodiodes: its triangulation start
+   (initial.triangulation_starts) and one batched LM (lm.solve_lm_batch);
+2. on a stream (stream=True), each remaining measurement warm-started from the nearest good
+   pose of the same node at most WARM_MAX_GAP_S away, in rounds (a pose accepted in one round
+   warm-starts its neighbours in the next).  A warm result is kept only if it converged, its
+   residual is consistent with the declared errors (consistency.py), it is physically
+   plausible and inside the prior; otherwise
+3. the multi-start exploration (api.explore, all measurements' starts in one batched LM),
+   with the same clustering and ambiguity rules, and the final solve from the best minimum;
+4. rank test, residual consistency test and covariance on stacked matrices.
+The reference is api.estimate(solver="lm") one measurement at a time: the batch equals it
+(tests/test_batch.py); on a stream the warm start reaches the same minimum within the
+solver's tolerance whenever it is accepted (same test).
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lighthouse.geometry import rotation_to_quat_wxyz
+from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
+                  DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
+                  prior_status, rank_status)
+from .consistency import DeclaredErrors, consistency, inconsistent_status
+from .initial import multi_starts, triangulation_starts
+from .lm import BatchObjective, solve_lm_batch
+from .measurement import PoseEstimate
+from .model import MeasurementModel
+from .prior import Prior
+from .rotations import matrix_to_euler
+from .uncertainty import to_euler_covariance
+
+# The fastest a tracked body point moves (a running foot or a swung hand, ~5 m/s at peak) with
+# margin: a pose farther from both its neighbours than this speed allows is a jump.
+MAX_SPEED_M_S = 8.0
+JUMP_SLACK_M = 0.02        # plus this, and 5 of the poses' own position sigmas
+JUMP_WINDOW_S = 0.25       # neighbours farther apart in time say nothing
+WARM_MAX_GAP_S = 0.2       # a pose this far away in time still starts its neighbour's solve
+WARM_ROUNDS = 8
+EXPLORE_MAX_ITER = 60      # as api.explore
+
+
+def _solve(model, angles, p0, r0, sigma, prior, max_iter=None):
+    bobj = BatchObjective(model, angles, sigma, prior)
+    kw = {} if max_iter is None else {"max_iter": max_iter}
+    p, R, cost, iters, conv = solve_lm_batch(bobj, p0, r0, **kw)
+    r, _ = bobj.residuals_and_jacobian(p, R)
+    m = bobj.mask.shape[1]
+    rd = r[:, :m] * sigma
+    rms = np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
+    return p, R, cost, iters, conv, rms
+
+
+def plausible_batch(model: MeasurementModel, angles, p, R) -> np.ndarray:
+    """api.plausible for N poses at once."""
+    pw = model.world_points(p, R)                                   # (N, P, 3)
+    ps = model.station_points(pw)                                   # (N, P, S, 3)
+    seen = (~np.isnan(angles)).any(axis=3)                          # (N, P, S)
+    to_station = model.st_pos[None, None] - pw[:, :, None, :]
+    dist = np.linalg.norm(to_station, axis=3)
+    normals = model.node.normals @ np.swapaxes(R, 1, 2)             # (N, P, 3)
+    facing = np.einsum("npi,npsi->nps", normals, to_station) > 0
+    good = (ps[..., 0] > 0) & (dist < MAX_RANGE_M) & facing
+    return np.all(good | ~seen, axis=(1, 2))
+
+
+def _prior_nll(prior: Prior, p, R) -> np.ndarray:
+    if not prior.active:
+        return np.zeros(len(p))
+    rp, _ = prior.residuals_batch(p, R)
+    return 0.5 * (rp * rp).sum(axis=1)
+
+
+def _distinct_matrix(p, R) -> np.ndarray:
+    """(k, k) True where minima i and j are distinct (api._distinct)."""
+    dp = np.linalg.norm(p[:, None] - p[None], axis=2)
+    tr = np.einsum("aij,bij->ab", R, R)                              # trace(R_a R_b^T)
+    ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    return (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)
+
+
+def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sigma: float):
+    """api.explore for F measurements: every start of every measurement in one batched LM.
+    Returns, per measurement, (candidates, n_like, n_post) as api.explore does, candidates
+    as dicts with position, rotation, rms and prior_nll."""
+    starts = [multi_starts(model, a) for a in angles]
+    owner = np.concatenate([np.full(len(s), i) for i, s in enumerate(starts)]).astype(int)
+    p0 = np.array([s.position for ss in starts for s in ss])
+    r0 = np.array([s.rotation for ss in starts for s in ss])
+    p, R, cost, _, _, rms = _solve(model, angles[owner], p0, r0, sigma, Prior.none(),
+                                   EXPLORE_MAX_ITER)
+    ok_phys = plausible_batch(model, angles[owner], p, R)
+    pnll = _prior_nll(prior, p, R)
+    out = []
+    bounds = np.searchsorted(owner, np.arange(len(starts) + 1))
+    for i in range(len(starts)):
+        sl = np.arange(bounds[i], bounds[i + 1])
+        order = sl[np.argsort(cost[sl], kind="stable")]
+        dist = _distinct_matrix(p[order], R[order])
+        keep = []
+        for a in range(len(order)):
+            if all(dist[a, b] for b in keep):
+                keep.append(a)
+        minima = order[keep]
+        cands = [k for k in minima if ok_phys[k]] or [minima[0]]
+        c = [{"position": p[k], "rotation": R[k], "rms": float(rms[k]),
+              "prior_nll": float(pnll[k]), "plausible": bool(ok_phys[k])} for k in cands]
+        best_rms = min(x["rms"] for x in c)
+        fit = [x for x in c if x["rms"] ** 2 - best_rms ** 2 < AMBIGUITY_RMS_RAD ** 2]
+        accepted = [x for x in fit if x["prior_nll"] < AMBIGUITY_NATS]
+        ordered = sorted(accepted, key=lambda x: x["rms"]) + \
+            sorted([x for x in c if not any(x is a for a in accepted)], key=lambda x: x["rms"])
+        out.append((ordered, len(fit), len(accepted)))
+    return out
+
+
+def _nearest_seed(t, seeds_t, seeds_i):
+    """Index into seeds of the nearest one in time per t (or -1 beyond WARM_MAX_GAP_S)."""
+    if not len(seeds_t):
+        return np.full(len(t), -1)
+    order = np.argsort(seeds_t)
+    st = seeds_t[order]
+    k = np.clip(np.searchsorted(st, t), 1, len(st)) - 1
+    k2 = np.minimum(k + 1, len(st) - 1)
+    pick = np.where(np.abs(st[k2] - t) < np.abs(st[k] - t), k2, k)
+    gap = np.abs(st[pick] - t)
+    return np.where(gap <= WARM_MAX_GAP_S, seeds_i[order[pick]], -1)
+
+
+def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
+                   cycles=None, times=None, sigma: float = SIGMA_PAPER,
+                   prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
+                   errors: DeclaredErrors | None = None, stream: bool = False,
+                   progress=None) -> list[PoseEstimate]:
+    """estimate(..., solver="lm") for N measurements of one node: (N, P, S, 2) angles.
+
+    errors: the declared errors for the consistency test and the covariance (default: the
+    model's station and rig files with the typical angle noise, DeclaredErrors.of).  The
+    covariance is the pose error those errors give (consistency.consistency), not the Laplace
+    width of the likelihood.  stream: the measurements are one node's stream in time order
+    (times given): warm starts from neighbours (module docstring)."""
+    prior = prior if prior is not None else Prior.none()
+    errors = errors if errors is not None else DeclaredErrors.of(model)
+    angles = np.asarray(angles, float)
+    n = len(angles)
+    node = node or model.node.name
+    cycles = np.arange(n) if cycles is None else np.asarray(cycles)
+    times = np.zeros(n) if times is None else np.asarray(times, float)
+    present = ~np.isnan(angles)
+    n_angles = present.reshape(n, -1).sum(axis=1) if n else np.zeros(0, int)
+    P = np.full((n, 3), np.nan)
+    Rm = np.tile(np.eye(3), (max(n, 0), 1, 1))
+    have = np.zeros(n, bool)                  # a solution to report
+    status = np.array(["ok"] * n, dtype=object)
+    notes = [""] * n
+    alts: list[list] = [[] for _ in range(n)]
+    iters = np.zeros(n, int)
+    conv = np.zeros(n, bool)
+    enough = n_angles >= 6
+    for i in np.flatnonzero(~enough):
+        status[i] = f"underdetermined: {int(n_angles[i])} angles, need 6"
+    if n == 0:
+        return []
+
+    # 1. triangulation starts
+    ok_start, p0, r0 = triangulation_starts(model, angles)
+    tri = np.flatnonzero(ok_start & enough)
+    if tri.size:
+        p, R, _, it, cv, _ = _solve(model, angles[tri], p0[tri], r0[tri], sigma, prior)
+        P[tri], Rm[tri], iters[tri], conv[tri], have[tri] = p, R, it, cv, True
+    rest = np.flatnonzero(enough & ~(ok_start & conv))
+
+    # 2. warm starts on a stream
+    warm_ok = np.zeros(n, bool)
+    if stream and rest.size:
+        good = have & conv
+        todo = rest.copy()
+        for _ in range(WARM_ROUNDS):
+            seeds = np.flatnonzero(good)
+            src = _nearest_seed(times[todo], times[seeds], seeds)
+            use = todo[src >= 0]
+            if not use.size:
+                break
+            src = src[src >= 0]
+            p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
+            exp, cons, _ = consistency(model, errors, p, R, present[use], rms)
+            acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
+                (_prior_nll(prior, p, R) < AMBIGUITY_NATS)
+            idx = use[acc]
+            P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
+            warm_ok[idx] = good[idx] = True
+            for i in idx:
+                notes[i] = "warm start"
+            todo = np.setdiff1d(todo, idx)
+            if not acc.any():
+                break
+        rest = todo
+
+    # 3. multi-start exploration
+    if rest.size:
+        found = explore_batch(model, angles[rest], prior, sigma)
+        best_p = np.array([f[0][0]["position"] for f in found])
+        best_r = np.array([f[0][0]["rotation"] for f in found])
+        for k, i in enumerate(rest):
+            cands, n_like, n_post = found[k]
+            st = ambiguity_status(n_like, n_post, prior, cands[0])
+            if st.startswith("note:"):
+                notes[i] = st[5:].strip()
+            elif st:
+                status[i] = st
+            alts[i] = [{"position": c["position"],
+                        "quat_wxyz": rotation_to_quat_wxyz(Rotation.from_matrix(c["rotation"])),
+                        "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]}
+                       for c in cands[1:] if c["rms"] ** 2 - cands[0]["rms"] ** 2 <
+                       AMBIGUITY_RMS_RAD ** 2]
+        p, R, _, it, cv, _ = _solve(model, angles[rest], best_p, best_r, sigma, prior)
+        P[rest], Rm[rest], iters[rest], conv[rest], have[rest] = p, R, it, cv, True
+
+    # 4. rank, consistency, covariance
+    sel = np.flatnonzero(have)
+    bobj = BatchObjective(model, angles[sel], sigma, prior)
+    r, jac = bobj.residuals_and_jacobian(P[sel], Rm[sel])
+    m_data = bobj.mask.shape[1]
+    rd = r[:, :m_data] * sigma
+    rms = np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
+    cost = 0.5 * (r * r).sum(axis=1)
+    jd = jac[:, :m_data] * (-sigma)
+    jd[..., :3] *= model.array_scale_m
+    sv = np.linalg.svd(jd, compute_uv=False)
+    jp = jac[:, m_data:]
+    hp = jp.transpose(0, 2, 1) @ jp                                  # whitened prior
+    expected, cons, cov = consistency(model, errors, P[sel], Rm[sel], present[sel], rms,
+                                      prior_hessian=hp if jp.shape[1] else None)
+    pnll = _prior_nll(prior, P[sel], Rm[sel])
+    quats = rotation_to_quat_wxyz(Rotation.from_matrix(Rm[sel]))
+    out: list[PoseEstimate | None] = [None] * n
+    for k, i in enumerate(sel):
+        st = status[i]
+        if st == "ok":
+            st = rank_status(sv[k], int(n_angles[i])) or st
+        if st == "ok" and not cons[k]:
+            st = (prior_status(prior, Rm[sel][k]) if pnll[k] >= AMBIGUITY_NATS else
+                  inconsistent_status(float(rms[k]), float(expected[k])))
+        if st == "ok" and not conv[i]:
+            st = "not converged"
+        e = PoseEstimate(node, int(cycles[i]), float(times[i]), st, n_angles=int(n_angles[i]),
+                         solver="lm", note=notes[i] or "batched")
+        e.position, e.quat_wxyz = P[i].copy(), quats[k]
+        e.euler = matrix_to_euler(Rm[i])
+        e.nll = float(cost[k])
+        e.iterations, e.fevals = int(iters[i]), int(iters[i]) + 1
+        e.rms_residual_rad = float(rms[k])
+        e.expected_rms_rad = float(expected[k])
+        e.singular_values = sv[k]
+        e.alternatives = alts[i]
+        if covariance:
+            e.covariance = cov[k]
+            e.euler_covariance = to_euler_covariance(cov[k], Rm[i])
+        out[i] = e
+    for i in range(n):
+        if out[i] is None:
+            out[i] = PoseEstimate(node, int(cycles[i]), float(times[i]), status[i],
+                                  n_angles=int(n_angles[i]), solver="lm")
+    if progress is not None:
+        progress(n)
+    return out
+
+
+def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -> int:
+    """One node's stream (time order): an ok pose farther from each of its ok neighbours
+    (previous and next within JUMP_WINDOW_S) than max_speed_m_s allows is marked `jump`.
+    A pose with no ok neighbour in the window is left alone.  Returns how many were marked."""
+    idx = [i for i, e in enumerate(ests) if e.ok]
+    if len(idx) < 2:
+        return 0
+    t = np.array([ests[i].t_s for i in idx])
+    p = np.array([ests[i].position for i in idx])
+    sd = np.array([np.sqrt(max(np.trace(ests[i].covariance[:3, :3]), 0.0))
+                   if ests[i].covariance is not None else 0.0 for i in idx])
+    bad = []
+    for k in range(len(idx)):
+        verdicts = []
+        for j in (k - 1, k + 1):
+            if 0 <= j < len(idx) and abs(t[j] - t[k]) <= JUMP_WINDOW_S:
+                d = float(np.linalg.norm(p[j] - p[k]))
+                allowed = max_speed_m_s * abs(t[j] - t[k]) + JUMP_SLACK_M + 5 * (sd[j] + sd[k])
+                verdicts.append((d > allowed, d, abs(t[j] - t[k])))
+        if verdicts and all(v[0] for v in verdicts):
+            d, dt = min((v[1], v[2]) for v in verdicts)
+            bad.append((idx[k], d, dt))
+    for i, d, dt in bad:
+        ests[i].status = (f"jump: {d:.2f} m from its neighbours {dt * 1e3:.0f} ms away "
+                          f"(more than {max_speed_m_s:g} m/s)")
+    return len(bad)
+
+
+__all__ = ["flag_jumps", "estimate_batch", "explore_batch", "plausible_batch", "RANK_RTOL"]
