@@ -24,7 +24,7 @@ from lighthouse.geometry import rotation_to_quat_wxyz
 from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
                   prior_status, rank_status)
-from .consistency import DeclaredErrors, consistency, inconsistent_status
+from .consistency import DeclaredErrors, consistency, inconsistent_status, uncertain_status
 from .initial import multi_starts, triangulation_starts
 from .lm import BatchObjective, solve_lm_batch
 from .measurement import PoseEstimate
@@ -40,6 +40,9 @@ JUMP_SLACK_M = 0.02        # plus this, and 5 of the poses' own position sigmas
 JUMP_WINDOW_S = 0.25       # neighbours farther apart in time say nothing
 WARM_MAX_GAP_S = 0.2       # a pose this far away in time still starts its neighbour's solve
 WARM_ROUNDS = 8
+# A warm start finds one minimum and cannot see others: only for measurements this many angles
+# beyond the 6 unknowns (an exactly determined one-station fit has up to 4 exact solutions).
+WARM_MIN_REDUNDANCY = 2
 EXPLORE_MAX_ITER = 60      # as api.explore
 
 
@@ -177,7 +180,8 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     warm_ok = np.zeros(n, bool)
     if stream and rest.size:
         good = have & conv
-        todo = rest.copy()
+        todo = rest[n_angles[rest] >= 6 + WARM_MIN_REDUNDANCY]
+        cold = np.setdiff1d(rest, todo)
         for _ in range(WARM_ROUNDS):
             seeds = np.flatnonzero(good)
             src = _nearest_seed(times[todo], times[seeds], seeds)
@@ -197,7 +201,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             todo = np.setdiff1d(todo, idx)
             if not acc.any():
                 break
-        rest = todo
+        rest = np.union1d(todo, cold)
 
     # 3. multi-start exploration
     if rest.size:
@@ -246,6 +250,8 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                   inconsistent_status(float(rms[k]), float(expected[k])))
         if st == "ok" and not conv[i]:
             st = "not converged"
+        if st == "ok":
+            st = uncertain_status(cov[k]) or st
         e = PoseEstimate(node, int(cycles[i]), float(times[i]), st, n_angles=int(n_angles[i]),
                          solver="lm", note=notes[i] or "batched")
         e.position, e.quat_wxyz = P[i].copy(), quats[k]

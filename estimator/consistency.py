@@ -28,6 +28,10 @@ import numpy as np
 from .model import MeasurementModel
 
 CONSISTENCY_K = 4.0
+# An ok pose is one whose orientation is known: its 1-sigma orientation uncertainty (largest
+# axis of the covariance's rotation block) at most this, so that an error of 10 degrees is a
+# 5-sigma event.  A 4 cm array 3 m from stations surveyed to 0.5 deg is not (sd ~20 deg).
+MAX_ROTATION_SD_DEG = 2.0
 # One decoder tick at 48 MHz over a 60 Hz rotor turn is 2 pi 60 / 48e6 = 7.9 urad; uniform
 # rounding of a pulse time to it has sd 7.9 / sqrt(12) = 2.3 urad: the floor of any angle noise.
 TICK_ANGLE_SD_RAD = 2.0 * np.pi * 60.0 / 48e6 / np.sqrt(12.0)
@@ -118,3 +122,13 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
 def inconsistent_status(rms: float, expected: float) -> str:
     return (f"inconsistent: rms residual {rms * 1e3:.3g} mrad, expected "
             f"{expected * 1e3:.3g} mrad (angle noise, station and rig uncertainty)")
+
+
+def uncertain_status(cov: np.ndarray) -> str:
+    """'' when the pose's orientation is determined to MAX_ROTATION_SD_DEG, else the status."""
+    ev = np.linalg.eigvalsh(0.5 * (cov[3:, 3:] + cov[3:, 3:].T))
+    sd = float(np.degrees(np.sqrt(max(ev[-1], 0.0))))
+    if not np.isfinite(sd) or sd > MAX_ROTATION_SD_DEG:
+        return (f"uncertain: orientation sd {sd:.3g} deg > {MAX_ROTATION_SD_DEG:g} deg "
+                f"(the declared errors leave it undetermined)")
+    return ""
