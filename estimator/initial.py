@@ -148,6 +148,12 @@ def _axis_starts(model: MeasurementModel, pts: np.ndarray, ok: np.ndarray) -> li
 
 
 def multi_starts(model: MeasurementModel, angles: np.ndarray) -> list[Start]:
+    """Starts for the exploration: the one-station P3P solutions (p3p_starts) when a station
+    sees 3 photodiodes with both angles, else 12 turns about two triangulated photodiodes'
+    axis, else the 24-orientation grid at one or two centre guesses."""
+    owner, pp, rr = p3p_starts(model, angles[None])
+    if len(owner):
+        return [Start(p, R, "p3p", np.full((model.n_pd, 3), np.nan), 0) for p, R in zip(pp, rr)]
     pts = triangulate_calibrated(model, angles)
     ok = ~np.isnan(pts[:, 0])
     n = int(ok.sum())
@@ -221,3 +227,111 @@ def triangulation_starts(model: MeasurementModel, angles: np.ndarray):
     R = np.swapaxes(vt, 1, 2) @ (dm[..., None] * np.swapaxes(u, 1, 2))
     p = cw - (R @ cb[..., None])[..., 0]
     return ok, p, R
+
+
+# ---------------------------------------------------------------------------- one station
+P3P_GRID = 400     # depth samples of the first photodiode per measurement
+
+
+def _rays(model: MeasurementModel, angles: np.ndarray, s: int) -> np.ndarray:
+    """World unit rays (..., P, 3) from station s through each photodiode, ideal model:
+    atan2(y, x) = azimuth and atan2(z, x) = elevation give the station-frame direction
+    (1, tan az, tan el)."""
+    a = angles[..., s, :]
+    v = np.stack([np.ones(a.shape[:-1]), np.tan(a[..., 0]), np.tan(a[..., 1])], axis=-1)
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    return v @ model.st_rot[s].T
+
+
+def _pick_three(body: np.ndarray, full: np.ndarray) -> np.ndarray:
+    """(N, 3) photodiode indices among the full ones spanning the largest body triangle
+    (first full one, the one farthest from it, then the largest area); -1 if fewer than 3."""
+    N, P = full.shape
+    out = np.full((N, 3), -1)
+    big = 1e9
+    i0 = np.argmax(full, axis=1)
+    d1 = np.where(full, np.linalg.norm(body[None] - body[i0][:, None], axis=2), -big)
+    i1 = np.argmax(d1, axis=1)
+    area = np.linalg.norm(np.cross(body[None] - body[i0][:, None],
+                                   body[None] - body[i1][:, None]), axis=2)
+    area = np.where(full, area, -big)
+    area[np.arange(N), i0] = area[np.arange(N), i1] = -big
+    i2 = np.argmax(area, axis=1)
+    ok = full.sum(axis=1) >= 3
+    out[ok] = np.stack([i0, i1, i2], axis=1)[ok]
+    return out
+
+
+def p3p_starts(model: MeasurementModel, angles: np.ndarray):
+    """Starts from one station alone for (N, P, S, 2) angles: the station seeing most
+    photodiodes with both angles gives 3 rays; the poses that put 3 photodiodes on them at
+    their body distances (the P3P problem, up to 4 solutions) are found by scanning the first
+    photodiode's depth (the other two follow from a quadratic each, 4 branches) for sign
+    changes of the third distance's error.  Returns (owner (M,), position (M, 3), rotation
+    (M, 3, 3)): every solution of every measurement that has 3 such photodiodes."""
+    angles = np.asarray(angles, float)
+    N = len(angles)
+    full = (~np.isnan(angles)).all(axis=3)                    # (N, P, S)
+    s = np.argmax(full.sum(axis=1), axis=1)                   # (N,)
+    fs = full[np.arange(N), :, s]                             # (N, P)
+    idx = _pick_three(model.pd, fs)
+    has = idx[:, 0] >= 0
+    if model.n_pd < 3 or not has.any():
+        return np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    n_ix = np.flatnonzero(has)
+    s, idx = s[has], idx[has]
+    rays = np.stack([_rays(model, angles[i], si) for i, si in zip(n_ix, s)])  # (F, P, 3)
+    u = np.take_along_axis(rays, idx[..., None], axis=1)        # (F, 3, 3)
+    b = model.pd[idx]                                          # (F, 3, 3)
+    d = lambda i, j: np.linalg.norm(b[:, i] - b[:, j], axis=1)  # noqa: E731
+    d12, d13, d23 = d(0, 1), d(0, 2), d(1, 2)
+    c12 = np.einsum("fi,fi->f", u[:, 0], u[:, 1])
+    c13 = np.einsum("fi,fi->f", u[:, 0], u[:, 2])
+    sin12 = np.sqrt(np.maximum(1 - c12 ** 2, 1e-30))
+    sin13 = np.sqrt(np.maximum(1 - c13 ** 2, 1e-30))
+    s_max = np.minimum(np.minimum(d12 / sin12, d13 / sin13), 100.0)
+    t = np.linspace(1e-4, 1.0, P3P_GRID)
+    s1 = s_max[:, None] * t[None]                               # (F, G)
+    disc2 = d12[:, None] ** 2 - (s1 * sin12[:, None]) ** 2
+    disc3 = d13[:, None] ** 2 - (s1 * sin13[:, None]) ** 2
+    r2, r3 = np.sqrt(np.maximum(disc2, 0)), np.sqrt(np.maximum(disc3, 0))
+    valid = (disc2 >= 0) & (disc3 >= 0)
+    owners, ps, rs = [], [], []
+    for sg2 in (1.0, -1.0):
+        for sg3 in (1.0, -1.0):
+            s2 = s1 * c12[:, None] + sg2 * r2
+            s3 = s1 * c13[:, None] + sg3 * r3
+            x2 = s2[..., None] * u[:, None, 1]
+            x3 = s3[..., None] * u[:, None, 2]
+            f = np.linalg.norm(x2 - x3, axis=2) - d23[:, None]
+            ok = valid & (s2 > 0) & (s3 > 0)
+            cross = ok[:, :-1] & ok[:, 1:] & (np.sign(f[:, :-1]) != np.sign(f[:, 1:]))
+            fi, gi = np.nonzero(cross)
+            if not len(fi):
+                continue
+            w = f[fi, gi] / (f[fi, gi] - f[fi, gi + 1])           # linear interpolation
+            depth = np.stack([s1[fi, gi] + w * (s1[fi, gi + 1] - s1[fi, gi]),
+                              s2[fi, gi] + w * (s2[fi, gi + 1] - s2[fi, gi]),
+                              s3[fi, gi] + w * (s3[fi, gi + 1] - s3[fi, gi])], axis=1)
+            pts = model.st_pos[s[fi]][:, None] + depth[..., None] * u[fi]   # (M, 3, 3)
+            p, R = _kabsch_batch(b[fi], pts)
+            owners.append(n_ix[fi])
+            ps.append(p)
+            rs.append(R)
+    if not owners:
+        return np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
+    owner = np.concatenate(owners)
+    order = np.argsort(owner, kind="stable")
+    return owner[order], np.concatenate(ps)[order], np.concatenate(rs)[order]
+
+
+def _kabsch_batch(body: np.ndarray, world: np.ndarray):
+    """(position, R) with world ~ position + R body for (M, k, 3) point sets."""
+    cb, cw = body.mean(axis=1), world.mean(axis=1)
+    h = np.swapaxes(body - cb[:, None], 1, 2) @ (world - cw[:, None])
+    u, _, vt = np.linalg.svd(h)
+    det = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))
+    dm = np.ones((len(h), 3))
+    dm[:, 2] = det
+    R = np.swapaxes(vt, 1, 2) @ (dm[..., None] * np.swapaxes(u, 1, 2))
+    return cw - (R @ cb[..., None])[..., 0], R
