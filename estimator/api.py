@@ -180,7 +180,7 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
     path (batch.estimate_batch) is tested equal to.  errors: consistency.DeclaredErrors for
     the residual test and the covariance (default: the model's files, typical angle noise)."""
     from .consistency import (DeclaredErrors, consistency, inconsistent_status,
-                              uncertain_status)
+                              rotation_sd_deg, uncertain_status)
 
     prior = prior if prior is not None else Prior.none()
     errors = errors if errors is not None else DeclaredErrors.of(model)
@@ -241,7 +241,7 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
                       if prior.nll(res.position, res.rotation) >= AMBIGUITY_NATS else
                       inconsistent_status(est.rms_residual_rad, est.expected_rms_rad))
     if est.status == "ok":
-        est.status = uncertain_status(cov[0]) or "ok"
+        est.status = uncertain_status(rotation_sd_deg(cov[0])) or "ok"
     if covariance:
         est.covariance = cov[0]
         est.euler_covariance = to_euler_covariance(est.covariance, res.rotation)

@@ -24,8 +24,9 @@ from lighthouse.geometry import rotation_to_quat_wxyz
 from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
                   prior_status, rank_status)
-from .consistency import DeclaredErrors, consistency, inconsistent_status, uncertain_status
-from .initial import multi_starts, triangulation_starts
+from .consistency import (DeclaredErrors, consistency, inconsistent_status, rotation_sd_deg,
+                          uncertain_status)
+from .initial import multi_starts, p3p_starts, triangulation_starts
 from .lm import BatchObjective, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
@@ -89,10 +90,18 @@ def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sig
     """api.explore for F measurements: every start of every measurement in one batched LM.
     Returns, per measurement, (candidates, n_like, n_post) as api.explore does, candidates
     as dicts with position, rotation, rms and prior_nll."""
-    starts = [multi_starts(model, a) for a in angles]
-    owner = np.concatenate([np.full(len(s), i) for i, s in enumerate(starts)]).astype(int)
-    p0 = np.array([s.position for ss in starts for s in ss])
-    r0 = np.array([s.rotation for ss in starts for s in ss])
+    # initial.multi_starts for every measurement: the P3P solutions batched, the rest one by one
+    o3, p3, r3 = p3p_starts(model, angles)
+    owners, ps, rs = [o3], [p3], [r3]
+    for i in np.setdiff1d(np.arange(len(angles)), o3):
+        st = multi_starts(model, angles[i])
+        owners.append(np.full(len(st), i))
+        ps.append(np.array([x.position for x in st]).reshape(-1, 3))
+        rs.append(np.array([x.rotation for x in st]).reshape(-1, 3, 3))
+    owner = np.concatenate(owners).astype(int)
+    order = np.argsort(owner, kind="stable")
+    owner, p0, r0 = owner[order], np.concatenate(ps)[order], np.concatenate(rs)[order]
+    starts = range(len(angles))
     p, R, cost, _, _, rms = _solve(model, angles[owner], p0, r0, sigma, Prior.none(),
                                    EXPLORE_MAX_ITER)
     ok_phys = plausible_batch(model, angles[owner], p, R)
@@ -240,22 +249,24 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                                       prior_hessian=hp if jp.shape[1] else None)
     pnll = _prior_nll(prior, P[sel], Rm[sel])
     quats = rotation_to_quat_wxyz(Rotation.from_matrix(Rm[sel]))
+    eulers = matrix_to_euler(Rm[sel])
+    rot_sd = rotation_sd_deg(cov)
+    ecov = to_euler_covariance(cov, Rm[sel]) if covariance else None
     out: list[PoseEstimate | None] = [None] * n
     for k, i in enumerate(sel):
         st = status[i]
         if st == "ok":
             st = rank_status(sv[k], int(n_angles[i])) or st
         if st == "ok" and not cons[k]:
-            st = (prior_status(prior, Rm[sel][k]) if pnll[k] >= AMBIGUITY_NATS else
+            st = (prior_status(prior, Rm[i]) if pnll[k] >= AMBIGUITY_NATS else
                   inconsistent_status(float(rms[k]), float(expected[k])))
         if st == "ok" and not conv[i]:
             st = "not converged"
         if st == "ok":
-            st = uncertain_status(cov[k]) or st
+            st = uncertain_status(rot_sd[k]) or st
         e = PoseEstimate(node, int(cycles[i]), float(times[i]), st, n_angles=int(n_angles[i]),
                          solver="lm", note=notes[i] or "batched")
-        e.position, e.quat_wxyz = P[i].copy(), quats[k]
-        e.euler = matrix_to_euler(Rm[i])
+        e.position, e.quat_wxyz, e.euler = P[i].copy(), quats[k], eulers[k]
         e.nll = float(cost[k])
         e.iterations, e.fevals = int(iters[i]), int(iters[i]) + 1
         e.rms_residual_rad = float(rms[k])
@@ -263,8 +274,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         e.singular_values = sv[k]
         e.alternatives = alts[i]
         if covariance:
-            e.covariance = cov[k]
-            e.euler_covariance = to_euler_covariance(cov[k], Rm[i])
+            e.covariance, e.euler_covariance = cov[k], ecov[k]
         out[i] = e
     for i in range(n):
         if out[i] is None:

@@ -124,10 +124,17 @@ def inconsistent_status(rms: float, expected: float) -> str:
             f"{expected * 1e3:.3g} mrad (angle noise, station and rig uncertainty)")
 
 
-def uncertain_status(cov: np.ndarray) -> str:
-    """'' when the pose's orientation is determined to MAX_ROTATION_SD_DEG, else the status."""
-    ev = np.linalg.eigvalsh(0.5 * (cov[3:, 3:] + cov[3:, 3:].T))
-    sd = float(np.degrees(np.sqrt(max(ev[-1], 0.0))))
+def rotation_sd_deg(cov: np.ndarray) -> np.ndarray:
+    """Largest 1-sigma orientation uncertainty (deg) of (..., 6, 6) covariances."""
+    c = np.asarray(cov, float)[..., 3:, 3:]
+    c = np.nan_to_num(0.5 * (c + np.swapaxes(c, -1, -2)), nan=1e6)
+    return np.degrees(np.sqrt(np.clip(np.linalg.eigvalsh(c)[..., -1], 0.0, None)))
+
+
+def uncertain_status(sd: float) -> str:
+    """'' when the orientation sd (rotation_sd_deg) is at most MAX_ROTATION_SD_DEG, else the
+    status."""
+    sd = float(sd)
     if not np.isfinite(sd) or sd > MAX_ROTATION_SD_DEG:
         return (f"uncertain: orientation sd {sd:.3g} deg > {MAX_ROTATION_SD_DEG:g} deg "
                 f"(the declared errors leave it undetermined)")

@@ -25,6 +25,10 @@ FLOOR_STEP = 1e-8
 # converged.
 PRED_RTOL = 1e-10
 MAX_ITER = 100
+# An accepted step that lowers the cost by less than this fraction: converged (a flat valley of
+# an ill-conditioned fit, where steps stay above STEP_TOL while gaining nothing; measured on the
+# body nodes, whose warm starts otherwise ran to MAX_ITER).
+COST_RTOL = 1e-6
 
 
 _DIAG = (np.arange(6), np.arange(6))
@@ -76,10 +80,14 @@ def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
         cost_new = 0.5 * float(r_new @ r_new)
         step = float(np.abs(d).max())
         if cost_new <= cost:
+            gain = cost - cost_new
             p, R, r, J, cost = p_new, R_new, r_new, J_new, cost_new
             lam = max(lam * 0.1, 1e-12)
             if step < step_tol:
                 converged, message = True, "step below tolerance"
+                break
+            if gain <= COST_RTOL * cost:
+                converged, message = True, "cost decrease below tolerance"
                 break
         else:
             lam *= 10.0
@@ -169,13 +177,14 @@ def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndar
         iters[idx] += 1
         step = np.abs(d).max(axis=1)
         acc = cost_new <= cost[idx]
+        flat_gain = acc & (cost[idx] - cost_new <= COST_RTOL * cost_new)
         ia = idx[acc]
         p[ia], R[ia], r[ia], J[ia], cost[ia] = p_new[acc], R_new[acc], r_new[acc], J_new[acc], \
             cost_new[acc]
         lam[ia] = np.maximum(lam[ia] * 0.1, 1e-12)
         rej = ~acc
         lam[idx[rej]] *= 10.0
-        done = (acc & (step < step_tol)) | (rej & (((step < FLOOR_STEP) & (lam[idx] <= 10.0))
+        done = (acc & ((step < step_tol) | flat_gain)) | (rej & (((step < FLOOR_STEP) & (lam[idx] <= 10.0))
                                                    | (lam[idx] > 1e10)))
         active[idx[done]] = False
     u, _, vt = np.linalg.svd(R)
