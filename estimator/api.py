@@ -125,6 +125,22 @@ def explore(model: MeasurementModel, angles, sigma, prior: Prior):
     return ordered, len(fit), len(accepted)
 
 
+IMPLAUSIBLE = ("implausible: a photodiode that saw a station is behind it, beyond "
+               f"{MAX_RANGE_M:g} m or facing away (a mirrored setup: stations, rotors or "
+               "photodiodes swapped?)")
+
+
+def rig_degeneracy(model: MeasurementModel) -> str:
+    """'' for a node whose photodiodes span a plane or more, else the status for every pose:
+    all at one point or on one line leaves the orientation undetermined whatever is measured."""
+    c = model.pd - model.pd.mean(axis=0)
+    s = np.linalg.svd(c, compute_uv=False)
+    if s[0] <= 1e-9 or s[1] <= 1e-6 * s[0]:
+        where = "at one point" if s[0] <= 1e-9 else "on one line"
+        return (f"rank-deficient: the rig puts node {model.node.name}'s photodiodes {where}")
+    return ""
+
+
 def rank_status(sv: np.ndarray, n: int) -> str:
     """'' when the scaled data Jacobian has full rank, else the status.  All singular values
     zero (every photodiode at one point, nothing observed) is rank-deficient too."""
@@ -193,6 +209,10 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
     n = measurement.n_angles
     est = PoseEstimate(measurement.node, measurement.cycle, measurement.t_s, "ok", n_angles=n,
                        solver=solver)
+    degenerate = rig_degeneracy(model)
+    if degenerate:
+        est.status = degenerate
+        return est
     if n < 6:
         est.status = f"underdetermined: {n} angles, need 6"
         return est
@@ -240,6 +260,8 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
         est.status = (prior_status(prior, res.rotation)
                       if prior.nll(res.position, res.rotation) >= AMBIGUITY_NATS else
                       inconsistent_status(est.rms_residual_rad, est.expected_rms_rad))
+    if est.status == "ok" and not plausible(model, obj, res.position, res.rotation):
+        est.status = IMPLAUSIBLE
     if est.status == "ok":
         est.status = uncertain_status(rotation_sd_deg(cov[0])) or "ok"
     if covariance:

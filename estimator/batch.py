@@ -21,9 +21,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from lighthouse.geometry import rotation_to_quat_wxyz
-from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
+from .api import (IMPLAUSIBLE, AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
-                  prior_status, rank_status)
+                  prior_status, rank_status, rig_degeneracy)
 from .consistency import (DeclaredErrors, consistency, inconsistent_status, rotation_sd_deg,
                           uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
@@ -176,6 +176,10 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         status[i] = f"underdetermined: {int(n_angles[i])} angles, need 6"
     if n == 0:
         return []
+    degenerate = rig_degeneracy(model)
+    if degenerate:
+        return [PoseEstimate(node, int(cycles[i]), float(times[i]), degenerate,
+                             n_angles=int(n_angles[i]), solver="lm") for i in range(n)]
 
     # 1. triangulation starts
     ok_start, p0, r0 = triangulation_starts(model, angles)
@@ -248,6 +252,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     expected, cons, cov = consistency(model, errors, P[sel], Rm[sel], present[sel], rms,
                                       prior_hessian=hp if jp.shape[1] else None)
     pnll = _prior_nll(prior, P[sel], Rm[sel])
+    phys = plausible_batch(model, angles[sel], P[sel], Rm[sel])
     quats = rotation_to_quat_wxyz(Rotation.from_matrix(Rm[sel]))
     eulers = matrix_to_euler(Rm[sel])
     rot_sd = rotation_sd_deg(cov)
@@ -260,6 +265,8 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         if st == "ok" and not cons[k]:
             st = (prior_status(prior, Rm[i]) if pnll[k] >= AMBIGUITY_NATS else
                   inconsistent_status(float(rms[k]), float(expected[k])))
+        if st == "ok" and not phys[k]:
+            st = IMPLAUSIBLE
         if st == "ok" and not conv[i]:
             st = "not converged"
         if st == "ok":
