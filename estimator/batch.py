@@ -24,8 +24,8 @@ from lighthouse.geometry import rotation_to_quat_wxyz
 from .api import (IMPLAUSIBLE, AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
                   prior_status, rank_status, rig_degeneracy)
-from .consistency import (DeclaredErrors, consistency, inconsistent_status, rotation_sd_deg,
-                          uncertain_status)
+from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
+                          rotation_sd_deg, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
 from .lm import BatchObjective, solve_lm_batch
 from .measurement import PoseEstimate
@@ -40,7 +40,8 @@ MAX_SPEED_M_S = 8.0
 JUMP_SLACK_M = 0.02        # plus this, and 5 of the poses' own position sigmas
 JUMP_WINDOW_S = 0.25       # neighbours farther apart in time say nothing
 WARM_MAX_GAP_S = 0.2       # a pose this far away in time still starts its neighbour's solve
-WARM_ROUNDS = 8
+WARM_ROUNDS = 12
+WARM_ANCHOR_EVERY = 8      # a run with no solved neighbour: explore 1 in 8, warm-start the rest
 # A warm start finds one minimum and cannot see others: only for measurements this many angles
 # beyond the 6 unknowns (an exactly determined one-station fit has up to 4 exact solutions).
 WARM_MIN_REDUNDANCY = 2
@@ -189,39 +190,14 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         P[tri], Rm[tri], iters[tri], conv[tri], have[tri] = p, R, it, cv, True
     rest = np.flatnonzero(enough & ~(ok_start & conv))
 
-    # 2. warm starts on a stream
-    warm_ok = np.zeros(n, bool)
-    if stream and rest.size:
-        good = have & conv
-        todo = rest[n_angles[rest] >= 6 + WARM_MIN_REDUNDANCY]
-        cold = np.setdiff1d(rest, todo)
-        for _ in range(WARM_ROUNDS):
-            seeds = np.flatnonzero(good)
-            src = _nearest_seed(times[todo], times[seeds], seeds)
-            use = todo[src >= 0]
-            if not use.size:
-                break
-            src = src[src >= 0]
-            p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
-            exp, cons, _ = consistency(model, errors, p, R, present[use], rms)
-            acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
-                (_prior_nll(prior, p, R) < AMBIGUITY_NATS)
-            idx = use[acc]
-            P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
-            warm_ok[idx] = good[idx] = True
-            for i in idx:
-                notes[i] = "warm start"
-            todo = np.setdiff1d(todo, idx)
-            if not acc.any():
-                break
-        rest = np.union1d(todo, cold)
-
-    # 3. multi-start exploration
-    if rest.size:
-        found = explore_batch(model, angles[rest], prior, sigma)
+    def explore_into(idx):
+        """3. the multi-start exploration for measurements idx, and the final solve."""
+        if not idx.size:
+            return
+        found = explore_batch(model, angles[idx], prior, sigma)
         best_p = np.array([f[0][0]["position"] for f in found])
         best_r = np.array([f[0][0]["rotation"] for f in found])
-        for k, i in enumerate(rest):
+        for k, i in enumerate(idx):
             cands, n_like, n_post = found[k]
             st = ambiguity_status(n_like, n_post, prior, cands[0])
             if st.startswith("note:"):
@@ -233,8 +209,41 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                         "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]}
                        for c in cands[1:] if c["rms"] ** 2 - cands[0]["rms"] ** 2 <
                        AMBIGUITY_RMS_RAD ** 2]
-        p, R, _, it, cv, _ = _solve(model, angles[rest], best_p, best_r, sigma, prior)
-        P[rest], Rm[rest], iters[rest], conv[rest], have[rest] = p, R, it, cv, True
+        p, R, _, it, cv, _ = _solve(model, angles[idx], best_p, best_r, sigma, prior)
+        P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p, R, it, cv, True
+
+    # 2. warm starts on a stream: from the solved neighbours, in rounds; where a run of
+    # measurements has no solved neighbour, every WARM_ANCHOR_EVERY-th is explored first
+    if stream and rest.size:
+        todo = rest[n_angles[rest] >= 6 + WARM_MIN_REDUNDANCY]
+        cold = np.setdiff1d(rest, todo)
+        for _ in range(WARM_ROUNDS):
+            good = have & conv & (status == "ok")
+            seeds = np.flatnonzero(good)
+            src = _nearest_seed(times[todo], times[seeds], seeds)
+            if not (src >= 0).any():
+                if not todo.size:
+                    break
+                anchors = todo[::WARM_ANCHOR_EVERY]
+                explore_into(anchors)
+                todo = np.setdiff1d(todo, anchors)
+                continue
+            use, src = todo[src >= 0], src[src >= 0]
+            p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
+            _, cons, cv6 = consistency(model, errors, p, R, present[use], rms)
+            acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
+                (_prior_nll(prior, p, R) < AMBIGUITY_NATS) & \
+                (rotation_sd_deg(cv6) <= MAX_ROTATION_SD_DEG)
+            idx = use[acc]
+            P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
+            for i in idx:
+                notes[i] = "warm start"
+            todo = np.setdiff1d(todo, idx)
+            if not acc.any():
+                break
+        rest = np.union1d(todo, cold)
+
+    explore_into(rest)
 
     # 4. rank, consistency, covariance
     sel = np.flatnonzero(have)

@@ -58,9 +58,10 @@ class DeclaredErrors:
 
 
 def error_jacobians(model: MeasurementModel, position, rotation, mask):
-    """For N fits: the data Jacobian J (N, n, 6) over all P*S*2 angle slots (zero rows where
-    an angle is missing), and the sensitivities of the angles to the declared errors:
-    stations (N, n, S, 6) [position 3, orientation 3] and photodiodes (N, n, P, 3)."""
+    """For N fits, per photodiode p and angle slot k = (station, rotor): the data Jacobian
+    J (N, P, K, 6) (zero where an angle is missing), its sensitivity to each station's pose
+    error Js (N, P, K, S, 6) [position 3, orientation 3] and to the photodiode's own position
+    Jb (N, P, K, 3); K = 2 S."""
     position = np.asarray(position, float)
     rotation = np.asarray(rotation, float)
     N, P, S = len(position), model.n_pd, model.n_st
@@ -75,45 +76,49 @@ def error_jacobians(model: MeasurementModel, position, rotation, mask):
     js[:, :, idx, :, idx, :3] = np.moveaxis(-g, 2, 0)
     # station rotated by dphi (world): point in its frame R_s^T exp(-dphi)(x - s) -> g x v
     js[:, :, idx, :, idx, 3:] = np.moveaxis(np.cross(g, v[:, :, :, None, :]), 2, 0)
-    jb = np.zeros((N, P, S, 2, P, 3))
-    ip = np.arange(P)
-    jb[:, ip, :, :, ip, :] = np.moveaxis(g @ rotation[:, None, None], 1, 0)   # d / d body pos
-    n = P * S * 2
-    return j.reshape(N, n, 6), js.reshape(N, n, S, 6), jb.reshape(N, n, P, 3), \
-        w.reshape(N, n)
+    jb = np.einsum("npski,nij->npskj", g, rotation)                 # d / d body position
+    K = 2 * S
+    return j.reshape(N, P, K, 6), js.reshape(N, P, K, S * 6), jb.reshape(N, P, K, 3), \
+        w.reshape(N, P * K)
 
 
 def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotation, mask,
                 rms_residual, prior_hessian=None):
     """(expected rms residual (N,), consistent (N,) bool, covariance (N, 6, 6)) for N fits.
 
-    covariance: the pose error the declared errors give, J+ C J+^T, plus nothing from the prior
-    unless prior_hessian (N, 6, 6) is given (whitened prior J^T J: it bounds what the data
-    leave free).  A fit with no redundancy (n <= 6 angles) has expected rms 0 and counts as
-    consistent only if its residual is at rounding level."""
+    covariance: the pose error the declared errors give, J+ C J+^T, with the prior's
+    information (prior_hessian (N, 6, 6), whitened prior J^T J) where given.  Everything in
+    6x6 products: with G = J^T J / sa2, A = G + prior, X = A^-1 J^T E / sa2 (E: the error
+    sources' columns, each of unit variance),
+      tr(M M^T) = n - 2 tr(A^-1 G) + tr(A^-1 G A^-1 G),   |M E|^2 = |E|^2 - 2 tr(X^T J^T E)
+      + sa2 tr(X^T G X),   covariance = A^-1 G A^-1 + X X^T   (M = I - J J+)."""
     j, js, jb, w = error_jacobians(model, position, rotation, mask)
-    N, n = w.shape
+    N = len(w)
     sa2 = errors.angle_sigma_rad ** 2
     sp = np.asarray(errors.station_position_sigma_m, float)
     so = np.asarray(errors.station_orientation_sigma_rad, float)
-    # error sources as columns of E, each with unit variance: C = sa2 I + E E^T
-    es = js * np.concatenate([np.repeat(sp[:, None], 3, 1), np.repeat(so[:, None], 3, 1)],
-                             axis=1)[None, None]
-    e = np.concatenate([es.reshape(N, n, -1),
-                        (jb * errors.photodiode_position_sigma_m).reshape(N, n, -1)], axis=2)
-    info = j.transpose(0, 2, 1) @ j / sa2
-    if prior_hessian is not None:
-        info = info + prior_hessian
-    cov_inv = np.linalg.pinv(info)                                    # (N, 6, 6)
-    jplus = cov_inv @ j.transpose(0, 2, 1) / sa2                       # (N, 6, n)
-    pe = jplus @ e                                                    # pose error per source
-    cov = cov_inv @ (j.transpose(0, 2, 1) @ j / sa2) @ cov_inv + pe @ pe.transpose(0, 2, 1)
-    # residual maker M = I - J J+ on the present rows; E[r^T r] = sa2 tr(M M^T) + |M E|^2
-    m = np.eye(n)[None] * w[:, :, None] - j @ jplus
-    me = m @ e
-    exp2 = sa2 * np.einsum("nij,nij->n", m, m) + np.einsum("nij,nij->n", me, me)
-    cnt = np.maximum(w.sum(axis=1), 1)
-    expected = np.sqrt(exp2 / cnt)
+    scale = np.concatenate([np.repeat(sp[:, None], 3, 1), np.repeat(so[:, None], 3, 1)],
+                           axis=1).reshape(-1)                      # (S*6,)
+    es = js * scale                                                   # (N, P, K, S*6)
+    G = np.einsum("npki,npkj->nij", j, j) / sa2
+    A = G if prior_hessian is None else G + prior_hessian
+    Ai = np.linalg.pinv(A)
+    jte = np.einsum("npki,npkq->niq", j, es)                         # (N, 6, S*6)
+    e2 = np.einsum("npkq,npkq->n", es, es)
+    spd = errors.photodiode_position_sigma_m
+    if spd > 0:                                       # each photodiode's own 3 columns
+        eb = jb * spd
+        jte = np.concatenate([jte, np.einsum("npki,npkq->nipq", j, eb).reshape(N, 6, -1)],
+                             axis=2)
+        e2 = e2 + np.einsum("npkq,npkq->n", eb, eb)
+    X = Ai @ jte / sa2                                                # (N, 6, q)
+    AG = Ai @ G
+    n_present = w.sum(axis=1)
+    trmm = n_present - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
+    me2 = e2 - 2 * np.einsum("niq,niq->n", X, jte) + sa2 * np.einsum("niq,nij,njq->n", X, G, X)
+    exp2 = np.maximum(sa2 * trmm + me2, 0.0)
+    cov = AG @ Ai + X @ X.transpose(0, 2, 1)
+    expected = np.sqrt(exp2 / np.maximum(n_present, 1))
     floor = TICK_ANGLE_SD_RAD   # a residual at the decoder's rounding is consistent anyhow
     ok = np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected, floor)
     return expected, ok, cov

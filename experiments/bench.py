@@ -1,4 +1,5 @@
-"""Benchmarks: `lhtwin bench pipeline | solvers | twin SCENE MOTION` (twin: bench_twin.py).
+"""Benchmarks: `lhtwin bench pipeline | solvers | twin SCENE MOTION | estimate` (twin:
+bench_twin.py, estimate: bench_estimate.py).
 
 Speed is reported as ratios measured in the same process (the machines are noisy): the
 pipeline against real time (simulated seconds per wall second, per stage too), the solvers
@@ -72,6 +73,11 @@ def run(what: str, args) -> dict:
         res = bench_twin(getattr(args, "scene", None), getattr(args, "motion", None),
                          seconds=args.seconds or 20.0)
         print(format_bench(res))
+        return res
+    if what == "estimate":
+        from .bench_estimate import bench_estimate, format_bench as format_estimate
+        res = bench_estimate(seconds=args.seconds or 20.0)
+        print(format_estimate(res), file=sys.stderr)
         return res
     if what == "solvers":
         from estimator import bench_solvers

@@ -443,12 +443,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin"])
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate"])
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
     s.add_argument("--seconds", type=float, default=None,
-                   help="simulated seconds (pipeline: 5, twin: 20 by default)")
+                   help="simulated seconds (pipeline: 5, twin and estimate: 20 by default)")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("compare-libsurvive",
