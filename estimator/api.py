@@ -43,6 +43,9 @@ RANK_RTOL = 1e-6
 # angles within 0.02 nats), are physically plausible, and the prior gives them < 1 nat.
 AMBIGUITY_RMS_RAD = 5e-4
 AMBIGUITY_NATS = 1.0
+# An inconsistent fit on which the prior still pulls (the pose outside its cone): the prior,
+# not the data, is what is wrong with it, and the status says so.
+PRIOR_ACTIVE_NATS = 1e-6
 MAX_RANGE_M = 30.0                 # farther from a station that saw it: implausible
 DISTINCT_POSITION_M = 0.01         # minima closer than this and ...
 DISTINCT_ANGLE_RAD = np.radians(2.0)   # ... this are the same minimum
@@ -248,8 +251,9 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
 
     sv = scaled_singular_values(model, obj, res.position, res.rotation)
     est.singular_values = sv
-    if est.status == "ok":
-        est.status = rank_status(sv, n) or "ok"
+    # a rank-deficient fit has a continuum of minima: that, not "ambiguous", is the reason
+    if est.status == "ok" or est.status.startswith("ambiguous"):
+        est.status = rank_status(sv, n) or est.status
     _, jac = obj.residuals_and_jacobian(res.position, res.rotation)
     jp = jac[obj.n:]
     expected, cons, cov = consistency(
@@ -257,8 +261,18 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
         [est.rms_residual_rad], prior_hessian=(jp.T @ jp)[None] if len(jp) else None)
     est.expected_rms_rad = float(expected[0])
     if est.status == "ok" and not cons[0]:
-        est.status = (prior_status(prior, res.rotation)
-                      if prior.nll(res.position, res.rotation) >= AMBIGUITY_NATS else
+        blamed = prior.nll(res.position, res.rotation) > PRIOR_ACTIVE_NATS
+        if not blamed and prior.active:   # would the data alone fit well?  Then the prior
+            like = Objective(model, angles, sigma, Prior.none())          # rejected the pose
+            start = triangulation_start(model, angles)
+            free = solve_lm(like, *((start.position, start.rotation) if start is not None
+                                    else (res.position, res.rotation)))
+            _, c_free, _ = consistency(model, errors, free.position[None], free.rotation[None],
+                                       obj.mask[None], [like.rms_residual(free.position,
+                                                                          free.rotation)])
+            blamed = bool(c_free[0]) and prior.nll(free.position, free.rotation) > \
+                PRIOR_ACTIVE_NATS
+        est.status = (prior_status(prior, res.rotation) if blamed else
                       inconsistent_status(est.rms_residual_rad, est.expected_rms_rad))
     if est.status == "ok" and not plausible(model, obj, res.position, res.rotation):
         est.status = IMPLAUSIBLE

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from lighthouse.geometry import rotation_to_quat_wxyz
-from .api import (IMPLAUSIBLE, AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
+from .api import (IMPLAUSIBLE, PRIOR_ACTIVE_NATS, AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
                   prior_status, rank_status, rig_degeneracy)
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
@@ -147,13 +147,14 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                    cycles=None, times=None, sigma: float = SIGMA_PAPER,
                    prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
                    errors: DeclaredErrors | None = None, stream: bool = False,
-                   progress=None) -> list[PoseEstimate]:
+                   laplace: bool = False, progress=None) -> list[PoseEstimate]:
     """estimate(..., solver="lm") for N measurements of one node: (N, P, S, 2) angles.
 
     errors: the declared errors for the consistency test and the covariance (default: the
     model's station and rig files with the typical angle noise, DeclaredErrors.of).  The
     covariance is the pose error those errors give (consistency.consistency), not the Laplace
-    width of the likelihood.  stream: the measurements are one node's stream in time order
+    width of the likelihood (laplace=True reports that instead: inv(J^T J) of the whitened
+    posterior, what the likelihood's sigma makes of it; experiments/sigma_sweep.py).  stream: the measurements are one node's stream in time order
     (times given): warm starts from neighbours (module docstring)."""
     prior = prior if prior is not None else Prior.none()
     errors = errors if errors is not None else DeclaredErrors.of(model)
@@ -261,18 +262,29 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     expected, cons, cov = consistency(model, errors, P[sel], Rm[sel], present[sel], rms,
                                       prior_hessian=hp if jp.shape[1] else None)
     pnll = _prior_nll(prior, P[sel], Rm[sel])
+    # an inconsistent fit that the data alone would fit well: the prior rejected the pose
+    blamed = np.zeros(len(sel), bool)
+    ask = np.flatnonzero(~cons) if prior.active else np.zeros(0, int)
+    if ask.size:
+        ii = sel[ask]
+        s0 = np.where((ok_start[ii])[:, None], p0[ii], P[ii])
+        r0s = np.where((ok_start[ii])[:, None, None], r0[ii], Rm[ii])
+        pf, rf, _, _, _, rmsf = _solve(model, angles[ii], s0, r0s, sigma, Prior.none())
+        _, consf, _ = consistency(model, errors, pf, rf, present[ii], rmsf)
+        blamed[ask] = consf & (_prior_nll(prior, pf, rf) > PRIOR_ACTIVE_NATS)
     phys = plausible_batch(model, angles[sel], P[sel], Rm[sel])
     quats = rotation_to_quat_wxyz(Rotation.from_matrix(Rm[sel]))
     eulers = matrix_to_euler(Rm[sel])
     rot_sd = rotation_sd_deg(cov)
-    ecov = to_euler_covariance(cov, Rm[sel]) if covariance else None
+    rep = np.linalg.pinv(jac.transpose(0, 2, 1) @ jac) if laplace else cov
+    ecov = to_euler_covariance(rep, Rm[sel]) if covariance else None
     out: list[PoseEstimate | None] = [None] * n
     for k, i in enumerate(sel):
         st = status[i]
-        if st == "ok":
+        if st == "ok" or st.startswith("ambiguous"):      # as api.estimate
             st = rank_status(sv[k], int(n_angles[i])) or st
         if st == "ok" and not cons[k]:
-            st = (prior_status(prior, Rm[i]) if pnll[k] >= AMBIGUITY_NATS else
+            st = (prior_status(prior, Rm[i]) if pnll[k] > PRIOR_ACTIVE_NATS or blamed[k] else
                   inconsistent_status(float(rms[k]), float(expected[k])))
         if st == "ok" and not phys[k]:
             st = IMPLAUSIBLE
@@ -290,7 +302,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         e.singular_values = sv[k]
         e.alternatives = alts[i]
         if covariance:
-            e.covariance, e.euler_covariance = cov[k], ecov[k]
+            e.covariance, e.euler_covariance = rep[k], ecov[k]
         out[i] = e
     for i in range(n):
         if out[i] is None:

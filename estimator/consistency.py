@@ -51,7 +51,7 @@ class DeclaredErrors:
         typical 65 urad when the angle file does not state it)."""
         a = DEFAULT_ANGLE_SIGMA_RAD if angle_sigma_rad is None else float(angle_sigma_rad)
         return DeclaredErrors(
-            float(np.hypot(a, TICK_ANGLE_SD_RAD)),
+            max(a, TICK_ANGLE_SD_RAD),
             tuple(float(s.position_sigma_m) for s in model.stations),
             tuple(float(np.radians(s.orientation_sigma_deg)) for s in model.stations),
             float(model.node.photodiode_position_sigma_m))

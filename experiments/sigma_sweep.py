@@ -102,7 +102,7 @@ def run_sigma_sweep(scene_path, *, measurements: int = 200, seed: int = 0, out_d
             prior = DEFAULT_PRIOR if use_prior else Prior.none()
             for sig in sigmas:
                 ests = estimate_batch(g.angles, model, node=g.node, cycles=g.cycle, times=g.t_s,
-                                      sigma=sig, prior=prior)
+                                      sigma=sig, prior=prior, laplace=True)
                 pt = _pose_table(ests, g)
                 err, sel = pose_errors(pt, truth, g.node)
                 st = dof_stats(err)

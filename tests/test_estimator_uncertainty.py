@@ -8,6 +8,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from estimator import DEFAULT_PRIOR, Measurement, Prior, estimate  # noqa: E402
 from estimator.bench import bench_solvers, jig_truth  # noqa: E402
+from estimator.consistency import DeclaredErrors  # noqa: E402
 from estimator.lm import BatchObjective, solve_lm_batch  # noqa: E402
 from estimator.rotations import log_so3, matrix_to_euler  # noqa: E402
 from estimator.uncertainty import (crlb, nees, per_dof_sigma, pose_error,  # noqa: E402
@@ -61,12 +62,11 @@ def test_euler_propagation_and_paper_sigma_scaling():
     s = per_dof_sigma(bound, R)
     assert set(s) == {"X", "Y", "Z", "alpha", "beta", "gamma"}
     assert 1e-5 < s["X"] < 1e-2
-    # with the paper's 2.5 deg likelihood the Laplace covariance is the CRLB scaled by
-    # (2.5 deg / 65 urad)^2 (no active prior): a likelihood width, not the precision
+    # the covariance is the precision the declared errors give (here the angle noise alone),
+    # whatever the likelihood's width: with the paper's 2.5 deg it is still the CRLB
     est = estimate(Measurement("node", 0, 0.0, angles[0]), MODEL, solver="lm",
-                   prior=DEFAULT_PRIOR)
-    scale = (np.radians(2.5) / NOISE) ** 2
-    np.testing.assert_allclose(np.diag(est.covariance) / scale, np.diag(bound), rtol=0.02)
+                   prior=DEFAULT_PRIOR, errors=DeclaredErrors.of(MODEL, NOISE))
+    np.testing.assert_allclose(np.diag(est.covariance), np.diag(bound), rtol=0.02)
 
 
 def test_nees_helper():

@@ -1,0 +1,230 @@
+"""Never confidently wrong: the six setup mistakes give no ok pose; the batched path equals the
+reference; stream and alone agree; jumps, the prior and degenerate rigs are named; the fused
+model is finite near the rotor axes."""
+import csv
+import json
+import sys
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from lhtwin.cli import main as lhtwin  # noqa: E402
+from lighthouse import config  # noqa: E402
+from lighthouse.formats import read_poses  # noqa: E402
+from estimator import Measurement, MeasurementModel, Prior, estimate  # noqa: E402
+from estimator.api import DEFAULT_PRIOR  # noqa: E402
+from estimator.batch import estimate_batch, flag_jumps  # noqa: E402
+from estimator.consistency import DeclaredErrors  # noqa: E402
+
+SCENE = ROOT / "scenes" / "humanoid_2stations.toml"
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    d = tmp_path_factory.mktemp("mistakes")
+    assert lhtwin(["simulate", str(SCENE), "--motion", "gait_in_place", "--seconds", "4",
+                   "-o", str(d / "s.lhc")]) == 0
+    assert lhtwin(["decode", str(d / "s.lhc"), "-o", str(d / "s.angles.csv")]) == 0
+    return d
+
+
+def _statuses(capture, angles, *extra):
+    out = capture / "out.poses.csv"
+    assert lhtwin(["estimate", str(angles), "-o", str(out), *extra]) == 0
+    return Counter(r["status"].split(":")[0] for r in csv.DictReader(out.open()))
+
+
+def _angles_variant(capture, name, edit):
+    """A copy of the angle file edited row by row, with the sidecar (noise, OOTX) beside it."""
+    rows = list(csv.DictReader((capture / "s.angles.csv").open()))
+    out = capture / f"{name}.angles.csv"
+    with out.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        for r in rows:
+            w.writerow(edit(dict(r)))
+    (capture / f"{name}.angles.meta.json").write_text(
+        (capture / "s.angles.meta.json").read_text())
+    return out
+
+
+def _meta(capture):
+    return json.loads((capture / "s.angles.meta.json").read_text())
+
+
+def _rig_variant(capture, name, edit_node):
+    rig = _meta(capture)["rig"]
+    for n in rig["nodes"]:
+        edit_node(n)
+    path = capture / f"{name}.rig.json"
+    path.write_text(json.dumps(rig))
+    return path
+
+
+def test_correct_setup_is_mostly_ok(capture):
+    c = _statuses(capture, capture / "s.angles.csv")
+    assert c["ok"] > 0.6 * sum(c.values()), c
+    assert "inconsistent" not in c, c
+
+
+def _swap(d, a, b):
+    return lambda r: {**r, d: {a: b, b: a}.get(r[d], r[d])}
+
+
+@pytest.mark.parametrize("mistake", ["station labels swapped", "rotor labels swapped",
+                                     "angles in degrees"])
+def test_angle_file_mistakes_give_no_ok_pose(capture, mistake):
+    edit = {"station labels swapped": _swap("station", "A", "B"),
+            "rotor labels swapped": _swap("rotor", "0", "1"),
+            "angles in degrees": lambda r: {**r, "angle_rad":
+                                            "%.9e" % np.degrees(float(r["angle_rad"]))}}[mistake]
+    c = _statuses(capture, _angles_variant(capture, mistake.replace(" ", "_"), edit))
+    assert c["ok"] == 0, c
+
+
+def _mm(n):
+    for p in n["photodiodes"]:
+        p["position"] = [v * 1000.0 for v in p["position"]]
+
+
+def _two_channels_swapped(n):
+    a, b = n["photodiodes"][0], n["photodiodes"][1]
+    a["channel"], b["channel"] = b["channel"], a["channel"]
+    a["name"], b["name"] = b["name"], a["name"]
+
+
+def _one_point(n):
+    for p in n["photodiodes"]:
+        p["position"] = [0.0, 0.0, 0.0]
+
+
+@pytest.mark.parametrize("mistake,edit", [("rig in millimetres", _mm),
+                                          ("photodiode channels permuted", _two_channels_swapped),
+                                          ("all photodiodes at one point", _one_point)])
+def test_rig_file_mistakes_give_no_ok_pose(capture, mistake, edit):
+    rig = _rig_variant(capture, mistake.replace(" ", "_"), edit)
+    c = _statuses(capture, capture / "s.angles.csv", "--rig", str(rig))
+    assert c["ok"] == 0, c
+    if mistake == "all photodiodes at one point":
+        assert set(c) == {"rank-deficient"}, c
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "the two stations of room_2stations.toml are mirror images (y -> -y): the world with the "
+    "station poses exchanged explains the angles as well as the true one (same rms residual), "
+    "so no test on one pose's angles can see it"))
+def test_stations_swapped_in_the_station_file_gives_no_ok_pose(capture):
+    st = _meta(capture)["stations"]
+    for k in ("position", "quat_wxyz"):
+        st[0][k], st[1][k] = st[1][k], st[0][k]
+    path = capture / "swapped.stations.json"
+    path.write_text(json.dumps({"stations": st}))
+    c = _statuses(capture, capture / "s.angles.csv", "--stations", str(path))
+    assert c["ok"] == 0, c
+
+
+def test_poses_file_has_the_rms_residual(capture):
+    out = capture / "out.poses.csv"
+    assert lhtwin(["estimate", str(capture / "s.angles.csv"), "-o", str(out)]) == 0
+    poses = read_poses(out)
+    ok = poses.status == "ok"
+    assert np.isfinite(poses.rms_residual_rad[ok]).all()
+    assert (poses.rms_residual_rad[ok] < 0.05).all()
+    # a file written before the column existed still reads
+    rows = list(csv.reader(out.open()))
+    col = rows[0].index("rms_residual_rad")
+    old = capture / "old.poses.csv"
+    with old.open("w", newline="") as f:
+        csv.writer(f).writerows([r[:col] + r[col + 1:] for r in rows])
+    back = read_poses(old)
+    assert np.isnan(back.rms_residual_rad).all() and len(back) == len(poses)
+
+
+def _node_measurements(capture, node):
+    from lighthouse.formats import read_angles
+    from lighthouse.pipeline import group_measurements
+    from estimator.nodes import stations_with_ootx
+
+    meta = _meta(capture)
+    rig = config.parse_rig(meta["rig"], "meta")
+    stations = config.parse_stations({"stations": meta["stations"]}, "meta")
+    stations, _ = stations_with_ootx(stations, {int(k): v for k, v in meta["ootx"].items()})
+    g = group_measurements(read_angles(capture / "s.angles.csv"), rig, stations)[node]
+    model = MeasurementModel(rig.node(node), stations)
+    prior = Prior.upright(cone_deg=rig.node(node).prior_cone_deg, width_deg=5.0)
+    return g, model, prior, DeclaredErrors.of(model, meta["angle_noise_sigma_rad"])
+
+
+@pytest.mark.parametrize("node", ["shank_l", "thigh_r"])
+def test_batch_equals_reference_and_stream_equals_alone(capture, node):
+    g, model, prior, errors = _node_measurements(capture, node)
+    sigma = np.radians(2.5)
+    kw = dict(node=node, cycles=g.cycle, times=g.t_s, sigma=sigma, prior=prior, errors=errors)
+    alone = estimate_batch(g.angles, model, stream=False, **kw)
+    stream = estimate_batch(g.angles, model, stream=True, **kw)
+    # the batch against the single-measurement reference (every status; poses where fitted),
+    # on the measurements that needed the exploration and a sample of the others
+    explored = [i for i, e in enumerate(alone) if e.note != "batched"]
+    sample = sorted(set(explored[:25]) | set(range(0, len(alone), 15)))
+    for i in sample:
+        ref = estimate(Measurement(node, int(g.cycle[i]), float(g.t_s[i]), g.angles[i]), model,
+                       sigma=sigma, prior=prior, errors=errors)
+        assert ref.status.split(":")[0] == alone[i].status.split(":")[0], (i, ref.status,
+                                                                            alone[i].status)
+        if ref.ok:
+            assert np.linalg.norm(ref.position - alone[i].position) < 1e-4
+    # stream and alone: the same pose wherever both are ok
+    both = [i for i in range(len(alone)) if alone[i].ok and stream[i].ok]
+    assert len(both) > 0.9 * sum(e.ok for e in alone)
+    d = np.array([np.linalg.norm(alone[i].position - stream[i].position) for i in both])
+    assert d.max() < 1e-3, d.max()
+
+
+def test_a_jump_is_not_ok(capture):
+    g, model, prior, errors = _node_measurements(capture, "chest")
+    ests = estimate_batch(g.angles, model, node="chest", cycles=g.cycle, times=g.t_s,
+                          prior=prior, errors=errors)
+    ok = [i for i, e in enumerate(ests) if e.ok]
+    k = ok[len(ok) // 2]
+    ests[k].position = ests[k].position + np.array([0.0, 0.0, 1.0])   # 1 m in 33 ms
+    assert flag_jumps(ests) == 1
+    assert ests[k].status.startswith("jump"), ests[k].status
+
+
+def test_the_prior_is_named_when_it_rejects():
+    from estimator.bench import jig_truth
+    from lighthouse.geometry import euler_to_rotation
+
+    model, poses, noise = jig_truth()
+    _, p, _ = poses[0]
+    R = euler_to_rotation(np.radians(100.0), 0.0, 0.0).as_matrix()    # 100 deg from upright
+    e = estimate(Measurement("node", 0, 0.0, model.predict(p, R)), model, prior=DEFAULT_PRIOR)
+    assert e.status.startswith("rejected by the prior (upright cone 60 deg)"), e.status
+    e = estimate(Measurement("node", 0, 0.0, model.predict(p, R)), model,
+                 prior=Prior.upright(cone_deg=180.0))
+    assert e.ok, e.status
+
+
+def test_fused_model_finite_near_each_rotor_axis():
+    sc = config.load_scene(SCENE)
+    model = MeasurementModel(sc.rig.nodes[0], sc.stations)     # calibrated: tilt != 0
+    for s, st in enumerate(sc.stations):
+        rs = st.pose.rotation.as_matrix()
+        # rotor 0 turns about the station's z axis, rotor 1 about its y axis
+        for axis in (rs[:, 2], rs[:, 1]):
+            for off_deg in (0.01, 0.05, 0.1):
+                for sign in (1.0, -1.0):
+                    side = np.cross(axis, rs[:, 0])
+                    d = sign * axis + np.radians(off_deg) * side / np.linalg.norm(side)
+                    p = st.pose.position + 2.0 * d / np.linalg.norm(d)
+                    R = np.eye(3)
+                    c, j = model.predict_with_jacobian(p, R)
+                    g = model.predict_generic(p, R)
+                    assert np.isfinite(c).all() and np.isfinite(j).all()
+                    assert np.isfinite(g).all()
+                    np.testing.assert_allclose(c, g, atol=1e-9)
