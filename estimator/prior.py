@@ -52,31 +52,10 @@ class Prior:
 
     def residuals(self, position: np.ndarray, rotation: np.ndarray,
                   jacobian: bool = False):
-        """r (k,) and, if asked, dr/d[position, phi_world] (k, 6)."""
-        r, j = [], []
-        if self.upright_cone_deg is not None:
-            cone, width = np.radians(self.upright_cone_deg), np.radians(self.upright_width_deg)
-            n = rotation[:, 2]                 # node z axis in the world
-            tilt = np.arccos(np.clip(n[2], -1.0, 1.0))
-            excess = tilt - cone
-            if excess > 0:
-                r.append(excess / width)
-                if jacobian:
-                    s = max(np.hypot(n[0], n[1]), 1e-12)
-                    # d n_z / d phi = (n_y, -n_x, 0);  d tilt / d n_z = -1 / sin(tilt)
-                    j.append(np.array([0, 0, 0, -n[1] / s, n[0] / s, 0.0]) / width)
-            else:
-                r.append(0.0)
-                j.append(np.zeros(6))
-        if self.position_sigma_m is not None:
-            mean = np.zeros(3) if self.position_mean is None else np.asarray(self.position_mean)
-            r.extend((np.asarray(position) - mean) / self.position_sigma_m)
-            if jacobian:
-                j.extend(np.hstack([np.eye(3) / self.position_sigma_m, np.zeros((3, 3))]))
-        r = np.asarray(r, float)
-        if not jacobian:
-            return r
-        return r, (np.asarray(j, float).reshape(len(r), 6))
+        """r (k,) and, if asked, dr/d[position, phi_world] (k, 6): residuals_batch of one."""
+        r, j = self.residuals_batch(np.asarray(position, float)[None],
+                                    np.asarray(rotation, float)[None])
+        return (r[0], j[0]) if jacobian else r[0]
 
     def nll(self, position, rotation) -> float:
         if not self.active:
