@@ -50,6 +50,7 @@ MAX_RANGE_M = 30.0                 # farther from a station that saw it: implaus
 DISTINCT_POSITION_M = 0.01         # minima closer than this and ...
 DISTINCT_ANGLE_RAD = np.radians(2.0)   # ... this are the same minimum
 RESTART_RMS_RAD = 0.02             # a warm start that ends with worse residuals is redone cold
+EXPLORE_MAX_ITER = 60              # LM iterations per exploration start
 
 
 def _pose_from_x0(x0):
@@ -111,7 +112,7 @@ def explore(model: MeasurementModel, angles, sigma, prior: Prior):
     as well as the best (extra rms < AMBIGUITY_RMS_RAD); n_post = how many of those the prior
     also accepts (prior nll < AMBIGUITY_NATS)."""
     like = Objective(model, angles, sigma, Prior.none())
-    minima = _cluster([solve_lm(like, s.position, s.rotation, max_iter=60)
+    minima = _cluster([solve_lm(like, s.position, s.rotation, max_iter=EXPLORE_MAX_ITER)
                        for s in multi_starts(model, angles)])
     def cand(m, ok):
         return {"result": m, "position": m.position, "rotation": m.rotation, "plausible": ok,
@@ -303,4 +304,4 @@ def estimate_many(measurements: Iterable[Measurement], model: MeasurementModel |
 
 
 
-from .batch import estimate_batch  # noqa: E402  (the batched pipeline; it imports from here)
+from .batch import estimate_batch  # noqa: E402,F401  (the batched pipeline; imports from here)

@@ -21,9 +21,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from lighthouse.geometry import rotation_to_quat_wxyz
-from .api import (IMPLAUSIBLE, PRIOR_ACTIVE_NATS, AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
-                  DISTINCT_POSITION_M, MAX_RANGE_M, RANK_RTOL, SIGMA_PAPER, ambiguity_status,
-                  prior_status, rank_status, rig_degeneracy)
+from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
+                  DISTINCT_POSITION_M, EXPLORE_MAX_ITER, IMPLAUSIBLE, MAX_RANGE_M,
+                  PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, ambiguity_status, prior_status,
+                  rank_status, rig_degeneracy)
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
                           rotation_sd_deg, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
@@ -45,7 +46,6 @@ WARM_ANCHOR_EVERY = 8      # a run with no solved neighbour: explore 1 in 8, war
 # A warm start finds one minimum and cannot see others: only for measurements this many angles
 # beyond the 6 unknowns (an exactly determined one-station fit has up to 4 exact solutions).
 WARM_MIN_REDUNDANCY = 2
-EXPLORE_MAX_ITER = 60      # as api.explore
 
 
 def _solve(model, angles, p0, r0, sigma, prior, max_iter=None):
@@ -154,7 +154,8 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     model's station and rig files with the typical angle noise, DeclaredErrors.of).  The
     covariance is the pose error those errors give (consistency.consistency), not the Laplace
     width of the likelihood (laplace=True reports that instead: inv(J^T J) of the whitened
-    posterior, what the likelihood's sigma makes of it; experiments/sigma_sweep.py).  stream: the measurements are one node's stream in time order
+    posterior, what the likelihood's sigma makes of it; experiments/sigma_sweep.py).
+    stream: the measurements are one node's stream in time order
     (times given): warm starts from neighbours (module docstring)."""
     prior = prior if prior is not None else Prior.none()
     errors = errors if errors is not None else DeclaredErrors.of(model)

@@ -184,11 +184,13 @@ def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndar
         lam[ia] = np.maximum(lam[ia] * 0.1, 1e-12)
         rej = ~acc
         lam[idx[rej]] *= 10.0
-        done = (acc & ((step < step_tol) | flat_gain)) | (rej & (((step < FLOOR_STEP) & (lam[idx] <= 10.0))
-                                                   | (lam[idx] > 1e10)))
+        done = (acc & ((step < step_tol) | flat_gain)) | \
+            (rej & (((step < FLOOR_STEP) & (lam[idx] <= 10.0)) | (lam[idx] > 1e10)))
         active[idx[done]] = False
-    u, _, vt = np.linalg.svd(R)
-    return p, u @ vt, cost, iters, ~active
+    # orthonormalise away the products' rounding: one Newton step of the polar decomposition
+    # (R (3 I - R^T R) / 2, exact to the square of a ~1e-15 drift; the SVD's polar factor)
+    R = 0.5 * R @ (3.0 * np.eye(3) - np.swapaxes(R, 1, 2) @ R)
+    return p, R, cost, iters, ~active
 
 
 def bobj_sub(bobj: BatchObjective, idx: np.ndarray) -> BatchObjective:

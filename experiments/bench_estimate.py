@@ -195,5 +195,6 @@ def format_bench(r: dict) -> str:
     tr = r["track_us_per_angle"]
     lines.append(f"filter {tr:.0f} us/angle" if tr is not None else "filter: not available")
     lines.append(f"Nelder-Mead {r['nelder_mead_us_per_pose']:.0f} us/pose on "
-                 f"{r['nelder_mead_poses']} gait poses: LM {r['speedup_vs_nelder_mead']:.0f}x faster")
+                 f"{r['nelder_mead_poses']} gait poses: LM "
+                 f"{r['speedup_vs_nelder_mead']:.0f}x faster")
     return "\n".join(lines)
