@@ -184,8 +184,11 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         return [PoseEstimate(node, int(cycles[i]), float(times[i]), degenerate,
                              n_angles=int(n_angles[i]), solver="lm") for i in range(n)]
 
-    # 1. triangulation starts
-    ok_start, p0, r0 = triangulation_starts(model, angles)
+    # 1. triangulation starts, where 3 photodiodes have 3 planes or more
+    ok_start, p0, r0 = np.zeros(n, bool), np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
+    can = np.flatnonzero(((present.sum(axis=(2, 3)) >= 3).sum(axis=1) >= 3) & enough)
+    if can.size:
+        ok_start[can], p0[can], r0[can] = triangulation_starts(model, angles[can])
     tri = np.flatnonzero(ok_start & enough)
     if tri.size:
         p, R, _, it, cv, _ = _solve(model, angles[tri], p0[tri], r0[tri], sigma, prior)
