@@ -2,20 +2,23 @@
  * lh_decoder.h - portable Lighthouse V1 pulse decoder: pulses in, measurement frames out.
  *
  * C11, no heap, no hardware access: the same code runs on the STM32F407 boards and, through
- * the Python binding (lhtwin/firmware.py), on the host for the twin and for real recordings.
+ * the Python binding (lighthouse/firmware.py), on the host for the twin and for real recordings.
  *
- * Stages (one file each in firmware/src/):
- *   reorder   pulse records arrive in falling-edge order and out of order across channels;
- *             a fixed window puts them back in rising-edge order (late ones are counted)
- *   classify  noise (too short), sweep, sync copy (with its 3-bit code), ambient (too long)
- *   flash     sync copies of one flash on several photodiodes are merged: time = earliest
- *             rising edge, length = longest copy (libsurvive's rule; a weak copy starts late)
- *   lock      flashes are placed in the slot pattern by their spacing (~417 us between the
- *             stations' flashes of one slot, 8.333 ms between slots); a lone flash is
- *             placed only once the pattern is locked
- *   sweep     angle = (centre of sweep pulse - sweeping station's flash) * 2 pi / T - pi / 2,
- *             T = 1/60 s, the time of one rotor turn
- *   ootx      each station's data bits are framed and checked (lh_ootx.h)
+ * Stages (firmware/src/; lh_decoder.c holds the configuration and the entry points):
+ *   reorder   lh_reorder.c: pulse records arrive in falling-edge order and out of order
+ *             across channels; a fixed window puts them back in rising-edge order (late
+ *             ones are counted)
+ *   classify  lh_classify.c: noise (too short), sweep, sync copy (with its 3-bit code),
+ *             ambient (too long)
+ *   lock      lh_lock.c: sync copies of one flash on several photodiodes are merged (time =
+ *             earliest rising edge, length = longest copy: libsurvive's rule; a weak copy
+ *             starts late); flashes are placed in the slot pattern by their spacing (~417 us
+ *             between the stations' flashes of one slot, 8.333 ms between slots); a lone
+ *             flash is placed only once the pattern is locked
+ *   sweep     lh_sweep.c: angle = (centre of sweep pulse - sweeping station's flash) *
+ *             2 pi / T - pi / 2, T = 1/60 s, the time of one rotor turn
+ *   output    lh_output.c: the frame being filled and the output queue
+ *   ootx      lh_ootx.c: each station's data bits are framed and checked (lh_ootx.h)
  *
  * A frame holds, for every channel, the angle from each station and rotor seen since the
  * last frame, with a bit for each one that is there; a frame closes when a slot would
@@ -59,6 +62,9 @@ typedef struct {
  * (survive_process_gen1.c); without it the centre keeps its half tick (rise + width / 2
  * exactly), which halves the quantisation bias of an odd-width pulse. */
 #define LH_CFG_CENTRE_FLOOR 0x01u
+/* Angles from the nominal rotor period (tick_hz / 60 ticks), without the receiver clock-
+ * rate correction (DECODER.md, "Clock rate"): as libsurvive computes them. */
+#define LH_CFG_NOMINAL_RATE 0x02u
 
 /* The boards' values, from lh_wire.h. */
 void lh_config_default(lh_config_t *cfg);
@@ -123,6 +129,10 @@ size_t lh_decoder_run(lh_decoder_t *d, const lh_pulse_t *p, size_t n, lh_frame_t
                       size_t cap);
 const lh_stats_t *lh_decoder_stats(const lh_decoder_t *d);
 bool lh_decoder_locked(const lh_decoder_t *d);
+/* The receiver's clock rate against the stations', measured from the slot period: in ppm,
+ * positive when the receiver's ticks are fast (a slot takes more of them than tick_hz /
+ * 120).  NaN until a station's flash was measured twice in a row while locked. */
+float lh_decoder_rate_ppm(const lh_decoder_t *d);
 /* Last good OOTX frame of a station (info->valid false until one arrived), or NULL if
  * station >= LH_MAX_STATIONS.  Per-station OOTX counters are in the lh_ootx_t. */
 const lh_ootx_t *lh_decoder_ootx(const lh_decoder_t *d, unsigned station);
@@ -147,6 +157,7 @@ enum {
     LH_CONST_WIRE_MAX_ENCODED = 15,
     LH_CONST_FRAME_QUEUE = 16,
     LH_CONST_OOTX_MAX_PAYLOAD = 17,
+    LH_CONST_UART_BAUD = 18,
 };
 size_t lh_sizeof(unsigned what);
 
