@@ -271,7 +271,13 @@ def test_node_truth_and_believed_vs_true(scene):
     pb = res.rig_believed.nodes[0].positions
     pt = res.rig_true.nodes[0].positions
     assert 0 < np.abs(pt - pb).max() < 6 * scene.noise.photodiode_position_sigma_m
-    assert res.rig_believed is scene.rig
+    # believed rig: the design, declaring the placement tolerance the twin applied
+    for nb, ns in zip(res.rig_believed.nodes, scene.rig.nodes):
+        np.testing.assert_array_equal(nb.positions, ns.positions)
+        assert nb.photodiode_position_sigma_m == scene.noise.photodiode_position_sigma_m
+    for b in res.stations_believed:
+        assert b.position_sigma_m == scene.noise.station_position_sigma_m
+        assert b.orientation_sigma_deg == scene.noise.station_orientation_sigma_deg
     # calibration off: true stations (and their OOTX) carry none
     sc = dataclasses.replace(scene, noise=dataclasses.replace(scene.noise, calibration=False))
     off = twin.simulate(sc, 0.05)
