@@ -27,7 +27,7 @@ class Prior:
         return Prior()
 
     @staticmethod
-    def upright(cone_deg: float = 60.0, width_deg: float = 5.0) -> "Prior":
+    def upright(cone_deg: float, width_deg: float = 5.0) -> "Prior":
         return Prior(upright_cone_deg=cone_deg, upright_width_deg=width_deg)
 
     @property

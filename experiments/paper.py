@@ -30,6 +30,7 @@ from lighthouse.formats import read_truth, write_json, write_poses
 from lighthouse.pipeline import group_measurements
 from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
 
+from estimator.api import DEFAULT_PRIOR
 from estimator.nodes import (DEFAULT_SOLVER, describe_calibration, estimate_nodes, masks_of,
                              stations_with_ootx)
 from evaluation.report import paper_tables
@@ -38,7 +39,7 @@ from .common import capture_and_decode
 
 CYCLE_HZ = 30.0          # one measurement per 4-slot cycle
 WARMUP_CYCLES = 2        # the decoder's lock, and a first cycle that may start mid-way
-PRIOR_TEXT = "upright cone 60 deg, width 5 deg"   # estimator.DEFAULT_PRIOR
+PRIOR_TEXT = (f"{DEFAULT_PRIOR.describe()}, width {DEFAULT_PRIOR.upright_width_deg:g} deg")
 
 
 def scene_noise(scene: config.Scene, ideal: bool, noise_only: bool,

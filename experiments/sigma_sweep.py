@@ -140,7 +140,8 @@ def run_sigma_sweep(scene_path, *, measurements: int = 200, seed: int = 0, out_d
 
 
 def format_case(name: str, tilt: float, rows: list) -> str:
-    lines = [f"case {name} (tilt {tilt:g} deg; upright cone 60 deg)",
+    from estimator import DEFAULT_PRIOR
+    lines = [f"case {name} (tilt {tilt:g} deg; {DEFAULT_PRIOR.describe()})",
              f"{'prior':6}{'sigma':>11}" + "".join(f"{l + ' mae':>12}" for l in LABELS)
              + f"{'laplace/crlb':>14}{'nees(lap)':>11}{'outside cone':>13}"]
     for r in rows:

@@ -371,7 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
     s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
     s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm",
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None,
                    help=SOLVER_HELP)
     s.add_argument("--sigma-deg", type=float, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
@@ -403,7 +403,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-only", action="store_true",
                    help="every error source off except the angle noise")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None, help=SOLVER_HELP)
     s.add_argument("--no-calibration-correction", action="store_true",
                    help="the estimator ignores the stations' calibration (ideal atan2 model) "
                    "while the twin still applies it: the error the correction removes")
@@ -417,7 +417,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
     s.add_argument("--measurements", type=int, default=200)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None, help=SOLVER_HELP)
     s.add_argument("--all-errors", action="store_true",
                    help="keep every error source on (default: angle noise + calibration only)")
     s.add_argument("--real-capture", action="store_true",
@@ -464,7 +464,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--measurements", type=int, default=30)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="lm",
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default=None,
                    help="lm (default) or the paper's Nelder-Mead; both reach the same optimum")
     s.add_argument("--ideal", action="store_true")
     s.add_argument("--no-figures", action="store_true")
@@ -514,6 +514,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    if getattr(args, "solver", "") is None:       # the estimator's one default (api.DEFAULT_SOLVER)
+        from estimator.api import DEFAULT_SOLVER
+        args.solver = DEFAULT_SOLVER
     if args.command == "record" and not args.scene and not (args.rig and args.stations):
         if args.rig or args.stations:
             build_parser().error("record: give --rig and --stations together, or --scene")
