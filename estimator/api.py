@@ -195,10 +195,11 @@ def _fill(est: PoseEstimate, obj: Objective, res, model: MeasurementModel):
 
 def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str = DEFAULT_SOLVER,
              sigma: float = SIGMA_PAPER, prior: Prior | None = DEFAULT_PRIOR, x0=None,
-             covariance: bool = True, errors=None) -> PoseEstimate:
+             covariance: bool = True, errors=None, checks: bool = True) -> PoseEstimate:
     """One measurement's pose (the module docstring's pipeline): the reference the batched
     path (batch.estimate_batch) is tested equal to.  errors: consistency.DeclaredErrors for
-    the residual test and the covariance (default: the model's files, typical angle noise)."""
+    the residual test and the covariance (default: the model's files, typical angle noise);
+    checks=False: no tests against them (batch.estimate_batch)."""
     from .consistency import (DeclaredErrors, consistency, inconsistent_status,
                               rotation_sd_deg, uncertain_status)
 
@@ -261,7 +262,7 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
         model, errors, res.position[None], res.rotation[None], obj.mask[None],
         [est.rms_residual_rad], prior_hessian=(jp.T @ jp)[None] if len(jp) else None)
     est.expected_rms_rad = float(expected[0])
-    if est.status == "ok" and not cons[0]:
+    if est.status == "ok" and checks and not cons[0]:
         blamed = prior.nll(res.position, res.rotation) > PRIOR_ACTIVE_NATS
         if not blamed and prior.active:   # would the data alone fit well?  Then the prior
             like = Objective(model, angles, sigma, Prior.none())          # rejected the pose
@@ -275,9 +276,9 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
                 PRIOR_ACTIVE_NATS
         est.status = (prior_status(prior, res.rotation) if blamed else
                       inconsistent_status(est.rms_residual_rad, est.expected_rms_rad))
-    if est.status == "ok" and not plausible(model, obj, res.position, res.rotation):
+    if est.status == "ok" and checks and not plausible(model, obj, res.position, res.rotation):
         est.status = IMPLAUSIBLE
-    if est.status == "ok":
+    if est.status == "ok" and checks:
         est.status = uncertain_status(rotation_sd_deg(cov[0])) or "ok"
     if covariance:
         est.covariance = cov[0]

@@ -147,7 +147,8 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                    cycles=None, times=None, sigma: float = SIGMA_PAPER,
                    prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
                    errors: DeclaredErrors | None = None, stream: bool = False,
-                   laplace: bool = False, progress=None) -> list[PoseEstimate]:
+                   laplace: bool = False, checks: bool = True,
+                   progress=None) -> list[PoseEstimate]:
     """estimate(..., solver="lm") for N measurements of one node: (N, P, S, 2) angles.
 
     errors: the declared errors for the consistency test and the covariance (default: the
@@ -155,6 +156,9 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     covariance is the pose error those errors give (consistency.consistency), not the Laplace
     width of the likelihood (laplace=True reports that instead: inv(J^T J) of the whitened
     posterior, what the likelihood's sigma makes of it; experiments/sigma_sweep.py).
+    checks=False leaves out the tests against the declared errors (consistency, plausibility,
+    orientation uncertainty): the bare fit, for experiments that measure how wrong a model
+    they know to be wrong is (experiments/calibration.py without the correction).
     stream: the measurements are one node's stream in time order
     (times given): warm starts from neighbours (module docstring)."""
     prior = prior if prior is not None else Prior.none()
@@ -287,14 +291,14 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         st = status[i]
         if st == "ok" or st.startswith("ambiguous"):      # as api.estimate
             st = rank_status(sv[k], int(n_angles[i])) or st
-        if st == "ok" and not cons[k]:
+        if st == "ok" and checks and not cons[k]:
             st = (prior_status(prior, Rm[i]) if pnll[k] > PRIOR_ACTIVE_NATS or blamed[k] else
                   inconsistent_status(float(rms[k]), float(expected[k])))
-        if st == "ok" and not phys[k]:
+        if st == "ok" and checks and not phys[k]:
             st = IMPLAUSIBLE
         if st == "ok" and not conv[i]:
             st = "not converged"
-        if st == "ok":
+        if st == "ok" and checks:
             st = uncertain_status(rot_sd[k]) or st
         e = PoseEstimate(node, int(cycles[i]), float(times[i]), st, n_angles=int(n_angles[i]),
                          solver="lm", note=notes[i] or "batched")

@@ -44,17 +44,25 @@ class DeclaredErrors:
     station_position_sigma_m: tuple      # per station of the model
     station_orientation_sigma_rad: tuple
     photodiode_position_sigma_m: float
+    # per station and rotor (2 s + rotor): an offset the model leaves out, 1 sigma (rad); the
+    # size of the calibration when the estimate ignores it (MeasurementModel calibrated=False)
+    rotor_offset_rad: tuple = ()
 
     @staticmethod
     def of(model: MeasurementModel, angle_sigma_rad: float | None = None) -> "DeclaredErrors":
         """What the model's station and rig files declare, with the angle noise (default: the
         typical 65 urad when the angle file does not state it)."""
         a = DEFAULT_ANGLE_SIGMA_RAD if angle_sigma_rad is None else float(angle_sigma_rad)
+        offsets = ()
+        if not model.calibrated:     # the calibration left out: its size, per rotor
+            offsets = tuple(float(np.sqrt(sum(float(np.asarray(getattr(s.calibration, f))[k]) ** 2
+                                              for f in ("phase", "tilt", "curve", "gibmag"))))
+                            for s in model.stations for k in (0, 1))
         return DeclaredErrors(
             max(a, TICK_ANGLE_SD_RAD),
             tuple(float(s.position_sigma_m) for s in model.stations),
             tuple(float(np.radians(s.orientation_sigma_deg)) for s in model.stations),
-            float(model.node.photodiode_position_sigma_m))
+            float(model.node.photodiode_position_sigma_m), offsets)
 
 
 def error_jacobians(model: MeasurementModel, position, rotation, mask):
@@ -111,6 +119,14 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
         jte = np.concatenate([jte, np.einsum("npki,npkq->nipq", j, eb).reshape(N, 6, -1)],
                              axis=2)
         e2 = e2 + np.einsum("npkq,npkq->n", eb, eb)
+    if any(errors.rotor_offset_rad):                  # one column per station and rotor
+        eo = np.zeros(w.shape + (len(errors.rotor_offset_rad),))
+        P = j.shape[1]
+        slot = np.tile(np.arange(j.shape[2]), P)                    # (P*K,) station-rotor
+        eo[:, np.arange(P * j.shape[2]), slot] = np.asarray(errors.rotor_offset_rad)[slot]
+        eo = eo * w[..., None]
+        jte = np.concatenate([jte, np.einsum("nmi,nmq->niq", j.reshape(N, -1, 6), eo)], axis=2)
+        e2 = e2 + np.einsum("nmq,nmq->n", eo, eo)
     X = Ai @ jte / sa2                                                # (N, 6, q)
     AG = Ai @ G
     n_present = w.sum(axis=1)

@@ -58,7 +58,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
                    solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5, calibrated: bool = True,
                    progress=None, warm_start: bool = True, batch: bool = True,
                    sigma_rad: float | None = None, prior=None, prior_cone_deg=None,
-                   angle_noise_sigma_rad: float | None = None, stream: bool = True) -> PoseTable:
+                   angle_noise_sigma_rad: float | None = None, stream: bool = True,
+                   checks: bool = True) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
@@ -67,7 +68,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     warm-started from the node's last good pose.  sigma_rad, when given, overrides sigma_deg
     (the likelihood's width).  prior: unless given, node_prior(node, prior_cone_deg).
     angle_noise_sigma_rad: the angle noise the consistency test and covariance assume (with
-    the stations' and rig's declared uncertainty); default the typical 65 urad."""
+    the stations' and rig's declared uncertainty); default the typical 65 urad.  checks=False:
+    the bare fits, no tests against the declared errors and no jump test (experiments only)."""
     given = prior
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
@@ -80,8 +82,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
                                   sigma=sigma, prior=prior, progress=progress, errors=errors,
-                                  stream=stream and warm_start)
-            if stream:
+                                  stream=stream and warm_start, checks=checks)
+            if stream and checks:
                 flag_jumps(ests)
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
             continue
@@ -90,7 +92,7 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
             m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
                             angles=g.angles[i])
             est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
-                           x0=previous if warm_start else None, errors=errors)
+                           x0=previous if warm_start else None, errors=errors, checks=checks)
             if est.status == "ok":
                 previous = est
             rows.append((g.cycle[i], g.t_s[i], node_name, est))

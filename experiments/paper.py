@@ -90,8 +90,10 @@ def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: 
     node = g.node
     rig = cap.rig
     stations, cal_used = stations_with_ootx(cap.stations, dec.ootx)
+    # without the calibration correction the model is wrong on purpose: measure its error
+    # on the bare fits (the estimator's checks would, rightly, reject most of them)
     poses = estimate_nodes({node: g}, rig, stations, solver=solver, sigma_deg=sigma_deg,
-                           calibrated=calibrated, progress=progress)
+                           calibrated=calibrated, progress=progress, checks=calibrated)
     poses_path = out / f"pose_{pose}.poses.csv"
     write_poses(poses_path, poses)
     sigma_true = 0.0 if ideal else scene.noise.sweep_angle_sigma_rad

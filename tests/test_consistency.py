@@ -228,3 +228,11 @@ def test_fused_model_finite_near_each_rotor_axis():
                     assert np.isfinite(c).all() and np.isfinite(j).all()
                     assert np.isfinite(g).all()
                     np.testing.assert_allclose(c, g, atol=1e-9)
+
+
+def test_no_calibration_declares_what_it_leaves_out(capture):
+    # the model without the stations' calibration (up to 0.06 rad of phase) is told so: its
+    # fits are not inconsistent, but their orientation is honestly uncertain
+    c = _statuses(capture, capture / "s.angles.csv", "--no-calibration")
+    assert "inconsistent" not in c, c
+    assert c["ok"] < 0.5 * sum(c.values()), c
