@@ -69,6 +69,11 @@ def bench_solvers(n: int = 30, seed: int = 0, scene_path=JIG_SCENE, batch: int =
     t_lm, lm = _timeit(lambda: [solve_lm(o, p, r) for o, (_, p, r) in zip(objs, data)])
     t_lm /= n
 
+    # the batched solver on one measurement per call: why solve_lm stays a scalar loop
+    ones = [(BatchObjective(model, a[None], sigma, prior), p[None], r[None]) for a, p, r in data]
+    t_one, _ = _timeit(lambda: [solve_lm_batch(b, p, r) for b, p, r in ones])
+    t_one /= n
+
     dp = max(np.linalg.norm(a.position - b.position) for a, b in zip(nm, lm))
     da = max(np.linalg.norm(log_so3(a.rotation @ b.rotation.T)) for a, b in zip(nm, lm))
 
@@ -111,6 +116,7 @@ def bench_solvers(n: int = 30, seed: int = 0, scene_path=JIG_SCENE, batch: int =
         "max_angle_diff_rad": float(dbn_a),
         "lm_single_solves_per_s": 1.0 / t_lm,
         "single_speedup": t_nm / t_lm,
+        "lm_batch_of_one_solves_per_s": 1.0 / t_one,
         "single_max_position_diff_m": float(dp),
         "single_max_angle_diff_rad": float(da),
         "batch_vs_lm_max_position_diff_m": float(db_p),

@@ -325,8 +325,20 @@ def cmd_stream(a) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """--solver defaults to the estimator's one default (estimator.api.DEFAULT_SOLVER), looked
+    up only when a command that takes it is parsed (so `--help` does not load numpy)."""
+
+    def parse_args(self, args=None, namespace=None):
+        a = super().parse_args(args, namespace)
+        if getattr(a, "solver", "") is None:
+            from estimator.api import DEFAULT_SOLVER
+            a.solver = DEFAULT_SOLVER
+        return a
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lhtwin", description=(
+    p = _Parser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
         "captures, decode them with the firmware's decoder, estimate node poses, score them."))
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -514,9 +526,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if getattr(args, "solver", "") is None:       # the estimator's one default (api.DEFAULT_SOLVER)
-        from estimator.api import DEFAULT_SOLVER
-        args.solver = DEFAULT_SOLVER
     if args.command == "record" and not args.scene and not (args.rig and args.stations):
         if args.rig or args.stations:
             build_parser().error("record: give --rig and --stations together, or --scene")
