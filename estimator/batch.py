@@ -95,7 +95,7 @@ def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sig
     o3, p3, r3 = p3p_starts(model, angles)
     owners, ps, rs = [o3], [p3], [r3]
     for i in np.setdiff1d(np.arange(len(angles)), o3):
-        st = multi_starts(model, angles[i])
+        st = multi_starts(model, angles[i], p3p=False)
         owners.append(np.full(len(st), i))
         ps.append(np.array([x.position for x in st]).reshape(-1, 3))
         rs.append(np.array([x.rotation for x in st]).reshape(-1, 3, 3))
@@ -206,6 +206,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         found = explore_batch(model, angles[idx], prior, sigma)
         best_p = np.array([f[0][0]["position"] for f in found])
         best_r = np.array([f[0][0]["rotation"] for f in found])
+        listed = []                                      # (measurement, candidate)
         for k, i in enumerate(idx):
             cands, n_like, n_post = found[k]
             st = ambiguity_status(n_like, n_post, prior, cands[0])
@@ -213,11 +214,14 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                 notes[i] = st[5:].strip()
             elif st:
                 status[i] = st
-            alts[i] = [{"position": c["position"],
-                        "quat_wxyz": rotation_to_quat_wxyz(Rotation.from_matrix(c["rotation"])),
-                        "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]}
-                       for c in cands[1:] if c["rms"] ** 2 - cands[0]["rms"] ** 2 <
-                       AMBIGUITY_RMS_RAD ** 2]
+            listed += [(i, c) for c in cands[1:]
+                       if c["rms"] ** 2 - cands[0]["rms"] ** 2 < AMBIGUITY_RMS_RAD ** 2]
+        if listed:
+            q = rotation_to_quat_wxyz(Rotation.from_matrix(np.array([c["rotation"]
+                                                                     for _, c in listed])))
+            for (i, c), qi in zip(listed, q.reshape(-1, 4)):
+                alts[i].append({"position": c["position"], "quat_wxyz": qi,
+                                "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]})
         p, R, _, it, cv, _ = _solve(model, angles[idx], best_p, best_r, sigma, prior)
         P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p, R, it, cv, True
 
@@ -325,28 +329,31 @@ def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -
     """One node's stream (time order): an ok pose farther from each of its ok neighbours
     (previous and next within JUMP_WINDOW_S) than max_speed_m_s allows is marked `jump`.
     A pose with no ok neighbour in the window is left alone.  Returns how many were marked."""
-    idx = [i for i, e in enumerate(ests) if e.ok]
+    idx = np.array([i for i, e in enumerate(ests) if e.ok], int)
     if len(idx) < 2:
         return 0
     t = np.array([ests[i].t_s for i in idx])
     p = np.array([ests[i].position for i in idx])
-    sd = np.array([np.sqrt(max(np.trace(ests[i].covariance[:3, :3]), 0.0))
-                   if ests[i].covariance is not None else 0.0 for i in idx])
-    bad = []
-    for k in range(len(idx)):
-        verdicts = []
-        for j in (k - 1, k + 1):
-            if 0 <= j < len(idx) and abs(t[j] - t[k]) <= JUMP_WINDOW_S:
-                d = float(np.linalg.norm(p[j] - p[k]))
-                allowed = max_speed_m_s * abs(t[j] - t[k]) + JUMP_SLACK_M + 5 * (sd[j] + sd[k])
-                verdicts.append((d > allowed, d, abs(t[j] - t[k])))
-        if verdicts and all(v[0] for v in verdicts):
-            d, dt = min((v[1], v[2]) for v in verdicts)
-            bad.append((idx[k], d, dt))
-    for i, d, dt in bad:
-        ests[i].status = (f"jump: {d:.2f} m from its neighbours {dt * 1e3:.0f} ms away "
-                          f"(more than {max_speed_m_s:g} m/s)")
-    return len(bad)
+    cov = np.array([ests[i].covariance if ests[i].covariance is not None else np.zeros((6, 6))
+                    for i in idx])
+    sd = np.sqrt(np.clip(np.einsum("nii->n", cov[:, :3, :3]), 0.0, None))
+    d = np.linalg.norm(np.diff(p, axis=0), axis=1)                  # pose k to k + 1
+    dt = np.diff(t)
+    far = d > max_speed_m_s * dt + JUMP_SLACK_M + 5 * (sd[:-1] + sd[1:])
+    near = dt <= JUMP_WINDOW_S                                      # a neighbour that counts
+    n = len(idx)
+    has_prev = np.r_[False, near]
+    has_next = np.r_[near, False]
+    far_prev = np.r_[False, far & near]
+    far_next = np.r_[far & near, False]
+    bad = (has_prev | has_next) & (far_prev | ~has_prev) & (far_next | ~has_next)
+    for k in np.flatnonzero(bad):
+        cand = [(d[k - 1], dt[k - 1])] if k > 0 and has_prev[k] else []
+        cand += [(d[k], dt[k])] if k < n - 1 and has_next[k] else []
+        dk, tk = min(cand)
+        ests[idx[k]].status = (f"jump: {dk:.2f} m from its neighbours {tk * 1e3:.0f} ms away "
+                               f"(more than {max_speed_m_s:g} m/s)")
+    return int(bad.sum())
 
 
 __all__ = ["flag_jumps", "estimate_batch", "explore_batch", "plausible_batch", "RANK_RTOL"]

@@ -147,11 +147,12 @@ def _axis_starts(model: MeasurementModel, pts: np.ndarray, ok: np.ndarray) -> li
     return out
 
 
-def multi_starts(model: MeasurementModel, angles: np.ndarray) -> list[Start]:
+def multi_starts(model: MeasurementModel, angles: np.ndarray, p3p: bool = True) -> list[Start]:
     """Starts for the exploration: the one-station P3P solutions (p3p_starts) when a station
     sees 3 photodiodes with both angles, else 12 turns about two triangulated photodiodes'
-    axis, else the 24-orientation grid at one or two centre guesses."""
-    owner, pp, rr = p3p_starts(model, angles[None])
+    axis, else the 24-orientation grid at one or two centre guesses.  p3p=False: the caller
+    has found no P3P solution already."""
+    owner, pp, rr = p3p_starts(model, angles[None]) if p3p else ((), (), ())
     if len(owner):
         return [Start(p, R, "p3p", np.full((model.n_pd, 3), np.nan), 0) for p, R in zip(pp, rr)]
     pts = triangulate_calibrated(model, angles)
