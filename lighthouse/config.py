@@ -149,6 +149,10 @@ class Node:
     # origin and axes in the node frame, {"position": (3,), "quat_wxyz": (4,)}; a pose of the
     # node frame composed with one is the pose of that frame (node_from_frame).
     frames: dict = field(default_factory=dict)
+    # How far each photodiode may sit from its stated position (1 sigma per axis, m): the
+    # rig file's `photodiode_position_sigma_m` (top level, or per node to override); 0 = exact.
+    # The estimator's consistency test and covariance take it into account.
+    photodiode_position_sigma_m: float = 0.0
 
     @property
     def positions(self) -> np.ndarray:
@@ -188,6 +192,8 @@ class Rig:
             **({"frames": {k: {"position": [float(v) for v in f["position"]],
                                "quat_wxyz": [float(v) for v in f["quat_wxyz"]]}
                            for k, f in n.frames.items()}} if n.frames else {}),
+            **({"photodiode_position_sigma_m": n.photodiode_position_sigma_m}
+               if n.photodiode_position_sigma_m else {}),
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
@@ -208,11 +214,12 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 
 def parse_rig(doc: dict, path) -> Rig:
-    top = Fields(doc, path, "").only(("nodes",))
+    top = Fields(doc, path, "").only(("nodes", "photodiode_position_sigma_m"))
+    pd_sigma = top.number("photodiode_position_sigma_m", 0.0, min=0.0, max=1.0)
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
         nf.only(("name", "array", "channel_base", "photodiodes", "body", "prior_cone_deg",
-                 "frames"))
+                 "frames", "photodiode_position_sigma_m"))
         name = nf.string("name")
         if "/" in name or name in names:
             raise nf.error("name", f"node names must be unique and contain no '/': {name!r}")
@@ -247,7 +254,8 @@ def parse_rig(doc: dict, path) -> Rig:
                     raise fr.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
                 frames[fname] = {"position": fr.vector("position", 3),
                                  "quat_wxyz": q / np.linalg.norm(q)}
-        nodes.append(Node(name, pds, body, cone, frames))
+        nodes.append(Node(name, pds, body, cone, frames,
+                          nf.number("photodiode_position_sigma_m", pd_sigma, min=0.0, max=1.0)))
     return Rig(nodes, str(path))
 
 
@@ -264,11 +272,18 @@ class Station:
     calibration: Calibration = field(default_factory=Calibration)
     ootx: dict = field(default_factory=dict)  # id, fw_version, hw_version, ... (OOTX v6)
     fov_phase_deg: tuple[float, float] = (32.0, 156.0)  # laser-on rotor phase (LighthouseRedox)
+    # How well the pose is known (1 sigma per axis): the station file's `position_sigma_m` and
+    # `orientation_sigma_deg`, 0 = exact.  The estimator's consistency test and covariance use them.
+    position_sigma_m: float = 0.0
+    orientation_sigma_deg: float = 0.0
 
     def to_dict(self) -> dict:
         return {"name": self.name, "index": self.index, **self.pose.to_dict(),
                 "calibration": self.calibration.to_dict(), "ootx": dict(self.ootx),
-                "fov_phase_deg": list(self.fov_phase_deg)}
+                "fov_phase_deg": list(self.fov_phase_deg),
+                **({"position_sigma_m": self.position_sigma_m} if self.position_sigma_m else {}),
+                **({"orientation_sigma_deg": self.orientation_sigma_deg}
+                   if self.orientation_sigma_deg else {})}
 
 
 # fw_version: bits 15..6 firmware build, bits 5..0 protocol version 6 (OOTX v6; libsurvive
@@ -279,7 +294,7 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
     sf.only(("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
-             "fov_phase_deg"))
+             "fov_phase_deg", "position_sigma_m", "orientation_sigma_deg"))
     position = sf.vector("position", 3)
     if sf.has("quat_wxyz"):
         q = sf.vector("quat_wxyz", 4)
@@ -316,7 +331,9 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
     if not 0 <= fov[0] < fov[1] <= 180:
         raise sf.error("fov_phase_deg", f"expected 0 <= start < end <= 180, got {list(fov)}")
     return Station(sf.string("name"), sf.integer("index", default_index, min=0, max=7),
-                   StationPose(position, rotation), cal, ootx, fov)
+                   StationPose(position, rotation), cal, ootx, fov,
+                   sf.number("position_sigma_m", 0.0, min=0.0, max=100.0),
+                   sf.number("orientation_sigma_deg", 0.0, min=0.0, max=180.0))
 
 
 def parse_stations(doc: dict, path) -> list[Station]:
