@@ -237,21 +237,26 @@ class PoseTracker:
 
     # ------------------------------------------------------------------ MAP start
     def map_estimate(self, angles: np.ndarray, t: float, cycle: int = 0):
-        """estimator.estimate on one cycle's angles (None if not ok or fitting badly);
-        warm-started from the filter's prediction when there is one."""
-        c = self.cfg
-        m = Measurement(self.model.node.name, int(cycle), float(t), angles)
-        if m.n_angles < max(6, c.init_min_angles):
-            return None
+        """map_start warm-started from the filter's prediction when there is one."""
         x0 = None
         if self.initialised:
             p, R, *_ = self.predicted(t)
             x0 = (p, R)
-        est = estimate(m, self.model, solver=c.map_solver, sigma=c.sigma_rad,
-                       prior=c.map_prior, x0=x0)
-        if not est.ok or not (est.rms_residual_rad < c.map_max_rms_rad):
-            return None
-        return est
+        return map_start(self.model, self.cfg, angles, t, cycle, x0)
+
+
+def map_start(model: MeasurementModel, cfg: TrackerConfig, angles: np.ndarray, t: float,
+              cycle: int = 0, x0=None):
+    """estimator.estimate on one cycle's angles, or None if not ok, from fewer than
+    init_min_angles angles, or fitting worse than map_max_rms_rad: a filter's (re)start."""
+    m = Measurement(model.node.name, int(cycle), float(t), angles)
+    if m.n_angles < max(6, cfg.init_min_angles):
+        return None
+    est = estimate(m, model, solver=cfg.map_solver, sigma=cfg.sigma_rad, prior=cfg.map_prior,
+                   x0=x0)
+    if not est.ok or not (est.rms_residual_rad < cfg.map_max_rms_rad):
+        return None
+    return est
 
 
 @dataclass
@@ -394,4 +399,4 @@ def synthetic_stream(model: MeasurementModel, pose_at, t0: float, t1: float,
 
 
 __all__ = ["TrackerConfig", "AngleStream", "node_streams", "PoseTracker", "TrackResult",
-           "track_node", "synthetic_stream", "USABLE"]
+           "track_node", "synthetic_stream", "map_start", "USABLE"]

@@ -124,3 +124,60 @@ def test_uninitialised_until_determinable(model):
     assert np.all(res.status[grid < 0.3] == "uninitialised")
     assert res.events[0]["event"] == "initialised" and res.events[0]["t_s"] >= 0.3
     assert res.status[-1] == "tracking"
+
+
+# ---------------------------------------------------------------- the compiled filter
+def test_one_row_model_equals_the_full_model():
+    from estimator.sweep_row import RowConstants, predict_row
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    stations = config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml")
+    rng = np.random.default_rng(3)
+    for calibrated in (True, False):
+        mdl = MeasurementModel(rig.node("thigh_r"), stations, calibrated=calibrated)
+        if calibrated:      # non-zero calibration on every field, so that each term is tested
+            for s in mdl.stations:
+                for f in ("phase", "tilt", "curve", "gibphase", "gibmag"):
+                    setattr(s.calibration, f, rng.normal(0, 0.01, 2))
+            mdl = MeasurementModel(rig.node("thigh_r"), stations)
+        rc = RowConstants.of(mdl)
+        for _ in range(5):
+            p = P0 + rng.normal(0, 0.3, 3)
+            R = exp_so3(rng.normal(0, 0.4, 3)) @ R0
+            c, j = mdl.predict_with_jacobian(p, R)
+            for i in range(mdl.n_pd):
+                for s in range(mdl.n_st):
+                    for r in (0, 1):
+                        f, H = predict_row(rc, p, R, i, s, r)
+                        assert abs(f - c[i, s, r]) < 1e-13
+                        np.testing.assert_allclose(H, j[i, s, r], rtol=1e-10, atol=1e-12)
+
+
+def _reference_at_sweep_ends(model, s, cfg):
+    """tracking.track_node (the reference, full-model updates) sampled just after each
+    sweep's last angle."""
+    from estimator.sweep_filter import sweeps_of
+    _, start = sweeps_of(s)
+    ends = np.r_[start[1:] - 1, len(s) - 1]
+    return track_node(model, s, s.t[ends] + 1e-9, cfg)
+
+
+@pytest.mark.parametrize("blind", [None, [(0.8, 2.0)]])
+def test_compiled_filter_equals_the_reference(model, blind):
+    from estimator.sweep_filter import filter_stream
+    cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0)
+    s = synthetic_stream(model, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4), blind)
+    s.angle[int(np.searchsorted(s.t, 0.5))] += 0.01          # one gated out
+    ref = _reference_at_sweep_ends(model, s, cfg)
+    run = filter_stream(model, s, cfg)
+    # the sweeps of a (re)initialising cycle hold the MAP start at the cycle's mean time (the
+    # reference predicts it on to the sample time): compared from the next cycle on
+    has = (~np.isnan(run.x[:, 0]) & ~run.map_init
+           & np.isin(ref.status, ["tracking", "coasting"]))
+    assert has.sum() > 0.8 * (~np.isnan(run.x[:, 0])).sum()
+    np.testing.assert_allclose(run.x[has, :3], ref.position[has], atol=1e-7)
+    np.testing.assert_allclose(run.x[has, 3:6], ref.velocity[has], atol=1e-5)
+    np.testing.assert_allclose(run.P[has][:, :6, :6], ref.pose_covariance[has],
+                               rtol=1e-5, atol=1e-10)   # the 1e-9 s sampling offset
+    assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
+    assert int((run.accepted == 1).sum()) == ref.stats["accepted"]
+    assert int((run.accepted == 0).sum()) == ref.stats["rejected"]

@@ -1,0 +1,297 @@
+"""The per-sweep EKF compiled: estimator/tracking.py's PoseTracker (the reference it is tested
+equal to, tests/test_tracking.py) with one-row measurement updates (estimator/sweep_row.py).
+
+filter_stream() runs one node's filter over its angles: the compiled loop predicts and updates
+angle by angle and stops only where PoseTracker's loop needs Python, at a cycle that starts
+with the filter lost (a MAP re-initialisation, estimator.estimate); it records every angle's
+innovation and, after each sweep (the angles of one cycle, station and rotor), the state.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from lighthouse.geometry import quat_wxyz_to_rotation
+from .model import MeasurementModel
+from .sweep_row import RowConstants, row_angle_jacobian
+from .tracking import AngleStream, TrackerConfig, map_start
+
+# config vector layout (the kernel takes plain arrays)
+_SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT = range(7)
+# scalar state layout
+_T, _LAST, _CONSEC, _NACC, _NREJ = range(5)
+
+
+@njit(cache=True)
+def _exp_so3(phi, out):
+    th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if th2 < 1e-16:
+        a, b = 1.0, 0.5
+    else:
+        th = np.sqrt(th2)
+        a, b = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+    x, y, z = phi[0], phi[1], phi[2]
+    # I + a K + b K^2, K = [phi]x, K^2 = phi phi^T - th2 I
+    out[0, 0] = 1.0 + b * (x * x - th2)
+    out[1, 1] = 1.0 + b * (y * y - th2)
+    out[2, 2] = 1.0 + b * (z * z - th2)
+    out[0, 1] = -a * z + b * x * y
+    out[1, 0] = a * z + b * x * y
+    out[0, 2] = a * y + b * x * z
+    out[2, 0] = -a * y + b * x * z
+    out[1, 2] = -a * x + b * y * z
+    out[2, 1] = a * x + b * y * z
+
+
+@njit(cache=True)
+def _predicted_cov(P, w, dt, qa, qw, E, out):
+    """F P F^T + Q of PoseTracker._transition (F = I except the dt and exp(w dt) blocks)."""
+    F = np.eye(12)
+    for i in range(3):
+        F[i, 6 + i] = dt
+        F[3 + i, 9 + i] = dt
+    phi = w * dt
+    _exp_so3(phi, E)
+    for i in range(3):
+        for j in range(3):
+            F[3 + i, 3 + j] = E[i, j]
+    out[:, :] = F @ P @ F.T
+    for a, b, q in ((0, 6, qa), (3, 9, qw)):
+        for i in range(3):
+            out[a + i, a + i] += q * dt ** 3 / 3.0
+            out[a + i, b + i] += q * dt ** 2 / 2.0
+            out[b + i, a + i] += q * dt ** 2 / 2.0
+            out[b + i, b + i] += q * dt
+
+
+@njit(cache=True)
+def _is_lost(P, consec, cfg):
+    sp = np.sqrt(max(np.linalg.eigvalsh(P[:3, :3].copy()).max(), 0.0))
+    sa = np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6].copy()).max(), 0.0))
+    return sp > cfg[_LOST_P] or sa > cfg[_LOST_A] or consec >= cfg[_REINIT]
+
+
+@njit(cache=True)
+def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
+         t, ipd, col, angle, cycle_start, sweep_end, sweep_of,
+         i0, check_first, cfg, x, R, P, s,
+         d2_out, nu_out, hph_out, acc_out, sw_x, sw_R, sw_P, sw_s):
+    """Predict + one-row update per angle from i0 on; returns the index of the first cycle
+    start (not i0 unless check_first) where the filter is lost, or len(t)."""
+    n = len(t)
+    H = np.empty(6)
+    E = np.empty((3, 3))
+    Pn = np.empty((12, 12))
+    sig2 = cfg[_SIGMA] ** 2
+    for i in range(i0, n):
+        dt = t[i] - s[_T]
+        if cycle_start[i] and (i != i0 or check_first):
+            if dt > 0:
+                _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
+                lost = _is_lost(Pn, s[_CONSEC], cfg)
+            else:
+                lost = _is_lost(P, s[_CONSEC], cfg)
+            if lost:
+                return i
+        if dt > 0:                                   # predict
+            _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
+            P[:, :] = Pn
+            for j in range(3):
+                x[j] += x[3 + j] * dt
+            R[:, :] = E @ R                          # E = exp([w dt]x) from _predicted_cov
+            s[_T] = t[i]
+        h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
+                               x[0:3], R, ipd[i], col[i], H)
+        nu = np.pi - np.mod(np.pi - (angle[i] - h), 2.0 * np.pi)
+        PH = P[:, :6] @ H
+        hph = 0.0
+        for j in range(6):
+            hph += H[j] * PH[j]
+        S = hph + sig2
+        d2 = nu * nu / S
+        d2_out[i], nu_out[i], hph_out[i] = d2, nu, hph
+        if not np.isfinite(d2) or d2 > cfg[_GATE]:
+            acc_out[i] = 0
+            s[_NREJ] += 1
+            s[_CONSEC] += 1
+        else:
+            acc_out[i] = 1
+            K = PH / S
+            for j in range(3):
+                x[j] += K[j] * nu
+                x[3 + j] += K[6 + j] * nu
+                x[6 + j] += K[9 + j] * nu
+            _exp_so3(K[3:6] * nu, E)
+            R[:, :] = E @ R
+            # Joseph form (I - K h) P (I - K h)^T + K sigma^2 K^T, h = [H, 0]; P symmetric
+            AP = P - np.outer(K, PH)
+            APh = AP[:, :6] @ H
+            P[:, :] = AP - np.outer(APh, K) + sig2 * np.outer(K, K)
+            P[:, :] = 0.5 * (P + P.T)
+            s[_NACC] += 1
+            s[_CONSEC] = 0
+            s[_LAST] = s[_T]
+        if sweep_end[i]:
+            k = sweep_of[i]
+            sw_x[k] = x
+            sw_R[k] = R
+            sw_P[k] = P
+            sw_s[k] = s
+    return n
+
+
+@dataclass
+class StreamRun:
+    """One node's filter over its angles (filter_stream)."""
+    stream: AngleStream
+    sweep_of: np.ndarray     # (n,) sweep index of each angle
+    sweep_start: np.ndarray  # (m,) first angle of each sweep
+    d2: np.ndarray           # (n,) nu^2 / S (NaN: not processed)
+    nu: np.ndarray           # (n,) innovation, rad
+    hph: np.ndarray          # (n,) H P H^T, rad^2
+    accepted: np.ndarray     # (n,) 1 accepted, 0 gated out, -1 not processed
+    x: np.ndarray            # (m, 9) [p, v, w] after the sweep (NaN: no state)
+    R: np.ndarray            # (m, 3, 3)
+    P: np.ndarray            # (m, 12, 12)
+    t: np.ndarray            # (m,) the state's time
+    last_update_t: np.ndarray
+    init_t: np.ndarray       # (m,) time of the (re)initialisation the state descends from
+    map_init: np.ndarray     # (m,) bool: the sweep's cycle (re)initialised the filter
+    events: list
+    sigma_rad: float
+
+    @property
+    def n_sweeps(self) -> int:
+        return len(self.sweep_start)
+
+
+def sweeps_of(stream: AngleStream) -> tuple[np.ndarray, np.ndarray]:
+    """(sweep index per angle, first angle of each sweep): consecutive angles of one cycle,
+    station and rotor."""
+    n = len(stream)
+    if n == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    new = np.ones(n, bool)
+    new[1:] = ((np.diff(stream.cycle) != 0) | (np.diff(stream.st) != 0)
+               | (np.diff(stream.rotor) != 0))
+    return np.cumsum(new) - 1, np.flatnonzero(new)
+
+
+def _cfg_vector(c: TrackerConfig) -> np.ndarray:
+    return np.array([c.sigma_rad, c.accel_psd, c.angular_accel_psd, c.gate_chi2,
+                     c.lost_position_sigma_m, np.radians(c.lost_angle_sigma_deg),
+                     c.reinit_rejections], float)
+
+
+def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
+    """PoseTracker.initialise's covariance."""
+    P = np.zeros((12, 12))
+    P[:6, :6] = np.diag([c.init_position_floor_m ** 2] * 3
+                        + [np.radians(c.init_angle_floor_deg) ** 2] * 3) + (
+        np.asarray(pose_cov, float) if pose_cov is not None else 0.0)
+    P[6:9, 6:9] = np.eye(3) * c.init_velocity_sigma ** 2
+    P[9:, 9:] = np.eye(3) * c.init_omega_sigma ** 2
+    return P
+
+
+def filter_stream(model: MeasurementModel, stream: AngleStream,
+                  config: TrackerConfig | None = None) -> StreamRun:
+    """PoseTracker's algorithm (tracking.track_node) over one node's angles, compiled."""
+    cfg = config or TrackerConfig()
+    n = len(stream)
+    sweep_of, sweep_start = sweeps_of(stream)
+    m = len(sweep_start)
+    sweep_end = np.zeros(n, bool)
+    if n:
+        sweep_end[np.r_[sweep_start[1:] - 1, n - 1]] = True
+    blocks = stream.blocks()
+    cycle_start = np.zeros(n, bool)
+    cycle_start[[b[0] for b in blocks]] = True
+    block_end = {b[0]: b[1] for b in blocks}
+    starts = np.array([b[0] for b in blocks], int)
+
+    rc = RowConstants.of(model)
+    t = np.ascontiguousarray(stream.t, float)
+    ipd = np.ascontiguousarray(stream.pd, np.int64)
+    col = np.ascontiguousarray(2 * stream.st + stream.rotor, np.int64)
+    ang = np.ascontiguousarray(stream.angle, float)
+    cv = _cfg_vector(cfg)
+    x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(5)
+    d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    acc = np.full(n, -1, np.int8)
+    sw_x, sw_R = np.full((m, 9), np.nan), np.full((m, 3, 3), np.nan)
+    sw_P, sw_s = np.full((m, 12, 12), np.nan), np.full((m, 5), np.nan)
+    init_t = np.full(m, np.nan)
+    map_init = np.zeros(m, bool)
+    events = []
+    initialised = False
+    t_init = np.nan
+
+    def try_map(i0, i1, why):
+        nonlocal initialised, t_init
+        t_mid = float(np.mean(t[i0:i1]))
+        x0 = None
+        if initialised:                      # warm start: the prediction at t_mid
+            dt = t_mid - s[_T]
+            w = x[6:9]
+            from .rotations import exp_so3
+            x0 = (x[0:3] + x[3:6] * max(dt, 0.0),
+                  (exp_so3(w * dt) @ R) if dt > 0 else R.copy())
+        est = map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
+                        int(stream.cycle[i0]), x0)
+        if est is None:
+            return False
+        first = not initialised
+        x[:] = 0.0
+        x[0:3] = est.position
+        R[:, :] = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
+        P[:, :] = _initial_P(cfg, est.covariance)
+        s[_T] = s[_LAST] = t_mid
+        s[_CONSEC] = 0
+        initialised, t_init = True, t_mid
+        ev = "initialised" if first else "reinitialised"
+        events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]), "event": ev, "why": why})
+        ks = np.unique(sweep_of[i0:i1])     # the cycle's sweeps report the MAP start
+        sw_x[ks], sw_R[ks], sw_P[ks], sw_s[ks] = x, R, P, s
+        init_t[ks], map_init[ks] = t_mid, True
+        return True
+
+    bi = 0
+    while bi < len(starts):
+        i0 = starts[bi]
+        i1 = block_end[i0]
+        check = True
+        if not initialised:
+            try_map(i0, i1, "first determinable cycle")
+            bi += 1
+            continue
+        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
+                    i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
+        # init_t of the sweeps the kernel wrote
+        done = sweep_of[i0:stop]
+        if done.size:
+            init_t[np.unique(done)] = t_init
+        if stop >= n:
+            break
+        bi = int(np.searchsorted(starts, stop))
+        i0, i1 = stop, block_end[stop]
+        why = ("innovations gated out" if s[_CONSEC] >= cfg.reinit_rejections
+               else "uncertainty beyond the lost thresholds")
+        if try_map(i0, i1, why):
+            bi += 1
+            continue
+        if not cfg.update_when_lost:
+            bi += 1
+            continue
+        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
+                    i0, False, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
+        done = sweep_of[i0:stop]
+        if done.size:
+            init_t[np.unique(done)] = t_init
+        if stop >= n:
+            break
+        bi = int(np.searchsorted(starts, stop))
+    return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x[:, :9], sw_R, sw_P,
+                     sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, events, cfg.sigma_rad)
