@@ -8,7 +8,7 @@ innovation and, after each sweep (the angles of one cycle, station and rotor), t
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -47,22 +47,31 @@ def _exp_so3(phi, out):
 
 @njit(cache=True)
 def _predicted_cov(P, w, dt, qa, qw, E, out):
-    """F P F^T + Q of PoseTracker._transition (F = I except the dt and exp(w dt) blocks)."""
-    F = np.eye(12)
-    for i in range(3):
-        F[i, 6 + i] = dt
-        F[3 + i, 9 + i] = dt
+    """F P F^T + Q of PoseTracker._transition, written out by blocks: F = I except
+    F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x)."""
     phi = w * dt
     _exp_so3(phi, E)
-    for i in range(3):
+    FP = np.empty((12, 12))
+    for j in range(12):
+        for i in range(3):
+            FP[i, j] = P[i, j] + dt * P[6 + i, j]
+            FP[3 + i, j] = (E[i, 0] * P[3, j] + E[i, 1] * P[4, j] + E[i, 2] * P[5, j]
+                            + dt * P[9 + i, j])
+        for i in range(6, 12):
+            FP[i, j] = P[i, j]
+    for i in range(12):                      # (F P) F^T: the same on the columns
         for j in range(3):
-            F[3 + i, 3 + j] = E[i, j]
-    out[:, :] = F @ P @ F.T
+            out[i, j] = FP[i, j] + dt * FP[i, 6 + j]
+            out[i, 3 + j] = (FP[i, 3] * E[j, 0] + FP[i, 4] * E[j, 1] + FP[i, 5] * E[j, 2]
+                             + dt * FP[i, 9 + j])
+        for j in range(6, 12):
+            out[i, j] = FP[i, j]
+    d3, d2 = dt ** 3 / 3.0, dt ** 2 / 2.0
     for a, b, q in ((0, 6, qa), (3, 9, qw)):
         for i in range(3):
-            out[a + i, a + i] += q * dt ** 3 / 3.0
-            out[a + i, b + i] += q * dt ** 2 / 2.0
-            out[b + i, a + i] += q * dt ** 2 / 2.0
+            out[a + i, a + i] += q * d3
+            out[a + i, b + i] += q * d2
+            out[b + i, a + i] += q * d2
             out[b + i, b + i] += q * dt
 
 
@@ -84,6 +93,8 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
     H = np.empty(6)
     E = np.empty((3, 3))
     Pn = np.empty((12, 12))
+    PH = np.empty(12)
+    K = np.empty(12)
     sig2 = cfg[_SIGMA] ** 2
     for i in range(i0, n):
         dt = t[i] - s[_T]
@@ -105,8 +116,12 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
         h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                                x[0:3], R, ipd[i], col[i], H)
         nu = np.pi - np.mod(np.pi - (angle[i] - h), 2.0 * np.pi)
-        PH = P[:, :6] @ H
         hph = 0.0
+        for r in range(12):                          # P h^T, h = [H, 0]
+            acc = 0.0
+            for j in range(6):
+                acc += P[r, j] * H[j]
+            PH[r] = acc
         for j in range(6):
             hph += H[j] * PH[j]
         S = hph + sig2
@@ -118,18 +133,21 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             s[_CONSEC] += 1
         else:
             acc_out[i] = 1
-            K = PH / S
+            for r in range(12):
+                K[r] = PH[r] / S
             for j in range(3):
                 x[j] += K[j] * nu
                 x[3 + j] += K[6 + j] * nu
                 x[6 + j] += K[9 + j] * nu
             _exp_so3(K[3:6] * nu, E)
             R[:, :] = E @ R
-            # Joseph form (I - K h) P (I - K h)^T + K sigma^2 K^T, h = [H, 0]; P symmetric
-            AP = P - np.outer(K, PH)
-            APh = AP[:, :6] @ H
-            P[:, :] = AP - np.outer(APh, K) + sig2 * np.outer(K, K)
-            P[:, :] = 0.5 * (P + P.T)
+            # Joseph form (I - K h) P (I - K h)^T + K sigma^2 K^T with P h^T = PH:
+            # = P - K PH^T - PH K^T + (hph + sigma^2) K K^T  (symmetric by construction)
+            for r in range(12):
+                for c in range(r, 12):
+                    v = P[r, c] - K[r] * PH[c] - PH[r] * K[c] + S * K[r] * K[c]
+                    P[r, c] = v
+                    P[c, r] = v
             s[_NACC] += 1
             s[_CONSEC] = 0
             s[_LAST] = s[_T]
@@ -159,6 +177,7 @@ class StreamRun:
     last_update_t: np.ndarray
     init_t: np.ndarray       # (m,) time of the (re)initialisation the state descends from
     map_init: np.ndarray     # (m,) bool: the sweep's cycle (re)initialised the filter
+    why: np.ndarray          # (m,) object: why the filter was lost, for sweeps not filtered
     events: list
     sigma_rad: float
 
@@ -197,8 +216,13 @@ def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
 
 
 def filter_stream(model: MeasurementModel, stream: AngleStream,
-                  config: TrackerConfig | None = None) -> StreamRun:
-    """PoseTracker's algorithm (tracking.track_node) over one node's angles, compiled."""
+                  config: TrackerConfig | None = None, map_cache: dict | None = None
+                  ) -> StreamRun:
+    """PoseTracker's algorithm (tracking.track_node) over one node's angles, compiled.
+
+    map_cache: a dict shared by runs over the same stream at different sigma_rad (the noise
+    estimate's passes): a cold MAP start (the multi-start search, the expensive part) is
+    computed once per cycle and its covariance rescaled to the run's sigma."""
     cfg = config or TrackerConfig()
     n = len(stream)
     sweep_of, sweep_start = sweeps_of(stream)
@@ -225,6 +249,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     sw_P, sw_s = np.full((m, 12, 12), np.nan), np.full((m, 5), np.nan)
     init_t = np.full(m, np.nan)
     map_init = np.zeros(m, bool)
+    lost_why = np.full(m, "", dtype=object)
     events = []
     initialised = False
     t_init = np.nan
@@ -239,8 +264,15 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
             from .rotations import exp_so3
             x0 = (x[0:3] + x[3:6] * max(dt, 0.0),
                   (exp_so3(w * dt) @ R) if dt > 0 else R.copy())
-        est = map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
-                        int(stream.cycle[i0]), x0)
+        if x0 is None and map_cache is not None and i0 in map_cache:
+            est, sig0 = map_cache[i0]
+            if est is not None and est.covariance is not None:
+                est = replace(est, covariance=est.covariance * (cfg.sigma_rad / sig0) ** 2)
+        else:
+            est = map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
+                            int(stream.cycle[i0]), x0)
+            if x0 is None and map_cache is not None:
+                map_cache[i0] = (est, cfg.sigma_rad)
         if est is None:
             return False
         first = not initialised
@@ -282,6 +314,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         if try_map(i0, i1, why):
             bi += 1
             continue
+        lost_why[np.unique(sweep_of[i0:i1])] = why
         if not cfg.update_when_lost:
             bi += 1
             continue
@@ -294,4 +327,5 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
             break
         bi = int(np.searchsorted(starts, stop))
     return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x[:, :9], sw_R, sw_P,
-                     sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, events, cfg.sigma_rad)
+                     sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
+                     cfg.sigma_rad)

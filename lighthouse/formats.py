@@ -17,7 +17,12 @@ from .errors import InputError
 
 ANGLE_COLUMNS = ["cycle", "t_s", "station", "rotor", "photodiode", "angle_rad"]
 POSE_COLUMNS = ["cycle", "t_s", "node", "status", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz",
-                "n_angles"]
+                "n_angles", "rms_residual_rad"]
+# Columns a poses file may lack (files written before them): read as NaN.
+OPTIONAL_POSE_COLUMNS = ["rms_residual_rad"]
+# The per-sweep filter's (lhtwin track): the time of the sweep a pose row follows, after the
+# covariance columns; absent from `lhtwin estimate`'s files.
+SWEEP_TIME_COLUMN = "t_sweep_s"
 # Covariance of [x, y, z, rx, ry, rz] (position, then a world-frame rotation vector), the
 # 21 upper-triangle entries row by row; optional columns.
 COV_COLUMNS = [f"cov_{i}{j}" for i in range(6) for j in range(i, 6)]
@@ -53,6 +58,8 @@ class PoseTable:
     quat_wxyz: np.ndarray  # (n, 4)
     n_angles: np.ndarray
     cov: np.ndarray | None = None  # (n, 6, 6)
+    rms_residual_rad: np.ndarray | None = None  # (n,) NaN where unknown
+    t_sweep: np.ndarray | None = None           # (n,) s, per-sweep poses only
 
     def __len__(self):
         return len(self.cycle)
@@ -124,21 +131,28 @@ def read_angles(path) -> AngleTable:
 def write_poses(path, table: PoseTable) -> None:
     with Path(path).open("w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
-        w.writerow(POSE_COLUMNS + (COV_COLUMNS if table.cov is not None else []))
+        w.writerow(POSE_COLUMNS + (COV_COLUMNS if table.cov is not None else [])
+                   + ([SWEEP_TIME_COLUMN] if table.t_sweep is not None else []))
         iu = np.triu_indices(6)
+        rms = table.rms_residual_rad
         for i in range(len(table)):
             ok = table.status[i] == "ok"
             nums = [f"{v:.9f}" if ok else "" for v in (*table.position[i], *table.quat_wxyz[i])]
+            r = np.nan if rms is None else float(rms[i])
             row = [int(table.cycle[i]), f"{table.t_s[i]:.9f}", table.node[i], table.status[i],
-                   *nums, int(table.n_angles[i])]
+                   *nums, int(table.n_angles[i]), f"{r:.6e}" if math.isfinite(r) else ""]
             if table.cov is not None:
                 row += [f"{v:.6e}" if ok else "" for v in table.cov[i][iu]]
+            if table.t_sweep is not None:
+                row.append(f"{table.t_sweep[i]:.9f}")
             w.writerow(row)
 
 
 def read_poses(path) -> PoseTable:
-    f, reader = _open_rows(path, POSE_COLUMNS)
+    f, reader = _open_rows(path, [c for c in POSE_COLUMNS if c not in OPTIONAL_POSE_COLUMNS])
     has_cov = all(c in reader.fieldnames for c in COV_COLUMNS)
+    has_sweep = SWEEP_TIME_COLUMN in reader.fieldnames
+    rms, t_sweep = [], []
     rows = []
     with f:
         for line, row in enumerate(reader, start=2):
@@ -151,6 +165,10 @@ def read_poses(path) -> PoseTable:
                 cov = [_cell(path, line, row, c, float) if ok else np.nan for c in COV_COLUMNS]
             rows.append((_cell(path, line, row, "cycle", int), _cell(path, line, row, "t_s", float),
                          row["node"], status, nums, _cell(path, line, row, "n_angles", int), cov))
+            rms.append(_cell(path, line, row, "rms_residual_rad", float)
+                       if row.get("rms_residual_rad") else np.nan)
+            if has_sweep:
+                t_sweep.append(_cell(path, line, row, SWEEP_TIME_COLUMN, float))
     n = len(rows)
     cov = None
     if has_cov:
@@ -163,7 +181,8 @@ def read_poses(path) -> PoseTable:
     return PoseTable(np.array([r[0] for r in rows], dtype=np.int64), np.array([r[1] for r in rows]),
                      np.array([r[2] for r in rows], dtype=object),
                      np.array([r[3] for r in rows], dtype=object), nums[:, :3], nums[:, 3:],
-                     np.array([r[5] for r in rows], dtype=int), cov)
+                     np.array([r[5] for r in rows], dtype=int), cov, np.array(rms, float),
+                     np.array(t_sweep, float) if has_sweep else None)
 
 
 @dataclass
