@@ -174,6 +174,66 @@ def cmd_estimate(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- track
+def cmd_track(a) -> int:
+    import numpy as np
+    from lighthouse.config import read_document
+    from lighthouse.formats import read_angles, write_poses
+    from estimator.nodes import describe_calibration, stations_with_ootx
+    from estimator.track import track_angles
+    from estimator.tracking import TrackerConfig
+    from evaluation.score import write_poses_meta
+
+    table = read_angles(a.angles)
+    rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
+    meta_path = sidecar(Path(a.angles), ".meta.json")
+    meta = read_document(meta_path) if meta_path.is_file() else {}
+    stations, cal_used = stations_with_ootx(
+        stations, {int(k): v for k, v in (meta.get("ootx") or {}).items()})
+    if a.sigma_rad == "auto":
+        sigma, why = None, "estimated from the innovations (--sigma-rad auto)"
+    elif a.sigma_rad is not None:
+        try:
+            sigma, why = float(a.sigma_rad), "--sigma-rad"
+        except ValueError:
+            raise InputError("--sigma-rad", None, f"a number or auto, got {a.sigma_rad!r}") from None
+        if not sigma > 0:
+            raise InputError("--sigma-rad", None, f"must be > 0, got {a.sigma_rad}")
+    elif meta.get("angle_noise_sigma_rad"):
+        sigma, why = float(meta["angle_noise_sigma_rad"]), f"{meta_path.name}"
+    else:
+        sigma, why = None, "estimated from the innovations (the angles do not state it)"
+    cfg = TrackerConfig()
+    if a.accel_psd is not None or a.angular_accel_psd is not None:
+        cfg = TrackerConfig(accel_psd=a.accel_psd or cfg.accel_psd,
+                            angular_accel_psd=a.angular_accel_psd or cfg.angular_accel_psd)
+    with _progress(len(table), "track", "angle") as bar:
+        out = track_angles(table, rig, stations, sigma_rad=sigma, config=cfg,
+                           process_noise="given" if (a.accel_psd or a.angular_accel_psd) else "auto",
+                           prior_cone_deg=a.prior_cone_deg, calibrated=not a.no_calibration,
+                           source=a.angles, progress=bar.update)
+    path = _outfile(a.output)
+    write_poses(path, out.poses)
+    write_poses_meta(path, rig=rig, stations=stations, angles_path=a.angles,
+                     angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
+                     likelihood_sigma_rad=None, solver="per-sweep EKF",
+                     calibrated=not a.no_calibration, calibration_source=cal_used,
+                     prior={n.name: f"upright cone {a.prior_cone_deg or n.prior_cone_deg or 60:g} deg"
+                            for n in rig.nodes},
+                     extra={"tracker": {"angle_noise_sigma_rad": out.sigma_rad,
+                                        "angle_noise_source": why, "nodes": out.stats}})
+    ok = int((out.poses.status == "ok").sum())
+    noise = ", ".join(f"{k} {v * 1e6:.0f} urad" for k, v in out.sigma_rad.items())
+    print(f"{path}: {ok} of {len(out.poses)} sweep poses ok (angle noise {noise}: {why}; "
+          f"{describe_calibration(cal_used, not a.no_calibration)})")
+    for name, st in out.stats.items():
+        print(f"  {name}: {st['accepted']} of {st['angles']} angles used, {st['gated_out']} "
+              f"gated out, {st['not_processed']} not filtered (before the start or while "
+              f"lost); {st['reinitialisations']} re-initialisations; process noise "
+              f"{st['accel_psd']:g} m^2/s^3, {st['angular_accel_psd']:g} rad^2/s^3")
+    return 0
+
+
 # ---------------------------------------------------------------- score
 def cmd_score(a) -> int:
     from lighthouse.formats import read_poses, read_truth, write_json
@@ -375,6 +435,25 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-calibration", action="store_true",
                    help="ignore the stations' calibration in the measurement model")
     s.set_defaults(func=cmd_estimate)
+
+    s = sub.add_parser("track", help="angles -> node poses after every sweep (per-sweep EKF)")
+    s.add_argument("angles")
+    s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
+    s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
+    s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
+    s.add_argument("--sigma-rad", help="angle noise, rad 1 sigma, or 'auto' (default: the "
+                   "angles' .meta.json angle_noise_sigma_rad, else estimated from the "
+                   "innovations)")
+    s.add_argument("--accel-psd", type=float, help="process noise, m^2/s^3 (default: chosen "
+                   "from the innovations)")
+    s.add_argument("--angular-accel-psd", type=float, help="process noise, rad^2/s^3 "
+                   "(default: chosen from the innovations)")
+    s.add_argument("--prior-cone-deg", type=float, help="upright prior of the MAP starts: "
+                   "half-angle of the cone around world up of the node's z axis (default: "
+                   "the rig's prior_cone_deg, else 60)")
+    s.add_argument("--no-calibration", action="store_true",
+                   help="ignore the stations' calibration in the measurement model")
+    s.set_defaults(func=cmd_track)
 
     s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")
     s.add_argument("poses")
