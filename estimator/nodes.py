@@ -47,7 +47,8 @@ def describe_calibration(used: dict, calibrated: bool) -> str:
 def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list[Station], *,
                    solver: str = DEFAULT_SOLVER, sigma_deg: float = 2.5, calibrated: bool = True,
                    progress=None, warm_start: bool = True, batch: bool = True,
-                   sigma_rad: float | None = None, prior=None) -> PoseTable:
+                   sigma_rad: float | None = None, prior=None,
+                   intracycle: bool = True) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
@@ -55,7 +56,9 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     batched LM); otherwise one estimate() per measurement, warm-started from the node's last
     good pose.  Both reach the same optimum (tests/test_experiments.py).  sigma_rad, when
     given, overrides sigma_deg (the likelihood's width).  prior: unless given, each node's
-    upright cone from the rig (config.Node.prior_cone_deg), else the estimator's default."""
+    upright cone from the rig (config.Node.prior_cone_deg), else the estimator's default.
+    intracycle: each angle at its own time (estimator/intracycle.py: a constant-velocity pose
+    per cycle where the node moves within it), when the measurements carry the angle times."""
     given = prior
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
@@ -66,22 +69,28 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         prior = given if given is not None else (
             DEFAULT_PRIOR if node.prior_cone_deg is None else
             Prior.upright(cone_deg=node.prior_cone_deg, width_deg=DEFAULT_PRIOR.upright_width_deg))
+        first = len(rows)
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
                                   sigma=sigma, prior=prior, progress=progress)
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
-            continue
-        previous = None
-        for i in range(len(g.cycle)):
-            m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
-                            angles=g.angles[i])
-            est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
-                           x0=previous if warm_start else None)
-            if est.status == "ok":
-                previous = est
-            rows.append((g.cycle[i], g.t_s[i], node_name, est))
-            if progress is not None:
-                progress(1)
+        else:
+            previous = None
+            for i in range(len(g.cycle)):
+                m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
+                                angles=g.angles[i])
+                est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
+                               x0=previous if warm_start else None)
+                if est.status == "ok":
+                    previous = est
+                rows.append((g.cycle[i], g.t_s[i], node_name, est))
+                if progress is not None:
+                    progress(1)
+        if intracycle and g.angle_t is not None:   # the hook: motion within each cycle
+            from .intracycle import correct_cycles
+            ests = correct_cycles(model, g.angles, g.angle_t, g.t_s, [r[3] for r in rows[first:]],
+                                  sigma, prior)
+            rows[first:] = [(*r[:3], e) for r, e in zip(rows[first:], ests)]
     n = len(rows)
     cov = np.full((n, 6, 6), np.nan)
     for i, r in enumerate(rows):
@@ -95,7 +104,7 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         position=np.array([r[3].position for r in rows], dtype=float).reshape(n, 3),
         quat_wxyz=np.array([r[3].quat_wxyz for r in rows], dtype=float).reshape(n, 4),
         n_angles=np.array([r[3].n_angles for r in rows], dtype=int),
-        cov=cov)
+        cov=cov, rms_residual_rad=np.array([r[3].rms_residual_rad for r in rows], dtype=float))
 
 
 def masks_of(groups: dict[str, NodeMeasurements]) -> dict:

@@ -87,8 +87,9 @@ class NodeMeasurements:
 
     node: str
     cycle: np.ndarray
-    t_s: np.ndarray
+    t_s: np.ndarray        # (m,) the cycle's mean angle time
     angles: np.ndarray
+    angle_t: np.ndarray | None = None   # (m, n_pd, n_st, 2) each angle's own time, NaN = missing
 
 
 def group_measurements(table: AngleTable, rig: Rig, stations: list[Station],
@@ -113,8 +114,10 @@ def group_measurements(table: AngleTable, rig: Rig, stations: list[Station],
         cycles, inv = np.unique(table.cycle[rows], return_inverse=True)
         m = np.full((len(cycles), len(node.photodiodes), len(stations), 2), np.nan)
         m[inv, pd_of[rows], st_of[rows], table.rotor[rows]] = table.angle[rows]
+        ta = np.full(m.shape, np.nan)
+        ta[inv, pd_of[rows], st_of[rows], table.rotor[rows]] = table.t_s[rows]
         t = np.zeros(len(cycles))
         np.add.at(t, inv, table.t_s[rows])
         t /= np.maximum(np.bincount(inv, minlength=len(cycles)), 1)
-        out[node.name] = NodeMeasurements(node.name, cycles, t, m)
+        out[node.name] = NodeMeasurements(node.name, cycles, t, m, ta)
     return out

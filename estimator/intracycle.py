@@ -1,0 +1,154 @@
+"""Motion within a cycle: the frame-by-frame estimate with each angle at its own time.
+
+A cycle's angles span its four sweeps (33 ms at 2 stations: 4 slots of 8.33 ms), in which a
+shank swinging at 2-3 m/s moves 60-100 mm; solving them as one instant smears the pose.  Here
+each cycle's pose is a constant-velocity pose about the cycle's reference time t_ref (the mean
+angle time, the pose row's t_s): pose(t) = (p + v (t - t_ref), exp([w (t - t_ref)]x) R), with
+the velocity v and angular velocity w from the neighbouring cycles' poses (central
+difference).  Each angle is moved to t_ref by the model's own change between the two poses,
+delta = C_row(pose(t_angle)) - C_row(pose(t_ref)) (the one-row model, estimator/sweep_row.py),
+and the cycle is solved again from its first pose (batched LM, estimator/lm.py); twice, the
+second time with the velocities of the corrected poses.
+
+A cycle is corrected only where it helps: its neighbours within MAX_GAP_S give a plausible
+velocity (below MAX_SPEED_MPS / MAX_RATE_RAD_S), the motion moves its photodiodes by more than
+MIN_SHIFT_M within the cycle, and the corrected angles are fitted better (rms residual) than
+the raw ones; otherwise the first estimate stands.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
+from .lm import BatchObjective, solve_lm_batch
+from .measurement import PoseEstimate
+from .model import MeasurementModel
+from .prior import Prior
+from .rotations import matrix_to_euler
+from .sweep_row import RowConstants, angles_at
+from .uncertainty import to_euler_covariance
+
+MIN_SHIFT_M = 0.5e-3        # photodiodes move less than this within the cycle: left as is
+MAX_GAP_S = 0.1             # a neighbour farther away in time gives no velocity
+MAX_SPEED_MPS = 10.0        # beyond: a wrong minimum among the neighbours, not motion
+MAX_RATE_RAD_S = 40.0
+ITERATIONS = 2
+
+
+def neighbour_velocities(t: np.ndarray, p: np.ndarray, R: np.ndarray, ok: np.ndarray,
+                         max_gap_s: float = MAX_GAP_S):
+    """(v (N, 3), w (N, 3) world frame, has (N,)) of each ok cycle from the ok cycles before
+    and after it within max_gap_s: central difference of both, else one-sided."""
+    n = len(t)
+    v, w = np.zeros((n, 3)), np.zeros((n, 3))
+    has = np.zeros(n, bool)
+    idx = np.flatnonzero(ok)
+    if idx.size < 2:
+        return v, w, has
+    a = np.r_[idx[0], idx[:-1]]                 # the previous ok cycle (itself for the first)
+    b = np.r_[idx[1:], idx[-1]]
+    a = np.where(t[idx] - t[a] <= max_gap_s, a, idx)
+    b = np.where(t[b] - t[idx] <= max_gap_s, b, idx)
+    two = a != b
+    i, a, b = idx[two], a[two], b[two]
+    dt = (t[b] - t[a])[:, None]
+    v[i] = (p[b] - p[a]) / dt
+    w[i] = (Rotation.from_matrix(R[b]) * Rotation.from_matrix(R[a]).inv()).as_rotvec() / dt
+    has[i] = ((np.linalg.norm(v[i], axis=1) < MAX_SPEED_MPS)
+              & (np.linalg.norm(w[i], axis=1) < MAX_RATE_RAD_S))
+    return v, w, has
+
+
+def angle_shifts(rc: RowConstants, angle_t: np.ndarray, t_ref: np.ndarray, p, R, v, w):
+    """delta (N, P, S, 2): each present angle's change from the pose at t_ref to the
+    constant-velocity pose at its own time (NaN where missing)."""
+    n = len(t_ref)
+    present = ~np.isnan(angle_t)
+    c, i_pd, i_st, i_rot = np.nonzero(present)
+    dt = angle_t[present] - t_ref[c]
+    pos_t = p[c] + v[c] * dt[:, None]
+    rot_t = Rotation.from_rotvec(w[c] * dt[:, None]).as_matrix() @ R[c]
+    col = (2 * i_st + i_rot).astype(np.int64)
+    ipd = i_pd.astype(np.int64)
+    at_t = angles_at(*rc.args(), np.ascontiguousarray(pos_t), np.ascontiguousarray(rot_t),
+                     ipd, col)
+    at_ref = angles_at(*rc.args(), np.ascontiguousarray(p[c]), np.ascontiguousarray(R[c]),
+                       ipd, col)
+    delta = np.full(angle_t.shape, np.nan)
+    delta[present] = at_t - at_ref
+    return delta.reshape((n,) + angle_t.shape[1:])
+
+
+def _rms(bobj: BatchObjective, p, R) -> np.ndarray:
+    r, _ = bobj.residuals_and_jacobian(p, R)
+    rd = r[:, :bobj.mask.shape[1]] * bobj.sigma
+    return np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
+
+
+def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndarray,
+                   t_ref: np.ndarray, estimates: list[PoseEstimate], sigma: float,
+                   prior: Prior | None) -> list[PoseEstimate]:
+    """The cycles' estimates with the motion within each cycle taken out (module docstring).
+
+    angles, angle_t: (N, P, S, 2) one node's measurements and each angle's time; t_ref (N,)
+    the cycles' reference times; estimates: the frame-by-frame ones (the starting poses).
+    Returns new estimates where the correction helped (note says so), the others as given."""
+    n = len(estimates)
+    ok = np.array([e.ok for e in estimates], bool)
+    if ok.sum() < 2:
+        return list(estimates)
+    prior = prior if prior is not None else Prior.none()
+    p0 = np.array([e.position if e.ok else np.zeros(3) for e in estimates], float)
+    R0 = np.array([quat_wxyz_to_rotation(e.quat_wxyz).as_matrix() if e.ok else np.eye(3)
+                   for e in estimates])
+    rc = RowConstants.of(model)
+    dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
+                       initial=0.0)
+    rms0 = np.array([e.rms_residual_rad for e in estimates], float)
+    p, R = p0.copy(), R0.copy()
+    done = np.zeros(n, bool)
+    v = w = None
+    for _ in range(ITERATIONS):
+        v, w, has = neighbour_velocities(t_ref, p, R, ok)
+        shift = dt_max * (np.linalg.norm(v, axis=1)
+                          + np.linalg.norm(w, axis=1) * model.array_scale_m)
+        sel = np.flatnonzero(has & (shift > MIN_SHIFT_M))
+        if sel.size == 0:
+            break
+        delta = angle_shifts(rc, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
+        corrected = angles[sel] - delta
+        bobj = BatchObjective(model, corrected, sigma, prior)
+        pb, rb, _, _, conv = solve_lm_batch(bobj, p[sel], R[sel])
+        better = conv & (_rms(bobj, pb, rb) < rms0[sel])
+        keep = sel[better]
+        p[keep], R[keep] = pb[better], rb[better]
+        done[keep] = True
+        lost = sel[~better]            # no longer corrected: back to the first pose
+        p[lost], R[lost], done[lost] = p0[lost], R0[lost], False
+    out = list(estimates)
+    idx = np.flatnonzero(done)
+    if idx.size == 0:
+        return out
+    bobj = BatchObjective(model, angles[idx] - angle_shifts(rc, angle_t[idx], t_ref[idx], p[idx],
+                                                            R[idx], v[idx], w[idx]),
+                          sigma, prior)
+    r, jac = bobj.residuals_and_jacobian(p[idx], R[idx])
+    cost = 0.5 * np.einsum("nr,nr->n", r, r)
+    rms = _rms(bobj, p[idx], R[idx])
+    cov = np.linalg.pinv(jac.transpose(0, 2, 1) @ jac)
+    quats = rotation_to_quat_wxyz(Rotation.from_matrix(R[idx]))
+    for k, i in enumerate(idx):
+        e = estimates[i]
+        out[i] = replace(e, position=p[i].copy(), quat_wxyz=quats[k], euler=matrix_to_euler(R[i]),
+                         nll=float(cost[k]), rms_residual_rad=float(rms[k]),
+                         covariance=cov[k] if e.covariance is not None else None,
+                         euler_covariance=(to_euler_covariance(cov[k], R[i])
+                                           if e.euler_covariance is not None else None),
+                         note=(e.note + "; " if e.note else "") + (
+                             f"motion within the cycle corrected (v {np.linalg.norm(v[i]):.2f} "
+                             f"m/s, w {np.degrees(np.linalg.norm(w[i])):.0f} deg/s; rms "
+                             f"{e.rms_residual_rad:.3g} -> {rms[k]:.3g} rad)"))
+    return out
