@@ -22,7 +22,7 @@ from .api import DEFAULT_PRIOR
 from .model import MeasurementModel
 from .prior import Prior
 from .sweep_filter import StreamRun, filter_stream
-from .tracking import AngleStream, TrackerConfig, node_streams
+from .tracking import AngleStream, TrackerConfig, map_start, node_streams
 
 NOISE_START_RAD = 1e-3          # first guess of the angle noise when none is given
 NOISE_FLOOR_RAD = 1e-6
@@ -33,6 +33,7 @@ NOISE_CLIP_CHI2 = 25.0          # innovations beyond 5 sigma count as 5 sigma in
 # scale of largest innovation likelihood among these (each with its own estimated angle noise)
 PROCESS_SCALES = (1e-3, 1e-2, 1e-1, 1.0)
 SAMPLE_ANGLES = 6000            # the noise estimates use each node's first this many angles
+UNDERSTATED = 2.0               # a given angle noise this much below the estimate: not ok
 
 
 @dataclass
@@ -67,8 +68,38 @@ def _check_names(table: AngleTable, rig: Rig, stations: list[Station], source) -
                          "names them <node>/<photodiode>")
 
 
+def _matched_sigma(run: StreamRun) -> float:
+    """One covariance-matching step (estimate_angle_noise) from a run at run.sigma_rad."""
+    used = run.accepted >= 0
+    r2 = run.sigma_rad ** 2
+    s = run.hph[used] + r2
+    nu2 = np.minimum(run.nu[used] ** 2, NOISE_CLIP_CHI2 * s)
+    return float(np.sqrt(max(np.mean(nu2 * (r2 / s) ** 2 + run.hph[used] * r2 / s),
+                             NOISE_FLOOR_RAD ** 2)))
+
+
+def map_sigma(model: MeasurementModel, stream, config: TrackerConfig,
+                map_cache: dict | None = None) -> float:
+    """A first angle noise: the rms residual of the first MAP start (the cycle the filter
+    starts from), times sqrt(n / (n - 6)) for the 6 fitted pose parameters; NOISE_START_RAD
+    if no cycle gives one.  The MAP starts go into map_cache (filter_stream's)."""
+    cache = {} if map_cache is None else map_cache
+    cfg = replace(config, sigma_rad=NOISE_START_RAD)
+    for i0, i1 in stream.blocks():
+        if i0 not in cache:
+            cache[i0] = (map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st),
+                                   float(np.mean(stream.t[i0:i1])), int(stream.cycle[i0])),
+                         cfg.sigma_rad)
+        est = cache[i0][0]
+        if est is not None:
+            n = est.n_angles
+            return max(float(est.rms_residual_rad) * np.sqrt(n / max(n - 6, 1)),
+                       NOISE_FLOOR_RAD)
+    return NOISE_START_RAD
+
+
 def estimate_angle_noise(model: MeasurementModel, stream, config: TrackerConfig,
-                         sigma0: float = NOISE_START_RAD, map_cache: dict | None = None
+                         sigma0: float | None = None, map_cache: dict | None = None
                          ) -> tuple[float, StreamRun, int]:
     """The angle noise (rad, 1 sigma) at which the filter is consistent with its own
     residuals: covariance matching on the updated residuals r = nu sigma^2 / S, whose
@@ -76,28 +107,37 @@ def estimate_angle_noise(model: MeasurementModel, stream, config: TrackerConfig,
     H P+ H^T = H P H^T sigma^2 / S (Sage-Husa; unlike the innovation form
     E[nu^2] - H P H^T it stays positive when the process noise dominates H P H^T).
     Innovations count at most 5 sigma of their predicted spread (a few outliers do not set
-    the noise; gated-out ones do count, so that a too small start grows).  Iterated, each
-    pass refiltering with the new sigma, until it changes by < 5 %.  map_cache: as
+    the noise; gated-out ones do count, so that a too small start grows).  The fixed point
+    sigma = F(sigma), each evaluation a refiltering, is found by the secant method on
+    log F(sigma) - log sigma (plain iteration crawls where H P H^T dominates), to 5 %, from
+    sigma0 (default: map_sigma, the first MAP start's residual).  map_cache: as
     sweep_filter.filter_stream's, for the MAP starts shared by the passes.
     Returns (sigma, the run at that sigma, passes)."""
-    sigma = float(sigma0)
     cache = {} if map_cache is None else map_cache
-    run = filter_stream(model, stream, replace(config, sigma_rad=sigma), cache)
-    for k in range(1, NOISE_MAX_PASSES + 1):
-        used = run.accepted >= 0
-        if used.sum() < 10:
-            return sigma, run, k
-        r2 = sigma ** 2
-        s = run.hph[used] + r2
-        nu2 = np.minimum(run.nu[used] ** 2, NOISE_CLIP_CHI2 * s)
-        new = float(np.sqrt(max(np.mean(nu2 * (r2 / s) ** 2 + run.hph[used] * r2 / s),
-                                NOISE_FLOOR_RAD ** 2)))
-        done = abs(new / sigma - 1.0) < NOISE_RTOL
-        sigma = new
-        run = filter_stream(model, stream, replace(config, sigma_rad=sigma), cache)
-        if done:
+    if sigma0 is None:
+        sigma0 = map_sigma(model, stream, config, cache)
+
+    def g(x):
+        run = filter_stream(model, stream, replace(config, sigma_rad=float(np.exp(x))), cache)
+        if (run.accepted >= 0).sum() < 10:
+            return 0.0, run
+        return float(np.log(_matched_sigma(run))) - x, run
+
+    x0 = float(np.log(sigma0))
+    g0, run = g(x0)
+    passes = 1
+    if g0 == 0.0:
+        return float(np.exp(x0)), run, passes
+    x1 = x0 + float(np.clip(g0, -np.log(10), np.log(10)))
+    while passes < NOISE_MAX_PASSES:
+        g1, run = g(x1)
+        passes += 1
+        if abs(g1) < NOISE_RTOL or g1 == g0:
             break
-    return sigma, run, k + 1
+        step = -g1 * (x1 - x0) / (g1 - g0)
+        x0, g0 = x1, g1
+        x1 = x1 + float(np.clip(step, -np.log(10), np.log(10)))
+    return float(np.exp(x1)), run, passes
 
 
 def _sample(stream, n: int):
@@ -127,13 +167,12 @@ def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
     sample = _sample(stream, SAMPLE_ANGLES)
     cache = {} if map_cache is None else map_cache
     trials = {}
-    sigma0 = NOISE_START_RAD
+    sigma0 = map_sigma(model, sample, config, cache) if sigma_rad is None else None
     for sc in scales:
         c = replace(config, accel_psd=config.accel_psd * sc,
                     angular_accel_psd=config.angular_accel_psd * sc)
         if sigma_rad is None:
             sg, run, _ = estimate_angle_noise(model, sample, c, sigma0, map_cache=cache)
-            sigma0 = sg                    # the next scale's start: near its answer
         else:
             sg, run = float(sigma_rad), filter_stream(
                 model, sample, replace(c, sigma_rad=float(sigma_rad)), cache)
@@ -230,7 +269,9 @@ def track_angles(table: AngleTable, rig: Rig, stations: list[Station], *,
     """Every node's filtered pose after each of its sweeps (rows in time order).
 
     sigma_rad: the angle noise (1 sigma); None estimates it per node from the filter's
-    residuals (estimate_angle_noise).  process_noise "auto": the config's accel_psd and
+    residuals (estimate_angle_noise).  Given, it is still estimated: a given noise under
+    half the estimate makes every pose of the node "inconsistent" (the filter would be
+    confident on a precision the angles do not have).  process_noise "auto": the config's accel_psd and
     angular_accel_psd scaled by the factor of PROCESS_SCALES the innovations favour
     (select_noise); "given": as in config.  config: the filter's other settings.
     Raises InputError (naming `source`) for stations or photodiodes the files do not know."""
@@ -250,16 +291,19 @@ def track_angles(table: AngleTable, rig: Rig, stations: list[Station], *,
         cfg = replace(cfg0, map_prior=node_prior(node, prior_cone_deg))
         trials, cache = None, {}      # cold MAP starts, shared by all the runs over s
         if process_noise == "auto":
-            cfg, trials = select_noise(model, s, cfg, sigma_rad, map_cache=cache)
-        elif sigma_rad is None:
-            cfg = replace(cfg, sigma_rad=estimate_angle_noise(
-                model, _sample(s, SAMPLE_ANGLES), cfg, map_cache=cache)[0])
+            est, trials = select_noise(model, s, cfg, None, map_cache=cache)
         else:
-            cfg = replace(cfg, sigma_rad=float(sigma_rad))
+            est = replace(cfg, sigma_rad=estimate_angle_noise(
+                model, _sample(s, SAMPLE_ANGLES), cfg, map_cache=cache)[0])
+        cfg = est if sigma_rad is None else replace(est, sigma_rad=float(sigma_rad))
         run = filter_stream(model, s, cfg, cache)
         sg = cfg.sigma_rad
         sig[node.name] = sg
         status, rms = sweep_status(run, rules, cfg)
+        if sg * UNDERSTATED < est.sigma_rad:     # confident on noise the data do not show
+            status[status == "ok"] = (
+                f"inconsistent: the innovations give an angle noise of {est.sigma_rad:.3g} rad, "
+                f"{sg:.3g} rad stated (--sigma-rad auto uses the estimate)")
         m = run.n_sweeps
         ends = np.r_[run.sweep_start[1:], len(s)]
         n_acc = np.add.reduceat((run.accepted == 1).astype(int), run.sweep_start) if m else []
@@ -284,7 +328,8 @@ def track_angles(table: AngleTable, rig: Rig, stations: list[Station], *,
                             "sweeps": int(m), "ok_sweeps": int((status == "ok").sum()),
                             "reinitialisations": sum(e["event"] == "reinitialised"
                                                      for e in run.events),
-                            "sigma_rad": sg, "accel_psd": cfg.accel_psd,
+                            "sigma_rad": sg, "sigma_estimated_rad": est.sigma_rad,
+                            "accel_psd": cfg.accel_psd,
                             "angular_accel_psd": cfg.angular_accel_psd,
                             "process_noise_trials": trials and {
                                 f"{k:g}": {"loglik": v[0], "sigma_rad": v[1]}

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from lighthouse.formats import AngleTable
 from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR, estimate
 from .measurement import Measurement
@@ -120,6 +121,16 @@ def node_streams(table, rig, stations) -> dict[str, AngleStream]:
                                   np.asarray(table.rotor, int)[r],
                                   np.asarray(table.angle, float)[r])
     return out
+
+
+def stream_table(stream: AngleStream, node, stations) -> AngleTable:
+    """One node's AngleStream as angle-file rows (AngleTable; names from the node and the
+    model's station list): synthetic streams through the file-level stages."""
+    return AngleTable(np.asarray(stream.cycle, np.int64), np.asarray(stream.t, float),
+                      np.array([stations[i].name for i in stream.st], dtype=object),
+                      np.asarray(stream.rotor, int),
+                      np.array([f"{node.name}/{node.photodiodes[i].name}" for i in stream.pd],
+                               dtype=object), np.asarray(stream.angle, float))
 
 
 class PoseTracker:
@@ -399,4 +410,4 @@ def synthetic_stream(model: MeasurementModel, pose_at, t0: float, t1: float,
 
 
 __all__ = ["TrackerConfig", "AngleStream", "node_streams", "PoseTracker", "TrackResult",
-           "track_node", "synthetic_stream", "map_start", "USABLE"]
+           "track_node", "synthetic_stream", "stream_table", "map_start", "USABLE"]

@@ -11,9 +11,8 @@ from estimator import MeasurementModel  # noqa: E402
 from estimator.intracycle import neighbour_velocities  # noqa: E402
 from estimator.nodes import estimate_nodes  # noqa: E402
 from estimator.rotations import exp_so3  # noqa: E402
-from estimator.tracking import synthetic_stream  # noqa: E402
+from estimator.tracking import stream_table, synthetic_stream  # noqa: E402
 from lighthouse import config  # noqa: E402
-from lighthouse.formats import AngleTable  # noqa: E402
 from lighthouse.pipeline import group_measurements  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,10 +33,7 @@ def setup():
     stations = config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml")
     model = MeasurementModel(rig.node("chest"), stations)
     s = synthetic_stream(model, pose_at, 0.0, 0.6, 65e-6, np.random.default_rng(2))
-    node = rig.node("chest")
-    table = AngleTable(s.cycle, s.t, np.array([stations[i].name for i in s.st], object),
-                       s.rotor, np.array([f"chest/{node.photodiodes[i].name}" for i in s.pd],
-                                         object), s.angle)
+    table = stream_table(s, rig.node("chest"), stations)
     return rig, stations, group_measurements(table, rig, stations)
 
 
@@ -65,11 +61,7 @@ def test_a_still_node_is_left_as_it_was(setup):
     rig, stations, _ = setup
     model = MeasurementModel(rig.node("chest"), stations)
     s = synthetic_stream(model, lambda t: (P0, R0), 0.0, 0.3, 65e-6, np.random.default_rng(5))
-    node = rig.node("chest")
-    table = AngleTable(s.cycle, s.t, np.array([stations[i].name for i in s.st], object),
-                       s.rotor, np.array([f"chest/{node.photodiodes[i].name}" for i in s.pd],
-                                         object), s.angle)
-    g = group_measurements(table, rig, stations)
+    g = group_measurements(stream_table(s, rig.node("chest"), stations), rig, stations)
     off = estimate_nodes(g, rig, stations, sigma_rad=1e-3, intracycle=False)
     on = estimate_nodes(g, rig, stations, sigma_rad=1e-3)
     np.testing.assert_array_equal(on.position, off.position)

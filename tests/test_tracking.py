@@ -181,3 +181,80 @@ def test_compiled_filter_equals_the_reference(model, blind):
     assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
     assert int((run.accepted == 1).sum()) == ref.stats["accepted"]
     assert int((run.accepted == 0).sum()) == ref.stats["rejected"]
+
+
+# ---------------------------------------------------------------- lhtwin track
+@pytest.fixture(scope="module")
+def chest_only():
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    return (config.Rig([rig.node("chest")]),
+            config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml"))
+
+
+def _table(rig, stations, sigma, t1=3.0, seed=1):
+    from estimator.tracking import stream_table
+    node = rig.node("chest")
+    s = synthetic_stream(MeasurementModel(node, stations), pose_at, 0.0, t1, sigma,
+                         np.random.default_rng(seed))
+    return stream_table(s, node, stations)
+
+
+@pytest.mark.parametrize("sigma", [65e-6, 3e-4])
+def test_track_estimates_the_angle_noise_and_is_ok_when_consistent(chest_only, sigma):
+    from estimator.track import track_angles
+    rig, stations = chest_only
+    out = track_angles(_table(rig, stations, sigma), rig, stations)
+    assert out.sigma_source.startswith("estimated")
+    # measured: 63.8 urad for 65, 262 urad for 300
+    assert 0.8 * sigma < out.sigma_rad["chest"] < 1.2 * sigma
+    p = out.poses
+    ok = p.status == "ok"
+    assert ok.mean() > 0.9 and np.all(np.diff(p.t_s) >= 0)
+    e = np.array([np.linalg.norm(p.position[i] - pose_at(p.t_s[i])[0]) for i in np.flatnonzero(ok)])
+    assert np.median(e) < 4e-3 * sigma / 65e-6 and e.max() < 12e-3 * sigma / 65e-6
+    not_ok = set(s.split(":")[0] for s in p.status[~ok])
+    assert not_ok <= {"initialising", "converging"}, not_ok
+
+
+def test_track_with_an_understated_noise_is_not_ok(chest_only):
+    from estimator.track import track_angles
+    rig, stations = chest_only
+    out = track_angles(_table(rig, stations, 3e-4, t1=2.0), rig, stations, sigma_rad=3e-5)
+    assert not (out.poses.status == "ok").any()
+    assert any(s.startswith("inconsistent: ") for s in out.poses.status)
+
+
+def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path):
+    import json
+    import os
+    import subprocess
+    from lighthouse.config import stations_to_dict
+    from lighthouse.formats import POSE_COLUMNS, read_poses, write_angles
+    rig, stations = chest_only
+    table = _table(rig, stations, 65e-6, t1=1.5)
+    path = tmp_path / "run.angles.csv"
+    write_angles(path, table)
+    (tmp_path / "run.angles.meta.json").write_text(json.dumps(
+        {"rig": rig.to_dict(), **stations_to_dict(stations)}))
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "lhtwin.cli", "track", str(path), "-o", str(tmp_path / "p.csv")]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    header = (tmp_path / "p.csv").read_text().splitlines()[0].split(",")
+    assert header[:len(POSE_COLUMNS)] == POSE_COLUMNS and header[-1] == "t_sweep_s"
+    poses = read_poses(tmp_path / "p.csv")
+    assert len(poses) == 180                         # 1.5 s x 120 sweeps per second
+    assert (poses.status == "ok").sum() > 150
+    ok = poses.status == "ok"
+    assert np.all(np.isfinite(poses.rms_residual_rad[ok])) and np.all(poses.cov[ok, 0, 0] > 0)
+    # a filtered pose holds for its sweep's last angle; an initialising cycle's sweeps report
+    # the MAP start at the cycle's mean angle time
+    assert np.all(np.abs(poses.t_sweep[ok] - poses.t_s[ok]) < 1 / 120)
+    assert np.all(np.abs(poses.t_sweep - poses.t_s) < 1 / 30)
+    meta = json.loads((tmp_path / "p.meta.json").read_text())
+    assert meta["tracker"]["angle_noise_source"].startswith("estimated")
+    # bad input: one line, exit 2
+    table.station[3] = "nowhere"
+    write_angles(path, table)
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and "unknown station" in r.stderr and "Traceback" not in r.stderr
