@@ -21,7 +21,7 @@ from .tracking import AngleStream, TrackerConfig, map_start
 # config vector layout (the kernel takes plain arrays)
 _SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT = range(7)
 # scalar state layout
-_T, _LAST, _CONSEC, _NACC, _NREJ = range(5)
+_T, _LAST, _CONSEC, _NACC, _NREJ, _FRESH = range(6)
 
 
 @njit(cache=True)
@@ -76,7 +76,10 @@ def _predicted_cov(P, w, dt, qa, qw, E, out):
 
 
 @njit(cache=True)
-def _is_lost(P, consec, cfg):
+def _is_lost(P, consec, fresh, cfg):
+    """PoseTracker.is_lost."""
+    if fresh:
+        return consec >= cfg[_REINIT]
     sp = np.sqrt(max(np.linalg.eigvalsh(P[:3, :3].copy()).max(), 0.0))
     sa = np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6].copy()).max(), 0.0))
     return sp > cfg[_LOST_P] or sa > cfg[_LOST_A] or consec >= cfg[_REINIT]
@@ -101,9 +104,9 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
         if cycle_start[i] and (i != i0 or check_first):
             if dt > 0:
                 _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
-                lost = _is_lost(Pn, s[_CONSEC], cfg)
+                lost = _is_lost(Pn, s[_CONSEC], s[_FRESH] > 0, cfg)
             else:
-                lost = _is_lost(P, s[_CONSEC], cfg)
+                lost = _is_lost(P, s[_CONSEC], s[_FRESH] > 0, cfg)
             if lost:
                 return i
         if dt > 0:                                   # predict
@@ -150,6 +153,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                     P[c, r] = v
             s[_NACC] += 1
             s[_CONSEC] = 0
+            s[_FRESH] = 0
             s[_LAST] = s[_T]
         if sweep_end[i]:
             k = sweep_of[i]
@@ -242,11 +246,11 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     col = np.ascontiguousarray(2 * stream.st + stream.rotor, np.int64)
     ang = np.ascontiguousarray(stream.angle, float)
     cv = _cfg_vector(cfg)
-    x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(5)
+    x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(6)
     d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     acc = np.full(n, -1, np.int8)
     sw_x, sw_R = np.full((m, 9), np.nan), np.full((m, 3, 3), np.nan)
-    sw_P, sw_s = np.full((m, 12, 12), np.nan), np.full((m, 5), np.nan)
+    sw_P, sw_s = np.full((m, 12, 12), np.nan), np.full((m, 6), np.nan)
     init_t = np.full(m, np.nan)
     map_init = np.zeros(m, bool)
     lost_why = np.full(m, "", dtype=object)
@@ -282,6 +286,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         P[:, :] = _initial_P(cfg, est.covariance)
         s[_T] = s[_LAST] = t_mid
         s[_CONSEC] = 0
+        s[_FRESH] = 1
         initialised, t_init = True, t_mid
         ev = "initialised" if first else "reinitialised"
         events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]), "event": ev, "why": why})

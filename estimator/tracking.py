@@ -148,6 +148,7 @@ class PoseTracker:
         self.P = np.eye(12)
         self.last_update_t = -np.inf
         self.consecutive_rejections = 0
+        self.fresh = False
         self.n_accepted = 0
         self.n_rejected = 0
         self.n_reinit = 0
@@ -172,6 +173,7 @@ class PoseTracker:
         self.initialised = True
         self.last_update_t = self.t
         self.consecutive_rejections = 0
+        self.fresh = True          # no accepted angle since the (re)initialisation yet
 
     def _transition(self, dt: float):
         c = self.cfg
@@ -210,6 +212,12 @@ class PoseTracker:
                 float(np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6]).max(), 0.0))))
 
     def is_lost(self, P=None) -> bool:
+        """Beyond the lost thresholds, or reinit_rejections angles gated out in a row.  The
+        uncertainty test waits for the first accepted angle after a (re)initialisation: the
+        start's velocity uncertainty alone can pass the thresholds before the first update
+        (at 4 stations a cycle is 67 ms: 5 rad/s x 33 ms > 10 deg)."""
+        if self.fresh:
+            return self.consecutive_rejections >= self.cfg.reinit_rejections
         sp, sa = self.pose_sigmas(P)
         return (sp > self.cfg.lost_position_sigma_m
                 or sa > np.radians(self.cfg.lost_angle_sigma_deg)
@@ -243,6 +251,7 @@ class PoseTracker:
         self.P = 0.5 * (self.P + self.P.T)
         self.n_accepted += 1
         self.consecutive_rejections = 0
+        self.fresh = False
         self.last_update_t = self.t
         return True, d2
 

@@ -127,10 +127,11 @@ def test_uninitialised_until_determinable(model):
 
 
 # ---------------------------------------------------------------- the compiled filter
-def test_one_row_model_equals_the_full_model():
+@pytest.mark.parametrize("station_file", ["room_2stations.toml", "room_4stations.toml"])
+def test_one_row_model_equals_the_full_model(station_file):
     from estimator.sweep_row import RowConstants, predict_row
     rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
-    stations = config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml")
+    stations = config.load_stations(ROOT / "scenes" / "stations" / station_file)
     rng = np.random.default_rng(3)
     for calibrated in (True, False):
         mdl = MeasurementModel(rig.node("thigh_r"), stations, calibrated=calibrated)
@@ -161,9 +162,17 @@ def _reference_at_sweep_ends(model, s, cfg):
     return track_node(model, s, s.t[ends] + 1e-9, cfg)
 
 
-@pytest.mark.parametrize("blind", [None, [(0.8, 2.0)]])
-def test_compiled_filter_equals_the_reference(model, blind):
+@pytest.mark.parametrize("blind,stations", [(None, 2), ([(0.8, 2.0)], 2), (None, 4)])
+def test_compiled_filter_equals_the_reference(model, blind, stations):
     from estimator.sweep_filter import filter_stream
+    if stations == 4:       # two more stations in front of the board (4 slots per cycle more)
+        from dataclasses import replace as _r
+        from lighthouse.geometry import StationPose
+        two = model.stations
+        more = [_r(s, name=s.name + "2", index=s.index + 2,
+                   pose=StationPose(s.pose.position + [0.0, 0.4, 0.3], s.pose.rotation))
+                for s in two]
+        model = MeasurementModel(model.node, two + more)
     cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0)
     s = synthetic_stream(model, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4), blind)
     s.angle[int(np.searchsorted(s.t, 0.5))] += 0.01          # one gated out
