@@ -101,9 +101,11 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     if ok.sum() < 2:
         return list(estimates)
     prior = prior if prior is not None else Prior.none()
-    p0 = np.array([e.position if e.ok else np.zeros(3) for e in estimates], float)
-    R0 = np.array([quat_wxyz_to_rotation(e.quat_wxyz).as_matrix() if e.ok else np.eye(3)
-                   for e in estimates])
+    p0 = np.zeros((n, 3))
+    R0 = np.tile(np.eye(3), (n, 1, 1))
+    k = np.flatnonzero(ok)
+    p0[k] = [estimates[i].position for i in k]
+    R0[k] = quat_wxyz_to_rotation(np.array([estimates[i].quat_wxyz for i in k])).as_matrix()
     rc = RowConstants.of(model)
     dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
                        initial=0.0)
