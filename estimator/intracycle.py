@@ -6,7 +6,7 @@ each cycle's pose is a constant-velocity pose about the cycle's reference time t
 angle time, the pose row's t_s): pose(t) = (p + v (t - t_ref), exp([w (t - t_ref)]x) R), with
 the velocity v and angular velocity w from the neighbouring cycles' poses (central
 difference).  Each angle is moved to t_ref by the model's own change between the two poses,
-delta = C_row(pose(t_angle)) - C_row(pose(t_ref)) (the one-row model, estimator/sweep_row.py),
+delta = C_row(pose(t_angle)) - C_row(pose(t_ref)) (MeasurementModel at one pose per angle),
 and the cycle is solved again from its first pose (batched LM, estimator/lm.py); twice, the
 second time with the velocities of the corrected poses.
 
@@ -28,7 +28,6 @@ from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
 from .rotations import matrix_to_euler
-from .sweep_row import RowConstants, angles_at
 from .uncertainty import to_euler_covariance
 
 MIN_SHIFT_M = 0.5e-3        # photodiodes move less than this within the cycle: left as is
@@ -62,24 +61,24 @@ def neighbour_velocities(t: np.ndarray, p: np.ndarray, R: np.ndarray, ok: np.nda
     return v, w, has
 
 
-def angle_shifts(rc: RowConstants, angle_t: np.ndarray, t_ref: np.ndarray, p, R, v, w):
+def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray, p, R, v, w,
+                 chunk: int = 4096):
     """delta (N, P, S, 2): each present angle's change from the pose at t_ref to the
-    constant-velocity pose at its own time (NaN where missing)."""
-    n = len(t_ref)
+    constant-velocity pose at its own time (NaN where missing).  The model is evaluated at
+    one pose per angle (MeasurementModel.predict, batched; the angle's own row taken)."""
     present = ~np.isnan(angle_t)
     c, i_pd, i_st, i_rot = np.nonzero(present)
     dt = angle_t[present] - t_ref[c]
-    pos_t = p[c] + v[c] * dt[:, None]
-    rot_t = Rotation.from_rotvec(w[c] * dt[:, None]).as_matrix() @ R[c]
-    col = (2 * i_st + i_rot).astype(np.int64)
-    ipd = i_pd.astype(np.int64)
-    at_t = angles_at(*rc.args(), np.ascontiguousarray(pos_t), np.ascontiguousarray(rot_t),
-                     ipd, col)
-    at_ref = angles_at(*rc.args(), np.ascontiguousarray(p[c]), np.ascontiguousarray(R[c]),
-                       ipd, col)
+    out = np.empty(len(c))
+    for a in range(0, len(c), chunk):
+        k = slice(a, a + chunk)
+        pos_t = p[c[k]] + v[c[k]] * dt[k, None]
+        rot_t = Rotation.from_rotvec(w[c[k]] * dt[k, None]).as_matrix() @ R[c[k]]
+        rows = np.arange(len(pos_t)), i_pd[k], i_st[k], i_rot[k]
+        out[k] = model.predict(pos_t, rot_t)[rows] - model.predict(p[c[k]], R[c[k]])[rows]
     delta = np.full(angle_t.shape, np.nan)
-    delta[present] = at_t - at_ref
-    return delta.reshape((n,) + angle_t.shape[1:])
+    delta[present] = out
+    return delta
 
 
 def _rms(bobj: BatchObjective, p, R) -> np.ndarray:
@@ -106,7 +105,6 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     k = np.flatnonzero(ok)
     p0[k] = [estimates[i].position for i in k]
     R0[k] = quat_wxyz_to_rotation(np.array([estimates[i].quat_wxyz for i in k])).as_matrix()
-    rc = RowConstants.of(model)
     dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
                        initial=0.0)
     rms0 = np.array([e.rms_residual_rad for e in estimates], float)
@@ -120,7 +118,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         sel = np.flatnonzero(has & (shift > MIN_SHIFT_M))
         if sel.size == 0:
             break
-        delta = angle_shifts(rc, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
+        delta = angle_shifts(model, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
         corrected = angles[sel] - delta
         bobj = BatchObjective(model, corrected, sigma, prior)
         pb, rb, _, _, conv = solve_lm_batch(bobj, p[sel], R[sel])
@@ -134,7 +132,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     idx = np.flatnonzero(done)
     if idx.size == 0:
         return out
-    bobj = BatchObjective(model, angles[idx] - angle_shifts(rc, angle_t[idx], t_ref[idx], p[idx],
+    bobj = BatchObjective(model, angles[idx] - angle_shifts(model, angle_t[idx], t_ref[idx], p[idx],
                                                             R[idx], v[idx], w[idx]),
                           sigma, prior)
     r, jac = bobj.residuals_and_jacobian(p[idx], R[idx])

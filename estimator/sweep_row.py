@@ -92,16 +92,3 @@ def predict_row(model_or_constants, position, rotation, photodiode: int, station
                            2 * int(station) + int(rotor), H)
     return float(f), H
 
-
-@njit(cache=True)
-def angles_at(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase, position, rotation,
-              photodiode, column):
-    """Row n: the angle of photodiode[n] on rotor column[n] at pose (position[n],
-    rotation[n]): one row per pose, for angles each taken at its own pose."""
-    n = len(photodiode)
-    out = np.empty(n)
-    H = np.empty(6)
-    for i in range(n):
-        out[i] = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
-                                    position[i], rotation[i], photodiode[i], column[i], H)
-    return out
