@@ -270,8 +270,8 @@ def track_angles(table: AngleTable, rig: Rig, stations: list[Station], *,
 
     sigma_rad: the angle noise (1 sigma); None estimates it per node from the filter's
     residuals (estimate_angle_noise).  Given, it is still estimated: a given noise under
-    half the estimate makes every pose of the node "inconsistent" (the filter would be
-    confident on a precision the angles do not have).  process_noise "auto": the config's accel_psd and
+    half the estimate makes every row of the node after its start "inconsistent" (the filter
+    would be confident on a precision the angles do not have).  process_noise "auto": the config's accel_psd and
     angular_accel_psd scaled by the factor of PROCESS_SCALES the innovations favour
     (select_noise); "given": as in config.  config: the filter's other settings.
     Raises InputError (naming `source`) for stations or photodiodes the files do not know."""
@@ -301,7 +301,7 @@ def track_angles(table: AngleTable, rig: Rig, stations: list[Station], *,
         sig[node.name] = sg
         status, rms = sweep_status(run, rules, cfg)
         if sg * UNDERSTATED < est.sigma_rad:     # confident on noise the data do not show
-            status[status == "ok"] = (
+            status[~np.array([x.startswith("uninitialised") for x in status], bool)] = (
                 f"inconsistent: the innovations give an angle noise of {est.sigma_rad:.3g} rad, "
                 f"{sg:.3g} rad stated (--sigma-rad auto uses the estimate)")
         m = run.n_sweeps
