@@ -220,13 +220,16 @@ def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
 
 
 def filter_stream(model: MeasurementModel, stream: AngleStream,
-                  config: TrackerConfig | None = None, map_cache: dict | None = None
-                  ) -> StreamRun:
+                  config: TrackerConfig | None = None, map_cache: dict | None = None,
+                  warm_cache: bool = False) -> StreamRun:
     """PoseTracker's algorithm (tracking.track_node) over one node's angles, compiled.
 
     map_cache: a dict shared by runs over the same stream at different sigma_rad (the noise
     estimate's passes): a cold MAP start (the multi-start search, the expensive part) is
-    computed once per cycle and its covariance rescaled to the run's sigma."""
+    computed once per cycle and its covariance rescaled to the run's sigma.  warm_cache:
+    also a re-initialisation warm-started from the prediction is taken from the cache when
+    that cycle re-initialised before (whatever the prediction was: an approximation for the
+    noise estimate's passes, not for the run that gives the poses)."""
     cfg = config or TrackerConfig()
     n = len(stream)
     sweep_of, sweep_start = sweeps_of(stream)
@@ -268,15 +271,16 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
             from .rotations import exp_so3
             x0 = (x[0:3] + x[3:6] * max(dt, 0.0),
                   (exp_so3(w * dt) @ R) if dt > 0 else R.copy())
-        if x0 is None and map_cache is not None and i0 in map_cache:
-            est, sig0 = map_cache[i0]
+        key = (i0, x0 is None)
+        if map_cache is not None and key in map_cache and (x0 is None or warm_cache):
+            est, sig0 = map_cache[key]
             if est is not None and est.covariance is not None:
                 est = replace(est, covariance=est.covariance * (cfg.sigma_rad / sig0) ** 2)
         else:
             est = map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
                             int(stream.cycle[i0]), x0)
-            if x0 is None and map_cache is not None:
-                map_cache[i0] = (est, cfg.sigma_rad)
+            if map_cache is not None and (x0 is None or warm_cache):
+                map_cache[key] = (est, cfg.sigma_rad)
         if est is None:
             return False
         first = not initialised

@@ -86,11 +86,12 @@ def map_sigma(model: MeasurementModel, stream, config: TrackerConfig,
     cache = {} if map_cache is None else map_cache
     cfg = replace(config, sigma_rad=NOISE_START_RAD)
     for i0, i1 in stream.blocks():
-        if i0 not in cache:
-            cache[i0] = (map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st),
-                                   float(np.mean(stream.t[i0:i1])), int(stream.cycle[i0])),
-                         cfg.sigma_rad)
-        est = cache[i0][0]
+        key = (i0, True)                     # filter_stream's key of a cold start
+        if key not in cache:
+            cache[key] = (map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st),
+                                    float(np.mean(stream.t[i0:i1])), int(stream.cycle[i0])),
+                          cfg.sigma_rad)
+        est = cache[key][0]
         if est is not None:
             n = est.n_angles
             return max(float(est.rms_residual_rad) * np.sqrt(n / max(n - 6, 1)),
@@ -118,7 +119,8 @@ def estimate_angle_noise(model: MeasurementModel, stream, config: TrackerConfig,
         sigma0 = map_sigma(model, stream, config, cache)
 
     def g(x):
-        run = filter_stream(model, stream, replace(config, sigma_rad=float(np.exp(x))), cache)
+        run = filter_stream(model, stream, replace(config, sigma_rad=float(np.exp(x))), cache,
+                            warm_cache=True)
         if (run.accepted >= 0).sum() < 10:
             return 0.0, run
         return float(np.log(_matched_sigma(run))) - x, run
@@ -175,7 +177,7 @@ def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
             sg, run, _ = estimate_angle_noise(model, sample, c, sigma0, map_cache=cache)
         else:
             sg, run = float(sigma_rad), filter_stream(
-                model, sample, replace(c, sigma_rad=float(sigma_rad)), cache)
+                model, sample, replace(c, sigma_rad=float(sigma_rad)), cache, warm_cache=True)
         trials[sc] = (innovation_loglik(run, c.gate_chi2), sg)
     best = max(trials, key=lambda k: trials[k][0])
     return replace(config, accel_psd=config.accel_psd * best,
