@@ -233,10 +233,9 @@ def test_track_with_an_understated_noise_is_not_ok(chest_only):
     assert any(s.startswith("inconsistent: ") for s in out.poses.status)
 
 
-def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path):
+def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path, capsys):
     import json
-    import os
-    import subprocess
+    from lhtwin.cli import main
     from lighthouse.config import stations_to_dict
     from lighthouse.formats import POSE_COLUMNS, read_poses, write_angles
     rig, stations = chest_only
@@ -245,10 +244,8 @@ def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path):
     write_angles(path, table)
     (tmp_path / "run.angles.meta.json").write_text(json.dumps(
         {"rig": rig.to_dict(), **stations_to_dict(stations)}))
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    cmd = [sys.executable, "-m", "lhtwin.cli", "track", str(path), "-o", str(tmp_path / "p.csv")]
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    assert r.returncode == 0, r.stderr
+    argv = ["track", str(path), "-o", str(tmp_path / "p.csv")]
+    assert main(argv) == 0
     header = (tmp_path / "p.csv").read_text().splitlines()[0].split(",")
     assert header[:len(POSE_COLUMNS)] == POSE_COLUMNS and header[-1] == "t_sweep_s"
     poses = read_poses(tmp_path / "p.csv")
@@ -265,5 +262,7 @@ def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path):
     # bad input: one line, exit 2
     table.station[3] = "nowhere"
     write_angles(path, table)
-    r = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    assert r.returncode == 2 and "unknown station" in r.stderr and "Traceback" not in r.stderr
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "unknown station" in err and str(path) in err and len(err.strip().splitlines()) == 1
