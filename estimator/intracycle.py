@@ -69,13 +69,14 @@ def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray
     present = ~np.isnan(angle_t)
     c, i_pd, i_st, i_rot = np.nonzero(present)
     dt = angle_t[present] - t_ref[c]
+    at_ref = model.predict(p, R)[c, i_pd, i_st, i_rot]           # one evaluation per cycle
     out = np.empty(len(c))
     for a in range(0, len(c), chunk):
         k = slice(a, a + chunk)
         pos_t = p[c[k]] + v[c[k]] * dt[k, None]
         rot_t = Rotation.from_rotvec(w[c[k]] * dt[k, None]).as_matrix() @ R[c[k]]
-        rows = np.arange(len(pos_t)), i_pd[k], i_st[k], i_rot[k]
-        out[k] = model.predict(pos_t, rot_t)[rows] - model.predict(p[c[k]], R[c[k]])[rows]
+        out[k] = model.predict(pos_t, rot_t)[np.arange(len(pos_t)), i_pd[k], i_st[k],
+                                            i_rot[k]] - at_ref[k]
     delta = np.full(angle_t.shape, np.nan)
     delta[present] = out
     return delta
