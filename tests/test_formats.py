@@ -55,6 +55,26 @@ def test_poses_round_trip_with_failures(tmp_path):
     assert np.allclose(r.cov[0], cov[0])
 
 
+def test_poses_rms_and_sweep_time_columns_and_files_without_them(tmp_path):
+    t = PoseTable(np.array([0, 0]), np.array([0.01, 0.02]), np.array(["n", "n"], dtype=object),
+                  np.array(["ok", "ok"], dtype=object), np.zeros((2, 3)),
+                  np.tile([1.0, 0, 0, 0], (2, 1)), np.array([4, 4]), None,
+                  np.array([1e-4, np.nan]), np.array([0.009, 0.019]))
+    p = tmp_path / "p.csv"
+    write_poses(p, t)
+    r = read_poses(p)
+    assert r.rms_residual_rad[0] == pytest.approx(1e-4) and np.isnan(r.rms_residual_rad[1])
+    np.testing.assert_allclose(r.t_sweep, t.t_sweep)
+    # a file written before the columns existed
+    lines = p.read_text().splitlines()
+    head = lines[0].split(",")
+    drop = [head.index("rms_residual_rad"), head.index("t_sweep_s")]
+    p.write_text("\n".join(",".join(c for i, c in enumerate(l.split(",")) if i not in drop)
+                           for l in lines) + "\n")
+    r = read_poses(p)
+    assert np.all(np.isnan(r.rms_residual_rad)) and r.t_sweep is None and len(r) == 2
+
+
 def test_truth_round_trip_and_bad_quaternion(tmp_path):
     p = tmp_path / "t.csv"
     write_truth(p, np.array([0.0, 1.0]), ["a", "b"], np.zeros((2, 2, 3)),
