@@ -7,8 +7,8 @@ angle time, the pose row's t_s): pose(t) = (p + v (t - t_ref), exp([w (t - t_ref
 the velocity v and angular velocity w from the neighbouring cycles' poses (central
 difference).  Each angle is moved to t_ref by the model's own change between the two poses,
 delta = C_row(pose(t_angle)) - C_row(pose(t_ref)) (MeasurementModel at one pose per angle),
-and the cycle is solved again from its first pose (batched LM, estimator/lm.py); twice, the
-second time with the velocities of the corrected poses.
+and the cycle is solved again (batched LM, estimator/lm.py); twice, the second time with the
+velocities of the corrected poses (where they move the angles by more than RESOLVE_M).
 
 A cycle is corrected only where it helps: its neighbours within MAX_GAP_S give a plausible
 velocity (below MAX_SPEED_MPS / MAX_RATE_RAD_S), the motion moves its photodiodes by more than
@@ -35,6 +35,7 @@ MAX_GAP_S = 0.1             # a neighbour farther away in time gives no velocity
 MAX_SPEED_MPS = 10.0        # beyond: a wrong minimum among the neighbours, not motion
 MAX_RATE_RAD_S = 40.0
 ITERATIONS = 2
+RESOLVE_M = 0.1e-3          # the second pass re-solves a cycle whose shift changed by more
 
 
 def neighbour_velocities(t: np.ndarray, p: np.ndarray, R: np.ndarray, ok: np.ndarray,
@@ -111,12 +112,15 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     rms0 = np.array([e.rms_residual_rad for e in estimates], float)
     p, R = p0.copy(), R0.copy()
     done = np.zeros(n, bool)
-    v = w = None
+    vu, wu = np.zeros((n, 3)), np.zeros((n, 3))       # the velocities a corrected pose used
     for _ in range(ITERATIONS):
         v, w, has = neighbour_velocities(t_ref, p, R, ok)
         shift = dt_max * (np.linalg.norm(v, axis=1)
                           + np.linalg.norm(w, axis=1) * model.array_scale_m)
-        sel = np.flatnonzero(has & (shift > MIN_SHIFT_M))
+        # a corrected cycle whose velocity barely changed keeps its solution
+        moved = dt_max * (np.linalg.norm(v - vu, axis=1)
+                          + np.linalg.norm(w - wu, axis=1) * model.array_scale_m)
+        sel = np.flatnonzero(has & (shift > MIN_SHIFT_M) & (~done | (moved > RESOLVE_M)))
         if sel.size == 0:
             break
         delta = angle_shifts(model, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
@@ -125,10 +129,12 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         pb, rb, _, _, conv = solve_lm_batch(bobj, p[sel], R[sel])
         better = conv & (_rms(bobj, pb, rb) < rms0[sel])
         keep = sel[better]
-        p[keep], R[keep] = pb[better], rb[better]
+        p[keep], R[keep], vu[keep], wu[keep] = pb[better], rb[better], v[keep], w[keep]
         done[keep] = True
         lost = sel[~better]            # no longer corrected: back to the first pose
         p[lost], R[lost], done[lost] = p0[lost], R0[lost], False
+        vu[lost], wu[lost] = 0.0, 0.0
+    v, w = vu, wu
     out = list(estimates)
     idx = np.flatnonzero(done)
     if idx.size == 0:
