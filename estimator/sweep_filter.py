@@ -338,3 +338,24 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x[:, :9], sw_R, sw_P,
                      sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
                      cfg.sigma_rad)
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) the filter's kernels on a tiny synthetic stream,
+    so that a benchmark of filter_stream / track.track_angles times the filter, not the
+    compiler (the first compile takes ~10 s CPU, later processes load the cache)."""
+    from lighthouse.config import Node, Photodiode, Station
+    from lighthouse.geometry import StationPose, look_at_rotation
+    from .tracking import synthetic_stream
+    pos = np.array([[0.05, 0, 0], [-0.05, 0.04, 0], [0, -0.05, 0.01], [0.02, 0.03, 0.02]])
+    node = Node("n", [Photodiode(f"p{i}", i, pos[i], np.array([0.0, 0.0, 1.0]))
+                      for i in range(len(pos))])
+    st = [Station(f"s{k}", k, StationPose(np.array(c, float),
+                                          look_at_rotation(np.array(c, float), [0, 0, 0])))
+          for k, c in enumerate(([1.0, -2.0, 3.0], [-1.0, -2.0, 3.0]))]
+    model = MeasurementModel(node, st)
+    s = synthetic_stream(model, lambda t: (np.zeros(3), np.eye(3)), 0.0, 0.1, 1e-4,
+                         np.random.default_rng(0))
+    run = filter_stream(model, s, TrackerConfig(map_prior=None))
+    if not (run.accepted == 1).any():          # the kernel ran, or this would not be a warm-up
+        raise RuntimeError("compile_kernels: the synthetic stream was not filtered")

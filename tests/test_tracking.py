@@ -266,3 +266,8 @@ def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path, capsys):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "unknown station" in err and str(path) in err and len(err.strip().splitlines()) == 1
+
+
+def test_compile_kernels_runs_the_filter():
+    from estimator.sweep_filter import compile_kernels
+    compile_kernels()          # raises if the warm-up stream was not filtered
