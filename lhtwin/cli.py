@@ -228,7 +228,6 @@ def cmd_estimate(a) -> int:
 
 # ---------------------------------------------------------------- track
 def cmd_track(a) -> int:
-    import numpy as np
     from lighthouse.config import read_document
     from lighthouse.formats import read_angles, write_poses
     from estimator.nodes import describe_calibration, stations_with_ootx
