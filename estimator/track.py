@@ -165,12 +165,17 @@ def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
                  sigma_rad: float | None, scales=PROCESS_SCALES, map_cache: dict | None = None):
     """(config with the chosen process noise and angle noise, {scale: (loglik, sigma)}):
     the process-noise scale of largest innovation likelihood on the stream's first
-    SAMPLE_ANGLES angles, each scale with the angle noise estimated at it (or sigma_rad)."""
+    SAMPLE_ANGLES angles, each scale with the angle noise estimated at it (or sigma_rad).
+    The scales are tried from the largest down, until the likelihood falls (it has one
+    peak over the scales): the small scales, where a moving node is lost and re-started
+    every cycle, are the expensive ones."""
     sample = _sample(stream, SAMPLE_ANGLES)
     cache = {} if map_cache is None else map_cache
     trials = {}
     sigma0 = map_sigma(model, sample, config, cache) if sigma_rad is None else None
-    for sc in scales:
+    for sc in sorted(scales, reverse=True):
+        if len(trials) >= 2 and trials[min(trials)][0] < max(v[0] for v in trials.values()):
+            break
         c = replace(config, accel_psd=config.accel_psd * sc,
                     angular_accel_psd=config.angular_accel_psd * sc)
         if sigma_rad is None:
