@@ -59,7 +59,7 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
                    progress=None, warm_start: bool = True, batch: bool = True,
                    sigma_rad: float | None = None, prior=None, prior_cone_deg=None,
                    angle_noise_sigma_rad: float | None = None, stream: bool = True,
-                   checks: bool = True) -> PoseTable:
+                   checks: bool = True, intracycle: bool = True) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
@@ -69,7 +69,9 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     (the likelihood's width).  prior: unless given, node_prior(node, prior_cone_deg).
     angle_noise_sigma_rad: the angle noise the consistency test and covariance assume (with
     the stations' and rig's declared uncertainty); default the typical 65 urad.  checks=False:
-    the bare fits, no tests against the declared errors and no jump test (experiments only)."""
+    the bare fits, no tests against the declared errors and no jump test (experiments only).
+    intracycle: each angle at its own time (estimator/intracycle.py: a constant-velocity pose
+    per cycle where the node moves within it), when the measurements carry the angle times."""
     given = prior
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
@@ -79,25 +81,32 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
         model = MeasurementModel(node, stations, calibrated=calibrated)
         errors = DeclaredErrors.of(model, angle_noise_sigma_rad)
         prior = given if given is not None else node_prior(node, prior_cone_deg)
+        first = len(rows)
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
                                   sigma=sigma, prior=prior, progress=progress, errors=errors,
                                   stream=stream and warm_start, checks=checks)
-            if stream and checks:
-                flag_jumps(ests)
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
-            continue
-        previous = None
-        for i in range(len(g.cycle)):
-            m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
-                            angles=g.angles[i])
-            est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
-                           x0=previous if warm_start else None, errors=errors, checks=checks)
-            if est.status == "ok":
-                previous = est
-            rows.append((g.cycle[i], g.t_s[i], node_name, est))
-            if progress is not None:
-                progress(1)
+        else:
+            previous = None
+            for i in range(len(g.cycle)):
+                m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
+                                angles=g.angles[i])
+                est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
+                               x0=previous if warm_start else None, errors=errors,
+                               checks=checks)
+                if est.status == "ok":
+                    previous = est
+                rows.append((g.cycle[i], g.t_s[i], node_name, est))
+                if progress is not None:
+                    progress(1)
+        if intracycle and g.angle_t is not None:   # the hook: motion within each cycle
+            from .intracycle import correct_cycles
+            ests = correct_cycles(model, g.angles, g.angle_t, g.t_s, [r[3] for r in rows[first:]],
+                                  sigma, prior, errors if checks else None)
+            rows[first:] = [(*r[:3], e) for r, e in zip(rows[first:], ests)]
+        if solver == "lm" and batch and stream and checks:   # after the motion correction
+            flag_jumps([r[3] for r in rows[first:]])
     n = len(rows)
     cov = np.full((n, 6, 6), np.nan)
     for i, r in enumerate(rows):

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from lighthouse.formats import AngleTable
 from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR, estimate
 from .measurement import Measurement
@@ -122,6 +123,16 @@ def node_streams(table, rig, stations) -> dict[str, AngleStream]:
     return out
 
 
+def stream_table(stream: AngleStream, node, stations) -> AngleTable:
+    """One node's AngleStream as angle-file rows (AngleTable; names from the node and the
+    model's station list): synthetic streams through the file-level stages."""
+    return AngleTable(np.asarray(stream.cycle, np.int64), np.asarray(stream.t, float),
+                      np.array([stations[i].name for i in stream.st], dtype=object),
+                      np.asarray(stream.rotor, int),
+                      np.array([f"{node.name}/{node.photodiodes[i].name}" for i in stream.pd],
+                               dtype=object), np.asarray(stream.angle, float))
+
+
 class PoseTracker:
     """The EKF of one node (see the module docstring)."""
 
@@ -137,6 +148,7 @@ class PoseTracker:
         self.P = np.eye(12)
         self.last_update_t = -np.inf
         self.consecutive_rejections = 0
+        self.fresh = False
         self.n_accepted = 0
         self.n_rejected = 0
         self.n_reinit = 0
@@ -161,6 +173,7 @@ class PoseTracker:
         self.initialised = True
         self.last_update_t = self.t
         self.consecutive_rejections = 0
+        self.fresh = True          # no accepted angle since the (re)initialisation yet
 
     def _transition(self, dt: float):
         c = self.cfg
@@ -199,6 +212,12 @@ class PoseTracker:
                 float(np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6]).max(), 0.0))))
 
     def is_lost(self, P=None) -> bool:
+        """Beyond the lost thresholds, or reinit_rejections angles gated out in a row.  The
+        uncertainty test waits for the first accepted angle after a (re)initialisation: the
+        start's velocity uncertainty alone can pass the thresholds before the first update
+        (at 4 stations a cycle is 67 ms: 5 rad/s x 33 ms > 10 deg)."""
+        if self.fresh:
+            return self.consecutive_rejections >= self.cfg.reinit_rejections
         sp, sa = self.pose_sigmas(P)
         return (sp > self.cfg.lost_position_sigma_m
                 or sa > np.radians(self.cfg.lost_angle_sigma_deg)
@@ -232,26 +251,35 @@ class PoseTracker:
         self.P = 0.5 * (self.P + self.P.T)
         self.n_accepted += 1
         self.consecutive_rejections = 0
+        self.fresh = False
         self.last_update_t = self.t
         return True, d2
 
     # ------------------------------------------------------------------ MAP start
     def map_estimate(self, angles: np.ndarray, t: float, cycle: int = 0):
-        """estimator.estimate on one cycle's angles (None if not ok or fitting badly);
-        warm-started from the filter's prediction when there is one."""
-        c = self.cfg
-        m = Measurement(self.model.node.name, int(cycle), float(t), angles)
-        if m.n_angles < max(6, c.init_min_angles):
-            return None
+        """map_start warm-started from the filter's prediction when there is one."""
         x0 = None
         if self.initialised:
             p, R, *_ = self.predicted(t)
             x0 = (p, R)
-        est = estimate(m, self.model, solver=c.map_solver, sigma=c.sigma_rad,
-                       prior=c.map_prior, x0=x0)
-        if not est.ok or not (est.rms_residual_rad < c.map_max_rms_rad):
-            return None
-        return est
+        return map_start(self.model, self.cfg, angles, t, cycle, x0)
+
+
+def map_start(model: MeasurementModel, cfg: TrackerConfig, angles: np.ndarray, t: float,
+              cycle: int = 0, x0=None):
+    """estimator.estimate on one cycle's angles, or None if not ok, from fewer than
+    init_min_angles angles, or fitting worse than map_max_rms_rad: a filter's (re)start."""
+    m = Measurement(model.node.name, int(cycle), float(t), angles)
+    if m.n_angles < max(6, cfg.init_min_angles):
+        return None
+    # the bare fit: a start's own test is map_max_rms_rad (the declared-error test of
+    # estimator.consistency would reject a cycle smeared by the motion, 67 ms at 4 stations;
+    # the filter's NIS test judges what follows)
+    est = estimate(m, model, solver=cfg.map_solver, sigma=cfg.sigma_rad, prior=cfg.map_prior,
+                   x0=x0, checks=False)
+    if not est.ok or not (est.rms_residual_rad < cfg.map_max_rms_rad):
+        return None
+    return est
 
 
 @dataclass
@@ -394,4 +422,4 @@ def synthetic_stream(model: MeasurementModel, pose_at, t0: float, t1: float,
 
 
 __all__ = ["TrackerConfig", "AngleStream", "node_streams", "PoseTracker", "TrackResult",
-           "track_node", "synthetic_stream", "USABLE"]
+           "track_node", "synthetic_stream", "stream_table", "map_start", "USABLE"]
