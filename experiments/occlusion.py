@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from lighthouse import config
+from lighthouse.files import atomic_path
 from lighthouse.geometry import SLOT_S, quat_wxyz_to_rotation
 
 from twin.motion import resolve_motion
@@ -235,7 +236,8 @@ def plot_timeline(res: OcclusionResult, path) -> None:
                         Patch(color=grey, label="< 6 angles")],
                loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.04, 1, 0.97))
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from . import firmware as fw
 from .config import Rig, Station, parse_rig, parse_stations, stations_to_dict
 from .errors import InputError
+from .files import atomic_write
 
 FORMAT = "lhtwin-capture"
 MAX_PAYLOAD = fw.board_info()["max_payload"]
@@ -66,7 +67,8 @@ def capture_bytes(meta: dict, pulses: np.ndarray) -> bytes:
 
 def write_capture(path, meta: dict, pulses: np.ndarray) -> int:
     data = capture_bytes(meta, pulses)
-    Path(path).write_bytes(data)
+    with atomic_write(path, "wb") as f:
+        f.write(data)
     return len(data)
 
 

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from . import limits
 from .errors import InputError
 from .geometry import Calibration, StationPose, look_at_rotation, quat_wxyz_to_rotation
 
@@ -38,6 +39,21 @@ def read_document(path: str | Path) -> dict:
     if not isinstance(doc, dict):
         raise InputError(path, None, "expected a table at the top level")
     return doc
+
+
+def _finite(v) -> bool:
+    """A real number a float can hold (TOML integers are unbounded: 10**400 is not one)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(v))
+    except OverflowError:
+        return False
+
+
+def _show(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 class Fields:
@@ -68,8 +84,8 @@ class Fields:
     def number(self, key: str, default: float | None = None, *, min: float | None = None,
                max: float | None = None) -> float:
         v = self.t.get(key, default) if default is not None else self.require(key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise self.error(key, f"expected a number, got {v!r}")
+        if not _finite(v):
+            raise self.error(key, f"expected a finite number, got {_show(v)}")
         if min is not None and v < min:
             raise self.error(key, f"must be >= {min}, got {v}")
         if max is not None and v > max:
@@ -80,7 +96,7 @@ class Fields:
                 max: int | None = None) -> int:
         v = self.t.get(key, default) if default is not None else self.require(key)
         if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(key, f"expected an integer, got {v!r}")
+            raise self.error(key, f"expected an integer, got {_show(v)}")
         if (min is not None and v < min) or (max is not None and v > max):
             raise self.error(key, f"must be in [{min}, {max}], got {v}")
         return v
@@ -88,21 +104,20 @@ class Fields:
     def string(self, key: str, default: str | None = None) -> str:
         v = self.t.get(key, default) if default is not None else self.require(key)
         if not isinstance(v, str) or not v:
-            raise self.error(key, f"expected a non-empty string, got {v!r}")
+            raise self.error(key, f"expected a non-empty string, got {_show(v)}")
         return v
 
     def boolean(self, key: str, default: bool) -> bool:
         v = self.t.get(key, default)
         if not isinstance(v, bool):
-            raise self.error(key, f"expected true or false, got {v!r}")
+            raise self.error(key, f"expected true or false, got {_show(v)}")
         return v
 
     def vector(self, key: str, n: int, default=None) -> np.ndarray:
         v = self.t.get(key, default) if default is not None else self.require(key)
         if (not isinstance(v, (list, tuple)) or len(v) != n
-                or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                           and math.isfinite(x) for x in v)):
-            raise self.error(key, f"expected {n} numbers, got {v!r}")
+                or not all(_finite(x) for x in v)):
+            raise self.error(key, f"expected {n} numbers (finite), got {_show(v)}")
         return np.array(v, dtype=float)
 
     def table(self, key: str, default: dict | None = None) -> "Fields":
@@ -180,14 +195,32 @@ class Rig:
 
 
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
-    out = []
+    out, names = [], {}
     for pf in f.tables("photodiodes"):
         normal = pf.vector("normal", 3)
         norm = np.linalg.norm(normal)
         if norm < 1e-9:
             raise pf.error("normal", "must not be zero")
-        out.append(Photodiode(pf.string("name"), channel_base + pf.integer("channel", min=0),
-                              pf.vector("position", 3), normal / norm))
+        channel = channel_base + pf.integer("channel", min=0, max=limits.MAX_CHANNELS - 1)
+        if channel >= limits.MAX_CHANNELS:
+            raise pf.error("channel", f"channel_base + channel = {channel} is beyond the "
+                           f"decoder's {limits.MAX_CHANNELS} channels (0..{limits.MAX_CHANNELS - 1})")
+        position = pf.vector("position", 3)
+        if np.linalg.norm(position) > limits.NODE_MAX_RADIUS_M:
+            raise pf.error("position", f"{np.linalg.norm(position):.3g} m from the node origin: "
+                           f"a node's photodiodes lie within {limits.NODE_MAX_RADIUS_M:g} m "
+                           "(positions are in metres)")
+        name = pf.string("name")
+        if name in names:
+            raise pf.error("name", f"{name!r} already names photodiode {names[name]}: two "
+                           "channels would carry one label")
+        names[name] = len(out)
+        for q in out:
+            if np.linalg.norm(q.position - position) < limits.PHOTODIODE_MIN_SPACING_M:
+                raise pf.error("position", f"{1e3 * np.linalg.norm(q.position - position):.2f} "
+                               f"mm from {q.name}: closer than one photodiode package "
+                               f"({1e3 * limits.PHOTODIODE_MIN_SPACING_M:g} mm)")
+        out.append(Photodiode(name, channel, position, normal / norm))
     return out
 
 
@@ -250,6 +283,10 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
     position = sf.vector("position", 3)
+    if np.linalg.norm(position) > limits.ROOM_MAX_M:
+        raise sf.error("position", f"{np.linalg.norm(position):.3g} m from the origin: a "
+                       f"station lies within {limits.ROOM_MAX_M:g} m (one room; positions are "
+                       "in metres)")
     if sf.has("quat_wxyz"):
         q = sf.vector("quat_wxyz", 4)
         if abs(np.linalg.norm(q) - 1.0) > 1e-3:
@@ -370,7 +407,7 @@ def _fill(obj, f: Fields):
         if isinstance(v, bool):
             setattr(obj, k, f.boolean(k, v))
         else:
-            setattr(obj, k, f.number(k, v, min=0.0))
+            setattr(obj, k, f.number(k, v, min=0.0, max=limits.TWIN_MAX.get(k)))
     unknown = set(f.t) - set(vars(obj))
     if unknown:
         raise f.error(sorted(unknown)[0], f"unknown key (known: {', '.join(vars(obj))})")
@@ -396,13 +433,18 @@ def load_scene(path) -> Scene:
         pf = jf.table("poses")
         for name in pf.t:
             p = pf.table(name)
-            poses[name] = JigPose(name, p.integer("x_steps"), p.integer("y_steps"),
+            poses[name] = JigPose(name, p.integer("x_steps", min=-1000, max=1000),
+                                  p.integer("y_steps", min=-1000, max=1000),
                                   p.number("gamma_deg"))
         if not poses:
             raise jf.error("poses", "no poses")
-        jig = Jig(node, jf.vector("origin", 3, [0.0, 0.0, 0.0]), jf.number("z_m"),
+        room = dict(min=-limits.ROOM_MAX_M, max=limits.ROOM_MAX_M)
+        origin = jf.vector("origin", 3, [0.0, 0.0, 0.0])
+        if np.abs(origin).max() > limits.ROOM_MAX_M:
+            raise jf.error("origin", f"outside the room (|x|, |y|, |z| <= {limits.ROOM_MAX_M:g} m)")
+        jig = Jig(node, origin, jf.number("z_m", **room),
                   jf.number("alpha_deg", 0.0), jf.number("beta_deg", 0.0),
-                  jf.number("x_step_m", 0.05, min=1e-3), jf.number("y_step_m", 0.10, min=1e-3),
+                  jf.number("x_step_m", 0.05, min=1e-3, max=1.0), jf.number("y_step_m", 0.10, min=1e-3, max=1.0),
                   poses)
     motion = sc.path_to("motion") if sc.has("motion") else None
     return Scene(path, sc.string("name", path.stem), mjcf, rig, stations,

@@ -1,7 +1,9 @@
-"""The one error type for bad input: it names the file, the field and what was wrong.
+"""The error types for bad input and for a bad environment: each names the file, the field
+and what was wrong.
 
-The CLI prints it as a single line and exits non-zero; no traceback reaches a user for a
-missing or malformed scene, rig, station, capture or angles file.
+The CLI prints one as a single line and exits 2 (InputError: the user's file or option is
+wrong) or 1 (EnvironmentProblem: the disk, a folder, a port); no traceback reaches a user
+for a missing or malformed scene, rig, station, capture or angles file.
 """
 from __future__ import annotations
 
@@ -9,6 +11,8 @@ from pathlib import Path
 
 
 class InputError(Exception):
+    exit_code = 2
+
     def __init__(self, path: str | Path | None, field: str | None, message: str):
         self.path = str(path) if path is not None else None
         self.field = field
@@ -18,3 +22,9 @@ class InputError(Exception):
     def __str__(self) -> str:
         parts = [p for p in (self.path, self.field) if p]
         return ": ".join(parts + [self.message])
+
+
+class EnvironmentProblem(InputError):
+    """Not the input's fault: an output that cannot be written, a port that cannot open."""
+
+    exit_code = 1

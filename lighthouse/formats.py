@@ -13,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from . import limits
 from .errors import InputError
+from .files import atomic_write
 
 ANGLE_COLUMNS = ["cycle", "t_s", "station", "rotor", "photodiode", "angle_rad"]
 POSE_COLUMNS = ["cycle", "t_s", "node", "status", "x_m", "y_m", "z_m", "qw", "qx", "qy", "qz",
@@ -58,38 +60,82 @@ class PoseTable:
         return len(self.cycle)
 
 
-def _open_rows(path: Path, required: list[str]):
+def _rows(path, required: list[str]):
+    """(physical line number, row dict) of a CSV file; '#' lines are comments (skipped, but
+    counted, so that line numbers are the ones an editor shows).
+
+    Raises InputError for a missing file, bytes that are not UTF-8, a missing header or
+    column, a cell too long for the csv module, or a row with more cells than the header."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "file not found")
-    f = path.open(newline="", encoding="utf-8")
-    reader = csv.DictReader(row for row in f if not row.startswith("#"))
-    if reader.fieldnames is None:
-        f.close()
-        raise InputError(path, None, "empty file: expected a CSV header")
-    missing = [c for c in required if c not in reader.fieldnames]
-    if missing:
-        f.close()
-        raise InputError(path, "header", f"missing column(s) {', '.join(missing)} "
-                         f"(expected {','.join(required)})")
-    return f, reader
+    line = [0]
+
+    def lines(f):
+        for text in f:
+            line[0] += 1
+            if not text.startswith("#"):
+                yield text
+
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            reader = csv.DictReader(lines(f))
+            if reader.fieldnames is None:
+                raise InputError(path, None, "empty file: expected a CSV header")
+            missing = [c for c in required if c not in reader.fieldnames]
+            if missing:
+                raise InputError(path, f"line {line[0]} (header)", f"missing column(s) "
+                                 f"{', '.join(missing)} (expected {','.join(required)})")
+            n_cols = len(reader.fieldnames)
+            for row in reader:
+                if None in row:
+                    raise InputError(path, f"line {line[0]}", f"{n_cols + len(row[None])} "
+                                     f"cells, the header has {n_cols}")
+                yield line[0], row
+    except UnicodeDecodeError as e:
+        raise InputError(path, f"line {line[0] + 1}", f"not UTF-8 text (byte 0x{e.object[e.start]:02x})"
+                         ": a CSV file of this project is UTF-8") from None
+    except csv.Error as e:
+        raise InputError(path, f"line {line[0]}", f"not CSV: {e}") from None
+    except OSError as e:
+        raise InputError(path, None, f"cannot read: {e.strerror or e}") from None
 
 
-def _cell(path, line, row, col, kind):
+def _cell(path, line, row, col, kind, lo=None, hi=None):
+    """One cell as int or float (finite), within [lo, hi] where given."""
+    where = f"line {line}, column {col}"
     v = row.get(col)
     if v is None or v == "":
-        raise InputError(path, f"line {line}, column {col}", "empty")
+        raise InputError(path, where, "empty")
+    if len(v) > 40:
+        raise InputError(path, where, f"not a {kind.__name__}: {len(v)} characters")
     try:
         x = kind(v)
     except ValueError:
-        raise InputError(path, f"line {line}, column {col}", f"not a {kind.__name__}: {v!r}") from None
+        raise InputError(path, where, f"not a {kind.__name__}: {v!r}") from None
     if kind is float and not math.isfinite(x):
-        raise InputError(path, f"line {line}, column {col}", f"not finite: {v!r}")
+        raise InputError(path, where, f"not finite: {v!r}")
+    if (lo is not None and x < lo) or (hi is not None and x > hi):
+        raise InputError(path, where, f"{v} is outside [{lo:g}, {hi:g}]")
     return x
 
 
+def _text(path, line, row, col) -> str:
+    v = row.get(col)
+    if not v:
+        raise InputError(path, f"line {line}, column {col}", "empty")
+    return v
+
+
+#: Ranges of the columns (lighthouse/limits.py has the reasons).
+CYCLE_MAX = 2**63 - 1
+T_RANGE = (-limits.TIME_MAX_S, limits.TIME_MAX_S)
+POS_RANGE = (-limits.ROOM_MAX_M, limits.ROOM_MAX_M)
+N_ANGLES_MAX = 4 * limits.MAX_CHANNELS * limits.MAX_STATIONS
+
+
 def write_angles(path, table: AngleTable) -> None:
-    with Path(path).open("w", newline="", encoding="utf-8") as f:
+    with atomic_write(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(ANGLE_COLUMNS)
         for row in zip(table.cycle, table.t_s, table.station, table.rotor, table.photodiode,
@@ -99,30 +145,52 @@ def write_angles(path, table: AngleTable) -> None:
 
 
 def read_angles(path) -> AngleTable:
-    f, reader = _open_rows(path, ANGLE_COLUMNS)
+    """The angles file; raises InputError naming the line and column of a bad cell, or two
+    rows that give one angle (cycle, station, rotor, photodiode) twice."""
     cols = {k: [] for k in ANGLE_COLUMNS}
-    with f:
-        for line, row in enumerate(reader, start=2):
-            cols["cycle"].append(_cell(path, line, row, "cycle", int))
-            cols["t_s"].append(_cell(path, line, row, "t_s", float))
-            cols["station"].append(row["station"] or "")
-            rotor = _cell(path, line, row, "rotor", int)
-            if rotor not in (0, 1):
-                raise InputError(path, f"line {line}, column rotor", f"must be 0 or 1, got {rotor}")
-            cols["rotor"].append(rotor)
-            pd = row["photodiode"] or ""
-            if "/" not in pd:
-                raise InputError(path, f"line {line}, column photodiode",
-                                 f"expected <node>/<photodiode>, got {pd!r}")
-            cols["photodiode"].append(pd)
-            cols["angle_rad"].append(_cell(path, line, row, "angle_rad", float))
-    return AngleTable(np.array(cols["cycle"], dtype=np.int64), np.array(cols["t_s"]),
-                      np.array(cols["station"], dtype=object), np.array(cols["rotor"], dtype=int),
-                      np.array(cols["photodiode"], dtype=object), np.array(cols["angle_rad"]))
+    lines = []
+    for line, row in _rows(path, ANGLE_COLUMNS):
+        lines.append(line)
+        cols["cycle"].append(_cell(path, line, row, "cycle", int, 0, CYCLE_MAX))
+        cols["t_s"].append(_cell(path, line, row, "t_s", float, *T_RANGE))
+        cols["station"].append(_text(path, line, row, "station"))
+        cols["rotor"].append(_cell(path, line, row, "rotor", int, 0, 1))
+        pd = row["photodiode"] or ""
+        if "/" not in pd:
+            raise InputError(path, f"line {line}, column photodiode",
+                             f"expected <node>/<photodiode>, got {pd[:40]!r}")
+        cols["photodiode"].append(pd)
+        cols["angle_rad"].append(_cell(path, line, row, "angle_rad", float,
+                                       -limits.ANGLE_MAX_RAD, limits.ANGLE_MAX_RAD))
+    table = AngleTable(np.array(cols["cycle"], dtype=np.int64), np.array(cols["t_s"], dtype=float),
+                       np.array(cols["station"], dtype=object), np.array(cols["rotor"], dtype=int),
+                       np.array(cols["photodiode"], dtype=object),
+                       np.array(cols["angle_rad"], dtype=float))
+    _no_repeated_angle(path, table, np.array(lines))
+    return table
+
+
+def _no_repeated_angle(path, table: AngleTable, lines: np.ndarray) -> None:
+    if len(table) < 2:
+        return
+    key = np.char.add(np.char.add(table.cycle.astype(str), "|"),
+                      np.char.add(np.char.add(table.station.astype(str), "|"),
+                                  np.char.add(table.rotor.astype(str),
+                                              np.char.add("|", table.photodiode.astype(str)))))
+    _, first, counts = np.unique(key, return_index=True, return_counts=True)
+    if (counts == 1).all():
+        return
+    dup = key == key[first[np.argmax(counts > 1)]]
+    a, b = np.flatnonzero(dup)[:2]
+    same = table.angle[a] == table.angle[b]
+    raise InputError(path, f"line {lines[b]}", f"repeats the angle of line {lines[a]} (cycle "
+                     f"{table.cycle[a]}, {table.station[a]}, rotor {table.rotor[a]}, "
+                     f"{table.photodiode[a]}){'' if same else ' with another value'}: "
+                     "files concatenated or edited?")
 
 
 def write_poses(path, table: PoseTable) -> None:
-    with Path(path).open("w", newline="", encoding="utf-8") as f:
+    with atomic_write(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(POSE_COLUMNS + (COV_COLUMNS if table.cov is not None else []))
         iu = np.triu_indices(6)
@@ -137,20 +205,28 @@ def write_poses(path, table: PoseTable) -> None:
 
 
 def read_poses(path) -> PoseTable:
-    f, reader = _open_rows(path, POSE_COLUMNS)
-    has_cov = all(c in reader.fieldnames for c in COV_COLUMNS)
+    """The poses file; raises InputError naming the line and column of a bad cell (a
+    position outside the room, a quaternion that is not a unit one)."""
     rows = []
-    with f:
-        for line, row in enumerate(reader, start=2):
-            status = row["status"] or ""
-            ok = status == "ok"
-            nums = [_cell(path, line, row, c, float) if ok else np.nan
-                    for c in ("x_m", "y_m", "z_m", "qw", "qx", "qy", "qz")]
-            cov = None
-            if has_cov:
-                cov = [_cell(path, line, row, c, float) if ok else np.nan for c in COV_COLUMNS]
-            rows.append((_cell(path, line, row, "cycle", int), _cell(path, line, row, "t_s", float),
-                         row["node"], status, nums, _cell(path, line, row, "n_angles", int), cov))
+    has_cov = None
+    for line, row in _rows(path, POSE_COLUMNS):
+        if has_cov is None:
+            has_cov = all(c in row for c in COV_COLUMNS)
+        status = _text(path, line, row, "status")
+        ok = status == "ok"
+        nums = [np.nan] * 7
+        if ok:
+            nums = [_cell(path, line, row, c, float, *POS_RANGE) for c in ("x_m", "y_m", "z_m")] \
+                + [_cell(path, line, row, c, float, -1.0 - 1e-3, 1.0 + 1e-3)
+                   for c in ("qw", "qx", "qy", "qz")]
+            _unit_quaternion(path, line, nums[3:])
+        cov = None
+        if has_cov:
+            cov = [_cell(path, line, row, c, float) if ok else np.nan for c in COV_COLUMNS]
+        rows.append((_cell(path, line, row, "cycle", int, 0, CYCLE_MAX),
+                     _cell(path, line, row, "t_s", float, *T_RANGE),
+                     _text(path, line, row, "node"), status, nums,
+                     _cell(path, line, row, "n_angles", int, 0, N_ANGLES_MAX), cov))
     n = len(rows)
     cov = None
     if has_cov:
@@ -159,11 +235,19 @@ def read_poses(path) -> PoseTable:
         for i, r in enumerate(rows):
             cov[i][iu] = r[6]
             cov[i] = cov[i] + np.triu(cov[i], 1).T
-    nums = np.array([r[4] for r in rows]).reshape(n, 7)
-    return PoseTable(np.array([r[0] for r in rows], dtype=np.int64), np.array([r[1] for r in rows]),
+    nums = np.array([r[4] for r in rows], dtype=float).reshape(n, 7)
+    return PoseTable(np.array([r[0] for r in rows], dtype=np.int64),
+                     np.array([r[1] for r in rows], dtype=float),
                      np.array([r[2] for r in rows], dtype=object),
                      np.array([r[3] for r in rows], dtype=object), nums[:, :3], nums[:, 3:],
                      np.array([r[5] for r in rows], dtype=int), cov)
+
+
+def _unit_quaternion(path, line, q) -> None:
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1) > 1e-3:
+        raise InputError(path, f"line {line}, columns qw..qz", f"not a unit quaternion "
+                         f"(norm {norm:.4g})")
 
 
 @dataclass
@@ -176,7 +260,7 @@ class TruthTrack:
 def write_truth(path, t_s: np.ndarray, names: list[str], positions: np.ndarray,
                 quats: np.ndarray) -> None:
     """positions (n, k, 3), quats (n, k, 4) w-first, for the k nodes in names."""
-    with Path(path).open("w", newline="", encoding="utf-8") as f:
+    with atomic_write(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(TRUTH_COLUMNS)
         for i, t in enumerate(t_s):
@@ -186,15 +270,14 @@ def write_truth(path, t_s: np.ndarray, names: list[str], positions: np.ndarray,
 
 
 def read_truth(path) -> TruthTrack:
-    f, reader = _open_rows(path, TRUTH_COLUMNS)
+    """The truth file; raises InputError naming the line and column of a bad cell."""
     per: dict[str, list] = {}
-    with f:
-        for line, row in enumerate(reader, start=2):
-            vals = [_cell(path, line, row, c, float) for c in TRUTH_COLUMNS if c != "node"]
-            q = np.array(vals[4:])
-            if abs(np.linalg.norm(q) - 1) > 1e-3:
-                raise InputError(path, f"line {line}, columns qw..qz", "not a unit quaternion")
-            per.setdefault(row["node"], []).append(vals)
+    for line, row in _rows(path, TRUTH_COLUMNS):
+        vals = [_cell(path, line, row, "t_s", float, *T_RANGE)] \
+            + [_cell(path, line, row, c, float, *POS_RANGE) for c in ("x_m", "y_m", "z_m")] \
+            + [_cell(path, line, row, c, float) for c in ("qw", "qx", "qy", "qz")]
+        _unit_quaternion(path, line, vals[4:])
+        per.setdefault(_text(path, line, row, "node"), []).append(vals)
     if not per:
         raise InputError(path, None, "no rows")
     nodes = {}
@@ -207,4 +290,5 @@ def read_truth(path) -> TruthTrack:
 
 
 def write_json(path, obj) -> None:
-    Path(path).write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    with atomic_write(path, "w", encoding="utf-8") as f:
+        f.write(json.dumps(obj, indent=2, sort_keys=False) + "\n")

@@ -26,6 +26,9 @@ from scipy.spatial.transform import Rotation
 
 from lighthouse.errors import InputError
 from lighthouse.geometry import EULER_ORDER, rotation_to_quat_wxyz
+from lighthouse.limits import RUN_SECONDS_MAX
+
+from .mjcf import compile_mjcf
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 HUMANOID_XML = SCENES_DIR / "humanoid.xml"
@@ -175,28 +178,33 @@ def body_poses(model: mujoco.MjModel, data: mujoco.MjData, qpos_rows, body_ids):
 
 
 def load_model(xml_path: str | Path = HUMANOID_XML, motion: Motion | None = None) -> mujoco.MjModel:
-    """The MJCF model with the motion's props (if any) added to the world body."""
+    """The MJCF model with the motion's props (if any) added to the world body.
+
+    Raises InputError for an MJCF that does not compile (twin.mjcf)."""
     if motion is None or not motion.props:
-        return mujoco.MjModel.from_xml_path(str(xml_path))
-    spec = mujoco.MjSpec.from_file(str(xml_path))
-    for prop in motion.props:
-        geom = spec.worldbody.add_geom()
-        geom.name = f"prop_{prop.name}"
-        geom.type = _PROP_TYPES[prop.type]
-        geom.size = np.pad(prop.size, (0, 3 - len(prop.size)))
-        geom.pos = prop.pos
-        geom.quat = euler_deg_to_quat_wxyz(prop.euler_deg[None])[0]
-        geom.rgba = prop.rgba
-        geom.group = PROP_GEOM_GROUP
-        geom.contype = geom.conaffinity = 0
-    return spec.compile()
+        return compile_mjcf(xml_path)
+
+    def add_props(spec):
+        for prop in motion.props:
+            geom = spec.worldbody.add_geom()
+            geom.name = f"prop_{prop.name}"
+            geom.type = _PROP_TYPES[prop.type]
+            geom.size = np.pad(prop.size, (0, 3 - len(prop.size)))
+            geom.pos = prop.pos
+            geom.quat = euler_deg_to_quat_wxyz(prop.euler_deg[None])[0]
+            geom.rgba = prop.rgba
+            geom.group = PROP_GEOM_GROUP
+            geom.contype = geom.conaffinity = 0
+    return compile_mjcf(xml_path, add_props)
 
 
 def load_motion(path: str | Path) -> Motion:
     """Reads and validates a motion file; raises InputError naming the bad field."""
     path = Path(path)
     try:
-        doc = tomllib.loads(path.read_text())
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as e:
+        raise InputError(path, None, f"not UTF-8 text (byte {e.start}): a motion file is TOML") from None
     except OSError as e:
         raise InputError(path, None, f"cannot read motion file: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
@@ -204,6 +212,9 @@ def load_motion(path: str | Path) -> Motion:
 
     _no_unknown_keys(path, "", doc, _TOP_KEYS)
     duration = _number(path, "duration_s", doc.get("duration_s"), positive=True)
+    if duration > RUN_SECONDS_MAX:
+        raise InputError(path, "duration_s", f"{duration:g} s is longer than a session "
+                         f"(at most {RUN_SECONDS_MAX:g} s, lighthouse/limits.py)")
     loop = doc.get("loop", False)
     if not isinstance(loop, bool):
         raise InputError(path, "loop", "must be true or false")

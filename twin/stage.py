@@ -19,6 +19,7 @@ import numpy as np
 from lighthouse.config import Rig
 from lighthouse.geometry import rotation_to_quat_wxyz
 
+from .mjcf import compile_mjcf
 from .world import Pose
 
 OCCLUDER_GROUPS = (0, 1, 2)
@@ -89,7 +90,7 @@ class Stage:
                  occluder_groups=OCCLUDER_GROUPS, stop_short_m: float = RAY_STOP_SHORT_M):
         self.stop_short_m = stop_short_m
         self.model = mjcf if isinstance(mjcf, mujoco.MjModel) else \
-            mujoco.MjModel.from_xml_path(str(mjcf))
+            compile_mjcf(mjcf)
         self.data = mujoco.MjData(self.model)
         self.rig = rig
         self.poser = poser or StaticPoser()

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from lighthouse.files import atomic_write
+
 from .board import board as board_constants
 from .pulses import KINDS
 
@@ -43,7 +45,7 @@ def write_pulse_truth(path, truth, counter_bits: int | None = None) -> None:
     width = np.minimum(truth["fall_ticks"] - truth["rise_ticks"], bd.width_max)
     nodes = getattr(truth, "node_names", []) or []
     pds = getattr(truth, "pd_names", []) or []
-    with Path(path).open("w", newline="", encoding="utf-8") as f:
+    with atomic_write(path, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(COLUMNS)
         for i, r in enumerate(truth):

@@ -84,6 +84,7 @@ def body_trajectory(scene, times: np.ndarray, motion=None, node_truth=None):
     mocap body at node_truth's (true) pose; anything else is static (one sample)."""
     import mujoco
 
+    from twin.mjcf import compile_mjcf
     from twin.stage import JigPoser, MotionPoser, StaticPoser
     from twin.world import Pose
 
@@ -93,10 +94,10 @@ def body_trajectory(scene, times: np.ndarray, motion=None, node_truth=None):
     if motion is not None:
         from twin.motion import Motion, load_model
         model = load_model(scene.mjcf, motion) if isinstance(motion, Motion) else \
-            mujoco.MjModel.from_xml_path(str(scene.mjcf))   # the twin's choice (simulate.py)
+            compile_mjcf(scene.mjcf)   # the twin's choice (simulate.py)
         poser = MotionPoser(motion)
     else:
-        model = mujoco.MjModel.from_xml_path(str(scene.mjcf))
+        model = compile_mjcf(scene.mjcf)
         poser = StaticPoser()
         if scene.jig is not None and node_truth is not None:
             node = scene.rig.node(scene.jig.node)

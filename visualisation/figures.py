@@ -20,6 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+from lighthouse.files import atomic_path  # noqa: E402
 from lighthouse.geometry import quat_wxyz_to_rotation  # noqa: E402
 
 NODES = ("chest", "thigh_r", "shank_r", "thigh_l", "shank_l")
@@ -66,7 +67,8 @@ def tracking_figure(series: dict, path, title: str = "") -> Path:
         fig.suptitle(title, y=0.965, fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return path
 
@@ -256,7 +258,8 @@ def body_figure(motion_path, t_s: float, estimated: dict, path, title: str = "",
         fig.text(0.5, 0.055, legend_note, ha="center", fontsize=7, wrap=True)
     fig.tight_layout(rect=(0, 0.07, 1, 0.95))
     path = Path(path)
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return path
 

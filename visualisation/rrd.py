@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .animation import Animation
+from lighthouse.files import atomic_path
 from lighthouse.geometry import quat_wxyz_to_xyzw
 
 # MuJoCo geom type codes (mjtGeom)
@@ -153,6 +154,11 @@ def _log_series(rec, rr, anim: Animation):
 
 
 def write_rrd(anim: Animation, path, app_id: str = "lhtwin") -> None:
+    with atomic_path(path) as tmp:   # a viewer never opens half a recording
+        _write_rrd(anim, tmp, app_id)
+
+
+def _write_rrd(anim: Animation, path, app_id: str) -> None:
     import rerun as rr
 
     rec = rr.RecordingStream(app_id)

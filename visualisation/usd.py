@@ -15,6 +15,8 @@ import re
 
 import numpy as np
 
+from lighthouse.files import atomic_path
+
 from .animation import Animation
 from .rrd import BOX, CAPSULE, CYLINDER, ELLIPSOID, PLANE, SPHERE
 
@@ -92,6 +94,12 @@ def _codes(t, t0, rate):
 
 
 def write_usd(anim: Animation, path) -> None:
+    with atomic_path(path) as tmp:
+        tmp.unlink()   # USD creates the layer file itself
+        _write_usd(anim, tmp)
+
+
+def _write_usd(anim: Animation, path) -> None:
     import mujoco
     from pxr import Usd, UsdGeom
 
