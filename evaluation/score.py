@@ -49,6 +49,16 @@ def pose_errors(poses: PoseTable, truth: TruthTrack, node: str):
     sel = (poses.node == node) & (poses.status == "ok")
     if node not in truth.nodes:
         raise InputError(None, "node", f"no truth for node {node!r} (truth has {sorted(truth.nodes)})")
+    times = truth.nodes[node][0]
+    if sel.any() and len(times) > 1:
+        # the truth is interpolated, never extrapolated: a pose outside its span (plus one
+        # sample step) is from another run, and a clamped truth would score it as if not
+        tol = max(float(np.median(np.diff(times))), 0.05)
+        out = (poses.t_s[sel] < times[0] - tol) | (poses.t_s[sel] > times[-1] + tol)
+        if out.any():
+            raise InputError(None, "t_s", f"{int(out.sum())} of {int(sel.sum())} poses of node "
+                             f"{node!r} lie outside the truth's time span [{times[0]:.3f}, "
+                             f"{times[-1]:.3f}] s: truth and poses of different runs?")
     p_true, r_true = truth_at(truth.nodes[node], poses.t_s[sel])
     if not sel.any():
         return np.zeros((0, 6)), sel

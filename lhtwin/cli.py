@@ -7,13 +7,19 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
-from lighthouse.errors import InputError
+from lighthouse import limits
+from lighthouse.errors import EnvironmentProblem, InputError
+from lighthouse.files import check_output, is_special
 from lighthouse.formats import sidecar
 
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
+#: Exit codes (docs/errors.md).
+EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_TRUNCATED, EXIT_BUG = 2, 1, 3, 4
 
 
 def _progress(total, desc, unit="it"):
@@ -21,13 +27,71 @@ def _progress(total, desc, unit="it"):
     return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=False, file=sys.stderr)
 
 
-def _outfile(path) -> Path:
+def _outfile(path, *inputs, option="-o", force=False, capture=False) -> Path:
+    """An output file, checked before any work (lighthouse.files.check_output)."""
+    return check_output(path, inputs=inputs, force=force, protect_existing=capture,
+                        option=option)
+
+
+def _outdir(path, option="--out") -> Path:
     path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise InputError(path, None, f"cannot create the output folder: {e}") from None
+    if path.exists() and not path.is_dir():
+        raise EnvironmentProblem(path, option, "is a file: give a folder")
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise EnvironmentProblem(path, option, f"{parent} is a file, not a folder")
+            break
     return path
+
+
+def _warn(text: str) -> None:
+    print(f"warning: {text}", file=sys.stderr)
+
+
+# ---- option types: ranges from lighthouse/limits.py, checked where the value enters -------
+def _real(lo: float, hi: float, *, lo_open: bool = False, unit: str = ""):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not math.isfinite(v) or v > hi or v < lo or (lo_open and v == lo):
+            raise argparse.ArgumentTypeError(
+                f"{text} is outside {'(' if lo_open else '['}{lo:g}, {hi:g}]{unit}")
+        return v
+    return parse
+
+
+def _count(lo: int, hi: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+        if not lo <= v <= hi:
+            raise argparse.ArgumentTypeError(f"{v} is outside [{lo}, {hi}]")
+        return v
+    return parse
+
+
+SECONDS = _real(0.0, limits.RUN_SECONDS_MAX, lo_open=True, unit=" s")
+RECORD_SECONDS = _real(0.0, limits.TIME_MAX_S, lo_open=True, unit=" s")
+SEED = _count(0, limits.SEED_MAX)
+COUNT = _count(1, limits.COUNT_MAX)
+SIGMA_DEG = _real(limits.SIGMA_DEG_MIN, limits.SIGMA_DEG_MAX, unit=" deg")
+SIGMA_RAD = _real(0.0, limits.ANGLE_SIGMA_MAX_RAD, lo_open=True, unit=" rad")
+SPEED = _real(0.0, limits.SPEED_MAX)
+BAUD = _count(limits.BAUD_MIN, limits.BAUD_MAX)
+TICK_HZ = _count(limits.TICK_HZ_MIN, limits.TICK_HZ_MAX)
+COUNTER_BITS = _count(limits.COUNTER_BITS_MIN, limits.COUNTER_BITS_MAX)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line (usage stays in --help), exit 2."""
+
+    def error(self, message):
+        self.exit(EXIT_BAD_INPUT, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
 
 
 # ---------------------------------------------------------------- simulate
@@ -36,6 +100,9 @@ def cmd_simulate(a) -> int:
     import twin
     from twin.run import write_run
 
+    out = _outfile(a.output, a.scene, a.motion, force=a.force, capture=True)
+    for side in (".truth.csv", ".pulses.csv", ".stations_true.json"):
+        _outfile(sidecar(out, side), a.scene, a.motion)
     scene = config.load_scene(a.scene)
     pose = a.pose
     if scene.jig is not None and pose is None:
@@ -43,7 +110,6 @@ def cmd_simulate(a) -> int:
     if pose is not None and (scene.jig is None or pose not in scene.jig.poses):
         known = sorted(scene.jig.poses) if scene.jig else []
         raise InputError(a.scene, "jig.poses", f"no jig pose {pose!r} (known: {known})")
-    out = _outfile(a.output)
     motion = None
     if getattr(a, "motion", None):
         from twin.motion import load_motion, resolve_motion
@@ -66,7 +132,8 @@ def _write_viz(a, make_animation) -> None:
     if not (rrd or usd):
         return
     from visualisation.animation import write_outputs
-    written = write_outputs(make_animation(), rrd and _outfile(rrd), usd and _outfile(usd))
+    written = write_outputs(make_animation(), rrd and _outfile(rrd, option="--rrd"),
+                            usd and _outfile(usd, option="--usd"))
     print("viewer files: " + ", ".join(written))
 
 
@@ -74,53 +141,73 @@ def _write_viz(a, make_animation) -> None:
 def cmd_occlusion(a) -> int:
     from experiments.occlusion import run_occlusion
 
+    ins = (a.scene, a.motion, a.stations)
+    out = {k: getattr(a, k) and _outfile(getattr(a, k), *ins, option=f"--{k}")
+           for k in ("json", "plot", "rrd", "usd")}
     run_occlusion(a.scene, a.motion, seconds=a.seconds, seed=a.seed, ideal=a.ideal,
-                  json_path=a.json and _outfile(a.json), plot_path=a.plot and _outfile(a.plot),
-                  rrd_path=a.rrd and _outfile(a.rrd), usd_path=a.usd and _outfile(a.usd),
-                  stations_path=a.stations)
+                  json_path=out["json"], plot_path=out["plot"], rrd_path=out["rrd"],
+                  usd_path=out["usd"], stations_path=a.stations)
     return 0
 
 
 # ---------------------------------------------------------------- decode
 def cmd_decode(a) -> int:
+    from lighthouse import config
     from lighthouse.capture import read_capture
     from lighthouse.formats import write_angles, write_json
     from lighthouse.pipeline import decode_capture
 
-    cap = read_capture(a.capture)
+    out = _outfile(a.output, a.capture, a.rig, a.stations)
+    meta_out = sidecar(out, ".meta.json")
+    if not is_special(out):
+        _outfile(meta_out, a.capture, a.rig, a.stations)
+    cap = read_capture(a.capture, rig=a.rig and config.load_rig(a.rig),
+                       stations=a.stations and config.load_stations(a.stations))
+    for w in cap.warnings:
+        _warn(w)
     with _progress(len(cap.pulses), "decode", "pulse") as bar:
         dec = decode_capture(cap, progress=bar.update)
-    out = _outfile(a.output)
     write_angles(out, dec.angles)
-    write_json(sidecar(out, ".meta.json"), {
-        "rig": cap.meta["rig"], "stations": cap.meta["stations"], "capture": str(a.capture),
-        "angle_noise_sigma_rad": cap.meta.get("angle_noise_sigma_rad"),
-        # the decoded OOTX per station index: lhtwin estimate takes the calibration from it
-        "ootx": {str(k): {f: v for f, v in o.items() if f != "payload"}
-                 for k, o in dec.ootx.items() if o}})
+    if not is_special(out):   # -o /dev/null: no sidecar beside a device
+        write_json(meta_out, {
+            "rig": cap.meta["rig"], "stations": cap.meta["stations"], "capture": str(a.capture),
+            "angle_noise_sigma_rad": cap.meta.get("angle_noise_sigma_rad"),
+            # the decoded OOTX per station index: lhtwin estimate takes the calibration from it
+            "ootx": {str(k): {f: v for f, v in o.items() if f != "payload"}
+                     for k, o in dec.ootx.items() if o}})
     s = dec.stats
     dropped = {k: v for k, v in s.items() if v and k not in ("pulses_in", "angles_out",
                                                              "frames_out", "sync_copies",
                                                              "flashes", "locks", "ootx_frames_ok")}
     print(f"{out}: {len(dec.angles)} angles in {dec.frames} frames from {s.get('pulses_in', 0)} "
           f"pulses; not turned into angles: {dropped or 'none'}")
-    names = {st.index: st.name for st in cap.stations}
+    by_index = {st.index: st for st in cap.stations}
     for k, o in sorted(dec.ootx.items()):
-        who = f"station {names.get(k, k)}"
+        st = by_index.get(k)
+        who = f"station {st.name if st else k}"
         if not o:
             print(f"{who}: no OOTX frame decoded (a frame takes ~3.5 s of flashes)")
             continue
         cal = ", ".join(f"{f} [{o[f][0]:+.6f}, {o[f][1]:+.6f}]"
                         for f in ("phase", "tilt", "curve", "gibphase", "gibmag"))
         print(f"{who}: OOTX id {o['id_hex']}, {cal}")
+        known = st.ootx.get("id") if st else None
+        if known and known != o["id"]:
+            _warn(f"{a.stations or a.capture}: station {st.name}: ootx.id is {known:08x} but the "
+                  f"station at flash position {k} sends {o['id_hex']}: another station, or the "
+                  "stations' order swapped; its calibration is the decoded one")
     rs = cap.reader_stats
     lost = {k: v for k, v in rs.items() if v and k != "frames_ok"}
     if lost:
         print(f"{a.capture}: wire: {lost}")
     if cap.truncated_bytes:
-        print(f"error: {a.capture}: truncated: the last {cap.truncated_bytes} bytes are an "
-              "incomplete frame (every complete frame was decoded)", file=sys.stderr)
-        return 0 if a.allow_truncated else 3
+        what = (f"{a.capture}: truncated: the last {cap.truncated_bytes} bytes are an incomplete "
+                "frame (every complete frame was decoded)")
+        if a.allow_truncated:
+            _warn(what)
+            return 0
+        print(f"error: {what}; pass --allow-truncated to accept it", file=sys.stderr)
+        return EXIT_TRUNCATED
     return 0
 
 
@@ -148,6 +235,11 @@ def cmd_estimate(a) -> int:
     from lighthouse.config import read_document
     from evaluation.score import write_poses_meta
 
+    out = _outfile(a.output, a.angles, a.rig, a.stations,
+                   sidecar(Path(a.angles), ".meta.json"))
+    if not is_special(out):
+        _outfile(sidecar(out, ".meta.json"), a.angles, a.rig, a.stations,
+                 sidecar(Path(a.angles), ".meta.json"))
     table = read_angles(a.angles)
     rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
     meta_path = sidecar(Path(a.angles), ".meta.json")
@@ -160,14 +252,15 @@ def cmd_estimate(a) -> int:
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
                                calibrated=not a.no_calibration, progress=bar.update)
-    out = _outfile(a.output)
     write_poses(out, poses)
     import numpy as np
-    write_poses_meta(out, rig=rig, stations=stations, angles_path=a.angles,
-                     angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
-                     likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
-                     calibrated=not a.no_calibration, calibration_source=cal_used,
-                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes})
+    if not is_special(out):   # -o /dev/null: no sidecar beside a device
+        write_poses_meta(out, rig=rig, stations=stations, angles_path=a.angles,
+                         angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
+                         likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
+                         calibrated=not a.no_calibration, calibration_source=cal_used,
+                         prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg"
+                                for n in rig.nodes})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")
@@ -180,6 +273,8 @@ def cmd_score(a) -> int:
     from evaluation.score import load_uncertainty, score
     from evaluation.report import format_score
 
+    json_out = a.json and _outfile(a.json, a.poses, a.truth, a.rig, a.stations, a.angles,
+                                   option="--json")
     poses, truth = read_poses(a.poses), read_truth(a.truth)
     unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
                            sigma_rad=a.sigma_rad, angles_path=a.angles)
@@ -188,8 +283,8 @@ def cmd_score(a) -> int:
     except InputError as e:
         raise InputError(a.truth, e.field, e.message) from None
     print(format_score(result))
-    if a.json:
-        write_json(_outfile(a.json), result)
+    if json_out:
+        write_json(json_out, result)
     return 0
 
 
@@ -197,6 +292,7 @@ def cmd_score(a) -> int:
 def cmd_paper(a) -> int:
     from experiments.paper import run_paper
 
+    _outdir(a.out)
     run_paper(a.scene, measurements=a.measurements, ideal=a.ideal, seed=a.seed, out_dir=a.out,
               solver=a.solver, noise_only=a.noise_only,
               calibrated=not a.no_calibration_correction, sigma_deg=a.sigma_deg)
@@ -210,6 +306,7 @@ SOLVER_HELP = ("lm (default): Levenberg-Marquardt, ~100x faster one at a time an
 def cmd_calibration(a) -> int:
     from experiments.calibration import run_calibration
 
+    _outdir(a.out)
     run_calibration(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out,
                     solver=a.solver, all_errors=a.all_errors, real_capture=a.real_capture)
     return 0
@@ -218,6 +315,7 @@ def cmd_calibration(a) -> int:
 def cmd_sigma_sweep(a) -> int:
     from experiments.sigma_sweep import run_sigma_sweep
 
+    _outdir(a.out)
     run_sigma_sweep(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out)
     return 0
 
@@ -225,6 +323,7 @@ def cmd_sigma_sweep(a) -> int:
 def cmd_efficiency(a) -> int:
     from experiments.efficiency import run_efficiency
 
+    _outdir(a.out)
     run_efficiency(a.scene, trials=a.trials, seed=a.seed, out_dir=a.out)
     return 0
 
@@ -233,11 +332,12 @@ def cmd_efficiency(a) -> int:
 def cmd_bench(a) -> int:
     from experiments import bench
 
+    json_out = a.json and _outfile(a.json, a.scene, a.motion, option="--json")
     result = bench.run(a.what, a)
     print(json.dumps(result, indent=2))
-    if a.json:
+    if json_out:
         from lighthouse.formats import write_json
-        write_json(_outfile(a.json), result)
+        write_json(json_out, result)
     return 0
 
 
@@ -246,10 +346,11 @@ def cmd_compare_libsurvive(a) -> int:
     from lighthouse.formats import write_json
     from lighthouse.libsurvive import compare_libsurvive, format_comparison
 
+    json_out = a.json and _outfile(a.json, a.recording, option="--json")
     result = compare_libsurvive(a.recording, device=a.device)
     print(format_comparison(result))
-    if a.json:
-        write_json(_outfile(a.json), result)
+    if json_out:
+        write_json(json_out, result)
     return 0
 
 
@@ -257,6 +358,7 @@ def cmd_compare_libsurvive(a) -> int:
 def cmd_multinode(a) -> int:
     from experiments.multinode import run_multinode
 
+    _outdir(a.out)
     res = run_multinode(a.scene, a.out, a.measurements, a.seed, a.solver, ideal=a.ideal,
                         quiet=False, rrd=a.rrd, usd=a.usd)
     if not a.no_figures:
@@ -270,6 +372,7 @@ def cmd_multinode(a) -> int:
 def cmd_tracking(a) -> int:
     from experiments.tracking import run_tracking
 
+    _outdir(a.out)
     for motion in a.motion:
         r = run_tracking(a.scene, motion, a.seconds, a.seed, a.out, noise=a.noise, quiet=False)
         print(f"written: {r.get('figure')}")
@@ -283,6 +386,7 @@ def cmd_record(a) -> int:
     from lighthouse.live import record, serial_chunks, udp_chunks
     from lighthouse import firmware as fw
 
+    out = _outfile(a.output, a.scene, a.rig, a.stations, force=a.force, capture=True)
     if a.scene:
         scene = config.load_scene(a.scene)
         rig, stations = scene.rig, scene.stations
@@ -297,10 +401,9 @@ def cmd_record(a) -> int:
     deadline = time.monotonic() + a.seconds if a.seconds else None
     stop = (lambda: time.monotonic() > deadline) if deadline else (lambda: False)
     chunks = (serial_chunks(a.serial, a.baud, stop) if a.serial else udp_chunks(a.udp, stop))
-    out = _outfile(a.output)
-    stats, reader = record(chunks, out, meta, max_frames=a.frames)
+    stats, wire = record(chunks, out, meta, max_frames=a.frames, force=a.force)
     print(f"{out}: {stats.frames} frames, {stats.pulses} pulse records; dropped on the wire: "
-          + (", ".join(f"{k} {v}" for k, v in reader.items() if v and k != "frames_ok") or "none"))
+          + (", ".join(f"{k} {v}" for k, v in wire.items() if v and k != "frames_ok") or "none"))
     return 0
 
 
@@ -323,7 +426,7 @@ def cmd_stream(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lhtwin", description=(
+    p = _Parser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
         "captures, decode them with the firmware's decoder, estimate node poses, score them."))
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -331,22 +434,23 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="run the twin: scene -> capture (board bytes) + truth")
     s.add_argument("scene", help="scene file (TOML), e.g. scenes/jig.toml")
     s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
-    s.add_argument("--seconds", type=float, default=2.0)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seconds", type=SECONDS, default=2.0)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--ideal", action="store_true", help="turn every noise and error source off")
     s.add_argument("--pose", help="jig pose to set (default: the scene's first)")
     s.add_argument("--motion", help="motion file or name in scenes/motions to play "
                    "(default: the scene's)")
     s.add_argument("--rrd", help="also write a rerun recording (.rrd) of the run")
     s.add_argument("--usd", help="also write a USD stage (.usda / .usdc) of the run")
+    s.add_argument("--force", action="store_true", help="overwrite an existing capture")
     s.set_defaults(func=cmd_simulate)
 
     s = sub.add_parser("occlusion", help="which stations reach which node over a motion, and "
                        "when each node's pose is determinable (docs/occlusion.md)")
     s.add_argument("scene", help="scene file (TOML), e.g. scenes/humanoid_2stations.toml")
     s.add_argument("motion", help="motion file, or a name in scenes/motions (gait_in_place)")
-    s.add_argument("--seconds", type=float, help="simulated seconds (default: the motion's)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seconds", type=SECONDS, help="simulated seconds (default: the motion's)")
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--ideal", action="store_true", help="turn every noise and error source off")
     s.add_argument("--json", help="write the per node and station figures as JSON")
     s.add_argument("--plot", help="write the timeline plot (PNG)")
@@ -360,7 +464,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("capture")
     s.add_argument("-o", "--output", required=True, help="angles file to write (.csv)")
     s.add_argument("--allow-truncated", action="store_true",
-                   help="exit 0 on a capture whose last frame was cut off")
+                   help="exit 0 (with a warning) on a capture whose last frame was cut off")
+    s.add_argument("--rig", help="rig file in place of the capture's META (also decodes a "
+                   "capture whose every copy of META is damaged)")
+    s.add_argument("--stations", help="station file in place of the capture's META (with --rig)")
     s.set_defaults(func=cmd_decode)
 
     s = sub.add_parser("estimate", help="angles -> node poses (MAP estimate)")
@@ -370,7 +477,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
     s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm",
                    help=SOLVER_HELP)
-    s.add_argument("--sigma-deg", type=float, default=2.5,
+    s.add_argument("--sigma-deg", type=SIGMA_DEG, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--no-calibration", action="store_true",
                    help="ignore the stations' calibration in the measurement model")
@@ -383,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--rig", help="rig file for the CRLB (default: the poses' .meta.json, else "
                    "the truth's .stations_true.json)")
     s.add_argument("--stations", help="station file for the CRLB (default: as --rig)")
-    s.add_argument("--sigma-rad", type=float, help="true angle noise, rad 1 sigma, for the CRLB "
+    s.add_argument("--sigma-rad", type=SIGMA_RAD, help="true angle noise, rad 1 sigma, for the CRLB "
                    "(default: the sidecars'; the twin's is 65e-6)")
     s.add_argument("--angles", help="the angles file the poses came from (which angles each "
                    "measurement had; default: the poses' .meta.json)")
@@ -391,16 +498,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("paper", help="the paper's single-node experiment: Tables I and II")
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
-    s.add_argument("--measurements", type=int, default=200)
+    s.add_argument("--measurements", type=COUNT, default=200)
     s.add_argument("--ideal", action="store_true")
     s.add_argument("--noise-only", action="store_true",
                    help="every error source off except the angle noise")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
     s.add_argument("--no-calibration-correction", action="store_true",
                    help="the estimator ignores the stations' calibration (ideal atan2 model) "
                    "while the twin still applies it: the error the correction removes")
-    s.add_argument("--sigma-deg", type=float, default=2.5,
+    s.add_argument("--sigma-deg", type=SIGMA_DEG, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--out", required=True, help="folder for captures, angles, poses, tables")
     s.set_defaults(func=cmd_paper)
@@ -408,8 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("calibration", help="the paper experiment with the stations' calibration "
                        "errors on, estimated without and with the OOTX correction")
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
-    s.add_argument("--measurements", type=int, default=200)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--measurements", type=COUNT, default=200)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
     s.add_argument("--all-errors", action="store_true",
                    help="keep every error source on (default: angle noise + calibration only)")
@@ -422,16 +529,16 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("sigma-sweep", help="the likelihood's sigma against accuracy and the "
                        "covariance scale, with and without the upright prior")
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
-    s.add_argument("--measurements", type=int, default=200)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--measurements", type=COUNT, default=200)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--out", required=True, help="folder for sigma_sweep.json")
     s.set_defaults(func=cmd_sigma_sweep)
 
     s = sub.add_parser("efficiency", help="RMSE/CRLB (angle noise only) and std/CRLB (default "
                        "errors) on the jig poses at realistic noise")
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
-    s.add_argument("--trials", type=int, default=1000, help="measurements per jig pose")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--trials", type=COUNT, default=1000, help="measurements per jig pose")
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--out", required=True, help="folder for the runs and efficiency.json")
     s.set_defaults(func=cmd_efficiency)
 
@@ -440,7 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
-    s.add_argument("--seconds", type=float, default=None,
+    s.add_argument("--seconds", type=SECONDS, default=None,
                    help="simulated seconds (pipeline: 5, twin: 20 by default)")
     s.set_defaults(func=cmd_bench)
 
@@ -455,8 +562,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "on a person, rest and right-leg raise, figures 11 and 12")
     s.add_argument("scene", nargs="?", default=humanoid)
     s.add_argument("--out", required=True)
-    s.add_argument("--measurements", type=int, default=30)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--measurements", type=COUNT, default=30)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--solver", choices=["nelder-mead", "lm"], default="lm",
                    help="lm (default) or the paper's Nelder-Mead; both reach the same optimum")
     s.add_argument("--ideal", action="store_true")
@@ -469,8 +576,8 @@ def build_parser() -> argparse.ArgumentParser:
                        "through occlusion, per motion")
     s.add_argument("motion", nargs="+", help="motion names (scenes/motions) or files")
     s.add_argument("--scene", default=humanoid)
-    s.add_argument("--seconds", type=float)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seconds", type=SECONDS)
+    s.add_argument("--seed", type=SEED, default=0)
     s.add_argument("--noise", choices=["default", "noise_only", "ideal"], default="default")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_tracking)
@@ -479,16 +586,17 @@ def build_parser() -> argparse.ArgumentParser:
     src = s.add_mutually_exclusive_group(required=True)
     src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")
     src.add_argument("--udp", metavar="HOST:PORT", help="listen for UDP datagrams")
-    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("--baud", type=BAUD, default=921600)
     s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
     s.add_argument("--scene", help="scene whose rig and stations go into the capture "
                    "(default: the jig's hardware stack, scenes/jig.toml)")
     s.add_argument("--rig", help="rig file (with --stations, instead of --scene)")
     s.add_argument("--stations", help="station file (with --rig)")
-    s.add_argument("--tick-hz", type=int, help="the board's timer rate (default: lh_wire.h)")
-    s.add_argument("--counter-bits", type=int, help="the board's counter width (default: lh_wire.h)")
-    s.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
-    s.add_argument("--frames", type=int, help="stop after this many frames")
+    s.add_argument("--tick-hz", type=TICK_HZ, help="the board's timer rate (default: lh_wire.h)")
+    s.add_argument("--counter-bits", type=COUNTER_BITS, help="the board's counter width (default: lh_wire.h)")
+    s.add_argument("--seconds", type=RECORD_SECONDS, help="stop after this long (default: Ctrl-C)")
+    s.add_argument("--frames", type=COUNT, help="stop after this many frames")
+    s.add_argument("--force", action="store_true", help="overwrite an existing capture")
     s.set_defaults(func=cmd_record)
 
     s = sub.add_parser("stream", help="play a capture's frames into a serial port, a pty or UDP, "
@@ -498,30 +606,52 @@ def build_parser() -> argparse.ArgumentParser:
     dst.add_argument("--serial", metavar="PORT")
     dst.add_argument("--udp", metavar="HOST:PORT")
     dst.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its name")
-    s.add_argument("--baud", type=int, default=921600)
-    s.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
+    s.add_argument("--baud", type=BAUD, default=921600)
+    s.add_argument("--speed", type=SPEED, default=1.0, help="1 = real time, 0 = as fast as possible")
     s.add_argument("--loop", action="store_true")
     s.set_defaults(func=cmd_stream)
     return p
 
 
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
+    """Run one command.  Every bad input or environment problem ends in one line on stderr
+    and a non-zero exit (docs/errors.md): 2 bad input, 1 environment (disk, folder, port),
+    3 truncated capture, 4 a bug (LHTWIN_DEBUG=1 shows its traceback)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args.command == "record" and not args.scene and not (args.rig and args.stations):
         if args.rig or args.stations:
-            build_parser().error("record: give --rig and --stations together, or --scene")
+            parser.error("record: give --rig and --stations together, or --scene")
         args.scene = str(DEFAULT_SCENE)
+    if args.command == "decode" and bool(args.rig) != bool(args.stations):
+        parser.error("decode: give --rig and --stations together")
     try:
         return args.func(args)
-    except InputError as e:
+    except InputError as e:   # EnvironmentProblem too: it says which, by its exit code
         print(f"error: {e}", file=sys.stderr)
-        return 2
+        return e.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:   # `lhtwin ... | head`: the reader left, nothing went wrong
         sys.stderr.close()
         return 0
+    except MemoryError:
+        print("error: out of memory: shorten the run (--seconds) or the motion", file=sys.stderr)
+        return EXIT_ENVIRONMENT
+    except OSError as e:      # the disk is full, a folder is read-only, a device went away
+        where = e.filename or "lhtwin"
+        print(f"error: {where}: {e.strerror or e} (check the path, its permissions and the "
+              "free space)", file=sys.stderr)
+        return EXIT_ENVIRONMENT
+    except Exception as e:    # a bug: say so in one line; the traceback on request
+        if os.environ.get("LHTWIN_DEBUG"):
+            raise
+        text = " ".join(str(e).split())[:200]
+        print(f"error: internal error in lhtwin {args.command}: {type(e).__name__}: {text} "
+              "(a bug: rerun with LHTWIN_DEBUG=1 for the traceback and report it)",
+              file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":

@@ -57,8 +57,14 @@ def check_output(path, *, inputs=(), force: bool = False, protect_existing: bool
 @contextmanager
 def atomic_path(path):
     """A temporary path beside `path` (same suffix, for writers that pick the format by it);
-    renamed over `path` when the block ends without an exception, removed otherwise."""
+    renamed over `path` when the block ends without an exception, removed otherwise.  A
+    symbolic link keeps pointing where it did; a device or a pipe is written in place."""
     path = Path(path)
+    if path.is_symlink():
+        path = path.resolve()   # replace the file it points to, never the link
+    if path.exists() and not path.is_file():
+        yield path   # a device or a pipe (/dev/null, /dev/stdout): written in place, never replaced
+        return
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
     os.close(fd)
     tmp = Path(tmp)
@@ -71,11 +77,23 @@ def atomic_path(path):
             tmp.unlink()
 
 
+def is_special(path) -> bool:
+    """A device or a pipe (/dev/null, /dev/stdout): written in place, and no sidecar beside it."""
+    path = Path(path)
+    return path.exists() and not path.is_file() and not path.is_dir()
+
+
 @contextmanager
 def atomic_write(path, mode: str = "w", **open_kw):
-    """open() for writing, through `atomic_path`: flushed and synced before the rename."""
-    with atomic_path(path) as tmp:
-        with open(tmp, mode, **open_kw) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
+    """open() for writing, through `atomic_path`: flushed and synced before the rename.
+
+    Raises EnvironmentProblem naming the file when it cannot be written (a full disk)."""
+    try:
+        with atomic_path(path) as tmp:
+            with open(tmp, mode, **open_kw) as f:
+                yield f
+                f.flush()
+                if not is_special(tmp):
+                    os.fsync(f.fileno())
+    except OSError as e:
+        raise EnvironmentProblem(path, None, f"cannot write: {e.strerror or e}") from None

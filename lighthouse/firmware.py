@@ -403,6 +403,11 @@ class FrameReader:
         s = self._r.stats
         return {n: int(getattr(s, n)) for n in READER_STATS_FIELDS}
 
+    @property
+    def pending(self) -> int:
+        """Bytes held of a frame not yet delimited: at the end of a stream, a cut-off frame."""
+        return 0 if self._r.skipping else int(self._r.n)
+
 
 def encode_angles_payload(frames: Frames, i: int) -> bytes:
     """ANGLES payload (WIRE.md) of frame i of a Frames batch."""

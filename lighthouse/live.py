@@ -16,8 +16,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import firmware as fw
-from .capture import FrameWriter
-from .errors import InputError
+from .capture import META_EVERY_FRAMES, FrameWriter, SeqGaps, parse_status
+from .errors import EnvironmentProblem, InputError
+
+#: Receive buffer asked for (the kernel caps it at net.core.rmem_max): room for bursts.
+UDP_RCVBUF_BYTES = 4 << 20
 
 
 @dataclass
@@ -67,40 +70,79 @@ def serial_chunks(port: str, baud: int, stop, ready=None):
     return chunks()
 
 
+class _UdpChunks:
+    """Datagrams from a bound socket until stop(); os_drops() tells how many the kernel
+    dropped because its receive buffer was full (Linux: /proc/net/udp), at the end too."""
+
+    def __init__(self, sock, stop):
+        self.sock, self.stop = sock, stop
+        self.inode = os.fstat(sock.fileno()).st_ino
+
+    def __iter__(self):
+        with self.sock:
+            while not self.stop():
+                try:
+                    data = self.sock.recv(65535)
+                except socket.timeout:
+                    continue
+                yield data
+
+    def os_drops(self) -> int | None:
+        try:
+            with open("/proc/net/udp") as f:
+                for line in f:
+                    cols = line.split()
+                    if len(cols) > 12 and cols[9] == str(self.inode):
+                        return int(cols[12])
+        except (OSError, ValueError):
+            pass
+        return None
+
+
 def udp_chunks(hostport: str, stop, ready=None):
     """Datagrams from HOST:PORT until stop().  The socket is bound when this returns, so
     nothing sent after it is missed; ready((host, port)) is called then (port 0: any)."""
     host, port = parse_hostport(hostport)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RCVBUF_BYTES)
         sock.bind((host, port))
     except OSError as e:
         sock.close()
-        raise InputError(hostport, None, f"cannot listen for UDP: {e}") from None
+        raise EnvironmentProblem(hostport, "--udp", f"cannot listen for UDP: "
+                                 f"{e.strerror or e}") from None
     sock.settimeout(0.05)
     if ready is not None:
         ready(sock.getsockname())
-
-    def chunks():
-        with sock:
-            while not stop():
-                try:
-                    data = sock.recv(65535)
-                except socket.timeout:
-                    continue
-                yield data
-    return chunks()
+    return _UdpChunks(sock, stop)
 
 
 def record(chunks, out_path, meta: dict, *, max_frames: int | None = None,
-           status_every_s: float = 0.5, quiet: bool = False) -> tuple[RecordStats, dict]:
-    """Write META, then every intact frame from the byte chunks, flushed as it arrives."""
+           status_every_s: float = 0.5, quiet: bool = False,
+           force: bool = False) -> tuple[RecordStats, dict]:
+    """Write META, then every intact frame from the byte chunks, flushed as it arrives, with
+    a copy of META every META_EVERY_FRAMES frames and at the end (WIRE.md).  An existing
+    file is never overwritten unless force.
+
+    Returns the counts and the wire statistics: the reader's, every gap in the board's
+    sequence numbers (lost, duplicates, late), the bytes of a frame cut off at the end
+    (truncated_bytes), datagrams the OS dropped (os_drops) and frames a board's STATUS says
+    it sent that never arrived (missing_by_status).  Raises InputError for an existing
+    output without force."""
     reader = fw.FrameReader()
     stats = RecordStats()
+    gaps = SeqGaps()
+    writer = FrameWriter()
+    first_status = last_status = None
     last = 0.0
     out_path = Path(out_path)
-    with out_path.open("wb") as out:
-        out.write(FrameWriter().meta(meta))
+    try:
+        out = out_path.open("wb" if force else "xb")
+    except FileExistsError:
+        raise InputError(out_path, "-o", "exists: a recording is never overwritten; choose "
+                         "another name or pass --force") from None
+    with out:
+        out.write(writer.meta(meta))
         out.flush()
         try:
             for chunk in chunks:
@@ -109,24 +151,51 @@ def record(chunks, out_path, meta: dict, *, max_frames: int | None = None,
                 for ftype, seq, payload in frames:
                     if ftype == fw.FRAME_META:
                         continue  # a board never sends META; a replayed capture's own is dropped
+                    if not gaps.add(seq):
+                        continue  # the same frame again: kept once
                     out.write(fw.encode_frame(ftype, seq, payload))
                     stats.frames += 1
                     stats.by_type[ftype] = stats.by_type.get(ftype, 0) + 1
                     if ftype == fw.FRAME_PULSES:
                         stats.pulses += len(payload) // fw.PULSE_DTYPE.itemsize
+                    elif ftype == fw.FRAME_STATUS:
+                        st = parse_status(payload)
+                        if st is not None:
+                            first_status = first_status or (st, stats.frames)
+                            last_status = (st, stats.frames)
+                    if stats.frames % META_EVERY_FRAMES == 0:
+                        out.write(writer.meta(meta))
                 if frames:
                     out.flush()
                 now = time.monotonic()
                 if not quiet and now - last > status_every_s:
-                    print("\r" + stats.line(reader.stats), end="", file=sys.stderr, flush=True)
+                    print("\r" + stats.line(_wire(reader, gaps)), end="", file=sys.stderr,
+                          flush=True)
                     last = now
                 if max_frames is not None and stats.frames >= max_frames:
                     break
         except KeyboardInterrupt:
             pass  # Ctrl-C: stop cleanly, keep what was written
+        finally:
+            out.write(writer.meta(meta))
+            out.flush()
+    wire = _wire(reader, gaps)
+    drops = getattr(chunks, "os_drops", lambda: None)()
+    if drops:
+        wire["os_drops"] = drops
+    if last_status is not None and last_status is not first_status:
+        # between two STATUS frames the board's frames_sent grew by what it sent
+        sent = (last_status[0]["frames_sent"] - first_status[0]["frames_sent"]) & 0xFFFFFFFF
+        missing = sent - (last_status[1] - first_status[1])
+        if missing > 0:
+            wire["missing_by_status"] = missing
     if not quiet:
-        print("\r" + stats.line(reader.stats), file=sys.stderr)
-    return stats, reader.stats
+        print("\r" + stats.line(wire), file=sys.stderr)
+    return stats, wire
+
+
+def _wire(reader: "fw.FrameReader", gaps: SeqGaps) -> dict:
+    return {**reader.stats, **gaps.stats(), "truncated_bytes": reader.pending}
 
 
 def capture_frames(path) -> list[tuple[float, bytes]]:

@@ -12,6 +12,7 @@ import numpy as np
 from . import firmware as fw
 from .capture import Capture
 from .config import Rig, Station
+from . import limits
 from .errors import InputError
 from .formats import AngleTable
 
@@ -61,6 +62,10 @@ def decode_capture(cap: Capture, progress=None) -> Decoded:
     """Run the firmware's decoder (through the binding) over a capture's pulse records."""
     stations = cap.stations
     n_stations = max(1, 1 + max(s.index for s in stations))
+    if n_stations > limits.MAX_STATIONS:
+        raise InputError(cap.path, "META.stations.index", f"flash position {n_stations - 1}: "
+                         f"the decoder separates {limits.MAX_STATIONS} stations (0..."
+                         f"{limits.MAX_STATIONS - 1}, LH_MAX_STATIONS)")
     dec = fw.Decoder(tick_hz=cap.tick_hz, counter_bits=cap.counter_bits,
                      n_channels=max(cap.rig.n_channels, 1), n_stations=n_stations)
     parts = []
