@@ -25,11 +25,15 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError
+from .limits import MAX_CHANNELS
 
 from .firmware import PULSE_DTYPE, PULSE_F_WIDTH_SATURATED, Decoder
 
 LIBSURVIVE_TICK_HZ = 48_000_000
 LIBSURVIVE_COUNTER_BITS = 32
+#: libsurvive stamps each line with seconds since the start; a step back by more than this
+#: is a second recording appended to the first (its decode would double-count matches).
+TIME_BACK_MAX_S = 1.0
 
 ANGLE_DTYPE = np.dtype([("sensor", "<i4"), ("acode", "<i4"), ("timecode", "<u4"),
                         ("length_s", "<f8"), ("angle", "<f8"), ("lh", "<i4")])
@@ -69,6 +73,7 @@ def read_recording(path, device: str = "HMD") -> Recording:
     """Pulses (C lines), reference angles (A lines) and channel count of one device."""
     pulses, angles, cfg, devices = [], [], None, []
     seen = set()
+    last_t = -np.inf
     try:
         with _open(path) as f:
             for lineno, line in enumerate(f, start=1):
@@ -76,6 +81,15 @@ def read_recording(path, device: str = "HMD") -> Recording:
                 if len(parts) < 3:
                     continue
                 dev, kind = parts[1], parts[2]
+                try:
+                    t = float(parts[0])
+                except ValueError:
+                    raise InputError(path, f"line {lineno}", f"the first field is a time in s, "
+                                     f"got {parts[0][:20]!r}") from None
+                if t < last_t - TIME_BACK_MAX_S:
+                    raise InputError(path, f"line {lineno}", f"time goes back from {last_t:g} "
+                                     f"to {t:g} s: recordings concatenated? split them")
+                last_t = max(last_t, t)
                 if dev not in seen:
                     seen.add(dev)
                     devices.append(dev)
@@ -91,7 +105,13 @@ def read_recording(path, device: str = "HMD") -> Recording:
                 try:
                     if kind == "C":
                         s, r, w = parts[3].split()[:3]
-                        pulses.append((int(s), int(r), int(w)))
+                        ch, rise, width = int(s), int(r), int(w)
+                        if not 0 <= ch < MAX_CHANNELS or not 0 <= rise < 2**LIBSURVIVE_COUNTER_BITS \
+                                or width < 0:
+                            raise InputError(path, f"line {lineno}", f"C line out of range "
+                                             f"(sensor 0..{MAX_CHANNELS - 1}, ticks 0..2^32-1, "
+                                             f"length >= 0): {line.strip()[:80]!r}")
+                        pulses.append((ch, rise, width))
                     elif kind == "A":
                         a = parts[3].split()
                         angles.append((int(a[0]), int(a[1]), int(a[2]), float(a[3]),
@@ -154,8 +174,10 @@ def _match(ref_keys: np.ndarray, dec_keys: np.ndarray):
     pos = np.searchsorted(dp[order], rp)
     pos = np.minimum(pos, len(dp) - 1) if len(dp) else pos
     ok = (len(dp) > 0) & (dp[order][pos] == rp) if len(dp) else np.zeros(len(rp), bool)
-    ri = np.nonzero(ok)[0]
-    return ri, order[pos[ok]]
+    ri, di = np.nonzero(ok)[0], order[pos[ok]]
+    _, first = np.unique(di, return_index=True)   # one to one: a repeated A line matches once
+    first.sort()
+    return ri[first], di[first]
 
 
 def _ootx_out(dec: Decoder, n_stations: int) -> dict:
