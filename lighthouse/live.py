@@ -53,7 +53,7 @@ def serial_chunks(port: str, baud: int, stop, ready=None):
     try:
         ser = serial.Serial(port, baudrate=baud, timeout=0.05)
     except (serial.SerialException, OSError) as e:
-        raise InputError(port, None, f"cannot open serial port: {e}") from None
+        raise EnvironmentProblem(port, None, f"cannot open serial port: {e}") from None
     if ready is not None:
         ready()
 
