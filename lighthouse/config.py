@@ -213,8 +213,9 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
             raise pf.error("channel", f"channel_base + channel = {channel} is beyond the "
                            f"decoder's {limits.MAX_CHANNELS} channels (0..{limits.MAX_CHANNELS - 1})")
         position = pf.vector("position", 3)
-        if np.linalg.norm(position) > limits.NODE_MAX_RADIUS_M:
-            raise pf.error("position", f"{np.linalg.norm(position):.3g} m from the node origin: "
+        if np.abs(position).max() > limits.NODE_MAX_RADIUS_M \
+                or np.linalg.norm(position) > limits.NODE_MAX_RADIUS_M:
+            raise pf.error("position", f"{np.abs(position).max():.3g} m from the node origin: "
                            f"a node's photodiodes lie within {limits.NODE_MAX_RADIUS_M:g} m "
                            "(positions are in metres)")
         name = pf.string("name")
@@ -290,8 +291,8 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
     position = sf.vector("position", 3)
-    if np.linalg.norm(position) > limits.ROOM_MAX_M:
-        raise sf.error("position", f"{np.linalg.norm(position):.3g} m from the origin: a "
+    if np.abs(position).max() > limits.ROOM_MAX_M or np.linalg.norm(position) > limits.ROOM_MAX_M:
+        raise sf.error("position", f"{np.abs(position).max():.3g} m from the origin: a "
                        f"station lies within {limits.ROOM_MAX_M:g} m (one room; positions are "
                        "in metres)")
     if sf.has("quat_wxyz"):
