@@ -165,6 +165,8 @@ def cmd_decode(a) -> int:
                        stations=a.stations and config.load_stations(a.stations))
     for w in cap.warnings:
         _warn(w)
+    if not len(cap.pulses):
+        _warn(f"{a.capture}: no pulse records: nothing to decode")
     with _progress(len(cap.pulses), "decode", "pulse") as bar:
         dec = decode_capture(cap, progress=bar.update)
     write_angles(out, dec.angles)
@@ -241,6 +243,8 @@ def cmd_estimate(a) -> int:
         _outfile(sidecar(out, ".meta.json"), a.angles, a.rig, a.stations,
                  sidecar(Path(a.angles), ".meta.json"))
     table = read_angles(a.angles)
+    if not len(table):
+        _warn(f"{a.angles}: no angles: every pose will be undetermined")
     rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
     meta_path = sidecar(Path(a.angles), ".meta.json")
     meta = read_document(meta_path) if meta_path.is_file() else {}
@@ -276,6 +280,8 @@ def cmd_score(a) -> int:
     json_out = a.json and _outfile(a.json, a.poses, a.truth, a.rig, a.stations, a.angles,
                                    option="--json")
     poses, truth = read_poses(a.poses), read_truth(a.truth)
+    if not len(poses):
+        raise InputError(a.poses, None, "no poses to score (a header only)")
     unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
                            sigma_rad=a.sigma_rad, angles_path=a.angles)
     try:

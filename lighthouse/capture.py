@@ -38,10 +38,14 @@ def make_meta(source: str, rig: Rig, stations: list[Station], *, tick_hz: int,
 
 #: META is written in parts of at most this many JSON bytes: a bit error costs one small
 #: part, which any other copy of META replaces (firmware/WIRE.md, "META copies").
-META_PART_BYTES = 240
+META_PART_BYTES = 128
 #: A copy of META follows every this many board frames (and ends every capture): ~5% of
 #: the bytes, so that a capture damaged anywhere keeps a readable META.
 META_EVERY_FRAMES = 32
+#: A written capture has at least this many copies between its frames (a short one more
+#: often than every META_EVERY_FRAMES): with the first and the last, 5 copies, so a part
+#: is lost only if damaged in all 5 (at 1e-4 per bit: 0.11^5 per part).
+META_MIN_COPIES = 4
 #: Bit 15 of a META part's count: the part header carries the document's CRC-32 (8 bytes).
 META_CRC_FLAG = 0x8000
 
@@ -76,12 +80,15 @@ class FrameWriter:
         return b"".join(out)
 
     def pulses(self, pulses: np.ndarray, meta: dict | None = None) -> bytes:
-        """PULSES frames; with meta, a copy of META after every META_EVERY_FRAMES of them."""
+        """PULSES frames; with meta, copies of META between them: after every
+        META_EVERY_FRAMES frames, and at least META_MIN_COPIES times."""
         pulses = np.ascontiguousarray(pulses, dtype=fw.PULSE_DTYPE)
+        n_frames = -(-len(pulses) // PULSES_PER_FRAME)
+        every = min(META_EVERY_FRAMES, max(1, -(-n_frames // (META_MIN_COPIES + 1))))
         out = []
         for k, i in enumerate(range(0, len(pulses), PULSES_PER_FRAME)):
             out.append(self.frame(fw.FRAME_PULSES, pulses[i:i + PULSES_PER_FRAME].tobytes()))
-            if meta is not None and (k + 1) % META_EVERY_FRAMES == 0:
+            if meta is not None and (k + 1) % every == 0 and k + 1 < n_frames:
                 out.append(self.meta(meta))
         return b"".join(out)
 
