@@ -30,7 +30,7 @@ import numpy as np
 
 from lighthouse import config
 from lighthouse import firmware as fw
-from lighthouse.capture import capture_bytes, make_meta, read_capture
+from lighthouse.capture import FrameWriter, capture_bytes, make_meta, read_capture
 from lighthouse.errors import InputError
 from lighthouse.pipeline import decode_capture
 
@@ -113,7 +113,9 @@ def _key(p: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(p).view(np.uint64).ravel()
 
 
-def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress=True) -> dict:
+def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress=True,
+               single_meta: bool = False) -> dict:
+    """single_meta: the baseline, one copy of META at the start only (as before copies)."""
     import twin
     from tqdm import tqdm
 
@@ -121,7 +123,11 @@ def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress
     sim = twin.simulate(scene, seconds, seed=seed, jig_pose="b")
     meta = make_meta("twin", sim.rig_believed, sim.stations_believed, tick_hz=sim.tick_hz,
                      counter_bits=sim.counter_bits, t0_ticks=sim.t0_ticks)
-    data = capture_bytes(meta, sim.pulses)
+    if single_meta:
+        w = FrameWriter()
+        data = w.meta(meta) + w.pulses(sim.pulses)
+    else:
+        data = capture_bytes(meta, sim.pulses)
     frames = split_frames(data)
     types = np.array([fw.cobs_decode(f[1:-1])[1] for f in frames])
     meta_frames = np.flatnonzero(types == fw.FRAME_META)
@@ -186,7 +192,7 @@ def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress
                 "angles": sum(r["angles"] for r in sel),
                 "wrong_angles": sum(r["wrong"] for r in sel)}
 
-    return {"capture_bytes": len(data), "frames": len(frames), "meta_frames": int(len(meta_frames)),
+    return {"capture_bytes": len(data), "single_meta": single_meta, "frames": len(frames), "meta_frames": int(len(meta_frames)),
             "seconds": seconds, "seed": seed, "wrong_rad": WRONG_RAD,
             "reference_max_dev_rad": float(ref_dev), "reference_angles": int(len(ref)),
             "all": summary(rows),
@@ -214,9 +220,11 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--seconds", type=float, default=5.0, help="simulated seconds of the capture")
+    p.add_argument("--single-meta", action="store_true",
+                   help="baseline: one copy of META at the start only")
     p.add_argument("--json", help="write the figures as JSON")
     a = p.parse_args(argv)
-    r = run_damage(a.trials, a.seed, a.seconds)
+    r = run_damage(a.trials, a.seed, a.seconds, single_meta=a.single_meta)
     print(format_damage(r))
     if a.json:
         from lighthouse.formats import write_json

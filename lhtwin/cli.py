@@ -197,7 +197,7 @@ def cmd_decode(a) -> int:
         if known and known != o["id"]:
             _warn(f"{a.stations or a.capture}: station {st.name}: ootx.id is {known:08x} but the "
                   f"station at flash position {k} sends {o['id_hex']}: another station, or the "
-                  "stations' order swapped; its calibration is the decoded one")
+                  "stations' order swapped (estimate takes the decoded calibration)")
     rs = cap.reader_stats
     lost = {k: v for k, v in rs.items() if v and k != "frames_ok"}
     if lost:

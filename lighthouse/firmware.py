@@ -271,8 +271,9 @@ class Decoder:
             raise ValueError(f"n_channels {n_channels} outside 1..{_INFO['LH_MAX_CHANNELS']}")
         if not 1 <= self.n_stations <= _INFO["LH_MAX_STATIONS"]:
             raise ValueError(f"n_stations {n_stations} outside 1..{_INFO['LH_MAX_STATIONS']}")
-        if not 1 <= self.counter_bits <= 32 or self.tick_hz <= 0:
-            raise ValueError("counter_bits must be 1..32 and tick_hz > 0")
+        if not 1 <= self.counter_bits <= 32 or not 0 < self.tick_hz <= 0xFFFFFFFF:
+            # lh_config_t holds a uint32: ctypes would truncate a larger rate silently
+            raise ValueError("counter_bits must be 1..32 and tick_hz in 1..2^32-1")
         self._state = ct.create_string_buffer(int(_LIB.lh_decoder_size()))
         cfg = _Config(self.tick_hz, self.counter_bits, self.n_channels, self.n_stations,
                       CFG_CENTRE_FLOOR if centre_floor else 0)

@@ -77,17 +77,24 @@ class _UdpChunks:
     def __init__(self, sock, stop):
         self.sock, self.stop = sock, stop
         self.inode = os.fstat(sock.fileno()).st_ino
+        self._drops = None
 
     def __iter__(self):
-        with self.sock:
+        try:
             while not self.stop():
                 try:
                     data = self.sock.recv(65535)
                 except socket.timeout:
                     continue
                 yield data
+        finally:
+            self._drops = self._read_drops()   # while the socket is still listed
+            self.sock.close()
 
     def os_drops(self) -> int | None:
+        return self._drops if self.sock.fileno() < 0 else self._read_drops()
+
+    def _read_drops(self) -> int | None:
         try:
             with open("/proc/net/udp") as f:
                 for line in f:

@@ -438,3 +438,47 @@ def test_failed_write_leaves_the_old_file(base, tmp_path, monkeypatch):
         write_angles(target, Half(len(table) // 2))
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["a.csv"]
+
+
+def test_ootx_id_that_contradicts_the_station_file_is_reported(tmp_path, capsys):
+    """8 s: long enough for one OOTX frame per station; a station file whose ids are the
+    other way round gets a warning naming the station and both ids."""
+    cap = tmp_path / "o.lhc"
+    assert run_cli(capsys, "simulate", J, "-o", cap, "--seconds", "8", "--ideal")[0] == 0
+    text = (SCENES / "stations" / "jig_2stations.toml").read_text()
+    st = tmp_path / "swapped.toml"
+    st.write_text(text.replace("0x0AA54F65", "0x12345678"))
+    got, out, err = run_cli(capsys, "decode", cap, "-o", tmp_path / "a.csv",
+                            "--rig", SCENES / "rigs" / "hardware_stack.toml", "--stations", st)
+    assert got == 0, err
+    assert "warning:" in err and "ootx.id is 12345678" in err and "0aa54f65" in err, err
+    got, out, err = run_cli(capsys, "decode", cap, "-o", tmp_path / "b.csv")
+    assert got == 0 and "warning" not in err, err
+
+
+def test_record_reports_datagrams_the_os_dropped(tmp_path):
+    """A sender faster than the reader: the kernel drops datagrams at the end of the burst,
+    after the last one read, where no sequence gap can show them; record still counts them."""
+    import time
+    from lighthouse import config
+    from lighthouse.capture import make_meta
+    from lighthouse.live import record, udp_chunks
+
+    t_stop = [None]
+    addr = []
+    chunks = udp_chunks("127.0.0.1:0", lambda: t_stop[0] is not None and time.monotonic() > t_stop[0],
+                        ready=addr.append)
+    chunks.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)   # tiny: it overflows
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    payload = np.zeros(100, fw.PULSE_DTYPE).tobytes()
+    for seq in range(200):
+        tx.sendto(fw.encode_frame(fw.FRAME_PULSES, seq, payload), addr[0])
+    tx.close()
+    t_stop[0] = time.monotonic() + 0.3
+    rig = config.load_rig(SCENES / "rigs" / "hardware_stack.toml")
+    sts = config.load_stations(SCENES / "stations" / "jig_2stations.toml")
+    meta = make_meta("test", rig, sts, tick_hz=84_000_000, counter_bits=32, t0_ticks=None)
+    stats, wire = record(chunks, tmp_path / "r.lhc", meta, quiet=True)
+    assert stats.frames < 200
+    assert wire.get("os_drops", 0) + wire["lost"] == 200 - stats.frames
+    assert wire["os_drops"] > 0
