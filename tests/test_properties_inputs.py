@@ -179,6 +179,18 @@ def test_simulate_with_malformed_scene_files(base, work, data):
     assert_rule(["simulate", d / "s" / "jig.toml", "-o", d / "x.lhc", "--seconds", "0.05"])
 
 
+@FAST(25)
+@given(data=st.data())
+def test_simulate_with_malformed_scene_document(base, work, data):
+    """The scene's own keys (jig, optics, noise, file references) replaced or deleted."""
+    import tomllib
+    d = fresh(work)
+    shutil.copytree(SCENES, d / "s", ignore=shutil.ignore_patterns("motions"))
+    doc = tomllib.loads((SCENES / "jig.toml").read_text())
+    (d / "s" / "jig.json").write_text(nan_safe_json(mutate(doc, data)))
+    assert_rule(["simulate", d / "s" / "jig.json", "-o", d / "x.lhc", "--seconds", "0.05"])
+
+
 # ---------------------------------------------------------------- META documents
 @FAST(80)
 @given(data=st.data())
