@@ -482,3 +482,12 @@ def test_record_reports_datagrams_the_os_dropped(tmp_path):
     assert stats.frames < 200
     assert wire.get("os_drops", 0) + wire["lost"] == 200 - stats.frames
     assert wire["os_drops"] > 0
+
+
+def test_a_large_mjcf_says_it_is_compiling(monkeypatch, capsys):
+    """A big MJCF compiles for minutes (19 MB: ~2 min): the user is told, not left waiting."""
+    import twin.mjcf as mjcf
+    monkeypatch.setattr(mjcf, "ANNOUNCE_BYTES", 10)
+    mjcf.compile_mjcf(SCENES / "jig.xml")
+    err = capsys.readouterr().err
+    assert "jig.xml: compiling" in err and "MB of MJCF" in err
