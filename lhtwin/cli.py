@@ -14,7 +14,7 @@ from pathlib import Path
 
 from lighthouse import limits
 from lighthouse.errors import EnvironmentProblem, InputError
-from lighthouse.files import check_output, is_special
+from lighthouse.files import check_folder, check_output, is_special
 from lighthouse.formats import sidecar
 
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
@@ -34,15 +34,7 @@ def _outfile(path, *inputs, option="-o", force=False, capture=False) -> Path:
 
 
 def _outdir(path, option="--out") -> Path:
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise EnvironmentProblem(path, option, "is a file: give a folder")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise EnvironmentProblem(path, option, f"{parent} is a file, not a folder")
-            break
-    return path
+    return check_folder(path, option)
 
 
 def _warn(text: str) -> None:
@@ -400,6 +392,8 @@ def cmd_record(a) -> int:
         rig = config.load_rig(a.rig)
         stations = config.load_stations(a.stations)
     info = fw.board_info()
+    limits.check_board(a.tick_hz or info["tick_hz"], a.counter_bits or info["counter_bits"],
+                       lambda f, m: InputError(None, "--" + f.replace("_", "-"), m))
     meta = make_meta("serial:" + a.serial if a.serial else "udp:" + a.udp, rig, stations,
                      tick_hz=a.tick_hz or info["tick_hz"],
                      counter_bits=a.counter_bits or info["counter_bits"], t0_ticks=None)

@@ -33,11 +33,7 @@ def check_output(path, *, inputs=(), force: bool = False, protect_existing: bool
     path = Path(path)
     if path.is_dir():
         raise EnvironmentProblem(path, option, "is a folder: give a file name")
-    for parent in path.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise EnvironmentProblem(path, option, f"{parent} is a file, not a folder")
-            break
+    _parents_are_folders(path, option)
     for inp in inputs:
         if inp is not None and Path(inp).exists() and path.exists() and \
                 os.path.samefile(inp, path):
@@ -52,6 +48,25 @@ def check_output(path, *, inputs=(), force: bool = False, protect_existing: bool
         raise EnvironmentProblem(path, option, f"cannot create the folder: "
                                  f"{e.strerror or e}") from None
     return path
+
+
+def check_folder(path, option: str = "--out") -> Path:
+    """An output folder, checked before any work: not a file, nor under one.
+
+    Raises EnvironmentProblem (exit 1)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise EnvironmentProblem(path, option, "is a file: give a folder")
+    _parents_are_folders(path, option)
+    return path
+
+
+def _parents_are_folders(path: Path, option: str) -> None:
+    for parent in path.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise EnvironmentProblem(path, option, f"{parent} is a file, not a folder")
+            return
 
 
 @contextmanager

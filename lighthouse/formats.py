@@ -107,7 +107,7 @@ def _cell(path, line, row, col, kind, lo=None, hi=None):
     v = row.get(col)
     if v is None or v == "":
         raise InputError(path, where, "empty")
-    if len(v) > 40:
+    if len(v) > 64:   # no number of this project is longer; a long cell is not one
         raise InputError(path, where, f"not a {kind.__name__}: {len(v)} characters")
     try:
         x = kind(v)

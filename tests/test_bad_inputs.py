@@ -491,3 +491,9 @@ def test_a_large_mjcf_says_it_is_compiling(monkeypatch, capsys):
     mjcf.compile_mjcf(SCENES / "jig.xml")
     err = capsys.readouterr().err
     assert "jig.xml: compiling" in err and "MB of MJCF" in err
+
+
+def test_record_refuses_a_counter_that_wraps_too_fast(tmp_path, capsys):
+    got, _, err = run_cli(capsys, "record", "--udp", "127.0.0.1:0", "-o", tmp_path / "r.lhc",
+                          "--tick-hz", "84000000", "--counter-bits", "16", "--frames", "1")
+    assert got == 2 and len(err.strip().splitlines()) == 1 and "--counter-bits" in err, err
