@@ -268,12 +268,12 @@ def load_uncertainty(poses_path, truth_path, *, rig_path=None, stations_path=Non
     docs = []
     meta = poses_meta_path(poses_path)
     if meta.is_file():
-        docs.append((meta, config.read_document(meta)))
+        docs.append((meta, config.read_sidecar(meta)))
     tp = Path(truth_path)
     if tp.name.endswith(".truth.csv"):
         st_true = tp.with_name(tp.name[: -len(".truth.csv")] + ".stations_true.json")
         if st_true.is_file():
-            docs.append((st_true, config.read_document(st_true)))
+            docs.append((st_true, config.read_sidecar(st_true)))
     for path, doc in docs:
         if rig is None and isinstance(doc.get("rig"), dict):
             rig, src["rig"] = config.parse_rig(doc["rig"], path), str(path)

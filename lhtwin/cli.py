@@ -207,6 +207,9 @@ def cmd_decode(a) -> int:
 
 # ---------------------------------------------------------------- estimate
 def load_rig_and_stations(angles_path, rig_path, stations_path):
+    """The rig and stations for an angles file: the files given, else its .meta.json's.
+
+    Raises InputError for neither, or a sidecar without them."""
     from lighthouse import config
 
     meta_path = sidecar(Path(angles_path), ".meta.json")
@@ -215,7 +218,10 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
         if not meta_path.is_file():
             raise InputError(angles_path, None, f"no rig and stations: give --rig and --stations "
                              f"or keep {meta_path.name} beside it")
-        meta = config.read_document(meta_path)
+        meta = config.read_sidecar(meta_path)
+        for key in ("rig", "stations"):
+            if key not in meta:
+                raise InputError(meta_path, key, "missing: give --rig and --stations")
     rig = config.load_rig(rig_path) if rig_path else config.parse_rig(meta["rig"], meta_path)
     stations = (config.load_stations(stations_path) if stations_path
                 else config.parse_stations({"stations": meta["stations"]}, meta_path))
@@ -226,7 +232,7 @@ def cmd_estimate(a) -> int:
     from lighthouse.formats import read_angles, write_poses
     from lighthouse.pipeline import group_measurements
     from estimator.nodes import describe_calibration, estimate_nodes, stations_with_ootx
-    from lighthouse.config import read_document
+    from lighthouse.config import read_sidecar
     from evaluation.score import write_poses_meta
 
     out = _outfile(a.output, a.angles, a.rig, a.stations,
@@ -239,7 +245,7 @@ def cmd_estimate(a) -> int:
         _warn(f"{a.angles}: no angles: every pose will be undetermined")
     rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
     meta_path = sidecar(Path(a.angles), ".meta.json")
-    meta = read_document(meta_path) if meta_path.is_file() else {}
+    meta = read_sidecar(meta_path) if meta_path.is_file() else {}
     # calibration: the decoded OOTX (decode's sidecar) where present, else the station file's
     ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
     stations, cal_used = stations_with_ootx(stations, ootx)

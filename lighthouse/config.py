@@ -344,6 +344,38 @@ def stations_to_dict(stations: list[Station]) -> dict:
     return {"stations": [s.to_dict() for s in stations]}
 
 
+# ---------------------------------------------------------------- the tools' sidecars
+def read_sidecar(path) -> dict:
+    """A .meta.json (or .stations_true.json) the tools write beside their outputs, its shared
+    keys type- and range-checked: rig (table), stations (array), angle_noise_sigma_rad (null
+    or within limits), angles (a path), calibration_correction (bool), ootx (station index ->
+    null or the decoded calibration, 2 numbers per field).
+
+    Raises InputError naming the sidecar and the key."""
+    doc = read_document(path)
+    f = Fields(doc, path, "")
+    if f.has("rig"):
+        f.table("rig")
+    if f.has("stations") and not isinstance(doc["stations"], list):
+        raise f.error("stations", "expected an array")
+    if doc.get("angle_noise_sigma_rad") is not None:
+        f.number("angle_noise_sigma_rad", min=0.0, max=limits.ANGLE_SIGMA_MAX_RAD)
+    if doc.get("angles") is not None:
+        f.string("angles")
+    if f.has("calibration_correction"):
+        f.boolean("calibration_correction", True)
+    if doc.get("ootx") is not None:
+        of = f.table("ootx")
+        for key, value in of.t.items():
+            if not key.isdigit() or int(key) > limits.STATION_INDEX_MAX:
+                raise of.error(key, "expected a station index 0..7")
+            if value is not None:
+                sf = of.table(key)
+                for name in Calibration.FIELDS:
+                    sf.vector(name, 2)
+    return doc
+
+
 # ---------------------------------------------------------------- the twin's error sources
 @dataclass
 class Optics:

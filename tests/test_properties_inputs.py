@@ -354,6 +354,38 @@ def test_compare_libsurvive_with_malformed_recording(work, data):
     assert_rule(["compare-libsurvive", d / "r.rec"])
 
 
+@FAST(40)
+@given(data=st.data())
+def test_estimate_and_score_with_malformed_sidecars(base, work, data):
+    """The .meta.json beside angles (decode's) or poses (estimate's): rig, stations, OOTX,
+    noise sigma and the paths in it replaced or deleted."""
+    d = fresh(work)
+    for name in ("run.csv", "poses.csv", "run.truth.csv", "run.stations_true.json"):
+        shutil.copy(base / name, d / name)
+    which = data.draw(st.sampled_from(["run", "poses"]))
+    doc = json.loads((base / f"{which}.meta.json").read_text())
+    (d / f"{which}.meta.json").write_text(nan_safe_json(mutate(doc, data)))
+    if which == "run":
+        assert_rule(["estimate", d / "run.csv", "-o", d / "p.csv"])
+    else:
+        shutil.copy(base / "run.meta.json", d / "run.meta.json")
+        assert_rule(["score", d / "poses.csv", "--truth", d / "run.truth.csv"])
+
+
+@FAST(20)
+@given(data=st.data())
+def test_occlusion_with_malformed_motion(base, work, data):
+    import tomllib
+    d = fresh(work)
+    doc = tomllib.loads((SCENES / "motions" / "arm_raises.toml").read_text())
+    doc = mutate(doc, data)
+    if isinstance(doc, dict) and "duration_s" in doc and isinstance(doc["duration_s"], (int, float)) \
+            and not isinstance(doc["duration_s"], bool) and doc["duration_s"] > 2:
+        doc["duration_s"] = 2.0   # keep each example short; the range check has its own case
+    (d / "m.json").write_text(nan_safe_json(doc))
+    assert_rule(["occlusion", SCENES / "humanoid_2stations.toml", d / "m.json", "--seconds", "0.2"])
+
+
 # ---------------------------------------------------------------- options
 OPTION_TEXT = st.one_of(st.sampled_from(["nan", "inf", "-inf", "-1", "0", "1e9", "1e-9", "2",
                                          str(2**40), "1e308", "", "x", "0x10"]),
