@@ -37,8 +37,14 @@ def _outdir(path, option="--out") -> Path:
     return check_folder(path, option)
 
 
+def _one_line(text: str) -> str:
+    """A message on one line whatever it quotes: control and line-separator characters of a
+    file name or a cell (\\n, \\x1e, \\u2028 ...) escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _warn(text: str) -> None:
-    print(f"warning: {text}", file=sys.stderr)
+    print(f"warning: {_one_line(text)}", file=sys.stderr)
 
 
 # ---- option types: ranges from lighthouse/limits.py, checked where the value enters -------
@@ -83,7 +89,8 @@ class _Parser(argparse.ArgumentParser):
     """argparse with its errors on one line (usage stays in --help), exit 2."""
 
     def error(self, message):
-        self.exit(EXIT_BAD_INPUT, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+        self.exit(EXIT_BAD_INPUT, _one_line(f"error: {self.prog}: {message} (see {self.prog} "
+                                            "--help)") + "\n")
 
 
 # ---------------------------------------------------------------- simulate
@@ -200,7 +207,7 @@ def cmd_decode(a) -> int:
         if a.allow_truncated:
             _warn(what)
             return 0
-        print(f"error: {what}; pass --allow-truncated to accept it", file=sys.stderr)
+        print(_one_line(f"error: {what}; pass --allow-truncated to accept it"), file=sys.stderr)
         return EXIT_TRUNCATED
     return 0
 
@@ -634,7 +641,7 @@ def main(argv=None) -> int:
     try:
         return args.func(args)
     except InputError as e:   # EnvironmentProblem too: it says which, by its exit code
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {_one_line(str(e))}", file=sys.stderr)
         return e.exit_code
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
@@ -647,13 +654,13 @@ def main(argv=None) -> int:
         return EXIT_ENVIRONMENT
     except OSError as e:      # the disk is full, a folder is read-only, a device went away
         where = e.filename or "lhtwin"
-        print(f"error: {where}: {e.strerror or e} (check the path, its permissions and the "
-              "free space)", file=sys.stderr)
+        print(_one_line(f"error: {where}: {e.strerror or e} (check the path, its permissions "
+                        "and the free space)"), file=sys.stderr)
         return EXIT_ENVIRONMENT
     except Exception as e:    # a bug: say so in one line; the traceback on request
         if os.environ.get("LHTWIN_DEBUG"):
             raise
-        text = " ".join(str(e).split())[:200]
+        text = _one_line(" ".join(str(e).split())[:200])
         print(f"error: internal error in lhtwin {args.command}: {type(e).__name__}: {text} "
               "(a bug: rerun with LHTWIN_DEBUG=1 for the traceback and report it)",
               file=sys.stderr)

@@ -221,6 +221,7 @@ CASES = {
     "simulate -o an existing capture": (lambda d, b: ["simulate", J, "-o", b / "run.lhc", "--seconds", "0.1"], 2, "--force"),
     "record -o an existing capture": (lambda d, b: ["record", "--udp", "127.0.0.1:0", "-o", b / "run.lhc", "--frames", "1"], 2, "--force"),
     # -- scenes, rigs, stations, MJCF: exit 2
+    "scene name with a line break": (lambda d, b: ["simulate", d / "two\nlines\x1e.toml", "-o", d / "s.lhc"], 2, "two\\nlines\\x1e.toml"),
     "scene missing": (lambda d, b: ["simulate", d / "nope.toml", "-o", d / "s.lhc"], 2, "nope.toml"),
     "scene malformed TOML": (lambda d, b: ["simulate", scene_copy(d, extra="[[[\n"), "-o", d / "s.lhc"], 2, "jig.toml"),
     "scene binary bytes": (lambda d, b: ["simulate", (lambda p: (p.write_bytes(b"\xff\xfe\x00\x81" * 50), p)[1])(d / "bin.toml"), "-o", d / "s.lhc"], 2, "bin.toml"),
