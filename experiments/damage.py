@@ -177,6 +177,8 @@ def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress
         expect = np.array([median.get(x, np.nan) for x in k])
         off = ~(np.abs(ang.angle - expect) <= WRONG_RAD)
         row["angles"], row["wrong"] = int(len(ang)), int(off.sum())
+        dev = np.abs(ang.angle - expect)
+        row["max_dev"] = float(np.nanmax(dev)) if len(dev) and np.isfinite(dev).any() else 0.0
         rows.append(row)
         bar.update()
     bar.close()
@@ -190,7 +192,8 @@ def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress
                 "meta_lost": sum(bool(r["meta_lost"]) and r["present"] > 0 for r in sel),
                 "invented_pulses": sum(r["invented"] for r in sel),
                 "angles": sum(r["angles"] for r in sel),
-                "wrong_angles": sum(r["wrong"] for r in sel)}
+                "wrong_angles": sum(r["wrong"] for r in sel),
+                "max_dev_rad": max((r.get("max_dev", 0.0) for r in sel), default=0.0)}
 
     return {"capture_bytes": len(data), "single_meta": single_meta, "frames": len(frames), "meta_frames": int(len(meta_frames)),
             "seconds": seconds, "seed": seed, "wrong_rad": WRONG_RAD,
@@ -206,12 +209,13 @@ def format_damage(r: dict) -> str:
              f"({r['frames']} frames, {r['meta_frames']} of them META); reference: "
              f"{r['reference_angles']} angles, max deviation {r['reference_max_dev_rad']:.2g} rad",
              f"{'damage':<10} {'trials':>6} {'intact':>9} {'fraction':>9} {'<100%':>6} "
-             f"{'META lost':>9} {'invented':>8} {'angles':>8} {'wrong':>6}"]
+             f"{'META lost':>9} {'invented':>8} {'angles':>8} {'wrong':>6} {'max dev':>8}"]
     for name, s in [*r["by_kind"].items(), ("all", r["all"])]:
         frac = "-" if s["intact_fraction"] is None else f"{s['intact_fraction']:.6f}"
         lines.append(f"{name:<10} {s['trials']:>6} {s['intact_present']:>9} {frac:>9} "
                      f"{s['trials_below_100pct']:>6} {s['meta_lost']:>9} "
-                     f"{s['invented_pulses']:>8} {s['angles']:>8} {s['wrong_angles']:>6}")
+                     f"{s['invented_pulses']:>8} {s['angles']:>8} {s['wrong_angles']:>6} "
+                     f"{s['max_dev_rad']:>8.2g}")
     return "\n".join(lines)
 
 
