@@ -232,6 +232,7 @@ CASES = {
     "MJCF empty": (lambda d, b: ["simulate", scene_copy(d, mjcf=""), "-o", d / "s.lhc", "--seconds", "0.1"], 2, "jig.xml"),
     "MJCF binary": (lambda d, b: ["simulate", scene_copy(d, mjcf=bytes(range(256)) * 4), "-o", d / "s.lhc", "--seconds", "0.1"], 2, "jig.xml"),
     "MJCF include escapes the folder": (lambda d, b: ["simulate", scene_copy(d, mjcf='<mujoco><include file="../../etc/x.xml"/></mujoco>'), "-o", d / "s.lhc", "--seconds", "0.1"], 2, "outside"),
+    "MJCF meshdir escapes the folder": (lambda d, b: ["simulate", scene_copy(d, mjcf='<mujoco><compiler meshdir="/etc"/></mujoco>'), "-o", d / "s.lhc", "--seconds", "0.1"], 2, "meshdir"),
     "MJCF that does not compile": (lambda d, b: ["simulate", scene_copy(d, mjcf='<mujoco><worldbody><geom type="nonsense"/></worldbody></mujoco>'), "-o", d / "s.lhc", "--seconds", "0.1"], 2, "compile"),
     "MJCF not mujoco": (lambda d, b: ["simulate", scene_copy(d, mjcf='<html></html>'), "-o", d / "s.lhc", "--seconds", "0.1"], 2, "<html>"),
     "rig channel 300": (lambda d, b: ["simulate", scene_copy(d, rig=rig_text([("p0", 300, (0, 0, 0))] + GOOD_PDS[1:])), "-o", d / "s.lhc"], 2, "channel"),

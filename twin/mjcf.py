@@ -30,15 +30,16 @@ def _check_references(path: Path) -> None:
         raise InputError(path, None, f"not MJCF: the top element is <{root.tag}>, not <mujoco>")
     folder = path.parent.resolve()
     for el in root.iter():
-        ref = el.get("file")
-        if ref is None:
-            continue
-        target = (folder / ref).resolve()
-        if folder not in target.parents:
-            raise InputError(path, f"<{el.tag} file={ref!r}>", "refers outside the scene's "
-                             f"folder {folder}: copy the file into it")
-        if el.tag == "include" and target.is_file():
-            _check_references(target)
+        for attr in ("file", "meshdir", "texturedir", "assetdir"):
+            ref = el.get(attr)
+            if ref is None:
+                continue
+            target = (folder / ref).resolve()
+            if target != folder and folder not in target.parents:
+                raise InputError(path, f"<{el.tag} {attr}={ref!r}>", "refers outside the "
+                                 f"scene's folder {folder}: copy the file into it")
+            if el.tag == "include" and target.is_file():
+                _check_references(target)
 
 
 def compile_mjcf(path, edit=None) -> mujoco.MjModel:
