@@ -83,6 +83,8 @@ SPEED = _real(0.0, limits.SPEED_MAX)
 BAUD = _count(limits.BAUD_MIN, limits.BAUD_MAX)
 TICK_HZ = _count(limits.TICK_HZ_MIN, limits.TICK_HZ_MAX)
 COUNTER_BITS = _count(limits.COUNTER_BITS_MIN, limits.COUNTER_BITS_MAX)
+GAP_S = _real(0.0, limits.TIME_MAX_S, lo_open=True, unit=" s")
+PPM = _real(-limits.CLOCK_PPM_MAX, limits.CLOCK_PPM_MAX, unit=" ppm")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -154,8 +156,13 @@ def cmd_decode(a) -> int:
     from lighthouse import config
     from lighthouse.capture import read_capture
     from lighthouse.formats import write_angles, write_json
+    from lighthouse.libsurvive import is_recording
     from lighthouse.pipeline import decode_capture
 
+    if is_recording(a.capture):
+        return _decode_recording(a)
+    if a.device:
+        raise InputError(a.capture, "--device", "only a libsurvive recording has devices")
     out = _outfile(a.output, a.capture, a.rig, a.stations)
     meta_out = sidecar(out, ".meta.json")
     if not is_special(out):
@@ -212,6 +219,49 @@ def cmd_decode(a) -> int:
     return 0
 
 
+def _decode_recording(a) -> int:
+    """lhtwin decode REC --device NAME: one device of a libsurvive recording."""
+    from lighthouse.formats import write_angles, write_json
+    from lighthouse.libsurvive import angles_meta, decode_device, read_recordings
+
+    if a.rig or a.stations:
+        raise InputError(a.capture, "--rig", "a libsurvive recording names its own channels "
+                         "and stations (--stations-json for the station poses)")
+    recs = read_recordings(a.capture, [a.device] if a.device else None)
+    if len(recs) > 1 and not a.device:
+        raise InputError(a.capture, "--device", f"devices with pulses: {sorted(recs)}: name one")
+    rec = next(iter(recs.values()))
+    out = _outfile(a.output, a.capture, a.stations_json)
+    d = decode_device(rec, a.stations_json)
+    write_angles(out, d.angles)
+    write_json(sidecar(out, ".meta.json"), angles_meta(d, a.capture))
+    st = ", ".join(f"{k}: pose {v['pose'] or 'missing'}" for k, v in d.station_info.items())
+    print(f"{out}: {len(d.angles)} angles of {rec.device} from {len(rec.pulses)} pulses; "
+          f"stations {st}")
+    if d.note:
+        print(f"warning: {d.note}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------- import-libsurvive
+def cmd_import_libsurvive(a) -> int:
+    from lighthouse.libsurvive import import_recording
+
+    res = import_recording(a.recording, _outfile(Path(a.output) / "x").parent,
+                           devices=a.device or None, stations_json=a.stations)
+    for dev, r in res.items():
+        if "skipped" in r:
+            print(f"{dev}: skipped: {r['skipped']}")
+            continue
+        st = ", ".join(f"{k} ({v['id'] or 'no OOTX'}): pose {v['pose'] or 'missing'}, "
+                       f"calibration {v['calibration']}" for k, v in r["station_sources"].items())
+        print(f"{dev}: {r['n_angles']} angles from {r['n_pulses']} pulses -> {r['angles']}; "
+              f"stations {st}; libsurvive poses {r['n_truth']} -> {r['truth'] or 'none'}")
+        for n in r["notes"]:
+            print(f"{dev}: note: {n}")
+    return 0
+
+
 # ---------------------------------------------------------------- estimate
 def load_rig_and_stations(angles_path, rig_path, stations_path):
     """The rig and stations for an angles file: the files given, else its .meta.json's.
@@ -226,10 +276,12 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
             raise InputError(angles_path, None, f"no rig and stations: give --rig and --stations "
                              f"or keep {meta_path.name} beside it")
         meta = config.read_sidecar(meta_path)
-        for key in ("rig", "stations"):
-            if key not in meta:
-                raise InputError(meta_path, key, "missing: give --rig and --stations")
+        if rig_path is None and "rig" not in meta:
+            raise InputError(meta_path, "rig", "missing: give --rig")
     rig = config.load_rig(rig_path) if rig_path else config.parse_rig(meta["rig"], meta_path)
+    if stations_path is None and not meta.get("stations"):
+        raise InputError(meta_path, "stations", meta.get("stations_note") or
+                         "missing: give --stations")
     stations = (config.load_stations(stations_path) if stations_path
                 else config.parse_stations({"stations": meta["stations"]}, meta_path))
     return rig, stations
@@ -261,6 +313,9 @@ def cmd_estimate(a) -> int:
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
                                calibrated=not a.no_calibration, progress=bar.update)
+    if a.frame:
+        from lighthouse.pipeline import poses_in_frame
+        poses = poses_in_frame(poses, rig, a.frame)
     write_poses(out, poses)
     import numpy as np
     if not is_special(out):   # -o /dev/null: no sidecar beside a device
@@ -269,7 +324,8 @@ def cmd_estimate(a) -> int:
                          likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
                          calibrated=not a.no_calibration, calibration_source=cal_used,
                          prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg"
-                                for n in rig.nodes})
+                                for n in rig.nodes},
+                         extra={"frame": a.frame or "node"})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")
@@ -290,13 +346,27 @@ def cmd_score(a) -> int:
     unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
                            sigma_rad=a.sigma_rad, angles_path=a.angles)
     try:
-        result = score(poses, truth, unc)
+        result = score(poses, truth, unc, max_gap_s=a.max_gap_s, register=a.register,
+                       align=a.align, align_search_s=a.align_search_s,
+                       marker_offset=_marker_offset(a.marker_offset))
     except InputError as e:
         raise InputError(a.truth, e.field, e.message) from None
     print(format_score(result))
     if json_out:
         write_json(json_out, result)
     return 0
+
+
+def _marker_offset(text):
+    if text is None or text == "fit":
+        return text
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise InputError("--marker-offset", None, f"expected fit or X,Y,Z (m), got {text!r}")
+    return v
 
 
 # ---------------------------------------------------------------- paper
@@ -320,6 +390,15 @@ def cmd_calibration(a) -> int:
     _outdir(a.out)
     run_calibration(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out,
                     solver=a.solver, all_errors=a.all_errors, real_capture=a.real_capture)
+    return 0
+
+
+def cmd_clock(a) -> int:
+    from experiments.clock import run_clock
+
+    if a.out:
+        _outdir(a.out)
+    run_clock(a.scene, ppms=a.ppm, seconds=a.seconds, seed=a.seed, out_dir=a.out)
     return 0
 
 
@@ -355,11 +434,18 @@ def cmd_bench(a) -> int:
 # ---------------------------------------------------------------- compare-libsurvive
 def cmd_compare_libsurvive(a) -> int:
     from lighthouse.formats import write_json
-    from lighthouse.libsurvive import compare_libsurvive, format_comparison
+    from lighthouse.libsurvive import format_comparison
+    from evaluation.libsurvive import compare_recording, format_poses
 
-    json_out = a.json and _outfile(a.json, a.recording, option="--json")
-    result = compare_libsurvive(a.recording, device=a.device)
-    print(format_comparison(result))
+    json_out = a.json and _outfile(a.json, a.recording, a.stations, option="--json")
+    with _progress(None, "estimate", "pose") as bar:
+        result = compare_recording(a.recording, a.device, poses=a.poses,
+                                   stations_json=a.stations, progress=bar.update)
+    per = result["devices"] if a.device == "all" else {a.device: result}
+    for name, r in per.items():
+        print(format_comparison(r))
+        if "poses" in r:
+            print(format_poses(name, r["poses"]))
     if json_out:
         write_json(json_out, result)
     return 0
@@ -413,7 +499,8 @@ def cmd_record(a) -> int:
     import time
     deadline = time.monotonic() + a.seconds if a.seconds else None
     stop = (lambda: time.monotonic() > deadline) if deadline else (lambda: False)
-    chunks = (serial_chunks(a.serial, a.baud, stop) if a.serial else udp_chunks(a.udp, stop))
+    baud = a.baud or fw.UART_BAUD
+    chunks = (serial_chunks(a.serial, baud, stop) if a.serial else udp_chunks(a.udp, stop))
     stats, wire = record(chunks, out, meta, max_frames=a.frames, force=a.force)
     print(f"{out}: {stats.frames} frames, {stats.pulses} pulse records; dropped on the wire: "
           + (", ".join(f"{k} {v}" for k, v in wire.items() if v and k != "frames_ok") or "none"))
@@ -423,8 +510,11 @@ def cmd_record(a) -> int:
 def cmd_stream(a) -> int:
     from lighthouse.live import capture_frames, open_writer, stream
 
+    from lighthouse.firmware import UART_BAUD
+
     frames = capture_frames(a.capture)
-    write, close = open_writer(serial_port=a.serial, baud=a.baud, udp=a.udp, pty=a.pty)
+    write, close = open_writer(serial_port=a.serial, baud=a.baud or UART_BAUD, udp=a.udp,
+                               pty=a.pty)
     try:
         while True:
             stream(frames, write, speed=a.speed)
@@ -473,15 +563,29 @@ def build_parser() -> argparse.ArgumentParser:
                    "where to mount the stations (e.g. scenes/stations/room_4stations.toml)")
     s.set_defaults(func=cmd_occlusion)
 
-    s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")
-    s.add_argument("capture")
+    s = sub.add_parser("decode", help="capture (or libsurvive recording) -> angles, through "
+                       "the firmware's C decoder")
+    s.add_argument("capture", help="capture (.lhc) or libsurvive recording (.rec / .rec.gz)")
     s.add_argument("-o", "--output", required=True, help="angles file to write (.csv)")
+    s.add_argument("--device", help="recording: the device to decode (default: the only one)")
+    s.add_argument("--stations-json", help="recording: libsurvive's config sidecar "
+                   "(lighthouses.json) for the station poses")
     s.add_argument("--allow-truncated", action="store_true",
                    help="exit 0 (with a warning) on a capture whose last frame was cut off")
     s.add_argument("--rig", help="rig file in place of the capture's META (also decodes a "
                    "capture whose every copy of META is damaged)")
     s.add_argument("--stations", help="station file in place of the capture's META (with --rig)")
     s.set_defaults(func=cmd_decode)
+
+    s = sub.add_parser("import-libsurvive", help="libsurvive recording -> per device the open "
+                       "format: angles (our decoder), rig, stations, OOTX, libsurvive's poses")
+    s.add_argument("recording", help="libsurvive .rec or .rec.gz")
+    s.add_argument("-o", "--output", required=True, help="folder to write into")
+    s.add_argument("--device", action="append", help="device to import (repeatable; default: "
+                   "every device with pulses)")
+    s.add_argument("--stations", help="libsurvive's config sidecar (lighthouses.json): station "
+                   "poses, in place of the recording's LH_POSE lines")
+    s.set_defaults(func=cmd_import_libsurvive)
 
     s = sub.add_parser("estimate", help="angles -> node poses (MAP estimate)")
     s.add_argument("angles")
@@ -494,9 +598,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--no-calibration", action="store_true",
                    help="ignore the stations' calibration in the measurement model")
+    s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
+                   "frames, e.g. an imported headset's head or imu) instead of the node frame")
     s.set_defaults(func=cmd_estimate)
 
-    s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")
+    s = sub.add_parser("score", help="poses vs ground truth (the twin's, or a real reference: "
+                       "position-only motion capture): MAE and standard deviation per DoF, "
+                       "Euclidean error, jitter")
     s.add_argument("poses")
     s.add_argument("--truth", required=True, help="truth poses (CSV, t_s,node,x_m,...,qz)")
     s.add_argument("--json", help="also write the result as JSON")
@@ -507,6 +615,19 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the sidecars'; the twin's is 65e-6)")
     s.add_argument("--angles", help="the angles file the poses came from (which angles each "
                    "measurement had; default: the poses' .meta.json)")
+    s.add_argument("--max-gap-s", type=GAP_S, default=0.1,
+                   help="never interpolate the truth across a gap longer than this (s; "
+                   "default 0.1); estimates there are counted as unscored")
+    s.add_argument("--register", choices=["auto", "yes", "no"], default="auto",
+                   help="fit the rigid transform between the two world frames (Arun/Umeyama); "
+                   "auto: when the truth has positions only (motion-capture markers)")
+    s.add_argument("--align", action="store_true",
+                   help="also find the offset between the poses' clock and the truth's")
+    s.add_argument("--marker-offset", metavar="fit|X,Y,Z",
+                   help="where the truth's point (a marker cluster) sits in the node frame, m; "
+                   "fit: fitted with the registration (needs the node to turn)")
+    s.add_argument("--align-search-s", type=SECONDS, default=2.0,
+                   help="--align: search the offset within +- this (s; default 2)")
     s.set_defaults(func=cmd_score)
 
     s = sub.add_parser("paper", help="the paper's single-node experiment: Tables I and II")
@@ -539,6 +660,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True, help="folder for the two runs and calibration.json")
     s.set_defaults(func=cmd_calibration)
 
+    s = sub.add_parser("clock", help="angle error against the receiver's crystal error (ppm), "
+                       "the decoder's clock correction off and on, and the rate it measures")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--ppm", type=PPM, nargs="+", default=[0.0, 20.0, 50.0, 100.0])
+    s.add_argument("--seconds", type=SECONDS, default=1.0)
+    s.add_argument("--seed", type=SEED, default=0)
+    s.add_argument("--out", help="folder for clock.json")
+    s.set_defaults(func=cmd_clock)
+
     s = sub.add_parser("sigma-sweep", help="the likelihood's sigma against accuracy and the "
                        "covariance scale, with and without the upright prior")
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
@@ -567,8 +697,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("compare-libsurvive",
                        help="real pulses from a libsurvive recording through the decoder")
     s.add_argument("recording", help="libsurvive .rec or .rec.gz")
-    s.add_argument("--device", default="HMD")
-    s.add_argument("--json")
+    s.add_argument("--device", default="all", help="a device name, or all (default)")
+    s.add_argument("--poses", action="store_true", help="also estimate the device's poses "
+                   "(stations from the recording) and compare them with libsurvive's POSE lines")
+    s.add_argument("--stations", help="libsurvive's config sidecar (lighthouses.json): station "
+                   "poses in place of the recording's LH_POSE lines")
+    s.add_argument("--json", help="write the comparison as JSON")
     s.set_defaults(func=cmd_compare_libsurvive)
     humanoid = str(DEFAULT_SCENE.parent / "humanoid_2stations.toml")
     s = sub.add_parser("multinode", help="the paper's multi-node experiment (V.B): five nodes "
@@ -599,7 +733,8 @@ def build_parser() -> argparse.ArgumentParser:
     src = s.add_mutually_exclusive_group(required=True)
     src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")
     src.add_argument("--udp", metavar="HOST:PORT", help="listen for UDP datagrams")
-    s.add_argument("--baud", type=BAUD, default=921600)
+    s.add_argument("--baud", type=BAUD, help="serial rate (default: the board's, LH_UART_BAUD "
+                   "in firmware/include/lh_wire.h: 2000000)")
     s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
     s.add_argument("--scene", help="scene whose rig and stations go into the capture "
                    "(default: the jig's hardware stack, scenes/jig.toml)")
@@ -619,7 +754,8 @@ def build_parser() -> argparse.ArgumentParser:
     dst.add_argument("--serial", metavar="PORT")
     dst.add_argument("--udp", metavar="HOST:PORT")
     dst.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its name")
-    s.add_argument("--baud", type=BAUD, default=921600)
+    s.add_argument("--baud", type=BAUD, help="serial rate (default: the board's, LH_UART_BAUD "
+                   "in firmware/include/lh_wire.h: 2000000)")
     s.add_argument("--speed", type=SPEED, default=1.0, help="1 = real time, 0 = as fast as possible")
     s.add_argument("--loop", action="store_true")
     s.set_defaults(func=cmd_stream)

@@ -17,7 +17,8 @@ import numpy as np
 
 from . import limits
 from .errors import InputError
-from .geometry import Calibration, StationPose, look_at_rotation, quat_wxyz_to_rotation
+from .geometry import (CURVE_SIGN, Calibration, StationPose, look_at_rotation,
+                       quat_wxyz_to_rotation)
 
 
 # ---------------------------------------------------------------- reading and field checks
@@ -159,6 +160,10 @@ class Node:
     # that its z axis (the board normal) stays in; None: the estimator's default (60 deg, a
     # board lying face up as on the jig).  A board strapped to a body faces any way but down.
     prior_cone_deg: float | None = None
+    # Named body frames of the node (e.g. an HMD's "head" and "imu"): name -> the frame's
+    # origin and axes in the node frame, {"position": (3,), "quat_wxyz": (4,)}; a pose of the
+    # node frame composed with one is the pose of that frame (node_from_frame).
+    frames: dict = field(default_factory=dict)
 
     @property
     def positions(self) -> np.ndarray:
@@ -195,6 +200,9 @@ class Rig:
         return {"nodes": [{
             "name": n.name, **({"body": n.body} if n.body else {}),
             **({"prior_cone_deg": n.prior_cone_deg} if n.prior_cone_deg is not None else {}),
+            **({"frames": {k: {"position": [float(v) for v in f["position"]],
+                               "quat_wxyz": [float(v) for v in f["quat_wxyz"]]}
+                           for k, f in n.frames.items()}} if n.frames else {}),
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
@@ -204,6 +212,7 @@ class Rig:
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
     out, names = [], {}
     for pf in f.tables("photodiodes"):
+        pf.only(("name", "channel", "position", "normal"))
         normal = pf.vector("normal", 3)
         norm = np.linalg.norm(normal)
         if norm < 1e-9:
@@ -233,16 +242,19 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 
 def parse_rig(doc: dict, path) -> Rig:
-    top = Fields(doc, path, "")
+    top = Fields(doc, path, "").only(("nodes",))
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
+        nf.only(("name", "array", "channel_base", "photodiodes", "body", "prior_cone_deg",
+                 "frames"))
         name = nf.string("name")
         if "/" in name or name in names:
             raise nf.error("name", f"node names must be unique and contain no '/': {name!r}")
         names.add(name)
         if nf.has("array"):  # a shared photodiode-array file, channels offset by channel_base
             array_path = nf.path_to("array")
-            pds = _parse_photodiodes(Fields(read_document(array_path), array_path, ""),
+            pds = _parse_photodiodes(Fields(read_document(array_path), array_path,
+                                            "").only(("photodiodes",)),
                                      nf.integer("channel_base", 0, min=0))
         else:
             pds = _parse_photodiodes(nf, 0)
@@ -259,7 +271,17 @@ def parse_rig(doc: dict, path) -> Rig:
         if body is not None and not isinstance(body, str):
             raise nf.error("body", "expected a string")
         cone = nf.number("prior_cone_deg", min=1.0, max=180.0) if nf.has("prior_cone_deg") else None
-        nodes.append(Node(name, pds, body, cone))
+        frames = {}
+        if nf.has("frames"):
+            ff = nf.table("frames")
+            for fname in ff.t:
+                fr = ff.table(fname).only(("position", "quat_wxyz"))
+                q = fr.vector("quat_wxyz", 4)
+                if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+                    raise fr.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
+                frames[fname] = {"position": fr.vector("position", 3),
+                                 "quat_wxyz": q / np.linalg.norm(q)}
+        nodes.append(Node(name, pds, body, cone, frames))
     return Rig(nodes, str(path))
 
 
@@ -290,6 +312,8 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
+    sf.only(("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
+             "fov_phase_deg"))
     position = sf.vector("position", 3)
     if np.abs(position).max() > limits.ROOM_MAX_M or np.linalg.norm(position) > limits.ROOM_MAX_M:
         raise sf.error("position", f"{np.abs(position).max():.3g} m from the origin: a "
@@ -309,12 +333,18 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
         raise sf.error("quat_wxyz", "missing (give quat_wxyz or look_at)")
     cal = Calibration()
     if sf.has("calibration"):
-        cf = sf.table("calibration")
+        cf = sf.table("calibration").only(Calibration.FIELDS + ("curve_sign",))
         for k in Calibration.FIELDS:
             setattr(cal, k, cf.vector(k, 2, [0.0, 0.0]))
+        # the sign with which this file's curve enters the model (geometry.CURVE_SIGN): +1
+        # libsurvive's and the project's, -1 the Crazyflie's; stored in the project's
+        sign = cf.number("curve_sign", CURVE_SIGN)
+        if sign not in (1.0, -1.0):
+            raise cf.error("curve_sign", f"expected 1 or -1, got {sign:g}")
+        cal.curve = cal.curve * sign * CURVE_SIGN
     ootx = dict(OOTX_DEFAULTS)
     if sf.has("ootx"):
-        of = sf.table("ootx")
+        of = sf.table("ootx").only(OOTX_DEFAULTS)
         for k, default in OOTX_DEFAULTS.items():
             if k == "accel_dir":
                 ootx[k] = [int(v) for v in of.vector(k, 3, default)]
@@ -399,10 +429,18 @@ class Noise:
     jig_position_sigma_m: float = 0.002          # jig fabrication tolerance (paper, V.A)
     jig_angle_sigma_deg: float = 0.3
     calibration: bool = True                    # stations' calibration errors applied
+    # The receiver's own crystal error: its capture timer runs at (1 + ppm 1e-6) times the
+    # nominal rate, while the stations' rotors keep theirs.  A plain crystal is specified to
+    # +-20..50 ppm (e.g. Abracon ABM8: +-20 ppm at 25 C); the real headset capture's clock
+    # runs -6.85 ppm against its stations (the decoder's Decoder.rate_ppm; firmware/DECODER.md
+    # "Clock rate").  Signed: a slow crystal is negative.
+    receiver_clock_ppm: float = 20.0
+
+    SIGNED = ("receiver_clock_ppm",)
 
     @staticmethod
     def ideal() -> "Noise":
-        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0.0)
 
 
 @dataclass
@@ -447,7 +485,9 @@ def _fill(obj, f: Fields):
         if isinstance(v, bool):
             setattr(obj, k, f.boolean(k, v))
         else:
-            setattr(obj, k, f.number(k, v, min=0.0, max=limits.TWIN_MAX.get(k)))
+            hi = limits.TWIN_MAX.get(k)
+            lo = (-hi if hi is not None else None) if k in getattr(obj, "SIGNED", ()) else 0.0
+            setattr(obj, k, f.number(k, v, min=lo, max=hi))
     unknown = set(f.t) - set(vars(obj))
     if unknown:
         raise f.error(sorted(unknown)[0], f"unknown key (known: {', '.join(vars(obj))})")

@@ -15,6 +15,7 @@ a layout change in firmware/include that is not mirrored here fails loudly.
 from __future__ import annotations
 
 import ctypes as ct
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -417,12 +418,6 @@ class FrameReader:
             yield from self.feed(c)
 
     @property
-    def rate_ppm(self) -> float:
-        """The receiver's clock rate against the stations', measured from the slot period
-        (ppm, positive: receiver ticks fast); NaN before it was measured."""
-        return float(_LIB.lh_decoder_rate_ppm(self._state))
-
-    @property
     def stats(self) -> dict:
         s = self._r.stats
         return {n: int(getattr(s, n)) for n in READER_STATS_FIELDS}
@@ -457,3 +452,14 @@ def decode_angles_payload(payload: bytes, n_channels: int, n_stations: int) -> F
     if not _LIB.lh_angles_payload_decode(src, len(payload), raw.ctypes.data):
         raise ValueError("malformed ANGLES payload")
     return _frames_from_raw(raw, n_channels, n_stations)
+
+
+# ---- the board's constants in its headers ------------------------------------------------------
+def header_defines(path) -> dict[str, int]:
+    """The integer `#define LH_...` constants of a firmware header (the one reader of them:
+    twin/board.py uses it for lh_wire.h)."""
+    out = {}
+    for name, value in re.findall(r"^\s*#define\s+(LH_\w+)\s+(0[xX][0-9a-fA-F]+|\d+)[uUlL]*\b",
+                                  Path(path).read_text(encoding="utf-8"), flags=re.M):
+        out[name] = int(value, 0)
+    return out

@@ -252,7 +252,8 @@ def _unit_quaternion(path, line, q) -> None:
 
 @dataclass
 class TruthTrack:
-    """True poses of the nodes over time: per node, times (n,), positions (n,3), quats (n,4)."""
+    """True poses of the nodes over time: per node, times (n,), positions (n,3), quats (n,4)
+    (NaN where the truth has no orientation)."""
 
     nodes: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
 
@@ -270,14 +271,29 @@ def write_truth(path, t_s: np.ndarray, names: list[str], positions: np.ndarray,
 
 
 def read_truth(path) -> TruthTrack:
-    """The truth file; raises InputError naming the line and column of a bad cell."""
+    """Truth poses; the quaternion columns may be absent or empty (position-only truth, e.g.
+    motion-capture markers): the quaternion is then NaN.  Raises InputError naming the line
+    and column of a bad cell."""
     per: dict[str, list] = {}
-    for line, row in _rows(path, TRUTH_COLUMNS):
+    quat_cols = None
+    for line, row in _rows(path, TRUTH_COLUMNS[:5]):
+        if quat_cols is None:
+            quat_cols = [c for c in TRUTH_COLUMNS[5:] if c in row]
+            if quat_cols and len(quat_cols) != 4:
+                raise InputError(path, "header", f"quaternion columns: give all of qw,qx,qy,qz "
+                                 f"or none (found {','.join(quat_cols)})")
         vals = [_cell(path, line, row, "t_s", float, *T_RANGE)] \
-            + [_cell(path, line, row, c, float, *POS_RANGE) for c in ("x_m", "y_m", "z_m")] \
-            + [_cell(path, line, row, c, float) for c in ("qw", "qx", "qy", "qz")]
-        _unit_quaternion(path, line, vals[4:])
-        per.setdefault(_text(path, line, row, "node"), []).append(vals)
+            + [_cell(path, line, row, c, float, *POS_RANGE) for c in ("x_m", "y_m", "z_m")]
+        empty = [not (row.get(c) or "").strip() for c in quat_cols]
+        if quat_cols and not all(empty):
+            if any(empty):
+                raise InputError(path, f"line {line}, columns qw..qz",
+                                 "give all four quaternion cells or none")
+            q = np.array([_cell(path, line, row, c, float) for c in quat_cols])
+            _unit_quaternion(path, line, q)
+        else:
+            q = np.full(4, np.nan)
+        per.setdefault(_text(path, line, row, "node"), []).append(vals + list(q))
     if not per:
         raise InputError(path, None, "no rows")
     nodes = {}
@@ -285,6 +301,8 @@ def read_truth(path) -> TruthTrack:
         a = np.array(rows)
         order = np.argsort(a[:, 0], kind="stable")
         a = a[order]
+        keep = np.append(np.diff(a[:, 0]) > 0, True)   # one sample per time: the last
+        a = a[keep]
         nodes[name] = (a[:, 0], a[:, 1:4], a[:, 4:8])
     return TruthTrack(nodes)
 

@@ -67,6 +67,9 @@ TIME_MAX_S = 7 * 86400.0
 SPEED_MAX = 1000.0
 #: Serial ports: 50 baud (the slowest standard rate) to 12 Mbaud (FTDI FT232H).
 BAUD_MIN, BAUD_MAX = 50, 12_000_000
+#: A receiver crystal's error: +-20..100 ppm for the parts in use (lighthouse-v1.md); 1000 ppm
+#: (0.1%) is a broken oscillator, not a tolerance.
+CLOCK_PPM_MAX = 1000.0
 #: Counts given on the command line (measurements, trials, frames): memory stays bounded.
 COUNT_MAX = 10_000_000
 #: Seeds: numpy's SeedSequence takes any non-negative integer; keep them printable.
@@ -110,4 +113,5 @@ TWIN_MAX = {
     "sweep_width_max_s": 1e-3,
     "sync_delay_max_s": 1e-3,
     "sync_width_short_s": 1e-3,
+    "receiver_clock_ppm": CLOCK_PPM_MAX,
 }
