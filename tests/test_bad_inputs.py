@@ -213,6 +213,10 @@ CASES = {
     "paper --measurements 0": (lambda d, b: ["paper", "--out", d / "p", "--measurements", "0"], 2, "--measurements"),
     "decode --rig without --stations": (lambda d, b: ["decode", b / "run.lhc", "-o", d / "a.csv", "--rig", SCENES / "rigs" / "hardware_stack.toml"], 2, "--stations"),
     "record --udp not host:port": (lambda d, b: ["record", "--udp", "nonsense", "-o", d / "r.lhc", "--frames", "1"], 2, "--udp"),
+    "score --max-gap-s -1": (lambda d, b: ["score", b / "poses.csv", "--truth", b / "run.truth.csv", "--max-gap-s", "-1"], 2, "--max-gap-s"),
+    "clock --ppm 1e9": (lambda d, b: ["clock", "--ppm", "1e9"], 2, "--ppm"),
+    "clock --seconds nan": (lambda d, b: ["clock", "--seconds", "nan"], 2, "--seconds"),
+    "scene receiver clock 1e9 ppm": (lambda d, b: ["simulate", scene_copy(d, extra="receiver_clock_ppm = 1e9\n"), "-o", d / "s.lhc"], 2, "receiver_clock_ppm"),
     # -- nothing recorded is lost: exit 2 before any work
     "decode -o its own capture": (lambda d, b: ["decode", b / "run.lhc", "-o", b / "run.lhc"], 2, "is the input"),
     "estimate -o its own angles": (lambda d, b: ["estimate", b / "run.csv", "-o", b / "run.csv"], 2, "is the input"),
@@ -302,6 +306,9 @@ CASES = {
     "recording negative channel": (lambda d, b: ["compare-libsurvive", rec_file(d, REC_OK + "0.2 HMD C -1 5000 100\n")], 2, "line 51"),
     "recording concatenated with itself": (lambda d, b: ["compare-libsurvive", rec_file(d, REC_OK * 2)], 2, "concatenated"),
     "recording garbage": (lambda d, b: ["compare-libsurvive", (lambda p: (p.write_bytes(b"\x1f\x8b" + bytes(100)), p)[1])(d / "g.rec.gz")], 2, "g.rec.gz"),
+    "decode a recording with --rig": (lambda d, b: ["decode", rec_file(d, REC_OK), "-o", d / "a.csv", "--rig", SCENES / "rigs" / "hardware_stack.toml", "--stations", SCENES / "stations" / "jig_2stations.toml"], 2, "--rig"),
+    "decode a recording -o the recording": (lambda d, b: ["decode", rec_file(d, REC_OK), "-o", d / "r.rec"], 2, "is the input"),
+    "import-libsurvive missing": (lambda d, b: ["import-libsurvive", d / "none.rec", "-o", d / "imp"], 2, "none.rec"),
     "recording missing": (lambda d, b: ["compare-libsurvive", d / "none.rec"], 2, "none.rec"),
 }
 
