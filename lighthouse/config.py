@@ -386,8 +386,8 @@ def read_sidecar(path) -> dict:
     f = Fields(doc, path, "")
     if f.has("rig"):
         f.table("rig")
-    if f.has("stations") and not isinstance(doc["stations"], list):
-        raise f.error("stations", "expected an array")
+    if doc.get("stations") is not None and not isinstance(doc["stations"], list):
+        raise f.error("stations", "expected an array (or null)")
     if doc.get("angle_noise_sigma_rad") is not None:
         f.number("angle_noise_sigma_rad", min=0.0, max=limits.ANGLE_SIGMA_MAX_RAD)
     if doc.get("angles") is not None:

@@ -171,7 +171,7 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
     want = None if devices is None else set(devices)
     per: dict[str, dict] = {}
     order, lh_poses, has_pulses = [], {}, {}     # has_pulses: an ordered set
-    last_t = -np.inf
+    last_t: dict[str, float] = {}
 
     def dev_data(dev):
         d = per.get(dev)
@@ -190,10 +190,11 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
                 except ValueError:
                     raise InputError(path, f"line {lineno}", f"the first field is a time in s, "
                                      f"got {parts[0][:20]!r}") from None
-                if t < last_t - TIME_BACK_MAX_S:
-                    raise InputError(path, f"line {lineno}", f"time goes back from {last_t:g} "
-                                     f"to {t:g} s: recordings concatenated? split them")
-                last_t = max(last_t, t)
+                before = last_t.get(dev, -np.inf)   # per device: a file may hold them in turn
+                if t < before - TIME_BACK_MAX_S:
+                    raise InputError(path, f"line {lineno}", f"{dev}: time goes back from "
+                                     f"{before:g} to {t:g} s: recordings concatenated? split them")
+                last_t[dev] = max(before, t)
                 if dev not in order:
                     order.append(dev)
                 if kind == "LH_POSE":
