@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 from dataclasses import dataclass
@@ -182,6 +183,7 @@ def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress
         rows.append(row)
         bar.update()
     bar.close()
+    shutil.rmtree(tmp, ignore_errors=True)
 
     def summary(sel):
         present = sum(r["present"] for r in sel)
