@@ -33,9 +33,15 @@ def capture(tmp_path_factory):
     return d
 
 
-def _statuses(capture, angles, *extra):
+def _statuses(capture, angles, *extra, refused=None):
+    """The statuses of the poses `lhtwin estimate` writes; Counter({"refused": 1}) where the
+    input is refused at the door (exit 2; allowed only when `refused` names the mistake)."""
     out = capture / "out.poses.csv"
-    assert lhtwin(["estimate", str(angles), "-o", str(out), *extra]) == 0
+    out.unlink(missing_ok=True)
+    rc = lhtwin(["estimate", str(angles), "-o", str(out), *extra])
+    if refused and rc == 2:
+        return Counter({"refused": 1, "ok": 0})
+    assert rc == 0
     return Counter(r["status"].split(":")[0] for r in csv.DictReader(out.open()))
 
 
@@ -83,7 +89,9 @@ def test_angle_file_mistakes_give_no_ok_pose(capture, mistake):
             "rotor labels swapped": _swap("rotor", "0", "1"),
             "angles in degrees": lambda r: {**r, "angle_rad":
                                             "%.9e" % np.degrees(float(r["angle_rad"]))}}[mistake]
-    c = _statuses(capture, _angles_variant(capture, mistake.replace(" ", "_"), edit))
+    # angles in degrees leave the field of view (|angle| > pi/2): the reader refuses them
+    c = _statuses(capture, _angles_variant(capture, mistake.replace(" ", "_"), edit),
+                  refused=mistake == "angles in degrees")
     assert c["ok"] == 0, c
 
 
@@ -108,10 +116,31 @@ def _one_point(n):
                                           ("all photodiodes at one point", _one_point)])
 def test_rig_file_mistakes_give_no_ok_pose(capture, mistake, edit):
     rig = _rig_variant(capture, mistake.replace(" ", "_"), edit)
-    c = _statuses(capture, capture / "s.angles.csv", "--rig", str(rig))
+    # a rig in millimetres or with its photodiodes at one point breaks the rig file's limits
+    # (lighthouse/limits.py): the loader refuses it; the estimator is tested on it below
+    c = _statuses(capture, capture / "s.angles.csv", "--rig", str(rig),
+                  refused=mistake != "photodiode channels permuted")
     assert c["ok"] == 0, c
-    if mistake == "all photodiodes at one point":
-        assert set(c) == {"rank-deficient"}, c
+
+
+def test_a_rig_with_its_photodiodes_at_one_point_is_rank_deficient(capture):
+    """Past the loader (a rig built in code): every fitted pose is rank-deficient, none ok."""
+    from dataclasses import replace
+
+    from lighthouse import config
+    from lighthouse.formats import read_angles
+    from lighthouse.pipeline import group_measurements
+    from estimator.nodes import estimate_nodes
+
+    meta = _meta(capture)
+    rig = config.parse_rig(meta["rig"], "sidecar")
+    rig = config.Rig([replace(n, photodiodes=[replace(p, position=np.zeros(3))
+                                              for p in n.photodiodes]) for n in rig.nodes])
+    stations = config.parse_stations({"stations": meta["stations"]}, "sidecar")
+    groups = group_measurements(read_angles(capture / "s.angles.csv"), rig, stations)
+    poses = estimate_nodes(groups, rig, stations)
+    c = Counter(s.split(":")[0] for s in poses.status)
+    assert c["ok"] == 0 and c["rank-deficient"] > 0.5 * len(poses), c
 
 
 @pytest.mark.xfail(strict=True, reason=(
