@@ -67,3 +67,11 @@ def fan_out(fn: Callable, items: Sequence | Iterable, *, client=None,
         if progress is not None:
             progress(1)
     return out
+
+
+def on_every_worker(client, fn: Callable, *args) -> list:
+    """fn(*args) once on every worker of the client (in this process when there is none):
+    to build per-process state, e.g. a study's model, before the timed work starts."""
+    if client is None:
+        return [fn(*args)]
+    return list(client.run(fn, *args).values())

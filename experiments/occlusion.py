@@ -89,8 +89,6 @@ def determinability(vis, node_index: int, model, columns: np.ndarray):
     """Per complete cycle of node `node_index`: (cycle starts, n_angles, determinable,
     sv ratio).  model: the estimator's MeasurementModel of the node; columns[s] = the
     model's column of station index s (-1: not in the model)."""
-    from estimator.api import RANK_RTOL
-
     S2 = 2 * vis.n_stations
     cyc = vis.cycle
     first = cyc[0] if len(cyc) else 0
@@ -116,16 +114,25 @@ def determinability(vis, node_index: int, model, columns: np.ndarray):
     pos = nt.positions[k, node_index]
     rot = quat_wxyz_to_rotation(nt.quats[k, node_index]).as_matrix()
     _, jac = model.predict_with_jacobian(pos, rot)                      # (c, P, S, 2, 6)
-    jac = jac * mask[..., None]                                         # absent rows: zero
-    jac = jac.reshape(n_c, -1, 6).copy()
-    jac[:, :, :3] *= model.array_scale_m
-    sv = np.linalg.svd(jac, compute_uv=False) if n_c else np.zeros((0, 6))
+    n_ang, ok, ratio = rank_test(model, jac, mask)
+    return t_cycle[full], n_ang[full], ok[full], ratio[full]
+
+
+def rank_test(model, jac: np.ndarray, mask: np.ndarray):
+    """The estimator's determinability test, batched: jac (c, P, S, 2, 6) the model's
+    Jacobians at the true poses, mask (c, P, S, 2) the angles present -> (n_angles (c,),
+    determinable (c,), smallest / largest scaled singular value (c,), 0 below 6 angles)."""
+    from estimator.api import RANK_RTOL
+
+    n_c = len(mask)
+    j = (jac * mask[..., None]).reshape(n_c, -1, 6)                     # absent rows: zero
+    j[:, :, :3] *= model.array_scale_m
+    sv = np.linalg.svd(j, compute_uv=False) if n_c else np.zeros((0, 6))
     n_ang = mask.reshape(n_c, -1).sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         ratio = np.where(sv[:, 0] > 0, sv[:, -1] / sv[:, 0], 0.0)
     ratio = np.where(n_ang >= 6, ratio, 0.0)
-    ok = (n_ang >= 6) & (ratio >= RANK_RTOL)
-    return t_cycle[full], n_ang[full], ok[full], ratio[full]
+    return n_ang, (n_ang >= 6) & (ratio >= RANK_RTOL), ratio
 
 
 def occlusion_study(scene: config.Scene, motion, seconds: float | None = None, seed: int = 0,

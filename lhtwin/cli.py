@@ -81,6 +81,16 @@ def cmd_occlusion(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- place
+def cmd_place(a) -> int:
+    from experiments.placement.report import run_place
+
+    with _progress(a.budget, "layouts", "layout") as bar:
+        run_place(a.problem, a.out, workers=a.workers, scheduler=a.scheduler, seed=a.seed,
+                  budget=a.budget, optimiser=a.optimiser, force=a.force, progress=bar.update)
+    return 0
+
+
 # ---------------------------------------------------------------- decode
 def cmd_decode(a) -> int:
     from lighthouse.capture import read_capture
@@ -355,6 +365,21 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--stations", help="a station file in place of the scene's: compare "
                    "where to mount the stations (e.g. scenes/stations/room_4stations.toml)")
     s.set_defaults(func=cmd_occlusion)
+
+    s = sub.add_parser("place", help="where to mount the stations: search layouts for coverage "
+                       "and CRLB precision on the moving body (docs/placement.md)")
+    s.add_argument("problem", help="placement problem (TOML), e.g. scenes/placement/room_2stations.toml")
+    s.add_argument("--out", required=True, help="output folder")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local Dask cluster of N worker processes "
+                   "(default: the machine's cores; 0: in this process)")
+    g.add_argument("--scheduler", help="a running Dask scheduler's address (tcp://host:8786)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--budget", type=int, default=2000, help="layouts to evaluate (whole "
+                   "generations; default 2000)")
+    s.add_argument("--optimiser", choices=("cmaes", "de"), help="default: the problem's")
+    s.add_argument("--force", action="store_true", help="overwrite existing output files")
+    s.set_defaults(func=cmd_place)
 
     s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")
     s.add_argument("capture")

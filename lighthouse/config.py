@@ -299,6 +299,26 @@ def stations_to_dict(stations: list[Station]) -> dict:
     return {"stations": [s.to_dict() for s in stations]}
 
 
+def stations_to_toml(stations: list[Station], comment: str = "") -> str:
+    """A station file (the format load_stations reads) holding these stations exactly:
+    position, orientation as quat_wxyz, calibration, OOTX fields and laser-on phase."""
+    def vec(v):
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]"
+    lines = [f"# {c}" if c else "#" for c in comment.splitlines()] if comment else []
+    for st in stations:
+        d = st.to_dict()
+        lines += ["", "[[stations]]", f"name = {json.dumps(st.name)}", f"index = {st.index}",
+                  f"position = {vec(d['position'])}", f"quat_wxyz = {vec(d['quat_wxyz'])}",
+                  f"fov_phase_deg = {vec(st.fov_phase_deg)}", "", "[stations.calibration]"]
+        lines += [f"{k} = {vec(v)}" for k, v in d["calibration"].items()]
+        lines += ["", "[stations.ootx]"]
+        for k, v in st.ootx.items():
+            if k in OOTX_DEFAULTS:
+                lines.append(f"{k} = [{', '.join(str(int(x)) for x in v)}]" if k == "accel_dir"
+                             else f"{k} = {int(v)}")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
 # ---------------------------------------------------------------- the twin's error sources
 @dataclass
 class Optics:
