@@ -23,6 +23,7 @@ believes (twin.world.believed_stations): the plan is scored as surveyed, without
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 
@@ -78,27 +79,34 @@ def _stat(v: np.ndarray, q: float) -> float:
 class Evaluator:
     """The problem's scene, motions and body samples, ready to score layouts."""
 
-    def __init__(self, problem: Problem):
-        from estimator import MeasurementModel  # noqa: F401  (fail early if missing)
+    def __init__(self, problem: Problem, scene: config.Scene | None = None, motions=None):
+        """scene, motions: in place of the problem's (tests): a Scene, and a list of
+        (motion, seconds), motion anything with name and qpos(model, times)."""
         from twin.coverage import LayoutCaster, body_samples
         from twin.motion import load_model, load_motion
 
         self.problem = problem
-        self.scene = config.load_scene(problem.scene)
+        self.scene = scene or config.load_scene(problem.scene)
         if len(self.scene.stations) < problem.n_stations:
             raise InputError(problem.path, "problem.stations",
                              f"{problem.n_stations} stations, but the scene "
-                             f"{problem.scene.name} has {len(self.scene.stations)} to take "
-                             "names, indices and calibration from")
+                             f"{Path(self.scene.path).name} has {len(self.scene.stations)} "
+                             "to take names, indices and calibration from")
         self.templates = self.scene.stations[:problem.n_stations]
         noise = self.scene.noise
         self.sigma_rad = noise.sweep_angle_sigma_rad or Noise().sweep_angle_sigma_rad
         self.rig = self.scene.rig
+        if motions is None:
+            motions = []
+            for spec in problem.motions:
+                motion = load_motion(spec.path)
+                motions.append((motion, spec.seconds if spec.seconds is not None
+                                else motion.duration_s))
         self.motions = []      # (name, seconds, BodySamples, LayoutCaster)
-        for spec in problem.motions:
-            motion = load_motion(spec.path)
-            seconds = float(spec.seconds if spec.seconds is not None else motion.duration_s)
-            model = load_model(self.scene.mjcf, motion)
+        for motion, seconds in motions:
+            seconds = float(seconds)
+            model = load_model(self.scene.mjcf, motion if getattr(motion, "props", None)
+                               else None)
             n = max(1, int(np.floor(seconds * problem.sample_hz + 1e-9)))
             times = (np.arange(n) + 0.5) / problem.sample_hz
             self.motions.append((motion.name, seconds,
@@ -200,9 +208,3 @@ def evaluate_chunk(task) -> list[dict]:
 def warm(problem: Problem) -> int:
     """Build the worker's evaluator before the clock starts."""
     return len(evaluator_for(problem).motions)
-
-
-def with_stations(problem: Problem, stations: list[Station]) -> list[Station]:
-    """The templates' identities on given poses (e.g. a station file's)."""
-    ev = evaluator_for(problem)
-    return [replace(t, pose=s.pose) for t, s in zip(ev.templates, stations)]

@@ -49,9 +49,9 @@ def layout_doc(metrics: dict, stations) -> dict:
 def precision_map(ev: Evaluator, stations, n: int = MAP_GRID, headings: int = MAP_HEADINGS):
     """CRLB position sigma (mm) of the rig's first node, worn as in the first motion's first
     sample, at every point of a horizontal grid over the capture volume (at the height of
-    that node's sample), the body turned to `headings` headings: the median over headings
-    (NaN where fewer than half are determinable).  Free space: no body occludes here.
-    -> (xs (n,), ys (n,), sigma (n, n) [y, x], z)."""
+    that node's sample), the body turned to `headings` headings.  Free space: no body
+    occludes here.  -> (xs (n,), ys (n,), median sigma over the determinable headings (n, n)
+    [y, x] (NaN: none), fraction of headings determinable (n, n), z)."""
     from scipy.spatial.transform import Rotation
 
     from estimator import MeasurementModel
@@ -69,7 +69,7 @@ def precision_map(ev: Evaluator, stations, n: int = MAP_GRID, headings: int = MA
     gx, gy = np.meshgrid(xs, ys)
     pts = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], axis=1)          # (G, 3)
     psi = 2 * np.pi * np.arange(headings) / headings
-    rots = Rotation.from_euler("z", psi[:, None]).as_matrix() @ R0                           # (H, 3, 3)
+    rots = Rotation.from_euler("z", psi[:, None]).as_matrix() @ R0                 # (H, 3, 3)
     G, H = len(pts), headings
     pos = np.repeat(pts, H, axis=0)
     rot = np.tile(rots, (G, 1, 1))
@@ -85,49 +85,63 @@ def precision_map(ev: Evaluator, stations, n: int = MAP_GRID, headings: int = MA
     _, jac = model.predict_with_jacobian(pos, rot)
     _, ok, _ = rank_test(model, jac, mask)
     sig, _ = crlb_sigmas(jac, mask, ok, ev.sigma_rad)
-    sig = sig.reshape(G, H)
-    med = np.median(sig, axis=1)
-    med = np.where(np.isfinite(med), med, np.nan)
-    return xs, ys, med.reshape(n, n), z
+    sig = np.where(np.isfinite(sig), sig, np.nan).reshape(G, H)
+    with np.errstate(all="ignore"):
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(sig, axis=1)
+    frac = ok.reshape(G, H).mean(axis=1)
+    return xs, ys, med.reshape(n, n), frac.reshape(n, n), z
 
 
 def plot_precision_maps(ev: Evaluator, layouts: dict, path) -> None:
+    """Per layout (columns): the median CRLB over the determinable headings (top) and the
+    fraction of headings at which the node is determinable (bottom)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
     maps = {k: precision_map(ev, st) for k, st in layouts.items()}
-    vals = np.concatenate([m[2][np.isfinite(m[2])] for m in maps.values()] + [np.ones(1)])
-    norm = LogNorm(vmin=max(1e-3, float(np.nanmin(vals))), vmax=float(np.nanmax(vals)))
+    vals = np.concatenate([m[2][np.isfinite(m[2])] for m in maps.values()])
+    if not len(vals):
+        vals = np.array([1.0])
+    norm = LogNorm(vmin=float(vals.min()), vmax=max(float(vals.max()), float(vals.min()) * 1.01))
     p = ev.problem
-    fig, axes = plt.subplots(1, len(maps), figsize=(6.2 * len(maps), 4.6), squeeze=False)
-    for ax, (name, (xs, ys, sig, z)) in zip(axes[0], maps.items()):
-        ax.set_facecolor("#bdbdbd")
-        im = ax.pcolormesh(xs, ys, sig, norm=norm, cmap="viridis_r", shading="nearest")
-        (x0, y0, _), (x1, y1, _) = p.room.min_m, p.room.max_m
-        ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "k-", lw=1)
-        for b in p.keep_out:
-            ax.add_patch(plt.Rectangle(b.min_m[:2], b.max_m[0] - b.min_m[0],
-                                       b.max_m[1] - b.min_m[1], fill=False, ls="--", ec="r"))
-        for s in layouts[name]:
-            q = s.pose.position
-            f = s.pose.rotation.as_matrix()[:, 0]
-            ax.plot(q[0], q[1], "ks")
-            ax.annotate(f"{s.name} {q[2]:.1f} m", q[:2], textcoords="offset points",
-                        xytext=(4, 4), fontsize=8)
-            ax.arrow(q[0], q[1], 0.6 * f[0], 0.6 * f[1], head_width=0.1, color="k")
-        ax.set_aspect("equal")
-        ax.set_xlim(x0 - 0.2, x1 + 0.2)
-        ax.set_ylim(y0 - 0.2, y1 + 0.2)
-        ax.set_title(f"{name}: median over {MAP_HEADINGS} headings, z = {z:.2f} m", fontsize=9)
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
-        fig.colorbar(im, ax=ax, label=f"CRLB position sigma, {ev.rig.nodes[0].name} node (mm)")
-    fig.suptitle("Position precision over the capture volume (free space; grey: not "
-                 "determinable at half the headings)", fontsize=10)
+    fig, axes = plt.subplots(2, len(maps), figsize=(6.2 * len(maps), 8.6), squeeze=False)
+    for col, (name, (xs, ys, sig, frac, z)) in enumerate(maps.items()):
+        for row, (data, kw, label) in enumerate((
+                (sig, {"norm": norm, "cmap": "viridis_r"},
+                 f"CRLB position sigma (mm), median over determinable headings"),
+                (frac, {"vmin": 0, "vmax": 1, "cmap": "magma"},
+                 f"fraction of {MAP_HEADINGS} headings determinable"))):
+            ax = axes[row, col]
+            ax.set_facecolor("#bdbdbd")
+            im = ax.pcolormesh(xs, ys, data, shading="nearest", **kw)
+            (x0, y0, _), (x1, y1, _) = p.room.min_m, p.room.max_m
+            ax.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "k-", lw=1)
+            for b in p.keep_out:
+                ax.add_patch(plt.Rectangle(b.min_m[:2], b.max_m[0] - b.min_m[0],
+                                           b.max_m[1] - b.min_m[1], fill=False, ls="--", ec="r"))
+            for s in layouts[name]:
+                q = s.pose.position
+                f = s.pose.rotation.as_matrix()[:, 0]
+                ax.plot(q[0], q[1], "ks")
+                ax.annotate(f"{s.name} {q[2]:.1f} m", q[:2], textcoords="offset points",
+                            xytext=(4, 4), fontsize=8)
+                ax.arrow(q[0], q[1], 0.6 * f[0], 0.6 * f[1], head_width=0.1, color="k")
+            ax.set_aspect("equal")
+            ax.set_xlim(x0 - 0.3, x1 + 0.3)
+            ax.set_ylim(y0 - 0.3, y1 + 0.3)
+            ax.set_title(f"{name}, {ev.rig.nodes[0].name} node at z = {z:.2f} m", fontsize=9)
+            ax.set_xlabel("x (m)")
+            ax.set_ylabel("y (m)")
+            fig.colorbar(im, ax=ax, label=label, shrink=0.8)
+    fig.suptitle("Over the capture volume, the body turned to every heading (free space: no "
+                 "occlusion; grey: never determinable)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
