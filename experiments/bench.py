@@ -73,6 +73,11 @@ def run(what: str, args) -> dict:
                          seconds=args.seconds or 20.0)
         print(format_bench(res))
         return res
+    if what == "placement":
+        from .placement.bench import bench_placement, format_bench
+        res = bench_placement(getattr(args, "scene", None), seconds=args.seconds or 10.0)
+        print(format_bench(res))
+        return res
     if what == "solvers":
         from estimator import bench_solvers
         return bench_solvers()

@@ -461,12 +461,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin"])
-    s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "placement"])
+    s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement: a placement "
+                   "problem (default scenes/placement/room_2stations.toml)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
     s.add_argument("--seconds", type=float, default=None,
-                   help="simulated seconds (pipeline: 5, twin: 20 by default)")
+                   help="simulated seconds (pipeline: 5, twin: 20, placement: 10 s of gait "
+                   "by default)")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("compare-libsurvive",

@@ -13,7 +13,8 @@ reach, and per node and sample:
   1-sigma 3-D error, the same at every pose, unlike per-Euler-angle sigmas);
 - **longest blind**: the longest run of samples in which the node is not determinable
   (experiments.occlusion.longest_blind on the sample times).
-Aggregates: determinable_fraction over all node-samples of all motions; median and 95th
+Aggregates: determinable_fraction over all node-samples of all motions (and per motion: the
+score's coverage term averages these with the motions' weights); median and 95th
 percentile of the CRLBs over the determinable node-samples; longest_blind_s over nodes and
 motions; the score is problem.Weights' formula.
 
@@ -66,7 +67,7 @@ def score_of(m: dict, w: Weights) -> float:
     """problem.Weights' formula on a metrics dict (inf precision: the full penalty)."""
     def sat(v, ref):
         return 1.0 if not np.isfinite(v) else v / (v + ref)
-    return float(w.determinable * m["determinable_fraction"]
+    return float(w.determinable * m["coverage"]
                  - w.blind * sat(m["longest_blind_s"], w.blind_ref_s)
                  - w.position * sat(m["p95_position_crlb_mm"], w.position_ref_mm)
                  - w.orientation * sat(m["p95_orientation_crlb_deg"], w.orientation_ref_deg))
@@ -141,8 +142,9 @@ class Evaluator:
     def metrics(self, per: dict) -> dict:
         """A layout's metrics from node_samples' dict (METRIC_KEYS, the 95th percentile of
         the orientation CRLB and per node fraction and longest blind)."""
-        ok_all, pos, ori, nodes = [], [], [], {}
+        ok_all, pos, ori, nodes, motions = [], [], [], {}, {}
         for name, seconds, smp, _ in self.motions:
+            motions[name] = float(np.mean([per[(name, n)].determinable for n in self.node_names]))
             for node in self.node_names:
                 ns = per[(name, node)]
                 ok_all.append(ns.determinable)
@@ -161,7 +163,12 @@ class Evaluator:
              "p95_orientation_crlb_deg": _stat(ori, 95),
              "longest_blind_s": max(d["longest_blind_s"] for d in nodes.values()),
              "nodes": {n: {"determinable_fraction": d["determinable"] / max(d["samples"], 1),
-                           "longest_blind_s": d["longest_blind_s"]} for n, d in nodes.items()}}
+                           "longest_blind_s": d["longest_blind_s"]} for n, d in nodes.items()},
+             "motions": motions}
+        w = np.array([spec.weight for spec in self.problem.motions] or [1.0] * len(motions))
+        if len(w) != len(motions) or w.sum() <= 0:
+            w = np.ones(len(motions))
+        m["coverage"] = float(np.dot(w, list(motions.values())) / w.sum())
         m["score"] = score_of(m, self.problem.weights)
         return m
 

@@ -25,6 +25,7 @@ OPTIMISERS = ("cmaes", "de")
 class MotionSpec:
     path: Path
     seconds: float | None          # None: the motion's duration
+    weight: float = 1.0            # its share of the score's coverage term
 
 
 @dataclass(frozen=True)
@@ -59,11 +60,12 @@ class Mount:
 
 @dataclass(frozen=True)
 class Weights:
-    """score = determinable * fraction - blind * b / (b + blind_ref_s)
+    """score = determinable * coverage - blind * b / (b + blind_ref_s)
                - position * p / (p + position_ref_mm) - orientation * o / (o + orientation_ref_deg)
-    b: longest undeterminable interval of any node (s); p, o: 95th percentile position and
+    coverage: the motions' determinable fractions, averaged with the motions' weights; b:
+    longest undeterminable interval of any node (s); p, o: 95th percentile position and
     orientation CRLB over the determinable node-samples (mm, deg)."""
-    determinable: float = 1.0
+    determinable: float = 4.0
     blind: float = 0.25
     blind_ref_s: float = 0.5
     position: float = 0.25
@@ -147,7 +149,7 @@ def load_problem(path) -> Problem:
 
     motions = []
     for mf in top.tables("motions"):
-        _known(mf, {"motion", "seconds"})
+        _known(mf, {"motion", "seconds", "weight"})
         name = mf.string("motion")
         cand = Path(path).parent / name
         try:
@@ -155,7 +157,8 @@ def load_problem(path) -> Problem:
         except InputError as e:
             raise mf.error("motion", e.message) from None
         seconds = mf.number("seconds", min=0.1) if mf.has("seconds") else None
-        motions.append(MotionSpec(Path(mpath).resolve(), seconds))
+        motions.append(MotionSpec(Path(mpath).resolve(), seconds,
+                                  mf.number("weight", 1.0, min=0.0)))
 
     rf = top.table("room")
     room = _box(rf, {"walls", "keep_out"})
