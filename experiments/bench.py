@@ -78,6 +78,9 @@ def run(what: str, args) -> dict:
         res = bench_placement(getattr(args, "scene", None), seconds=args.seconds or 10.0)
         print(format_bench(res))
         return res
+    if what == "place-optimisers":
+        from .placement.bench import compare_optimisers
+        return compare_optimisers(getattr(args, "scene", None))
     if what == "solvers":
         from estimator import bench_solvers
         return bench_solvers()

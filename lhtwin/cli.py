@@ -461,9 +461,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin", "placement"])
-    s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement: a placement "
-                   "problem (default scenes/placement/room_2stations.toml)")
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "placement",
+                                          "place-optimisers"])
+    s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement, place-optimisers: "
+                   "a placement problem (default scenes/placement/room_2stations.toml)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
     s.add_argument("--seconds", type=float, default=None,

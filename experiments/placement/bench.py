@@ -89,3 +89,34 @@ def format_bench(r: dict) -> str:
         f"(the objective is {r['speedup_vs_occlusion_study']:.0f}x faster)",
         f"  Dask 1 worker  {d['1']:8.0f} layouts/min",
         f"  Dask 2 workers {d['2']:8.0f} layouts/min  (speed-up {r['dask_speedup_2_vs_1']:.2f})"])
+
+
+def compare_optimisers(problem_path=None, budget: int = 800, seeds=(0, 1, 2),
+                       workers: int | None = None) -> dict:
+    """CMA-ES against differential evolution at the same budget, per seed: the best score
+    and its coverage, and the layouts each needed to reach 99 % of the better final score."""
+    from ..fanout import cluster
+    from .problem import load_problem
+    from .search import run_search
+
+    problem = load_problem(problem_path or DEFAULT_PROBLEM)
+    runs = {"cmaes": [], "de": []}
+    with cluster(workers) as client:
+        for seed in seeds:
+            for opt in runs:
+                h = run_search(problem, client=client, seed=seed, budget=budget, optimiser=opt)
+                runs[opt].append(h)
+    out = {"problem": str(problem.path), "budget": budget, "seeds": list(seeds)}
+    for opt, hs in runs.items():
+        out[opt] = {"best_score": [h.best["score"] for h in hs],
+                    "coverage": [h.best["coverage"] for h in hs],
+                    "layouts": [h.evaluated for h in hs]}
+    for i in range(len(seeds)):
+        target = max(runs["cmaes"][i].best["score"], runs["de"][i].best["score"])
+        for opt in runs:
+            best = np.maximum.accumulate(runs[opt][i].scores)
+            hit = np.flatnonzero(best >= target - 0.01 * abs(target))
+            out[opt].setdefault("layouts_to_99pct", []).append(int(hit[0]) + 1 if len(hit)
+                                                                else None)
+    out["mean_best_score"] = {opt: float(np.mean(out[opt]["best_score"])) for opt in runs}
+    return out
