@@ -277,7 +277,8 @@ def test_place_command_writes_the_folder_and_refuses_to_overwrite(tmp_path):
     assert doc["best"]["score"] >= doc["baseline"]["score"]
     st = config.load_stations(out / "stations.toml")
     assert [s.pose.position.tolist() for s in st] == [s["position"] for s in doc["best"]["stations"]]
-    for f in ("precision_map.png", "progress.png", "best_gait_in_place.rrd", "twin_check.json"):
+    for f in ("precision_map.png", "progress.png", "best_gait_in_place.rrd", "twin_check.json",
+              "baseline_stations.toml"):
         assert (out / f).stat().st_size > 0
     before = (out / "placement.json").read_bytes()
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path)

@@ -56,16 +56,25 @@ def bench_placement(problem_path=None, seconds: float | None = 10.0, layouts: in
         occlusion_study(scene, motion, problem.motions[0].seconds, seed=seed)
     ref_per_layout = (time.perf_counter() - t0) / reference_layouts
 
-    dask = {}
-    for workers in (1, 2):
+    from ..fanout import on_every_worker
+    from .objective import warm
+
+    # 1, 2, 1, 2 workers back to back: each pair's ratio, the machine's load at that moment
+    dask, cpu, pairs = {1: [], 2: []}, {1: [], 2: []}, []
+    for workers in (1, 2, 1, 2):
         with cluster(workers=workers) as client:
-            sc = _Scorer(problem, client)
-            from ..fanout import on_every_worker
-            from .objective import warm
             on_every_worker(client, warm, problem)
+            sc = _Scorer(problem, client)
+            c0 = sum(client.run(time.process_time).values())
             for g in range(gens):
                 sc(X[g * pop:(g + 1) * pop])
-            dask[workers] = 60.0 * sc.h.evaluated / sc.h.seconds
+            cpu[workers].append(1e3 * (sum(client.run(time.process_time).values()) - c0)
+                                / sc.h.evaluated)
+            dask[workers].append(60.0 * sc.h.evaluated / sc.h.seconds)
+        if workers == 2:
+            pairs.append(dask[2][-1] / dask[1][-1])
+    import os
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
     per_layout = serial_s / (gens * pop)
     return {"problem": str(problem.path), "motion_s": problem.motions[0].seconds,
             "sample_hz": problem.sample_hz, "nodes": len(ev.rig.nodes),
@@ -75,20 +84,27 @@ def bench_placement(problem_path=None, seconds: float | None = 10.0, layouts: in
             "occlusion_study_s_per_layout": ref_per_layout,
             "speedup_vs_occlusion_study": ref_per_layout / per_layout,
             "dask_layouts_per_minute": {str(k): v for k, v in dask.items()},
-            "dask_speedup_2_vs_1": dask[2] / dask[1]}
+            "dask_worker_cpu_ms_per_layout": {str(k): v for k, v in cpu.items()},
+            "dask_speedup_2_vs_1": pairs, "population": pop,
+            "load_average_1min": load, "cores": os.cpu_count()}
 
 
 def format_bench(r: dict) -> str:
-    d = r["dask_layouts_per_minute"]
+    d, c = r["dask_layouts_per_minute"], r["dask_worker_cpu_ms_per_layout"]
+    runs = lambda v: ", ".join(f"{x:.0f}" for x in v)                     # noqa: E731
     return "\n".join([
         f"placement objective: {r['nodes']} nodes, {r['stations']} stations, "
-        f"{r['motion_s']:g} s of motion at {r['sample_hz']:g} Hz, {r['layouts']} layouts",
+        f"{r['motion_s']:g} s of motion at {r['sample_hz']:g} Hz, {r['layouts']} layouts, "
+        f"generations of {r['population']}",
         f"  in process     {r['serial_layouts_per_minute']:8.0f} layouts/min "
         f"({r['serial_cpu_ms_per_layout']:.1f} ms CPU per layout)",
         f"  occlusion study of one layout: {r['occlusion_study_s_per_layout']:.2f} s "
         f"(the objective is {r['speedup_vs_occlusion_study']:.0f}x faster)",
-        f"  Dask 1 worker  {d['1']:8.0f} layouts/min",
-        f"  Dask 2 workers {d['2']:8.0f} layouts/min  (speed-up {r['dask_speedup_2_vs_1']:.2f})"])
+        f"  Dask 1 worker  {runs(d['1'])} layouts/min (worker CPU {runs(c['1'])} ms/layout)",
+        f"  Dask 2 workers {runs(d['2'])} layouts/min (worker CPU {runs(c['2'])} ms/layout)",
+        f"  speed-up 2 vs 1 workers, back to back: "
+        + ", ".join(f"{x:.2f}" for x in r["dask_speedup_2_vs_1"])
+        + f"  (load average {r['load_average_1min']:.1f} on {r['cores']} cores)"])
 
 
 def compare_optimisers(problem_path=None, budget: int = 800, seeds=(0, 1, 2),

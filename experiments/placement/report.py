@@ -1,6 +1,7 @@
 """`lhtwin place PROBLEM --out DIR`: search, then write the folder (docs/placement.md).
 
 DIR/stations.toml        the best layout, a station file (lighthouse.config.load_stations)
+DIR/baseline_stations.toml  the guideline layout, the same format
 DIR/placement.json       {"baseline": L, "best": L, "layouts_evaluated", "layouts_per_minute",
                           "workers"}; L = METRIC_KEYS + "stations"
 DIR/twin_check.json      the twin's own occlusion study (experiments.occlusion) of the
@@ -192,7 +193,7 @@ def twin_check(ev: Evaluator, layouts: dict, seed: int, rrd_dir: Path | None = N
 
 
 def outputs(out_dir: Path, problem: Problem) -> list[Path]:
-    names = ["stations.toml", "placement.json", "twin_check.json", "precision_map.png",
+    names = ["stations.toml", "baseline_stations.toml", "placement.json", "twin_check.json", "precision_map.png",
              "progress.png"] + [f"best_{spec.path.stem}.rrd" for spec in problem.motions]
     return [out_dir / n for n in names]
 
@@ -234,6 +235,9 @@ def run_place(problem_path, out_dir, *, workers: int | None = None, scheduler: s
     src = f"lhtwin place {problem.path.name} --seed {seed}: best of {h.evaluated} layouts " \
           f"(score {best_m['score']:.4f}, guideline {base_m['score']:.4f})"
     (out_dir / "stations.toml").write_text(config.stations_to_toml(best, src), encoding="utf-8")
+    (out_dir / "baseline_stations.toml").write_text(
+        config.stations_to_toml(base, f"the guideline layout of {problem.path.name} "
+                                f"(score {base_m['score']:.4f})"), encoding="utf-8")
     write_json(out_dir / "placement.json", doc)
     layouts = {"baseline": base, "best": best}
     write_json(out_dir / "twin_check.json", twin_check(ev, layouts, seed, out_dir))
