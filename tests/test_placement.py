@@ -88,6 +88,15 @@ def test_unknown_motion_and_top_key(tmp_path):
     assert e.value.field == "colour"
 
 
+def test_more_stations_than_the_scene_has(tmp_path):
+    from experiments.placement.objective import Evaluator
+    from experiments.placement.problem import load_problem
+    p = load_problem(_small_problem(tmp_path))
+    with pytest.raises(InputError) as e:
+        Evaluator(replace(p, n_stations=3))
+    assert e.value.field == "problem.stations"
+
+
 def test_guideline_opposite_corners_facing_the_centre():
     from experiments.placement.layout import decode, encode, guideline, yaw_tilt_deg
     from experiments.placement.problem import load_problem
@@ -240,7 +249,7 @@ def test_a_layouts_score_does_not_depend_on_its_batch(tmp_path):
 
 
 # ---------------------------------------------------------------- the search, on Dask
-def test_search_same_serially_and_on_a_local_cluster(tmp_path):
+def test_search_same_serially_on_one_worker_and_on_two(tmp_path):
     from experiments.fanout import cluster
     from experiments.placement.problem import load_problem
     from experiments.placement.search import run_search
@@ -250,7 +259,9 @@ def test_search_same_serially_and_on_a_local_cluster(tmp_path):
         serial = run_search(problem, client=none, seed=3, budget=18)
     with cluster(workers=2) as client:
         par = run_search(problem, client=client, seed=3, budget=18)
-    with cluster(workers=1) as client:
+    from distributed import LocalCluster
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as lc, \
+            cluster(scheduler=lc.scheduler_address) as client:     # --scheduler ADDRESS
         one = run_search(problem, client=client, seed=3, budget=18)
     assert serial.evaluated == 18
     assert serial.scores == par.scores == one.scores

@@ -95,36 +95,44 @@ class LayoutCaster:
         """Per layout, (n, S, 2, P) bool: rotor r of station s reaches photodiode p."""
         cands = [self.candidates(smp, st) for st in layouts]
         n, P = smp.pd_world.shape[:2]
-        # which (layout, station) pairs need a ray per sample and photodiode
+        L, S = len(cands), len(layouts[0]) if layouts else 0
+        # every ray needed, grouped by (sample, photodiode): one mj_multiRay per group
         need = np.stack([c[2].any(axis=2) for c in cands], axis=0)        # (L, n, S, P)
-        L, _, S, _ = need.shape
-        unit = np.stack([c[0] for c in cands], axis=0)                      # (L, n, S, P, 3)
-        length = np.stack([c[1] for c in cands], axis=0)                    # (L, n, S, P)
+        i, p, l, s = np.nonzero(need.transpose(1, 3, 0, 2))               # sorted by (i, p)
+        r = len(i)
+        dirs = np.empty((r, 3))
+        seg = np.empty(r)
+        for k, c in enumerate(cands):                                      # gather per layout
+            sel = l == k
+            dirs[sel] = c[0][i[sel], s[sel], p[sel]]
+            seg[sel] = c[1][i[sel], s[sel], p[sel]]
+        gid, dist = np.full(r, -1, np.int32), np.full(r, -1.0)
+        group_start = np.flatnonzero(np.r_[True, (i[1:] != i[:-1]) | (p[1:] != p[:-1])]) \
+            if r else np.zeros(0, int)
+        group_end = np.r_[group_start[1:], r]
+        m, d, grp = self.model, self.data, self.group
+        cutoff = float(seg.max() + 1.0) if r else 1.0
+        flat = dirs.reshape(-1)
+        current = -1
+        for a, b in zip(group_start, group_end):
+            if i[a] != current:
+                current = i[a]
+                d.qpos[:] = smp.qpos[current]
+                mujoco.mj_kinematics(m, d)
+            org = smp.pd_world[current, p[a]]
+            mujoco.mj_multiRay(m, d, org, flat[3 * a:3 * b], grp, 1, -1, gid[a:b], dist[a:b],
+                               None, int(b - a), cutoff)
+        hit = (gid >= 0) & (dist >= 0) & (dist < seg)
+        # a first hit inside the stop-short distance does not count: look beyond it
+        for k in np.flatnonzero(hit & (dist < self.stop)):
+            if i[k] != current:
+                current = i[k]
+                d.qpos[:] = smp.qpos[current]
+                mujoco.mj_kinematics(m, d)
+            o = smp.pd_world[i[k], p[k]] + self.stop * dirs[k]
+            g1 = np.zeros(1, np.int32)
+            dk = mujoco.mj_ray(m, d, o, dirs[k].copy(), grp, 1, -1, g1)
+            hit[k] = g1[0] >= 0 and 0 <= dk < seg[k] - self.stop
         blocked = np.zeros((L, n, S, P), bool)
-        m, d, group = self.model, self.data, self.group
-        cutoff = float(length.max() + 1.0) if length.size else 1.0
-        for i in range(n):
-            if not need[:, i].any():
-                continue
-            d.qpos[:] = smp.qpos[i]
-            mujoco.mj_kinematics(m, d)
-            for p in range(P):
-                ls = np.argwhere(need[:, i, :, p])                          # (r, 2) [l, s]
-                if not len(ls):
-                    continue
-                dirs = np.ascontiguousarray(unit[ls[:, 0], i, ls[:, 1], p])
-                r = len(ls)
-                gid, dist = np.zeros(r, np.int32), np.zeros(r)
-                org = np.ascontiguousarray(smp.pd_world[i, p])
-                mujoco.mj_multiRay(m, d, org, dirs.reshape(-1), group, 1, -1, gid, dist,
-                                   None, r, cutoff)
-                seg = length[ls[:, 0], i, ls[:, 1], p]
-                hit = (gid >= 0) & (dist >= 0) & (dist < seg)
-                # a first hit inside the stop-short distance does not count: look beyond it
-                for k in np.flatnonzero(hit & (dist < self.stop)):
-                    o = org + self.stop * dirs[k]
-                    g1 = np.zeros(1, np.int32)
-                    dk = mujoco.mj_ray(m, d, o, dirs[k].copy(), group, 1, -1, g1)
-                    hit[k] = g1[0] >= 0 and 0 <= dk < seg[k] - self.stop
-                blocked[ls[hit, 0], i, ls[hit, 1], p] = True
-        return [c[2] & ~blocked[l][:, :, None, :] for l, c in enumerate(cands)]
+        blocked[l[hit], i[hit], s[hit], p[hit]] = True
+        return [c[2] & ~blocked[k][:, :, None, :] for k, c in enumerate(cands)]
