@@ -75,7 +75,8 @@ def run(what: str, args) -> dict:
         return res
     if what == "placement":
         from .placement.bench import bench_placement, format_bench
-        res = bench_placement(getattr(args, "scene", None), seconds=args.seconds or 10.0)
+        res = bench_placement(getattr(args, "scene", None), seconds=args.seconds or 10.0,
+                              population=getattr(args, "population", None))
         print(format_bench(res))
         return res
     if what == "place-optimisers":

@@ -470,6 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seconds", type=float, default=None,
                    help="simulated seconds (pipeline: 5, twin: 20, placement: 10 s of gait "
                    "by default)")
+    s.add_argument("--population", type=int, help="placement: layouts per generation "
+                   "(default: the problem's)")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("compare-libsurvive",

@@ -21,7 +21,10 @@ DEFAULT_PROBLEM = Path(__file__).resolve().parents[2] / "scenes" / "placement" /
 
 
 def bench_placement(problem_path=None, seconds: float | None = 10.0, layouts: int = 480,
-                    reference_layouts: int = 3, seed: int = 0) -> dict:
+                    reference_layouts: int = 3, seed: int = 0,
+                    population: int | None = None) -> dict:
+    """population: layouts per generation (default the problem's): the work each round trip
+    to the workers carries."""
     from twin.motion import load_motion, resolve_motion
 
     from ..fanout import cluster
@@ -35,8 +38,11 @@ def bench_placement(problem_path=None, seconds: float | None = 10.0, layouts: in
     if problem_path is None or seconds:
         gait = Path(resolve_motion("gait_in_place")).resolve()
         problem = replace(problem, motions=(MotionSpec(gait, float(seconds or 10.0)),))
+    if population:
+        problem = replace(problem, search=replace(problem.search, population=int(population)))
     ev = Evaluator(problem)
     pop = problem.search.population
+    layouts = max(layouts, 4 * pop)
     gens = max(1, layouts // pop)
     x0 = encode(problem, guideline(problem, ev.templates))
     X = np.clip(x0 + 0.2 * np.random.default_rng(seed).normal(size=(gens * pop, len(x0))), 0, 1)
