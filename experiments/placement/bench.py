@@ -108,7 +108,7 @@ def format_bench(r: dict) -> str:
         f"(the objective is {r['speedup_vs_occlusion_study']:.0f}x faster)",
         f"  Dask 1 worker  {runs(d['1'])} layouts/min (worker CPU {runs(c['1'])} ms/layout)",
         f"  Dask 2 workers {runs(d['2'])} layouts/min (worker CPU {runs(c['2'])} ms/layout)",
-        f"  speed-up 2 vs 1 workers, back to back: "
+        "  speed-up 2 vs 1 workers, back to back: "
         + ", ".join(f"{x:.2f}" for x in r["dask_speedup_2_vs_1"])
         + f"  (load average {r['load_average_1min']:.1f} on {r['cores']} cores)"])
 

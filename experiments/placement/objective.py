@@ -23,7 +23,7 @@ believes (twin.world.believed_stations): the plan is scored as surveyed, without
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

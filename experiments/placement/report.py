@@ -14,7 +14,6 @@ An existing output file is never overwritten unless force.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -114,7 +113,7 @@ def plot_precision_maps(ev: Evaluator, layouts: dict, path) -> None:
     for col, (name, (xs, ys, sig, frac, z)) in enumerate(maps.items()):
         for row, (data, kw, label) in enumerate((
                 (sig, {"norm": norm, "cmap": "viridis_r"},
-                 f"CRLB position sigma (mm), median over determinable headings"),
+                 "CRLB position sigma (mm), median over determinable headings"),
                 (frac, {"vmin": 0, "vmax": 1, "cmap": "magma"},
                  f"fraction of {MAP_HEADINGS} headings determinable"))):
             ax = axes[row, col]
