@@ -263,11 +263,14 @@ def test_search_same_serially_on_one_worker_and_on_two(tmp_path):
     with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as lc, \
             cluster(scheduler=lc.scheduler_address) as client:     # --scheduler ADDRESS
         one = run_search(problem, client=client, seed=3, budget=18)
-    assert serial.evaluated == 18
+    assert serial.evaluated == 16             # DE: whole generations of 2 x 8 parameters
     assert serial.scores == par.scores == one.scores
     assert np.array_equal(serial.best_x, par.best_x)
-    de = run_search(problem, seed=3, budget=18, optimiser="de")
-    assert de.evaluated >= 16 and max(de.scores) == de.best["score"]
+    assert max(serial.scores) == serial.best["score"]
+    with cluster(workers=2) as client:      # the other optimiser, the same way
+        cma_par = run_search(problem, client=client, seed=3, budget=18, optimiser="cmaes")
+    cma_serial = run_search(problem, seed=3, budget=18, optimiser="cmaes")
+    assert cma_serial.evaluated == 18 and cma_serial.scores == cma_par.scores
 
 
 # ---------------------------------------------------------------- the command
@@ -276,7 +279,7 @@ def test_place_command_writes_the_folder_and_refuses_to_overwrite(tmp_path):
     out = tmp_path / "out"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     cmd = [sys.executable, "-m", "lhtwin.cli", "place", str(prob), "--out", str(out),
-           "--workers", "0", "--budget", "12", "--seed", "1"]
+           "--workers", "0", "--budget", "16", "--seed", "1"]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     doc = json.loads((out / "placement.json").read_text())
@@ -284,7 +287,7 @@ def test_place_command_writes_the_folder_and_refuses_to_overwrite(tmp_path):
     keys = {"score", "determinable_fraction", "median_position_crlb_mm", "p95_position_crlb_mm",
             "median_orientation_crlb_deg", "longest_blind_s", "stations"}
     assert set(doc["baseline"]) == keys and set(doc["best"]) == keys
-    assert doc["layouts_evaluated"] == 12 and doc["workers"] == 1
+    assert doc["layouts_evaluated"] == 16 and doc["workers"] == 1
     assert doc["best"]["score"] >= doc["baseline"]["score"]
     st = config.load_stations(out / "stations.toml")
     assert [s.pose.position.tolist() for s in st] == [s["position"] for s in doc["best"]["stations"]]

@@ -80,7 +80,7 @@ class Weights:
 
 @dataclass(frozen=True)
 class Search:
-    optimiser: str = "cmaes"
+    optimiser: str = "de"
     population: int = 16
     sigma0: float = 0.2            # CMA-ES initial step, in units of each parameter's range
 
@@ -197,7 +197,7 @@ def load_problem(path) -> Problem:
 
     sf = top.table("search", {})
     _known(sf, {"optimiser", "population", "sigma0"})
-    opt = sf.string("optimiser", "cmaes")
+    opt = sf.string("optimiser", "de")
     if opt not in OPTIMISERS:
         raise sf.error("optimiser", f"expected one of {', '.join(OPTIMISERS)}, got {opt!r}")
     search = Search(opt, sf.integer("population", 16, min=4, max=1000),
