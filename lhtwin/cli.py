@@ -95,8 +95,13 @@ def cmd_place(a) -> int:
 def cmd_decode(a) -> int:
     from lighthouse.capture import read_capture
     from lighthouse.formats import write_angles, write_json
+    from lighthouse.libsurvive import is_recording
     from lighthouse.pipeline import decode_capture
 
+    if is_recording(a.capture):
+        return _decode_recording(a)
+    if a.device:
+        raise InputError(a.capture, "--device", "only a libsurvive recording has devices")
     cap = read_capture(a.capture)
     with _progress(len(cap.pulses), "decode", "pulse") as bar:
         dec = decode_capture(cap, progress=bar.update)
@@ -134,6 +139,46 @@ def cmd_decode(a) -> int:
     return 0
 
 
+def _decode_recording(a) -> int:
+    """lhtwin decode REC --device NAME: one device of a libsurvive recording."""
+    from lighthouse.formats import write_angles, write_json
+    from lighthouse.libsurvive import angles_meta, decode_device, read_recordings
+
+    recs = read_recordings(a.capture, [a.device] if a.device else None)
+    if len(recs) > 1 and not a.device:
+        raise InputError(a.capture, "--device", f"devices with pulses: {sorted(recs)}: name one")
+    rec = next(iter(recs.values()))
+    d = decode_device(rec, a.stations_json)
+    out = _outfile(a.output)
+    write_angles(out, d.angles)
+    write_json(sidecar(out, ".meta.json"), angles_meta(d, a.capture))
+    st = ", ".join(f"{k}: pose {v['pose'] or 'missing'}" for k, v in d.station_info.items())
+    print(f"{out}: {len(d.angles)} angles of {rec.device} from {len(rec.pulses)} pulses; "
+          f"stations {st}")
+    if d.note:
+        print(f"warning: {d.note}", file=sys.stderr)
+    return 0
+
+
+# ---------------------------------------------------------------- import-libsurvive
+def cmd_import_libsurvive(a) -> int:
+    from lighthouse.libsurvive import import_recording
+
+    res = import_recording(a.recording, _outfile(Path(a.output) / "x").parent,
+                           devices=a.device or None, stations_json=a.stations)
+    for dev, r in res.items():
+        if "skipped" in r:
+            print(f"{dev}: skipped: {r['skipped']}")
+            continue
+        st = ", ".join(f"{k} ({v['id'] or 'no OOTX'}): pose {v['pose'] or 'missing'}, "
+                       f"calibration {v['calibration']}" for k, v in r["station_sources"].items())
+        print(f"{dev}: {r['n_angles']} angles from {r['n_pulses']} pulses -> {r['angles']}; "
+              f"stations {st}; libsurvive poses {r['n_truth']} -> {r['truth'] or 'none'}")
+        for n in r["notes"]:
+            print(f"{dev}: note: {n}")
+    return 0
+
+
 # ---------------------------------------------------------------- estimate
 def load_rig_and_stations(angles_path, rig_path, stations_path):
     from lighthouse import config
@@ -146,6 +191,9 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
                              f"or keep {meta_path.name} beside it")
         meta = config.read_document(meta_path)
     rig = config.load_rig(rig_path) if rig_path else config.parse_rig(meta["rig"], meta_path)
+    if stations_path is None and not meta.get("stations"):
+        raise InputError(meta_path, "stations", meta.get("stations_note") or
+                         "missing: give --stations")
     stations = (config.load_stations(stations_path) if stations_path
                 else config.parse_stations({"stations": meta["stations"]}, meta_path))
     return rig, stations
@@ -154,7 +202,8 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
 def cmd_estimate(a) -> int:
     from lighthouse.formats import read_angles, write_poses
     from lighthouse.pipeline import group_measurements
-    from estimator.nodes import describe_calibration, estimate_nodes, stations_with_ootx
+    from estimator.nodes import (describe_calibration, estimate_nodes, node_prior,
+                                 stations_with_ootx)
     from lighthouse.config import read_document
     from evaluation.score import write_poses_meta
 
@@ -169,7 +218,12 @@ def cmd_estimate(a) -> int:
     total = sum(len(g.cycle) for g in groups.values())
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
-                               calibrated=not a.no_calibration, progress=bar.update)
+                               calibrated=not a.no_calibration, progress=bar.update,
+                               prior_cone_deg=a.prior_cone_deg,
+                               angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"))
+    if a.frame:
+        from lighthouse.pipeline import poses_in_frame
+        poses = poses_in_frame(poses, rig, a.frame)
     out = _outfile(a.output)
     write_poses(out, poses)
     import numpy as np
@@ -177,7 +231,8 @@ def cmd_estimate(a) -> int:
                      angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
                      likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
                      calibrated=not a.no_calibration, calibration_source=cal_used,
-                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes})
+                     prior={n.name: node_prior(n, a.prior_cone_deg).describe() for n in rig.nodes},
+                     extra={"frame": a.frame or "node"})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")
@@ -194,13 +249,27 @@ def cmd_score(a) -> int:
     unc = load_uncertainty(a.poses, a.truth, rig_path=a.rig, stations_path=a.stations,
                            sigma_rad=a.sigma_rad, angles_path=a.angles)
     try:
-        result = score(poses, truth, unc)
+        result = score(poses, truth, unc, max_gap_s=a.max_gap_s, register=a.register,
+                       align=a.align, align_search_s=a.align_search_s,
+                       marker_offset=_marker_offset(a.marker_offset))
     except InputError as e:
         raise InputError(a.truth, e.field, e.message) from None
     print(format_score(result))
     if a.json:
         write_json(_outfile(a.json), result)
     return 0
+
+
+def _marker_offset(text):
+    if text is None or text == "fit":
+        return text
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3:
+        raise InputError("--marker-offset", None, f"expected fit or X,Y,Z (m), got {text!r}")
+    return v
 
 
 # ---------------------------------------------------------------- paper
@@ -222,6 +291,13 @@ def cmd_calibration(a) -> int:
 
     run_calibration(a.scene, measurements=a.measurements, seed=a.seed, out_dir=a.out,
                     solver=a.solver, all_errors=a.all_errors, real_capture=a.real_capture)
+    return 0
+
+
+def cmd_clock(a) -> int:
+    from experiments.clock import run_clock
+
+    run_clock(a.scene, ppms=a.ppm, seconds=a.seconds, seed=a.seed, out_dir=a.out)
     return 0
 
 
@@ -254,10 +330,17 @@ def cmd_bench(a) -> int:
 # ---------------------------------------------------------------- compare-libsurvive
 def cmd_compare_libsurvive(a) -> int:
     from lighthouse.formats import write_json
-    from lighthouse.libsurvive import compare_libsurvive, format_comparison
+    from lighthouse.libsurvive import format_comparison
+    from evaluation.libsurvive import compare_recording, format_poses
 
-    result = compare_libsurvive(a.recording, device=a.device)
-    print(format_comparison(result))
+    with _progress(None, "estimate", "pose") as bar:
+        result = compare_recording(a.recording, a.device, poses=a.poses,
+                                   stations_json=a.stations, progress=bar.update)
+    per = result["devices"] if a.device == "all" else {a.device: result}
+    for name, r in per.items():
+        print(format_comparison(r))
+        if "poses" in r:
+            print(format_poses(name, r["poses"]))
     if a.json:
         write_json(_outfile(a.json), result)
     return 0
@@ -306,7 +389,8 @@ def cmd_record(a) -> int:
     import time
     deadline = time.monotonic() + a.seconds if a.seconds else None
     stop = (lambda: time.monotonic() > deadline) if deadline else (lambda: False)
-    chunks = (serial_chunks(a.serial, a.baud, stop) if a.serial else udp_chunks(a.udp, stop))
+    baud = a.baud or fw.UART_BAUD
+    chunks = (serial_chunks(a.serial, baud, stop) if a.serial else udp_chunks(a.udp, stop))
     out = _outfile(a.output)
     stats, reader = record(chunks, out, meta, max_frames=a.frames)
     print(f"{out}: {stats.frames} frames, {stats.pulses} pulse records; dropped on the wire: "
@@ -317,8 +401,11 @@ def cmd_record(a) -> int:
 def cmd_stream(a) -> int:
     from lighthouse.live import capture_frames, open_writer, stream
 
+    from lighthouse.firmware import UART_BAUD
+
     frames = capture_frames(a.capture)
-    write, close = open_writer(serial_port=a.serial, baud=a.baud, udp=a.udp, pty=a.pty)
+    write, close = open_writer(serial_port=a.serial, baud=a.baud or UART_BAUD, udp=a.udp,
+                               pty=a.pty)
     try:
         while True:
             stream(frames, write, speed=a.speed)
@@ -332,8 +419,20 @@ def cmd_stream(a) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """--solver defaults to the estimator's one default (estimator.api.DEFAULT_SOLVER), looked
+    up only when a command that takes it is parsed (so `--help` does not load numpy)."""
+
+    def parse_args(self, args=None, namespace=None):
+        a = super().parse_args(args, namespace)
+        if getattr(a, "solver", "") is None:
+            from estimator.api import DEFAULT_SOLVER
+            a.solver = DEFAULT_SOLVER
+        return a
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lhtwin", description=(
+    p = _Parser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
         "captures, decode them with the firmware's decoder, estimate node poses, score them."))
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -381,27 +480,49 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help="overwrite existing output files")
     s.set_defaults(func=cmd_place)
 
-    s = sub.add_parser("decode", help="capture -> angles, through the firmware's C decoder")
-    s.add_argument("capture")
+    s = sub.add_parser("decode", help="capture (or libsurvive recording) -> angles, through "
+                       "the firmware's C decoder")
+    s.add_argument("capture", help="capture (.lhc) or libsurvive recording (.rec / .rec.gz)")
     s.add_argument("-o", "--output", required=True, help="angles file to write (.csv)")
+    s.add_argument("--device", help="recording: the device to decode (default: the only one)")
+    s.add_argument("--stations-json", help="recording: libsurvive's config sidecar "
+                   "(lighthouses.json) for the station poses")
     s.add_argument("--allow-truncated", action="store_true",
                    help="exit 0 on a capture whose last frame was cut off")
     s.set_defaults(func=cmd_decode)
+
+    s = sub.add_parser("import-libsurvive", help="libsurvive recording -> per device the open "
+                       "format: angles (our decoder), rig, stations, OOTX, libsurvive's poses")
+    s.add_argument("recording", help="libsurvive .rec or .rec.gz")
+    s.add_argument("-o", "--output", required=True, help="folder to write into")
+    s.add_argument("--device", action="append", help="device to import (repeatable; default: "
+                   "every device with pulses)")
+    s.add_argument("--stations", help="libsurvive's config sidecar (lighthouses.json): station "
+                   "poses, in place of the recording's LH_POSE lines")
+    s.set_defaults(func=cmd_import_libsurvive)
 
     s = sub.add_parser("estimate", help="angles -> node poses (MAP estimate)")
     s.add_argument("angles")
     s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
     s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
     s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm",
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None,
                    help=SOLVER_HELP)
     s.add_argument("--sigma-deg", type=float, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--no-calibration", action="store_true",
                    help="ignore the stations' calibration in the measurement model")
+    s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
+                   "frames, e.g. an imported headset's head or imu) instead of the node frame")
+    s.add_argument("--prior-cone-deg", type=float, default=None,
+                   help="upright prior: half-angle (deg) of the cone around world up the node's "
+                        "z axis stays in, for every node (default: the rig's prior_cone_deg per "
+                        "node, else 60); 180 switches it off")
     s.set_defaults(func=cmd_estimate)
 
-    s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")
+    s = sub.add_parser("score", help="poses vs ground truth (the twin's, or a real reference: "
+                       "position-only motion capture): MAE and standard deviation per DoF, "
+                       "Euclidean error, jitter")
     s.add_argument("poses")
     s.add_argument("--truth", required=True, help="truth poses (CSV, t_s,node,x_m,...,qz)")
     s.add_argument("--json", help="also write the result as JSON")
@@ -412,6 +533,19 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default: the sidecars'; the twin's is 65e-6)")
     s.add_argument("--angles", help="the angles file the poses came from (which angles each "
                    "measurement had; default: the poses' .meta.json)")
+    s.add_argument("--max-gap-s", type=float, default=0.1,
+                   help="never interpolate the truth across a gap longer than this (s; "
+                   "default 0.1); estimates there are counted as unscored")
+    s.add_argument("--register", choices=["auto", "yes", "no"], default="auto",
+                   help="fit the rigid transform between the two world frames (Arun/Umeyama); "
+                   "auto: when the truth has positions only (motion-capture markers)")
+    s.add_argument("--align", action="store_true",
+                   help="also find the offset between the poses' clock and the truth's")
+    s.add_argument("--marker-offset", metavar="fit|X,Y,Z",
+                   help="where the truth's point (a marker cluster) sits in the node frame, m; "
+                   "fit: fitted with the registration (needs the node to turn)")
+    s.add_argument("--align-search-s", type=float, default=2.0,
+                   help="--align: search the offset within +- this (s; default 2)")
     s.set_defaults(func=cmd_score)
 
     s = sub.add_parser("paper", help="the paper's single-node experiment: Tables I and II")
@@ -421,7 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-only", action="store_true",
                    help="every error source off except the angle noise")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None, help=SOLVER_HELP)
     s.add_argument("--no-calibration-correction", action="store_true",
                    help="the estimator ignores the stations' calibration (ideal atan2 model) "
                    "while the twin still applies it: the error the correction removes")
@@ -435,7 +569,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
     s.add_argument("--measurements", type=int, default=200)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None, help=SOLVER_HELP)
     s.add_argument("--all-errors", action="store_true",
                    help="keep every error source on (default: angle noise + calibration only)")
     s.add_argument("--real-capture", action="store_true",
@@ -443,6 +577,15 @@ def build_parser() -> argparse.ArgumentParser:
                    "(../shared/data/libsurvive-lh1; ~30 s)")
     s.add_argument("--out", required=True, help="folder for the two runs and calibration.json")
     s.set_defaults(func=cmd_calibration)
+
+    s = sub.add_parser("clock", help="angle error against the receiver's crystal error (ppm), "
+                       "the decoder's clock correction off and on, and the rate it measures")
+    s.add_argument("--scene", default=str(DEFAULT_SCENE))
+    s.add_argument("--ppm", type=float, nargs="+", default=[0.0, 20.0, 50.0, 100.0])
+    s.add_argument("--seconds", type=float, default=1.0)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", help="folder for clock.json")
+    s.set_defaults(func=cmd_clock)
 
     s = sub.add_parser("sigma-sweep", help="the likelihood's sigma against accuracy and the "
                        "covariance scale, with and without the upright prior")
@@ -461,15 +604,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin", "placement",
-                                          "place-optimisers"])
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate", "placement",
+                                    "place-optimisers"])
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement, place-optimisers: "
                    "a placement problem (default scenes/placement/room_2stations.toml)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
     s.add_argument("--seconds", type=float, default=None,
-                   help="simulated seconds (pipeline: 5, twin: 20, placement: 10 s of gait "
-                   "by default)")
+                   help="simulated seconds (pipeline: 5, twin and estimate: 20, placement: 10 s "
+                   "of gait by default)")
     s.add_argument("--population", type=int, help="placement: layouts per generation "
                    "(default: the problem's)")
     s.set_defaults(func=cmd_bench)
@@ -477,8 +620,12 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("compare-libsurvive",
                        help="real pulses from a libsurvive recording through the decoder")
     s.add_argument("recording", help="libsurvive .rec or .rec.gz")
-    s.add_argument("--device", default="HMD")
-    s.add_argument("--json")
+    s.add_argument("--device", default="all", help="a device name, or all (default)")
+    s.add_argument("--poses", action="store_true", help="also estimate the device's poses "
+                   "(stations from the recording) and compare them with libsurvive's POSE lines")
+    s.add_argument("--stations", help="libsurvive's config sidecar (lighthouses.json): station "
+                   "poses in place of the recording's LH_POSE lines")
+    s.add_argument("--json", help="write the comparison as JSON")
     s.set_defaults(func=cmd_compare_libsurvive)
     humanoid = str(DEFAULT_SCENE.parent / "humanoid_2stations.toml")
     s = sub.add_parser("multinode", help="the paper's multi-node experiment (V.B): five nodes "
@@ -487,7 +634,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--measurements", type=int, default=30)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="lm",
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default=None,
                    help="lm (default) or the paper's Nelder-Mead; both reach the same optimum")
     s.add_argument("--ideal", action="store_true")
     s.add_argument("--no-figures", action="store_true")
@@ -509,7 +656,8 @@ def build_parser() -> argparse.ArgumentParser:
     src = s.add_mutually_exclusive_group(required=True)
     src.add_argument("--serial", metavar="PORT", help="serial port, e.g. /dev/ttyUSB0")
     src.add_argument("--udp", metavar="HOST:PORT", help="listen for UDP datagrams")
-    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("--baud", type=int, help="serial rate (default: the board's, LH_UART_BAUD "
+                   "in firmware/include/lh_wire.h: 2000000)")
     s.add_argument("-o", "--output", required=True, help="capture file to write (.lhc)")
     s.add_argument("--scene", help="scene whose rig and stations go into the capture "
                    "(default: the jig's hardware stack, scenes/jig.toml)")
@@ -528,7 +676,8 @@ def build_parser() -> argparse.ArgumentParser:
     dst.add_argument("--serial", metavar="PORT")
     dst.add_argument("--udp", metavar="HOST:PORT")
     dst.add_argument("--pty", action="store_true", help="open a pseudo-terminal and print its name")
-    s.add_argument("--baud", type=int, default=921600)
+    s.add_argument("--baud", type=int, help="serial rate (default: the board's, LH_UART_BAUD "
+                   "in firmware/include/lh_wire.h: 2000000)")
     s.add_argument("--speed", type=float, default=1.0, help="1 = real time, 0 = as fast as possible")
     s.add_argument("--loop", action="store_true")
     s.set_defaults(func=cmd_stream)

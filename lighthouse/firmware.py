@@ -15,6 +15,7 @@ a layout change in firmware/include that is not mirrored here fails loudly.
 from __future__ import annotations
 
 import ctypes as ct
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,7 +26,7 @@ __all__ = [
     "FRAME_OOTX", "FRAME_META", "FRAME_TYPES", "STATS_FIELDS", "READER_STATS_FIELDS",
     "board_info", "Decoder", "Frames", "encode_frame", "FrameReader",
     "encode_angles_payload", "decode_angles_payload", "crc32", "cobs_encode", "cobs_decode",
-    "LibraryMissing",
+    "LibraryMissing", "UART_BAUD",
 ]
 
 # ---- constants of lh_wire.h (checked against the library at load) ----------------------
@@ -39,6 +40,8 @@ FRAME_TYPES = {"PULSES": FRAME_PULSES, "ANGLES": FRAME_ANGLES, "STATUS": FRAME_S
 PULSE_F_WIDTH_SATURATED = 0x01
 #: lh_config_t.flags: sweep centre at whole ticks, as libsurvive (lh_decoder.h)
 CFG_CENTRE_FLOOR = 0x01
+#: lh_config_t.flags: angles from the nominal rotor period, no receiver clock-rate correction
+CFG_NOMINAL_RATE = 0x02
 
 #: One pulse record exactly as on the wire (lh_pulse_t, little-endian, 8 bytes).
 PULSE_DTYPE = np.dtype([("rise", "<u4"), ("width", "<u2"), ("channel", "u1"), ("flags", "u1")])
@@ -57,7 +60,7 @@ READER_STATS_FIELDS = ("frames_ok", "crc_errors", "framing_errors", "oversize", 
 _SZ_PULSE, _SZ_FRAME, _SZ_STATS, _SZ_OOTX_INFO, _SZ_MAXCH, _SZ_MAXST, _SZ_DEC, _SZ_OOTX, \
     _SZ_READER, _SZ_READER_STATS = range(10)
 _C_TICK_HZ, _C_COUNTER_BITS, _C_MAX_CHANNELS, _C_WIRE_VERSION, _C_MAX_PAYLOAD, \
-    _C_MAX_ENCODED, _C_FRAME_QUEUE, _C_OOTX_MAX = range(10, 18)
+    _C_MAX_ENCODED, _C_FRAME_QUEUE, _C_OOTX_MAX, _C_UART_BAUD = range(10, 19)
 
 
 class LibraryMissing(ImportError):
@@ -141,7 +144,7 @@ def _load():
     for name, sizes in checks.items():
         if len(set(sizes)) != 1:
             raise ImportError(f"{name}: C sizeof and the binding's mirror differ {sizes}: "
-                              "rebuild with `pip install -e .` or update lhtwin/firmware.py")
+                              "rebuild with `pip install -e .` or update lighthouse/firmware.py")
     if sz(_C_WIRE_VERSION) != 1:
         raise ImportError(f"wire version {sz(_C_WIRE_VERSION)} unknown to this binding")
 
@@ -155,6 +158,7 @@ def _load():
         "lh_decoder_pop": (ct.c_bool, [ct.c_void_p, ct.c_void_p]),
         "lh_decoder_stats": (ct.POINTER(_Stats), [ct.c_void_p]),
         "lh_decoder_locked": (ct.c_bool, [ct.c_void_p]),
+        "lh_decoder_rate_ppm": (ct.c_float, [ct.c_void_p]),
         "lh_decoder_ootx": (ct.POINTER(Ootx), [ct.c_void_p, ct.c_uint]),
         "lh_frame_encode": (ct.c_size_t, [ct.c_uint8, ct.c_uint16, u8p, ct.c_size_t, u8p,
                                           ct.c_size_t]),
@@ -178,11 +182,16 @@ def _load():
         "max_payload": sz(_C_MAX_PAYLOAD), "max_encoded": sz(_C_MAX_ENCODED),
         "LH_MAX_CHANNELS": max_ch, "LH_MAX_STATIONS": max_st,
         "frame_queue": sz(_C_FRAME_QUEUE), "pulse_record_size": sz(_SZ_PULSE),
+        "uart_baud": sz(_C_UART_BAUD),
     }
     return lib, frame_dtype, Ootx, Reader, info
 
 
 _LIB, FRAME_DTYPE, _Ootx, _Reader, _INFO = _load()
+
+
+#: the hardware stack's serial rate (LH_UART_BAUD, lh_wire.h): what a host serial reader opens
+UART_BAUD = _INFO["uart_baud"]
 
 
 def _u8(buf) -> ct.POINTER(ct.c_uint8):
@@ -254,13 +263,15 @@ def as_pulses(pulses) -> np.ndarray:
 
 
 class Decoder:
-    """The firmware's pulse decoder.  tick_hz/counter_bits default to the board's."""
+    """The firmware's pulse decoder.  tick_hz/counter_bits default to the board's.
+    rate_correction=False: angles from the nominal rotor period (as libsurvive computes
+    them) instead of the one measured in receiver ticks (rate_ppm)."""
 
     CHUNK = 8192
 
     def __init__(self, tick_hz: int | None = None, counter_bits: int | None = None,
                  n_channels: int | None = None, n_stations: int = 2,
-                 centre_floor: bool = False):
+                 centre_floor: bool = False, rate_correction: bool = True):
         self.tick_hz = int(tick_hz if tick_hz is not None else _INFO["tick_hz"])
         self.counter_bits = int(counter_bits if counter_bits is not None else _INFO["counter_bits"])
         if n_channels is None:
@@ -274,8 +285,9 @@ class Decoder:
         if not 1 <= self.counter_bits <= 32 or self.tick_hz <= 0:
             raise ValueError("counter_bits must be 1..32 and tick_hz > 0")
         self._state = ct.create_string_buffer(int(_LIB.lh_decoder_size()))
-        cfg = _Config(self.tick_hz, self.counter_bits, self.n_channels, self.n_stations,
-                      CFG_CENTRE_FLOOR if centre_floor else 0)
+        flags = (CFG_CENTRE_FLOOR if centre_floor else 0) | \
+            (0 if rate_correction else CFG_NOMINAL_RATE)
+        cfg = _Config(self.tick_hz, self.counter_bits, self.n_channels, self.n_stations, flags)
         _LIB.lh_decoder_init(self._state, ct.byref(cfg))
         self._out = np.zeros(self.CHUNK + _INFO["frame_queue"], FRAME_DTYPE)
 
@@ -303,6 +315,12 @@ class Decoder:
     @property
     def locked(self) -> bool:
         return bool(_LIB.lh_decoder_locked(self._state))
+
+    @property
+    def rate_ppm(self) -> float:
+        """The receiver's clock rate against the stations', measured from the slot period
+        (ppm, positive: receiver ticks fast); NaN before it was measured."""
+        return float(_LIB.lh_decoder_rate_ppm(self._state))
 
     @property
     def stats(self) -> dict:
@@ -428,3 +446,14 @@ def decode_angles_payload(payload: bytes, n_channels: int, n_stations: int) -> F
     if not _LIB.lh_angles_payload_decode(src, len(payload), raw.ctypes.data):
         raise ValueError("malformed ANGLES payload")
     return _frames_from_raw(raw, n_channels, n_stations)
+
+
+# ---- the board's constants in its headers ------------------------------------------------------
+def header_defines(path) -> dict[str, int]:
+    """The integer `#define LH_...` constants of a firmware header (the one reader of them:
+    twin/board.py uses it for lh_wire.h)."""
+    out = {}
+    for name, value in re.findall(r"^\s*#define\s+(LH_\w+)\s+(0[xX][0-9a-fA-F]+|\d+)[uUlL]*\b",
+                                  Path(path).read_text(encoding="utf-8"), flags=re.M):
+        out[name] = int(value, 0)
+    return out

@@ -1,0 +1,162 @@
+"""Is a fit as good as the declared errors allow?  The residual test and the real uncertainty.
+
+The errors a pose estimate is told about (`DeclaredErrors`): the angle noise (the angle file's
+`angle_noise_sigma_rad`), each station's survey uncertainty (station file
+`position_sigma_m`, `orientation_sigma_deg`) and the photodiodes' placement tolerance (rig
+file `photodiode_position_sigma_m`); docs/estimator.md.  Linearised at the fit (J the data
+Jacobian d angle / d[p, phi], n angles):
+
+  angle errors   e = noise + J_s e_s (each station's pose error, common to its angles)
+                       + J_b e_b (each photodiode's position error, common to its angles)
+  residual       r = (I - J J+) e           (what the fit cannot absorb)
+  pose error     J+ e                        (J+ = (J^T W J)^-1 J^T W, W = 1 / noise variance)
+
+so E[r^T r] and the pose covariance follow from the declared variances.  A fit whose rms
+residual is more than CONSISTENCY_K times the expected rms cannot come from those errors: the
+setup is wrong (stations or labels swapped, angles in degrees, a rig in mm, channels permuted)
+or the minimum is.  With the station errors common to many angles the residual is not
+chi-square with n - 6 degrees of freedom; K = 4 keeps a correct pose (a 4-sigma survey error
+along the worst direction is a 1e-4 event) and still rejects each of those mistakes
+(tests/test_consistency.py).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .model import MeasurementModel
+
+CONSISTENCY_K = 4.0
+# An ok pose is one whose orientation is known: its 1-sigma orientation uncertainty (largest
+# axis of the covariance's rotation block) at most this, so that an error of 10 degrees is a
+# 5-sigma event.  A 4 cm array 3 m from stations surveyed to 0.5 deg is not (sd ~20 deg).
+MAX_ROTATION_SD_DEG = 2.0
+# One decoder tick at 48 MHz over a 60 Hz rotor turn is 2 pi 60 / 48e6 = 7.9 urad; uniform
+# rounding of a pulse time to it has sd 7.9 / sqrt(12) = 2.3 urad: the floor of any angle noise.
+TICK_ANGLE_SD_RAD = 2.0 * np.pi * 60.0 / 48e6 / np.sqrt(12.0)
+DEFAULT_ANGLE_SIGMA_RAD = 65e-6   # Yates 2015 repeatability (lighthouse.config.Noise default)
+
+
+@dataclass(frozen=True)
+class DeclaredErrors:
+    angle_sigma_rad: float
+    station_position_sigma_m: tuple      # per station of the model
+    station_orientation_sigma_rad: tuple
+    photodiode_position_sigma_m: float
+    # per station and rotor (2 s + rotor): an offset the model leaves out, 1 sigma (rad); the
+    # size of the calibration when the estimate ignores it (MeasurementModel calibrated=False)
+    rotor_offset_rad: tuple = ()
+
+    @staticmethod
+    def of(model: MeasurementModel, angle_sigma_rad: float | None = None) -> "DeclaredErrors":
+        """What the model's station and rig files declare, with the angle noise (default: the
+        typical 65 urad when the angle file does not state it)."""
+        a = DEFAULT_ANGLE_SIGMA_RAD if angle_sigma_rad is None else float(angle_sigma_rad)
+        offsets = ()
+        if not model.calibrated:     # the calibration left out: its size, per rotor
+            offsets = tuple(float(np.sqrt(sum(float(np.asarray(getattr(s.calibration, f))[k]) ** 2
+                                              for f in ("phase", "tilt", "curve", "gibmag"))))
+                            for s in model.stations for k in (0, 1))
+        return DeclaredErrors(
+            max(a, TICK_ANGLE_SD_RAD),
+            tuple(float(s.position_sigma_m) for s in model.stations),
+            tuple(float(np.radians(s.orientation_sigma_deg)) for s in model.stations),
+            float(model.node.photodiode_position_sigma_m), offsets)
+
+
+def error_jacobians(model: MeasurementModel, position, rotation, mask):
+    """For N fits, per photodiode p and angle slot k = (station, rotor): the data Jacobian
+    J (N, P, K, 6) (zero where an angle is missing), its sensitivity to each station's pose
+    error Js (N, P, K, S, 6) [position 3, orientation 3] and to the photodiode's own position
+    Jb (N, P, K, 3); K = 2 S."""
+    position = np.asarray(position, float)
+    rotation = np.asarray(rotation, float)
+    N, P, S = len(position), model.n_pd, model.n_st
+    w = np.asarray(mask, float).reshape(N, P, S, 2)
+    _, j = model.predict_with_jacobian(position, rotation)          # (N, P, S, 2, 6)
+    j = j * w[..., None]
+    g = j[..., :3]                                                    # d angle / d point (world)
+    x = model.world_points(position, rotation)                        # (N, P, 3)
+    v = x[:, :, None, :] - model.st_pos[None, None]                   # (N, P, S, 3)
+    js = np.zeros((N, P, S, 2, S, 6))
+    idx = np.arange(S)
+    js[:, :, idx, :, idx, :3] = np.moveaxis(-g, 2, 0)
+    # station rotated by dphi (world): point in its frame R_s^T exp(-dphi)(x - s) -> g x v
+    js[:, :, idx, :, idx, 3:] = np.moveaxis(np.cross(g, v[:, :, :, None, :]), 2, 0)
+    jb = np.einsum("npski,nij->npskj", g, rotation)                 # d / d body position
+    K = 2 * S
+    return j.reshape(N, P, K, 6), js.reshape(N, P, K, S * 6), jb.reshape(N, P, K, 3), \
+        w.reshape(N, P * K)
+
+
+def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotation, mask,
+                rms_residual, prior_hessian=None):
+    """(expected rms residual (N,), consistent (N,) bool, covariance (N, 6, 6)) for N fits.
+
+    covariance: the pose error the declared errors give, J+ C J+^T, with the prior's
+    information (prior_hessian (N, 6, 6), whitened prior J^T J) where given.  Everything in
+    6x6 products: with G = J^T J / sa2, A = G + prior, X = A^-1 J^T E / sa2 (E: the error
+    sources' columns, each of unit variance),
+      tr(M M^T) = n - 2 tr(A^-1 G) + tr(A^-1 G A^-1 G),   |M E|^2 = |E|^2 - 2 tr(X^T J^T E)
+      + sa2 tr(X^T G X),   covariance = A^-1 G A^-1 + X X^T   (M = I - J J+)."""
+    j, js, jb, w = error_jacobians(model, position, rotation, mask)
+    N = len(w)
+    sa2 = errors.angle_sigma_rad ** 2
+    sp = np.asarray(errors.station_position_sigma_m, float)
+    so = np.asarray(errors.station_orientation_sigma_rad, float)
+    scale = np.concatenate([np.repeat(sp[:, None], 3, 1), np.repeat(so[:, None], 3, 1)],
+                           axis=1).reshape(-1)                      # (S*6,)
+    es = js * scale                                                   # (N, P, K, S*6)
+    G = np.einsum("npki,npkj->nij", j, j) / sa2
+    A = G if prior_hessian is None else G + prior_hessian
+    Ai = np.linalg.pinv(A)
+    jte = np.einsum("npki,npkq->niq", j, es)                         # (N, 6, S*6)
+    e2 = np.einsum("npkq,npkq->n", es, es)
+    spd = errors.photodiode_position_sigma_m
+    if spd > 0:                                       # each photodiode's own 3 columns
+        eb = jb * spd
+        jte = np.concatenate([jte, np.einsum("npki,npkq->nipq", j, eb).reshape(N, 6, -1)],
+                             axis=2)
+        e2 = e2 + np.einsum("npkq,npkq->n", eb, eb)
+    if any(errors.rotor_offset_rad):                  # one column per station and rotor
+        eo = np.zeros(w.shape + (len(errors.rotor_offset_rad),))
+        P = j.shape[1]
+        slot = np.tile(np.arange(j.shape[2]), P)                    # (P*K,) station-rotor
+        eo[:, np.arange(P * j.shape[2]), slot] = np.asarray(errors.rotor_offset_rad)[slot]
+        eo = eo * w[..., None]
+        jte = np.concatenate([jte, np.einsum("nmi,nmq->niq", j.reshape(N, -1, 6), eo)], axis=2)
+        e2 = e2 + np.einsum("nmq,nmq->n", eo, eo)
+    X = Ai @ jte / sa2                                                # (N, 6, q)
+    AG = Ai @ G
+    n_present = w.sum(axis=1)
+    trmm = n_present - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
+    me2 = e2 - 2 * np.einsum("niq,niq->n", X, jte) + sa2 * np.einsum("niq,nij,njq->n", X, G, X)
+    exp2 = np.maximum(sa2 * trmm + me2, 0.0)
+    cov = AG @ Ai + X @ X.transpose(0, 2, 1)
+    expected = np.sqrt(exp2 / np.maximum(n_present, 1))
+    floor = TICK_ANGLE_SD_RAD   # a residual at the decoder's rounding is consistent anyhow
+    ok = np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected, floor)
+    return expected, ok, cov
+
+
+def inconsistent_status(rms: float, expected: float) -> str:
+    return (f"inconsistent: rms residual {rms * 1e3:.3g} mrad, expected "
+            f"{expected * 1e3:.3g} mrad (angle noise, station and rig uncertainty)")
+
+
+def rotation_sd_deg(cov: np.ndarray) -> np.ndarray:
+    """Largest 1-sigma orientation uncertainty (deg) of (..., 6, 6) covariances."""
+    c = np.asarray(cov, float)[..., 3:, 3:]
+    c = np.nan_to_num(0.5 * (c + np.swapaxes(c, -1, -2)), nan=1e6)
+    return np.degrees(np.sqrt(np.clip(np.linalg.eigvalsh(c)[..., -1], 0.0, None)))
+
+
+def uncertain_status(sd: float) -> str:
+    """'' when the orientation sd (rotation_sd_deg) is at most MAX_ROTATION_SD_DEG, else the
+    status."""
+    sd = float(sd)
+    if not np.isfinite(sd) or sd > MAX_ROTATION_SD_DEG:
+        return (f"uncertain: orientation sd {sd:.3g} deg > {MAX_ROTATION_SD_DEG:g} deg "
+                f"(the declared errors leave it undetermined)")
+    return ""
