@@ -85,6 +85,7 @@ TICK_HZ = _count(limits.TICK_HZ_MIN, limits.TICK_HZ_MAX)
 COUNTER_BITS = _count(limits.COUNTER_BITS_MIN, limits.COUNTER_BITS_MAX)
 GAP_S = _real(0.0, limits.TIME_MAX_S, lo_open=True, unit=" s")
 PPM = _real(-limits.CLOCK_PPM_MAX, limits.CLOCK_PPM_MAX, unit=" ppm")
+WORKERS = _count(0, 256)                           # Dask workers; 0: in this process
 CONE_DEG = _real(1.0, 180.0, unit=" deg")          # as a rig's prior_cone_deg
 PSD = _real(0.0, 1e9, lo_open=True)                # process noise densities
 
@@ -150,6 +151,16 @@ def cmd_occlusion(a) -> int:
     run_occlusion(a.scene, a.motion, seconds=a.seconds, seed=a.seed, ideal=a.ideal,
                   json_path=out["json"], plot_path=out["plot"], rrd_path=out["rrd"],
                   usd_path=out["usd"], stations_path=a.stations)
+    return 0
+
+
+# ---------------------------------------------------------------- place
+def cmd_place(a) -> int:
+    from experiments.placement.report import run_place
+
+    with _progress(a.budget, "layouts", "layout") as bar:
+        run_place(a.problem, a.out, workers=a.workers, scheduler=a.scheduler, seed=a.seed,
+                  budget=a.budget, optimiser=a.optimiser, force=a.force, progress=bar.update)
     return 0
 
 
@@ -648,6 +659,21 @@ def build_parser() -> argparse.ArgumentParser:
                    "where to mount the stations (e.g. scenes/stations/room_4stations.toml)")
     s.set_defaults(func=cmd_occlusion)
 
+    s = sub.add_parser("place", help="where to mount the stations: search layouts for coverage "
+                       "and CRLB precision on the moving body (docs/placement.md)")
+    s.add_argument("problem", help="placement problem (TOML), e.g. scenes/placement/room_2stations.toml")
+    s.add_argument("--out", required=True, help="output folder")
+    g = s.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=WORKERS, help="local Dask cluster of N worker processes "
+                   "(default: the machine's cores; 0: in this process)")
+    g.add_argument("--scheduler", help="a running Dask scheduler's address (tcp://host:8786)")
+    s.add_argument("--seed", type=SEED, default=0)
+    s.add_argument("--budget", type=COUNT, default=2000, help="layouts to evaluate (whole "
+                   "generations; default 2000)")
+    s.add_argument("--optimiser", choices=("cmaes", "de"), help="default: the problem's")
+    s.add_argument("--force", action="store_true", help="overwrite existing output files")
+    s.set_defaults(func=cmd_place)
+
     s = sub.add_parser("decode", help="capture (or libsurvive recording) -> angles, through "
                        "the firmware's C decoder")
     s.add_argument("capture", help="capture (.lhc) or libsurvive recording (.rec / .rec.gz)")
@@ -796,12 +822,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate"])
-    s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate", "placement",
+                                    "place-optimisers"])
+    s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement, place-optimisers: "
+                   "a placement problem (default scenes/placement/room_2stations.toml)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
     s.add_argument("--seconds", type=SECONDS, default=None,
-                   help="simulated seconds (pipeline: 5, twin and estimate: 20 by default)")
+                   help="simulated seconds (pipeline: 5, twin and estimate: 20, placement: 10 s "
+                   "of gait by default)")
+    s.add_argument("--population", type=COUNT, help="placement: layouts per generation "
+                   "(default: the problem's)")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("compare-libsurvive",
