@@ -300,72 +300,85 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
     return rig, stations
 
 
-def cmd_estimate(a) -> int:
-    from lighthouse.formats import read_angles, write_poses
-    from lighthouse.pipeline import group_measurements
-    from estimator.nodes import (describe_calibration, estimate_nodes, node_prior,
-                                 stations_with_ootx)
-    from lighthouse.config import read_sidecar
-    from evaluation.score import write_poses_meta
+class _AngleRun:
+    """What `estimate` and `track` share: the angle file with its rig and stations (each
+    station's calibration from the decoded OOTX where present, else the station file's), its
+    sidecar, and an output path checked against every input before any work."""
 
-    out = _outfile(a.output, a.angles, a.rig, a.stations,
-                   sidecar(Path(a.angles), ".meta.json"))
-    if not is_special(out):
-        _outfile(sidecar(out, ".meta.json"), a.angles, a.rig, a.stations,
-                 sidecar(Path(a.angles), ".meta.json"))
-    table = read_angles(a.angles)
-    if not len(table):
-        _warn(f"{a.angles}: no angles: every pose will be undetermined")
-    rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
-    meta_path = sidecar(Path(a.angles), ".meta.json")
-    meta = read_sidecar(meta_path) if meta_path.is_file() else {}
-    # calibration: the decoded OOTX (decode's sidecar) where present, else the station file's
-    ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
-    stations, cal_used = stations_with_ootx(stations, ootx)
-    groups = group_measurements(table, rig, stations, source=a.angles)
+    def __init__(self, a):
+        from estimator.nodes import stations_with_ootx
+        from lighthouse.config import read_sidecar
+        from lighthouse.formats import read_angles
+
+        self.a = a
+        self.meta_path = sidecar(Path(a.angles), ".meta.json")
+        inputs = (a.angles, a.rig, a.stations, self.meta_path)
+        self.out = _outfile(a.output, *inputs)
+        if not is_special(self.out):
+            _outfile(sidecar(self.out, ".meta.json"), *inputs)
+        self.table = read_angles(a.angles)
+        if not len(self.table):
+            _warn(f"{a.angles}: no angles: every pose will be undetermined")
+        self.rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
+        self.meta = read_sidecar(self.meta_path) if self.meta_path.is_file() else {}
+        ootx = {int(k): v for k, v in (self.meta.get("ootx") or {}).items()}
+        self.stations, self.calibration_source = stations_with_ootx(stations, ootx)
+
+    def calibration_text(self) -> str:
+        from estimator.nodes import describe_calibration
+        return describe_calibration(self.calibration_source, not self.a.no_calibration)
+
+    def write(self, poses, *, solver: str, likelihood_sigma_rad, extra: dict | None = None):
+        """The poses (in the --frame asked for) and, beside a regular file, their sidecar."""
+        from estimator.nodes import node_prior
+        from evaluation.score import write_poses_meta
+        from lighthouse.formats import write_poses
+
+        a = self.a
+        if a.frame:
+            from lighthouse.pipeline import poses_in_frame
+            poses = poses_in_frame(poses, self.rig, a.frame)
+        write_poses(self.out, poses)
+        if not is_special(self.out):   # -o /dev/null: no sidecar beside a device
+            write_poses_meta(self.out, rig=self.rig, stations=self.stations, angles_path=a.angles,
+                             angle_noise_sigma_rad=self.meta.get("angle_noise_sigma_rad"),
+                             likelihood_sigma_rad=likelihood_sigma_rad, solver=solver,
+                             calibrated=not a.no_calibration,
+                             calibration_source=self.calibration_source,
+                             prior={n.name: node_prior(n, a.prior_cone_deg).describe()
+                                    for n in self.rig.nodes},
+                             extra={"frame": a.frame or "node", **(extra or {})})
+        return poses
+
+
+def cmd_estimate(a) -> int:
+    import math
+
+    from estimator.nodes import estimate_nodes
+    from lighthouse.pipeline import group_measurements
+
+    run = _AngleRun(a)
+    groups = group_measurements(run.table, run.rig, run.stations, source=a.angles)
     total = sum(len(g.cycle) for g in groups.values())
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
-        poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
-                               calibrated=not a.no_calibration, progress=bar.update,
-                               prior_cone_deg=a.prior_cone_deg,
-                               angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"))
-    if a.frame:
-        from lighthouse.pipeline import poses_in_frame
-        poses = poses_in_frame(poses, rig, a.frame)
-    write_poses(out, poses)
-    import numpy as np
-    if not is_special(out):   # -o /dev/null: no sidecar beside a device
-        write_poses_meta(out, rig=rig, stations=stations, angles_path=a.angles,
-                         angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
-                         likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
-                         calibrated=not a.no_calibration, calibration_source=cal_used,
-                         prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg"
-                                for n in rig.nodes},
-                         extra={"frame": a.frame or "node"})
+        poses = estimate_nodes(groups, run.rig, run.stations, solver=a.solver,
+                               sigma_deg=a.sigma_deg, calibrated=not a.no_calibration,
+                               progress=bar.update, prior_cone_deg=a.prior_cone_deg,
+                               angle_noise_sigma_rad=run.meta.get("angle_noise_sigma_rad"))
+    poses = run.write(poses, solver=a.solver, likelihood_sigma_rad=math.radians(a.sigma_deg))
     ok = int((poses.status == "ok").sum())
-    print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
-          f"{describe_calibration(cal_used, not a.no_calibration)})")
+    print(f"{run.out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} "
+          f"deg; {run.calibration_text()})")
     return 0
 
 
 # ---------------------------------------------------------------- track
 def cmd_track(a) -> int:
-    from lighthouse.config import read_sidecar
-    from lighthouse.formats import read_angles, write_poses
-    from estimator.nodes import describe_calibration, node_prior, stations_with_ootx
     from estimator.track import track_angles
     from estimator.tracking import TrackerConfig
-    from evaluation.score import write_poses_meta
 
-    meta_path = sidecar(Path(a.angles), ".meta.json")
-    path = _outfile(a.output, a.angles, a.rig, a.stations, meta_path)
-    if not is_special(path):
-        _outfile(sidecar(path, ".meta.json"), a.angles, a.rig, a.stations, meta_path)
-    table = read_angles(a.angles)
-    rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
-    meta = read_sidecar(meta_path) if meta_path.is_file() else {}
-    stations, cal_used = stations_with_ootx(
-        stations, {int(k): v for k, v in (meta.get("ootx") or {}).items()})
+    run = _AngleRun(a)
+    meta = run.meta
     if a.sigma_rad == "auto":
         sigma, why = None, "estimated from the innovations (--sigma-rad auto)"
     elif a.sigma_rad is not None:
@@ -377,37 +390,25 @@ def cmd_track(a) -> int:
             raise InputError("--sigma-rad", None, f"must be in (0, {limits.ANGLE_SIGMA_MAX_RAD:g}] "
                              f"rad, got {a.sigma_rad}")
     elif meta.get("angle_noise_sigma_rad"):
-        sigma, why = float(meta["angle_noise_sigma_rad"]), f"{meta_path.name}"
+        sigma, why = float(meta["angle_noise_sigma_rad"]), f"{run.meta_path.name}"
     else:
         sigma, why = None, "estimated from the innovations (the angles do not state it)"
     cfg = TrackerConfig()
     if a.accel_psd is not None or a.angular_accel_psd is not None:
         cfg = TrackerConfig(accel_psd=a.accel_psd or cfg.accel_psd,
                             angular_accel_psd=a.angular_accel_psd or cfg.angular_accel_psd)
-    with _progress(len(table), "track", "angle") as bar:
-        out = track_angles(table, rig, stations, sigma_rad=sigma, config=cfg,
+    with _progress(len(run.table), "track", "angle") as bar:
+        out = track_angles(run.table, run.rig, run.stations, sigma_rad=sigma, config=cfg,
                            process_noise="given" if (a.accel_psd or a.angular_accel_psd) else "auto",
                            prior_cone_deg=a.prior_cone_deg, calibrated=not a.no_calibration,
                            source=a.angles, progress=bar.update)
-    poses = out.poses
-    if a.frame:
-        from lighthouse.pipeline import poses_in_frame
-        poses = poses_in_frame(poses, rig, a.frame)
-    write_poses(path, poses)
-    if not is_special(path):   # -o /dev/null: no sidecar beside a device
-        write_poses_meta(path, rig=rig, stations=stations, angles_path=a.angles,
-                         angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
-                         likelihood_sigma_rad=None, solver="per-sweep EKF",
-                         calibrated=not a.no_calibration, calibration_source=cal_used,
-                         prior={n.name: node_prior(n, a.prior_cone_deg).describe()
-                                for n in rig.nodes},
-                         extra={"frame": a.frame or "node",
-                                "tracker": {"angle_noise_sigma_rad": out.sigma_rad,
-                                            "angle_noise_source": why, "nodes": out.stats}})
+    poses = run.write(out.poses, solver="per-sweep EKF", likelihood_sigma_rad=None,
+                      extra={"tracker": {"angle_noise_sigma_rad": out.sigma_rad,
+                                         "angle_noise_source": why, "nodes": out.stats}})
     ok = int((poses.status == "ok").sum())
     noise = ", ".join(f"{k} {v * 1e6:.0f} urad" for k, v in out.sigma_rad.items())
-    print(f"{path}: {ok} of {len(poses)} sweep poses ok (angle noise {noise}: {why}; "
-          f"{describe_calibration(cal_used, not a.no_calibration)})")
+    print(f"{run.out}: {ok} of {len(poses)} sweep poses ok (angle noise {noise}: {why}; "
+          f"{run.calibration_text()})")
     for name, st in out.stats.items():
         print(f"  {name}: {st['accepted']} of {st['angles']} angles used, {st['gated_out']} "
               f"gated out, {st['not_processed']} not filtered (before the start or while "
