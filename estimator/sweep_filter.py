@@ -299,6 +299,15 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         init_t[ks], map_init[ks] = t_mid, True
         return True
 
+    def run_kernel(i0, check):
+        """The compiled loop from angle i0 to where it stops; the sweeps it wrote get init_t."""
+        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
+                    i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
+        done = sweep_of[i0:stop]
+        if done.size:
+            init_t[np.unique(done)] = t_init
+        return stop
+
     bi = 0
     while bi < len(starts):
         i0 = starts[bi]
@@ -308,12 +317,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
             try_map(i0, i1, "first determinable cycle")
             bi += 1
             continue
-        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
-                    i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
-        # init_t of the sweeps the kernel wrote
-        done = sweep_of[i0:stop]
-        if done.size:
-            init_t[np.unique(done)] = t_init
+        stop = run_kernel(i0, check)
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
@@ -327,11 +331,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         if not cfg.update_when_lost:
             bi += 1
             continue
-        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
-                    i0, False, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
-        done = sweep_of[i0:stop]
-        if done.size:
-            init_t[np.unique(done)] = t_init
+        stop = run_kernel(i0, False)
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
