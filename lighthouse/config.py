@@ -151,10 +151,17 @@ class Node:
         return np.array([p.channel for p in self.photodiodes], dtype=int)
 
 
+# A rig's declared construction tolerance (the [construction] table of a rig file), 1 sigma,
+# what the station calibration propagates into the stations' covariance (estimator/stations.py).
+CONSTRUCTION_KEYS = ("photodiode_position_sigma_m", "node_mount_position_sigma_m",
+                     "node_mount_angle_sigma_deg")
+
+
 @dataclass
 class Rig:
     nodes: list[Node]
     source: str = ""
+    construction: dict = field(default_factory=dict)  # CONSTRUCTION_KEYS -> float
 
     def node(self, name: str) -> Node:
         for n in self.nodes:
@@ -176,7 +183,8 @@ class Rig:
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
-            for n in self.nodes]}
+            for n in self.nodes], **({"construction": dict(self.construction)}
+                                     if self.construction else {})}
 
 
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
@@ -219,7 +227,14 @@ def parse_rig(doc: dict, path) -> Rig:
             raise nf.error("body", "expected a string")
         cone = nf.number("prior_cone_deg", min=1.0, max=180.0) if nf.has("prior_cone_deg") else None
         nodes.append(Node(name, pds, body, cone))
-    return Rig(nodes, str(path))
+    construction = {}
+    if top.has("construction"):
+        cf = top.table("construction")
+        unknown = set(cf.t) - set(CONSTRUCTION_KEYS)
+        if unknown:
+            raise cf.error(sorted(unknown)[0], f"unknown key (known: {', '.join(CONSTRUCTION_KEYS)})")
+        construction = {k: cf.number(k, min=0.0) for k in CONSTRUCTION_KEYS if cf.has(k)}
+    return Rig(nodes, str(path), construction)
 
 
 def load_rig(path) -> Rig:
@@ -322,6 +337,10 @@ class Noise:
     jig_position_sigma_m: float = 0.002          # jig fabrication tolerance (paper, V.A)
     jig_angle_sigma_deg: float = 0.3
     calibration: bool = True                    # stations' calibration errors applied
+    # how each node (a photodiode array) sits on its body: a rigid offset and tilt of the
+    # whole array, e.g. the two arrays of a calibration bar (scenes/rigs/calibration_bar.toml)
+    node_mount_position_sigma_m: float = 0.0
+    node_mount_angle_sigma_deg: float = 0.0
 
     @staticmethod
     def ideal() -> "Noise":

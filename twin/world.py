@@ -50,7 +50,16 @@ def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
                           p.position + rng.normal(0.0, noise.photodiode_position_sigma_m, 3),
                           p.normal.copy()) for p in n.photodiodes]
         nodes.append(Node(n.name, pds, n.body))
-    return Rig(nodes, rig.source)
+    if noise.node_mount_position_sigma_m > 0 or noise.node_mount_angle_sigma_deg > 0:
+        # drawn after every photodiode, so that scenes without mount errors keep their draws
+        for n in nodes:
+            c = n.positions.mean(axis=0)
+            turn = Rotation.from_rotvec(rng.normal(0.0, np.radians(noise.node_mount_angle_sigma_deg), 3))
+            shift = rng.normal(0.0, noise.node_mount_position_sigma_m, 3)
+            for p in n.photodiodes:
+                p.position = c + shift + turn.apply(p.position - c)
+                p.normal = turn.apply(p.normal)
+    return Rig(nodes, rig.source, dict(rig.construction))
 
 
 @dataclass

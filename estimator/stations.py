@@ -1,0 +1,713 @@
+"""Station self-calibration: every station's pose and the rig's pose at every sample, jointly,
+from a calibration capture (a bundle adjustment; docs/station-calibration.md).
+
+The rig is one rigid object of known geometry (all photodiodes of all its nodes in one frame:
+a single node, or nodes on the same body), so its geometry fixes the scale.  The unknowns are
+the pose of each station and the rig's pose at every sample (one sample per decoder cycle);
+each angle is predicted at its own time, the rig pose interpolated between the two samples
+around it (so a rig carried at walking pace is not smeared over the 33 ms of a cycle).  The
+angle model is lighthouse.geometry's (measured_angles_and_jacobian with each station's
+calibration): the same function the twin and the MAP estimator use.
+
+The solve is Levenberg-Marquardt on the sparse normal equations (scipy.sparse, SuperLU), with
+one sample's rig pose held fixed; the result is then expressed in the gauge frame:
+
+    origin and x axis: the rig at its first rest (its frame origin, its x axis on the floor);
+    floor:             the plane of the rig's x axes at its first and second rest (a bar laid
+                       along the intended x axis, then along y), else the rig's z axis at the
+                       first rest.  Each rest is one pose in the solve (the rig does not move).
+
+Uncertainty: the Laplace covariance of the station poses (the angle noise as the residuals
+show it) plus the rig's construction tolerance propagated through the solution (d stations /
+d photodiode positions), both carried into the gauge frame.  Directions of a station's pose
+that the capture cannot pin down are reported, not hidden.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+from scipy.spatial.transform import Rotation
+
+from lighthouse.config import Node, Photodiode, Rig, Station
+from lighthouse.errors import InputError
+from lighthouse.formats import AngleTable
+from lighthouse.geometry import (Calibration, StationPose, measured_angles_and_jacobian,
+                                 rotation_to_quat_wxyz, rotor_calibration, wrap_angle)
+
+from .model import stacked_calibration
+
+MIN_SAMPLE_ANGLES = 8            # a sample's rig pose needs this many angles (6 unknowns)
+MAX_INTERP_GAP_S = 0.1           # interpolate the rig pose only between samples this close
+REST_MOVE_M = 0.002              # the rig rests while no photodiode moves more than this ...
+REST_WINDOW_S = 0.5              # ... over this long
+REST_MARGIN_S = 0.2              # and this much is left off each end of a rest
+MIN_REST_S = 1.0                 # a rest lasts at least this long
+MIN_REST_TURN_DEG = 30.0         # the second rest turned this much from the first (floor)
+OUTLIER_SIGMAS = 6.0             # angles this many robust sigmas off are dropped (reflections)
+UNOBSERVED_POSITION_M = 0.05     # a station direction with a sigma above these is reported
+UNOBSERVED_ANGLE_DEG = 1.0       # as not observed by the capture
+
+
+# ---------------------------------------------------------------- the capture as observations
+@dataclass
+class Observations:
+    """Every angle of a calibration capture, with the sample (cycle) it belongs to."""
+    points: np.ndarray          # (P, 3) photodiodes in the rig frame
+    pd_names: list[str]         # "<node>/<photodiode>"
+    stations: list[Station]     # the capture's stations (names, indices, calibration)
+    cycle: np.ndarray           # (K,) decoder cycle of each sample
+    tau: np.ndarray             # (K,) sample time: mean time of its angles, s
+    k: np.ndarray               # (M,) sample of each angle
+    pd: np.ndarray              # (M,) photodiode
+    st: np.ndarray              # (M,) station (index into stations)
+    rotor: np.ndarray           # (M,) 0 horizontal, 1 vertical
+    t: np.ndarray               # (M,) time of the angle, s
+    angle: np.ndarray           # (M,) rad
+    dropped: dict = field(default_factory=dict)
+
+    @property
+    def n_samples(self) -> int:
+        return len(self.tau)
+
+    def dense(self) -> np.ndarray:
+        """(K, P, S, 2) angle matrices, NaN where missing (the MAP estimator's layout)."""
+        m = np.full((self.n_samples, len(self.points), len(self.stations), 2), np.nan)
+        m[self.k, self.pd, self.st, self.rotor] = self.angle
+        return m
+
+    def subset(self, keep: np.ndarray, reason: str) -> "Observations":
+        n = int((~keep).sum())
+        d = dict(self.dropped)
+        if n:
+            d[reason] = d.get(reason, 0) + n
+        return replace(self, k=self.k[keep], pd=self.pd[keep], st=self.st[keep],
+                       rotor=self.rotor[keep], t=self.t[keep], angle=self.angle[keep], dropped=d)
+
+
+def rigid_body(rig: Rig, source="rig") -> Node:
+    """The rig as one rigid node: every photodiode of every node, in the one frame they share.
+
+    Raises InputError unless the nodes share a frame (one node, or all on the same body)."""
+    bodies = {n.body or n.name for n in rig.nodes}
+    if len(rig.nodes) > 1 and (len(bodies) > 1 or any(n.body is None for n in rig.nodes)):
+        raise InputError(source, "nodes.body", "a calibration rig is one rigid object: its nodes "
+                         f"must share one body (have {sorted(bodies)})")
+    pds = [Photodiode(f"{n.name}/{p.name}", p.channel, p.position, p.normal)
+           for n in rig.nodes for p in n.photodiodes]
+    return Node(rig.nodes[0].body or rig.nodes[0].name, pds, rig.nodes[0].body)
+
+
+def observations(table: AngleTable, rig: Rig, stations: list[Station],
+                 source="angles") -> Observations:
+    """Angle rows -> Observations; samples with fewer than MIN_SAMPLE_ANGLES angles are
+    dropped (counted in .dropped).  Raises InputError on photodiodes or stations the rig and
+    station list do not know."""
+    body = rigid_body(rig, source)
+    names = [p.name for p in body.photodiodes]
+    pd_of = {n: i for i, n in enumerate(names)}
+    st_of = {s.name: i for i, s in enumerate(stations)}
+    bad = sorted(set(table.photodiode) - set(pd_of))
+    if bad:
+        raise InputError(source, "photodiode", f"unknown photodiode(s) {bad[:5]}")
+    bad = sorted(set(table.station) - set(st_of))
+    if bad:
+        raise InputError(source, "station", f"unknown station(s) {bad}; have {sorted(st_of)}")
+    if len(table) == 0:
+        raise InputError(source, None, "no angles")
+    cycles, k = np.unique(table.cycle, return_inverse=True)
+    counts = np.bincount(k, minlength=len(cycles))
+    tau = np.bincount(k, weights=table.t_s, minlength=len(cycles)) / np.maximum(counts, 1)
+    obs = Observations(body.positions, names, list(stations), cycles, tau, k,
+                       np.array([pd_of[p] for p in table.photodiode], int),
+                       np.array([st_of[s] for s in table.station], int),
+                       np.asarray(table.rotor, int), np.asarray(table.t_s, float),
+                       np.asarray(table.angle, float))
+    return keep_samples(obs, counts >= MIN_SAMPLE_ANGLES, "angles of sparse samples")
+
+
+def keep_samples(obs: Observations, keep_sample: np.ndarray, reason: str) -> Observations:
+    """Only the samples keep_sample marks (renumbered); their angles' drops counted."""
+    o = obs.subset(keep_sample[obs.k], reason)
+    new = np.cumsum(keep_sample) - 1
+    return replace(o, cycle=obs.cycle[keep_sample], tau=obs.tau[keep_sample], k=new[o.k])
+
+
+# ---------------------------------------------------------------- the model of one capture
+class BundleModel:
+    """The predicted angles of Observations and their Jacobian for given station and rig
+    poses.  Poses: positions (S, 3) / (K, 3) and world_from_body rotations (S|K, 3, 3);
+    increments [position (3), phi (3)] with phi a world-frame rotation, R' = exp([phi]x) R."""
+
+    def __init__(self, obs: Observations, pose_of: np.ndarray | None = None):
+        """pose_of: (K,) the rig pose each sample takes (samples of one rest share one pose);
+        default one pose per sample."""
+        self.obs = obs
+        self.pose_of = np.arange(obs.n_samples) if pose_of is None else np.asarray(pose_of, int)
+        self.S, self.K = len(obs.stations), int(self.pose_of.max()) + 1
+        cal = stacked_calibration(obs.stations)
+        # each angle's own station calibration, arranged for both rotors at once
+        self.rotor_cal = None if cal is None else rotor_calibration(
+            Calibration(**{f: np.asarray(getattr(cal, f))[:, obs.st] for f in Calibration.FIELDS}))
+        self._segments()
+
+    def _segments(self) -> None:
+        """Each angle's pair of samples (a, b) and weight w: pose(t) = (1-w) pose_a + w pose_b."""
+        o = self.obs
+        k, tau, K = o.k, o.tau, o.n_samples
+        nxt = np.minimum(k + 1, K - 1)
+        prv = np.maximum(k - 1, 0)
+        after = o.t >= tau[k]
+        a = np.where(after, k, prv)
+        b = np.where(after, nxt, k)
+        gap = tau[b] - tau[a]
+        ok = (a != b) & (gap > 0) & (gap <= MAX_INTERP_GAP_S)
+        w = np.where(ok, (o.t - tau[a]) / np.where(ok, gap, 1.0), 0.0)
+        self.a = self.pose_of[np.where(ok, a, k)]
+        self.b = self.pose_of[np.where(ok, b, k)]
+        self.w = np.where(self.a == self.b, 0.0, w)
+
+    def predict(self, st_pos, st_rot, rig_pos, rig_rot, jacobian: bool = True):
+        """Residuals predicted - measured (M,), and with jacobian the sparse (M, 6S + 6K)."""
+        o = self.obs
+        a, b, w = self.a, self.b, self.w
+        rel = Rotation.from_matrix(rig_rot[b] @ np.swapaxes(rig_rot[a], -1, -2)).as_rotvec()
+        r_t = Rotation.from_rotvec(w[:, None] * rel).as_matrix() @ rig_rot[a]
+        u = np.einsum("mij,mj->mi", r_t, o.points[o.pd])            # lever arm, world
+        x = (1.0 - w)[:, None] * rig_pos[a] + w[:, None] * rig_pos[b] + u
+        rs = st_rot[o.st]
+        d = x - st_pos[o.st]
+        p_st = np.einsum("mji,mj->mi", rs, d)                          # R_s^T (x - t_s)
+        ang, jac = measured_angles_and_jacobian(p_st, self.rotor_cal)
+        m = np.arange(len(o.angle))
+        res = wrap_angle(ang[m, o.rotor] - o.angle)
+        if not jacobian:
+            return res
+        g = np.einsum("mij,mj->mi", rs, jac[m, o.rotor])              # d angle / d x (world)
+        gu = np.cross(u, g)
+        blocks = [-g, np.cross(g, d),                                   # station s
+                  (1.0 - w)[:, None] * g, (1.0 - w)[:, None] * gu,      # sample a
+                  w[:, None] * g, w[:, None] * gu]                      # sample b
+        base = [6 * o.st, 6 * o.st + 3, 6 * (self.S + a), 6 * (self.S + a) + 3,
+                6 * (self.S + b), 6 * (self.S + b) + 3]
+        vals = np.concatenate([blk.T.reshape(-1) for blk in blocks])
+        cols = np.concatenate([(c0[None, :] + np.arange(3)[:, None]).reshape(-1) for c0 in base])
+        rows = np.tile(m, 3 * len(blocks))
+        n = 6 * (self.S + self.K)
+        return res, sp.csr_matrix((vals, (rows, cols)), shape=(len(m), n))
+
+
+def _apply(pos, rot, delta):
+    """Poses (n, 3), (n, 3, 3) moved by increments (n, 6)."""
+    return pos + delta[:, :3], Rotation.from_rotvec(delta[:, 3:]).as_matrix() @ rot
+
+
+# ---------------------------------------------------------------- solution
+@dataclass
+class BundleSolution:
+    st_pos: np.ndarray
+    st_rot: np.ndarray
+    rig_pos: np.ndarray
+    rig_rot: np.ndarray
+    fixed_sample: int
+    iterations: int
+    cost: float
+    converged: bool
+
+
+def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sample: int, *,
+                 max_iter: int = 100, fixed_stations=()) -> BundleSolution:
+    """Levenberg-Marquardt (Marquardt's diagonal scaling) on the sparse normal equations, the
+    rig pose of fixed_sample held (the gauge); stopping when the cost stalls."""
+    S, K = model.S, model.K
+    free = _free_columns(S, K, fixed_sample, fixed_stations)
+    st_pos, st_rot, rig_pos, rig_rot = (np.array(v, float) for v in (st_pos, st_rot, rig_pos,
+                                                                      rig_rot))
+    r, j = model.predict(st_pos, st_rot, rig_pos, rig_rot)
+    cost = 0.5 * float(r @ r)
+    lam, it, converged = 1e-4, 0, False
+    while it < max_iter:
+        it += 1
+        jf = j[:, free]
+        h = (jf.T @ jf).tocsc()
+        gvec = jf.T @ r
+        diag = h.diagonal()
+        step_taken = False
+        while lam < 1e12:
+            try:
+                lu = splu((h + sp.diags(lam * np.maximum(diag, 1e-12))).tocsc())
+            except RuntimeError:        # singular: more damping
+                lam *= 10.0
+                continue
+            dx = np.zeros(6 * (S + K))
+            dx[free] = -lu.solve(gvec)
+            inc = dx.reshape(-1, 6)
+            sp_new, sr_new = _apply(st_pos, st_rot, inc[:S])
+            rp_new, rr_new = _apply(rig_pos, rig_rot, inc[S:])
+            r_new = model.predict(sp_new, sr_new, rp_new, rr_new, jacobian=False)
+            c_new = 0.5 * float(r_new @ r_new)
+            if c_new < cost:
+                rel_drop = (cost - c_new) / max(cost, 1e-300)
+                st_pos, st_rot, rig_pos, rig_rot = sp_new, sr_new, rp_new, rr_new
+                cost = c_new
+                lam = max(lam / 5.0, 1e-9)
+                step_taken = True
+                break
+            lam *= 5.0
+        if not step_taken:
+            converged = True            # no step lowers the cost: at the minimum
+            break
+        r, j = model.predict(st_pos, st_rot, rig_pos, rig_rot)
+        if rel_drop < 1e-10:
+            converged = True
+            break
+    return BundleSolution(st_pos, st_rot, rig_pos, rig_rot, fixed_sample, it, cost, converged)
+
+
+def _free_columns(S, K, fixed_sample, fixed_stations=()) -> np.ndarray:
+    free = np.ones(6 * (S + K), bool)
+    free[6 * (S + fixed_sample): 6 * (S + fixed_sample) + 6] = False
+    for s in fixed_stations:
+        free[6 * s: 6 * s + 6] = False
+    return np.flatnonzero(free)
+
+
+# ---------------------------------------------------------------- a start without a survey
+def _single_station_pose(node: Node, station: Station, angles: np.ndarray):
+    """The rig's pose in one station's frame from that station's angles alone (P, 2), by the
+    MAP estimator with the station at the origin; None if it finds none."""
+    from .api import estimate
+    from .measurement import Measurement
+    from .model import MeasurementModel
+    from .prior import Prior
+
+    st = replace(station, pose=StationPose(np.zeros(3), Rotation.identity()))
+    model = MeasurementModel(node, [st])
+    e = estimate(Measurement(node.name, 0, 0.0, angles[:, None, :]), model, solver="lm",
+                 sigma=1e-3, prior=Prior.none(), covariance=False)
+    if not np.all(np.isfinite(e.position)) or e.position[0] <= 0:
+        return None
+    return e.position, Rotation.from_quat(e.quat_wxyz[[1, 2, 3, 0]]).as_matrix()
+
+
+def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
+    """Each sample's rig pose from the stations (the MAP estimator, batched): (K, 3),
+    (K, 3, 3) and which are ok."""
+    from .api import estimate_batch
+    from .model import MeasurementModel
+    from .prior import Prior
+
+    model = MeasurementModel(node, stations)
+    ests = estimate_batch(dense, model, sigma=1e-3, prior=Prior.none(), covariance=False)
+    pos = np.array([e.position for e in ests])
+    ok = np.array([e.ok and np.all(np.isfinite(e.position)) for e in ests])
+    quat = np.array([e.quat_wxyz if o else [1.0, 0, 0, 0] for e, o in zip(ests, ok)])
+    rot = Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix()
+    return np.where(ok[:, None], pos, 0.0), rot, ok
+
+
+def initial_stations(obs: Observations, node: Node) -> tuple[list[Station], dict]:
+    """Station poses from no survey: the rig's frame at the sample most stations see defines
+    the frame; each station is placed from the rig's pose in its own frame (single-station
+    pose), chained through samples where a placed and an unplaced station both see the rig.
+    Returns (stations, placed: name -> sample used); unplaceable stations are left out."""
+    dense = obs.dense()
+    counts = (~np.isnan(dense)).sum(axis=(1, 3))            # (K, S)
+    seen = counts >= MIN_SAMPLE_ANGLES
+    placed: dict[int, StationPose] = {}
+    used: dict[str, int] = {}
+    order = np.lexsort((np.arange(len(counts)), -counts.min(axis=1), -seen.sum(axis=1)))
+    k0 = int(order[0])
+    for s in np.flatnonzero(seen[k0]):
+        got = _single_station_pose(node, obs.stations[s], dense[k0, :, s])
+        if got is not None:
+            p, r = got                                      # rig in station frame
+            placed[int(s)] = StationPose(-r.T @ p, Rotation.from_matrix(r.T))
+            used[obs.stations[s].name] = int(obs.cycle[k0])
+    progress = True
+    while progress and len(placed) < len(obs.stations):
+        progress = False
+        known = sorted(placed)
+        for s in range(len(obs.stations)):
+            if s in placed:
+                continue
+            both = seen[:, s] & (counts[:, known] >= MIN_SAMPLE_ANGLES).any(axis=1)
+            if not both.any():
+                continue
+            k = int(np.flatnonzero(both)[np.argmax(counts[both, s])])
+            sts = [replace(obs.stations[i], pose=placed[i]) for i in known]
+            rp, rr, ok = _rig_poses(node, sts, dense[k:k + 1][:, :, known])
+            got = _single_station_pose(node, obs.stations[s], dense[k, :, s])
+            if not ok[0] or got is None:
+                continue
+            p, r = got
+            r_ws = rr[0] @ r.T
+            placed[s] = StationPose(rp[0] - r_ws @ p, Rotation.from_matrix(r_ws))
+            used[obs.stations[s].name] = int(obs.cycle[k])
+            progress = True
+    return [replace(obs.stations[s], pose=placed[s]) for s in sorted(placed)], used
+
+
+# ---------------------------------------------------------------- rests and the gauge
+def find_rests(tau, rig_pos, rig_rot, points) -> list[tuple[int, int]]:
+    """Runs of samples [i, j) over which the rig rests for at least MIN_REST_S: no photodiode
+    moves more than REST_MOVE_M over REST_WINDOW_S (the rig's photodiodes, not its frame:
+    a narrow rig's roll is noisy, its photodiodes are not).  REST_MARGIN_S is left off each
+    end, where a motion starts or stops slowly."""
+    if len(tau) < 2:
+        return []
+    from scipy.ndimage import median_filter
+
+    x = rig_pos[:, None, :] + np.einsum("kij,pj->kpi", rig_rot, points)     # (K, P, 3)
+    lag = np.searchsorted(tau, tau - REST_WINDOW_S)                          # a window back
+    # the median over 7 samples: one noisy sample (a few angles missing) breaks no rest
+    move = median_filter(np.linalg.norm(x - x[lag], axis=-1).max(axis=1), size=7,
+                         mode="nearest")
+    still = (tau - tau[lag] >= 0.5 * REST_WINDOW_S) & (move < REST_MOVE_M)
+    runs, i = [], 0
+    while i < len(still):
+        if not still[i]:
+            i += 1
+            continue
+        j = i
+        while j < len(still) and still[j]:
+            j += 1
+        lo = np.searchsorted(tau, tau[lag[i]] + REST_MARGIN_S)
+        hi = np.searchsorted(tau, tau[j - 1] - REST_MARGIN_S, side="right")
+        if hi > lo and tau[hi - 1] - tau[lo] >= MIN_REST_S:
+            runs.append((int(lo), int(hi)))
+        i = j
+    return runs
+
+
+def gauge_frame(rest1_pos, rest1_rot, rest2_rot=None):
+    """(origin, F, floor_from): the gauge frame's origin and axes (columns x, y, z) in the
+    solve's frame, and where its floor came from.
+
+    origin: the rig's origin at the first rest; x: the rig's x axis there, on the floor;
+    z (floor normal): perpendicular to the rig's x axes at both rests when they are
+    MIN_REST_TURN_DEG or more apart (a bar laid along x, then along y), else the rig's z
+    axis at the first rest."""
+    r1 = np.asarray(rest1_rot)
+    x1, z = r1[:, 0], r1[:, 2]
+    floor_from = "rig z axis at the first rest"
+    if rest2_rot is not None:
+        x2 = np.asarray(rest2_rot)[:, 0]
+        n = np.cross(x1, x2)
+        if np.linalg.norm(n) >= np.sin(np.radians(MIN_REST_TURN_DEG)):
+            z = np.sign(n @ z) * n / np.linalg.norm(n)
+            floor_from = "rig x axes at the two rests"
+    x = x1 - z * (x1 @ z)
+    x = x / np.linalg.norm(x)
+    return np.asarray(rest1_pos, float), np.stack([x, np.cross(z, x), z], axis=1), floor_from
+
+
+def to_gauge(origin, frame, pos, rot):
+    """Positions (n, 3) and rotations (n, 3, 3) into the gauge frame."""
+    return (np.asarray(pos) - origin) @ frame, frame.T @ np.asarray(rot)
+
+
+@dataclass
+class Gauge:
+    rest1: tuple[int, int] | None    # samples [i, j) of the first rest
+    rest2: tuple[int, int] | None
+    floor_from: str
+    description: str
+
+
+def choose_gauge(obs: Observations, rig_pos, rig_rot, points) -> Gauge:
+    """The first rest, and the next rest at which the rig is turned MIN_REST_TURN_DEG or
+    more about the vertical (none: the first rest alone)."""
+    rests = find_rests(obs.tau, rig_pos, rig_rot, points)
+    if not rests:
+        return Gauge(None, None, "rig z axis at the first sample",
+                     "no rest found: origin, floor and x axis from the rig at its first sample")
+    r1 = rests[0]
+    k1 = (r1[0] + r1[1] - 1) // 2
+    span = lambda r: f"{obs.tau[r[0]]:.2f}-{obs.tau[r[1] - 1]:.2f} s"
+    for r2 in rests[1:]:
+        k2 = (r2[0] + r2[1] - 1) // 2
+        turn = np.degrees(np.arccos(np.clip(rig_rot[k1][:, 0] @ rig_rot[k2][:, 0], -1, 1)))
+        if MIN_REST_TURN_DEG <= turn <= 180 - MIN_REST_TURN_DEG:
+            return Gauge(r1, r2, "rig x axes at the two rests",
+                         f"origin and x axis: the rig at its first rest ({span(r1)}); floor: "
+                         f"the plane of its x axes at the first and second rest ({span(r2)}, "
+                         f"turned {turn:.0f} deg)")
+    return Gauge(r1, None, "rig z axis at the first rest",
+                 f"origin, x axis and floor: the rig at its first rest ({span(r1)}); no later "
+                 f"rest turned {MIN_REST_TURN_DEG:g} deg or more from it")
+
+
+def rest_poses(n_samples: int, gauge: Gauge) -> np.ndarray:
+    """pose_of for BundleModel: the samples of each rest share one pose."""
+    pose_of = np.arange(n_samples)
+    for r in (gauge.rest1, gauge.rest2):
+        if r is not None:
+            pose_of[r[0]:r[1]] = r[0]
+    _, pose_of = np.unique(pose_of, return_inverse=True)
+    return pose_of
+
+
+# ---------------------------------------------------------------- uncertainty
+def _covariances(model: BundleModel, sol: BundleSolution, sigma: float, sigma_q: np.ndarray,
+                 extra_rows: np.ndarray):
+    """Covariance of [stations (6S), the extra parameter rows] from the angle noise sigma and
+    the photodiode-position covariance sigma_q (3P, 3P): (noise part, construction part)."""
+    S, K = model.S, model.K
+    free = _free_columns(S, K, sol.fixed_sample)
+    pos_in_free = -np.ones(6 * (S + K), int)
+    pos_in_free[free] = np.arange(len(free))
+    rows = np.concatenate([np.arange(6 * S), extra_rows])
+    idx = pos_in_free[rows]
+    r, j = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot)
+    jf = j[:, free]
+    h = (jf.T @ jf).tocsc()
+    lu = splu(h + sp.identity(h.shape[0], format="csc") * 1e-12 * h.diagonal().max())
+    e = np.zeros((len(free), len(rows)))
+    sel = idx >= 0
+    e[idx[sel], np.flatnonzero(sel)] = 1.0
+    cov_noise = sigma ** 2 * lu.solve(e)[idx.clip(0)] * sel[:, None] * sel[None, :]
+    cov_rig = np.zeros_like(cov_noise)
+    if sigma_q is not None and np.any(sigma_q):
+        bq = _point_jacobian(model, sol)                    # (M, 3P)
+        y = lu.solve((jf.T @ bq).toarray())                 # -d x / d q
+        yz = y[idx.clip(0)] * sel[:, None]
+        cov_rig = yz @ sigma_q @ yz.T
+    return cov_noise, cov_rig
+
+
+def _point_jacobian(model: BundleModel, sol: BundleSolution) -> sp.csr_matrix:
+    """d residual / d photodiode positions in the rig frame: (M, 3P)."""
+    o = model.obs
+    a, b, w = model.a, model.b, model.w
+    rel = Rotation.from_matrix(sol.rig_rot[b] @ np.swapaxes(sol.rig_rot[a], -1, -2)).as_rotvec()
+    r_t = Rotation.from_rotvec(w[:, None] * rel).as_matrix() @ sol.rig_rot[a]
+    rs = sol.st_rot[o.st]
+    u = np.einsum("mij,mj->mi", r_t, o.points[o.pd])
+    x = (1.0 - w)[:, None] * sol.rig_pos[a] + w[:, None] * sol.rig_pos[b] + u
+    p_st = np.einsum("mji,mj->mi", rs, x - sol.st_pos[o.st])
+    _, jac = measured_angles_and_jacobian(p_st, model.rotor_cal)
+    m = np.arange(len(o.angle))
+    g = np.einsum("mij,mj->mi", rs, jac[m, o.rotor])
+    gq = np.einsum("mi,mij->mj", g, r_t)                    # d angle / d q (rig frame)
+    cols = 3 * o.pd[:, None] + np.arange(3)[None, :]
+    return sp.csr_matrix((gq.reshape(-1), (np.repeat(m, 3), cols.reshape(-1))),
+                         shape=(len(m), 3 * len(o.points)))
+
+
+def construction_covariance(rig: Rig, node: Node) -> np.ndarray:
+    """(3P, 3P) covariance of the photodiode positions from the rig's declared construction
+    tolerance (config.Rig.construction): independent per photodiode, plus each node's mount
+    (a common offset of its photodiodes)."""
+    c = rig.construction or {}
+    s_pd = float(c.get("photodiode_position_sigma_m", 0.0))
+    s_mount = float(c.get("node_mount_position_sigma_m", 0.0))
+    P = len(node.photodiodes)
+    cov = np.eye(3 * P) * s_pd ** 2
+    if s_mount:
+        owner = np.array([p.name.split("/")[0] for p in node.photodiodes])
+        same = (owner[:, None] == owner[None, :]).astype(float)
+        cov += np.kron(same, np.eye(3)) * s_mount ** 2
+    return cov
+
+
+def _gauge_jacobian(sol, fixed: int, second: int | None, S: int):
+    """Numerical d (stations in the gauge frame, as increments) / d [stations (6S), the second
+    rest's rotation (3)] in the solve's frame; the first rest is the fixed pose."""
+    def stations_in_gauge(st_pos, st_rot, rest2_rot):
+        o, f, _ = gauge_frame(sol.rig_pos[fixed], sol.rig_rot[fixed], rest2_rot)
+        return to_gauge(o, f, st_pos, st_rot)
+
+    rest2 = None if second is None else sol.rig_rot[second]
+    p0, r0 = stations_in_gauge(sol.st_pos, sol.st_rot, rest2)
+    n = 6 * S + (3 if rest2 is not None else 0)
+    g = np.zeros((6 * S, n))
+    h = 1e-7
+    for c in range(n):
+        d = np.zeros(n)
+        d[c] = h
+        sp_, sr_ = _apply(sol.st_pos, sol.st_rot, d[:6 * S].reshape(S, 6))
+        r2 = None if rest2 is None else Rotation.from_rotvec(d[6 * S:]).as_matrix() @ rest2
+        p1, r1 = stations_in_gauge(sp_, sr_, r2)
+        drot = Rotation.from_matrix(r1 @ np.swapaxes(r0, -1, -2)).as_rotvec()
+        g[:, c] = np.concatenate([(p1 - p0) / h, drot / h], axis=1).reshape(-1)
+    return g
+
+
+# ---------------------------------------------------------------- the whole calibration
+@dataclass
+class StationCalibration:
+    stations: list[Station]              # calibrated, in the gauge frame
+    covariance: dict                     # name -> (6, 6) [position m, rotation rad (world)]
+    covariance_noise: dict               # the angle-noise part alone
+    residual_rms_rad: float
+    gauge: Gauge
+    rig_times: np.ndarray                # (K,) sample times
+    rig_pos: np.ndarray                  # (K, 3) gauge frame (a rest's samples: its one pose)
+    rig_rot: np.ndarray                  # (K, 3, 3)
+    unobserved: list                     # what the capture could not pin down
+    not_calibrated: list                 # stations with no pose at all
+    iterations: int
+    converged: bool
+    n_angles: int
+    dropped: dict
+    initial: str
+    status: str
+
+    def sigmas(self, name: str) -> tuple[float, float]:
+        """(position_sigma_m, orientation_sigma_deg): the rms lengths of the position and
+        rotation errors the covariance expects, sqrt(trace) of each 3x3 block."""
+        c = self.covariance[name]
+        return (float(np.sqrt(np.trace(c[:3, :3]))),
+                float(np.degrees(np.sqrt(np.trace(c[3:, 3:])))))
+
+    def report(self) -> dict:
+        st = {}
+        for s in self.stations:
+            ps, os_ = self.sigmas(s.name)
+            st[s.name] = {"position_m": [float(v) for v in s.pose.position],
+                          "quat_wxyz": [float(v) for v in rotation_to_quat_wxyz(s.pose.rotation)],
+                          "position_sigma_m": ps, "orientation_sigma_deg": os_,
+                          "covariance": np.asarray(self.covariance[s.name]).tolist(),
+                          "covariance_angle_noise_only":
+                              np.asarray(self.covariance_noise[s.name]).tolist()}
+        return {"status": self.status, "stations": st, "residual_rms_rad": self.residual_rms_rad,
+                "angles_used": self.n_angles, "samples": int(len(self.rig_times)),
+                "dropped": self.dropped, "iterations": self.iterations,
+                "converged": self.converged, "initial": self.initial,
+                "gauge": {"description": self.gauge.description,
+                          "floor_from": self.gauge.floor_from,
+                          "rest1_s": _span(self.rig_times, self.gauge.rest1),
+                          "rest2_s": _span(self.rig_times, self.gauge.rest2)},
+                "unobserved": self.unobserved, "not_calibrated": self.not_calibrated,
+                "covariance_frame": "6x6 over [x, y, z (m), phi_x, phi_y, phi_z (rad)], phi a "
+                                    "world-frame rotation of the station, gauge frame"}
+
+
+def _span(times, run):
+    return None if run is None else [float(times[run[0]]), float(times[run[1] - 1])]
+
+
+def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
+                       initial: list[Station] | None = None, source="angles",
+                       progress=None) -> StationCalibration:
+    """The joint estimate of every station's pose and the rig's pose at every sample.
+
+    stations: the capture's stations (names, indices, calibration; their poses are not used);
+    initial: surveyed station poses to start from (None: from no survey, initial_stations).
+    Raises InputError on angles the rig or stations do not name, or a capture from which no
+    station can be placed."""
+    obs = observations(table, rig, stations, source)
+    node = rigid_body(rig, source)
+    if initial is not None:
+        by_name = {s.name: s for s in initial}
+        start = [replace(s, pose=by_name[s.name].pose) for s in obs.stations if s.name in by_name]
+        init_text = "survey (--stations)"
+    else:
+        start, used = initial_stations(obs, node)
+        init_text = "no survey: single-station poses of the rig at cycles " + ", ".join(
+            f"{k}: {v}" for k, v in used.items())
+    if not start:
+        raise InputError(source, None, "no station could be placed: no sample where a station "
+                         f"sees {MIN_SAMPLE_ANGLES} or more angles of the rig")
+    names = [s.name for s in start]
+    missing = [s.name for s in obs.stations if s.name not in names]
+    # keep only the placed stations' angles
+    keep_st = np.isin(np.array([s.name for s in obs.stations])[obs.st], names)
+    o2 = obs.subset(keep_st, "angles of stations not placed")
+    st_index = {s.name: i for i, s in enumerate(start)}
+    remap = np.array([st_index.get(s.name, -1) for s in obs.stations])
+    obs = replace(o2, st=remap[o2.st], stations=[replace(s, pose=s.pose) for s in start])
+    # the rig at every sample from the start stations
+    rp, rr, ok = _rig_poses(node, obs.stations, obs.dense())
+    obs = keep_samples(obs, ok, "angles of samples without a start pose")
+    rp, rr = rp[ok], rr[ok]
+    if progress:
+        progress(1)
+    st_pos = np.array([s.pose.position for s in obs.stations])
+    st_rot = np.array([s.pose.rotation.as_matrix() for s in obs.stations])
+    model = BundleModel(obs)
+    sol = solve_bundle(model, st_pos, st_rot, rp, rr, 0)
+    # outliers (reflections, a mis-assigned sweep): drop and solve again, counted
+    for _ in range(3):
+        r = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot, jacobian=False)
+        mad = 1.4826 * np.median(np.abs(r - np.median(r)))
+        bad = np.abs(r) > OUTLIER_SIGMAS * max(mad, 1e-6)
+        if not bad.any():
+            break
+        obs = obs.subset(~bad, f"outliers (> {OUTLIER_SIGMAS:g} robust sigmas)")
+        model = BundleModel(obs)
+        sol = solve_bundle(model, sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot, 0)
+    if progress:
+        progress(1)
+    # the rests: each one pose, the first held fixed (the gauge)
+    gauge = choose_gauge(obs, sol.rig_pos, sol.rig_rot, obs.points)
+    pose_of = rest_poses(obs.n_samples, gauge)
+    first = pose_of[gauge.rest1[0]] if gauge.rest1 else 0
+    second = pose_of[gauge.rest2[0]] if gauge.rest2 else None
+    if gauge.rest1 is not None:
+        rig_p = np.zeros((pose_of.max() + 1, 3))
+        np.add.at(rig_p, pose_of, sol.rig_pos)
+        rig_p /= np.bincount(pose_of)[:, None]
+        rig_r = sol.rig_rot[np.unique(pose_of, return_index=True)[1]]
+        model = BundleModel(obs, pose_of)
+        sol = solve_bundle(model, sol.st_pos, sol.st_rot, rig_p, rig_r, first)
+    if progress:
+        progress(1)
+    r = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot, jacobian=False)
+    S, K = model.S, model.K
+    dof = max(len(r) - 6 * (S + K - 1), 1)
+    sigma = float(np.sqrt((r @ r) / dof))
+    extra = (np.arange(6 * (S + second) + 3, 6 * (S + second) + 6) if second is not None
+             else np.zeros(0, int))
+    cov_n, cov_r = _covariances(model, sol, sigma, construction_covariance(rig, node), extra)
+    g = _gauge_jacobian(sol, first, second, S)
+    cov_n, cov_all = g @ cov_n @ g.T, g @ (cov_n + cov_r) @ g.T
+    origin, frame, _ = gauge_frame(sol.rig_pos[first], sol.rig_rot[first],
+                                   None if second is None else sol.rig_rot[second])
+    gp, gr = to_gauge(origin, frame, sol.st_pos, sol.st_rot)
+    rig_p, rig_r = to_gauge(origin, frame, sol.rig_pos[pose_of], sol.rig_rot[pose_of])
+    out_st, cov, cov_noise, unobs = [], {}, {}, []
+    for s, st in enumerate(obs.stations):
+        out_st.append(replace(st, pose=StationPose(gp[s], Rotation.from_matrix(gr[s]))))
+        blk = slice(6 * s, 6 * s + 6)
+        cov[st.name], cov_noise[st.name] = cov_all[blk, blk], cov_n[blk, blk]
+        unobs.extend(_unobserved(st.name, cov_all[blk, blk]))
+    status = "ok"
+    if unobs or missing:
+        status = "underdetermined: " + "; ".join(
+            [f"{u['station']} {u['what']}" for u in unobs]
+            + [f"{m}: not placed (no sample it sees well enough)" for m in missing])
+    elif not sol.converged:
+        status = f"not converged after {sol.iterations} iterations"
+    if progress:
+        progress(1)
+    return StationCalibration(out_st, cov, cov_noise, float(np.sqrt(np.mean(r * r))), gauge,
+                              obs.tau, rig_p, rig_r, unobs, missing, sol.iterations,
+                              sol.converged, len(r), obs.dropped, init_text, status)
+
+
+def _unobserved(name: str, cov: np.ndarray) -> list:
+    """Directions of one station's pose whose sigma exceeds the thresholds."""
+    out = []
+    for block, unit, thr, what in ((slice(0, 3), 1.0, UNOBSERVED_POSITION_M, "position"),
+                                   (slice(3, 6), np.degrees(1.0), UNOBSERVED_ANGLE_DEG,
+                                    "orientation")):
+        w, v = np.linalg.eigh(cov[block, block])
+        for val, vec in zip(w, v.T):
+            s = float(np.sqrt(max(val, 0.0)) * unit)
+            if s > thr or not np.isfinite(s):
+                axis = [round(float(x), 3) for x in vec]
+                out.append({"station": name, "what": f"{what} along {axis}",
+                            "sigma": s, "unit": "m" if what == "position" else "deg"})
+    return out
+
+
+def predicted_angles(obs: Observations, stations: list[Station], rig_pos, rig_rot) -> np.ndarray:
+    """The model's angle for every observation (tests: equal to MeasurementModel.predict)."""
+    model = BundleModel(obs)
+    st_pos = np.array([s.pose.position for s in stations])
+    st_rot = np.array([s.pose.rotation.as_matrix() for s in stations])
+    return model.predict(st_pos, st_rot, rig_pos, rig_rot, jacobian=False) + obs.angle
