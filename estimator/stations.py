@@ -28,7 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
+from scipy.linalg import cho_factor, cho_solve, cho_solve_banded, cholesky_banded
 from scipy.spatial.transform import Rotation
 
 from lighthouse.config import Node, Photodiode, Rig, Station
@@ -173,8 +173,7 @@ class BundleModel:
         """Residuals predicted - measured (M,), and with jacobian the sparse (M, 6S + 6K)."""
         o = self.obs
         a, b, w = self.a, self.b, self.w
-        rel = Rotation.from_matrix(rig_rot[b] @ np.swapaxes(rig_rot[a], -1, -2)).as_rotvec()
-        r_t = Rotation.from_rotvec(w[:, None] * rel).as_matrix() @ rig_rot[a]
+        r_t = self.rig_rotation_at(rig_rot)
         u = np.einsum("mij,mj->mi", r_t, o.points[o.pd])            # lever arm, world
         x = (1.0 - w)[:, None] * rig_pos[a] + w[:, None] * rig_pos[b] + u
         rs = st_rot[o.st]
@@ -192,11 +191,23 @@ class BundleModel:
                   w[:, None] * g, w[:, None] * gu]                      # sample b
         base = [6 * o.st, 6 * o.st + 3, 6 * (self.S + a), 6 * (self.S + a) + 3,
                 6 * (self.S + b), 6 * (self.S + b) + 3]
-        vals = np.concatenate([blk.T.reshape(-1) for blk in blocks])
-        cols = np.concatenate([(c0[None, :] + np.arange(3)[:, None]).reshape(-1) for c0 in base])
-        rows = np.tile(m, 3 * len(blocks))
+        vals = np.concatenate(blocks, axis=1)                           # (M, 18), row-major
+        cols = (np.stack(base, axis=1)[:, :, None] + np.arange(3)).reshape(len(m), 18)
         n = 6 * (self.S + self.K)
-        return res, sp.csr_matrix((vals, (rows, cols)), shape=(len(m), n))
+        jac = sp.csr_matrix((vals.reshape(-1), cols.reshape(-1), np.arange(0, 18 * len(m) + 1, 18)),
+                            shape=(len(m), n))
+        return res, jac
+
+    def rig_rotation_at(self, rig_rot) -> np.ndarray:
+        """(M, 3, 3) the rig's rotation at each angle's time: R_a turned by the fraction w of
+        the way to R_b (one relative rotation per pair of neighbouring poses)."""
+        a, b, w = self.a, self.b, self.w
+        rel = np.zeros((self.K, 3))
+        if self.K > 1:
+            rel[:-1] = Rotation.from_matrix(rig_rot[1:] @ np.swapaxes(rig_rot[:-1], -1, -2)
+                                            ).as_rotvec()
+        step = np.where((b == a + 1)[:, None], rel[a], 0.0)
+        return Rotation.from_rotvec(w[:, None] * step).as_matrix() @ rig_rot[a]
 
 
 def _apply(pos, rot, delta):
@@ -215,6 +226,38 @@ class BundleSolution:
     iterations: int
     cost: float
     converged: bool
+
+
+class NormalSolver:
+    """Solves H x = rhs for the bundle's normal matrix H (free columns: the 6S station columns
+    first, then the rig's): the rig block is block-tridiagonal (each angle ties the two
+    samples around it), so it is factorised as a band (scipy.linalg.cholesky_banded) and the
+    stations are solved on its Schur complement (6S x 6S)."""
+
+    def __init__(self, h: sp.spmatrix, n_station_cols: int):
+        h = sp.csc_matrix(h)
+        m = n_station_cols
+        self.m = m
+        a = h[m:, m:].tocsc()
+        self.b = h[m:, :m].toarray()
+        c = h[:m, :m].toarray()
+        u = 11                                           # 6x6 blocks, neighbours only
+        n = a.shape[0]
+        ab = np.zeros((u + 1, n))
+        for d in range(u + 1):
+            diag = a.diagonal(d)
+            ab[u - d, d:] = diag
+        self.u = u
+        self.chol = cholesky_banded(ab)                  # raises LinAlgError if not SPD
+        self.ainv_b = cho_solve_banded((self.chol, False), self.b)
+        self.schur = cho_factor(c - self.b.T @ self.ainv_b)
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        rhs = np.asarray(rhs, float)
+        rs, rr = rhs[:self.m], rhs[self.m:]
+        y = cho_solve_banded((self.chol, False), rr)
+        xs = cho_solve(self.schur, rs - self.b.T @ y)
+        return np.concatenate([xs, y - self.ainv_b @ xs])
 
 
 def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sample: int, *,
@@ -237,8 +280,8 @@ def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sam
         step_taken = False
         while lam < 1e12:
             try:
-                lu = splu((h + sp.diags(lam * np.maximum(diag, 1e-12))).tocsc())
-            except RuntimeError:        # singular: more damping
+                lu = NormalSolver(h + sp.diags(lam * np.maximum(diag, 1e-12)), 6 * S)
+            except np.linalg.LinAlgError:   # not positive definite: more damping
                 lam *= 10.0
                 continue
             dx = np.zeros(6 * (S + K))
@@ -293,19 +336,34 @@ def _single_station_pose(node: Node, station: Station, angles: np.ndarray):
 
 
 def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
-    """Each sample's rig pose from the stations (the MAP estimator, batched): (K, 3),
-    (K, 3, 3) and which are ok."""
+    """Each sample's rig pose from the stations: the MAP estimator, batched, for the samples
+    the stations triangulate; the others (one station sees the rig) start from the nearest
+    such sample (the bundle adjustment moves them).  (K, 3), (K, 3, 3) and which are set."""
     from .api import estimate_batch
+    from .initial import triangulation_starts
     from .model import MeasurementModel
     from .prior import Prior
 
     model = MeasurementModel(node, stations)
-    ests = estimate_batch(dense, model, sigma=1e-3, prior=Prior.none(), covariance=False)
-    pos = np.array([e.position for e in ests])
-    ok = np.array([e.ok and np.all(np.isfinite(e.position)) for e in ests])
-    quat = np.array([e.quat_wxyz if o else [1.0, 0, 0, 0] for e, o in zip(ests, ok)])
-    rot = Rotation.from_quat(quat[:, [1, 2, 3, 0]]).as_matrix()
-    return np.where(ok[:, None], pos, 0.0), rot, ok
+    K = len(dense)
+    pos, rot, ok = np.zeros((K, 3)), np.tile(np.eye(3), (K, 1, 1)), np.zeros(K, bool)
+    if K == 0:
+        return pos, rot, ok
+    start, _, _ = triangulation_starts(model, dense)
+    idx = np.flatnonzero(start)
+    ests = estimate_batch(dense[idx], model, sigma=1e-3, prior=Prior.none(), covariance=False)
+    for i, e in zip(idx, ests):
+        if e.ok and np.all(np.isfinite(e.position)):
+            pos[i], rot[i], ok[i] = e.position, Rotation.from_quat(
+                np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix(), True
+    good = np.flatnonzero(ok)
+    if good.size == 0:
+        return pos, rot, ok
+    seen = (~np.isnan(dense)).reshape(K, -1).sum(axis=1) >= MIN_SAMPLE_ANGLES
+    near = good[np.clip(np.searchsorted(good, np.arange(K)), 0, len(good) - 1)]
+    fill = ~ok & seen
+    pos[fill], rot[fill] = pos[near[fill]], rot[near[fill]]
+    return pos, rot, ok | fill
 
 
 def initial_stations(obs: Observations, node: Node) -> tuple[list[Station], dict]:
@@ -464,7 +522,8 @@ def _covariances(model: BundleModel, sol: BundleSolution, sigma: float, sigma_q:
     r, j = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot)
     jf = j[:, free]
     h = (jf.T @ jf).tocsc()
-    lu = splu(h + sp.identity(h.shape[0], format="csc") * 1e-12 * h.diagonal().max())
+    lu = NormalSolver(h + sp.identity(h.shape[0], format="csc") * 1e-12 * h.diagonal().max(),
+                      6 * S)
     e = np.zeros((len(free), len(rows)))
     sel = idx >= 0
     e[idx[sel], np.flatnonzero(sel)] = 1.0
@@ -482,8 +541,7 @@ def _point_jacobian(model: BundleModel, sol: BundleSolution) -> sp.csr_matrix:
     """d residual / d photodiode positions in the rig frame: (M, 3P)."""
     o = model.obs
     a, b, w = model.a, model.b, model.w
-    rel = Rotation.from_matrix(sol.rig_rot[b] @ np.swapaxes(sol.rig_rot[a], -1, -2)).as_rotvec()
-    r_t = Rotation.from_rotvec(w[:, None] * rel).as_matrix() @ sol.rig_rot[a]
+    r_t = model.rig_rotation_at(sol.rig_rot)
     rs = sol.st_rot[o.st]
     u = np.einsum("mij,mj->mi", r_t, o.points[o.pd])
     x = (1.0 - w)[:, None] * sol.rig_pos[a] + w[:, None] * sol.rig_pos[b] + u
