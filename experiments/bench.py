@@ -76,6 +76,9 @@ def run(what: str, args) -> dict:
     if what == "solvers":
         from estimator import bench_solvers
         return bench_solvers()
+    if what == "calibrate-stations":
+        from .station_calibration import bench_calibrate_stations
+        return bench_calibrate_stations(seconds=args.seconds or 60.0)
     raise ValueError(what)
 
 

@@ -28,6 +28,7 @@ from estimator import nodes
 from estimator.nodes import DEFAULT_SOLVER
 
 from . import common
+from .station_calibration import SCENES, calibrate_room, stations_used, with_stations
 from lighthouse.formats import PoseTable
 
 CYCLE_HZ = 30.0
@@ -108,7 +109,7 @@ def mean_pose(position: np.ndarray, quat_wxyz: np.ndarray):
 def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, out: Path, *,
                solver: str, sigma_deg: float = 2.5, start_s: float | None = None,
                ideal: bool = False, prior: Prior = BODY_PRIOR, progress=None,
-               rrd=None, usd=None) -> dict:
+               rrd=None, usd=None, station_poses=None) -> dict:
     motion_path = resolve_motion(motion)
     name = Path(motion_path).stem
     sc = with_motion(scene, motion_path)
@@ -124,7 +125,8 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
     for n, g in groups.items():
         sel = np.isin(g.cycle, keep_cycles)
         taken[n] = NodeMeasurements(n, g.cycle[sel], g.t_s[sel], g.angles[sel])
-    poses = estimate_nodes(taken, cap.rig, cap.stations, solver=solver, sigma_deg=sigma_deg,
+    stations = with_stations(cap.stations, station_poses)
+    poses = estimate_nodes(taken, cap.rig, stations, solver=solver, sigma_deg=sigma_deg,
                            prior=prior, progress=progress)
     write_poses(out / f"{name}.poses.csv", poses)
     if rrd or usd:
@@ -186,19 +188,29 @@ def per_motion(path, motion: str):
 def run_multinode(scene_path, out_dir, measurements: int = 30, seed: int = 0,
                   solver: str = DEFAULT_SOLVER, motions=("rest", "right_leg_raise"),
                   ideal: bool = False, sigma_deg: float = 2.5, quiet: bool = True,
-                  rrd=None, usd=None) -> dict:
+                  rrd=None, usd=None, calibrate_stations: bool = False,
+                  calibration_scene=None) -> dict:
     """The paper's V.B on the twin: per motion, `measurements` cycles of all five nodes.
-    Writes multinode.json (and the capture, truth, angles and poses files) in out_dir."""
+    Writes multinode.json (and the capture, truth, angles and poses files) in out_dir.
+    calibrate_stations: first the calibration procedure (calibration_scene, default
+    scenes/calibration_room.toml) in the same room, then the motions with the calibrated
+    stations instead of the survey (calibration.json)."""
     scene = config.load_scene(scene_path)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     result = {"scene": str(scene.path), "measurements": measurements, "seed": seed,
               "solver": solver, "prior": BODY_PRIOR.describe(), "likelihood_sigma_deg": sigma_deg, "ideal": ideal,
               "angle_noise_sigma_rad": scene.noise.sweep_angle_sigma_rad, "motions": {}}
+    station_poses, cal_report = None, None
+    if calibrate_stations:          # the same room: the stations' errors from the same seed
+        station_poses, cal_report = calibrate_room(
+            scene, calibration_scene or SCENES / "calibration_room.toml", out, seed=seed + 999,
+            station_seed=seed, ideal=ideal)
+    result["stations"] = stations_used(cal_report, str(out / "calibrated_stations.json"))
     for motion in motions:          # one room: the same seed, so the same station errors
         r = run_motion(scene, motion, measurements, seed, out, solver=solver,
                        sigma_deg=sigma_deg, ideal=ideal, rrd=per_motion(rrd, motion),
-                       usd=per_motion(usd, motion))
+                       usd=per_motion(usd, motion), station_poses=station_poses)
         result["motions"][r["motion"]] = r
     result = plain(result)
     write_json(out / "multinode.json", result)

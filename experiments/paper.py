@@ -35,6 +35,7 @@ from estimator.nodes import (DEFAULT_SOLVER, describe_calibration, estimate_node
 from evaluation.report import paper_tables
 
 from .common import capture_and_decode
+from .station_calibration import SCENES, calibrate_room, stations_used, with_stations
 
 CYCLE_HZ = 30.0          # one measurement per 4-slot cycle
 WARMUP_CYCLES = 2        # the decoder's lock, and a first cycle that may start mid-way
@@ -64,12 +65,13 @@ def describe_noise(noise: config.Noise) -> str:
 
 
 def simulate_and_decode(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path,
-                        *, ideal: bool):
+                        *, ideal: bool, station_seed: int | None = None):
     """Twin -> capture file -> C decoder for one jig pose.  Returns (capture, decoded, group of
     the jig node's measurements after the warm-up, truth path)."""
     seconds = (measurements + WARMUP_CYCLES + 2) / CYCLE_HZ
     cap, dec, _, _, truth_path = capture_and_decode(scene, seconds, seed, out, f"pose_{pose}",
-                                                    ideal=ideal, jig_pose=pose)
+                                                    ideal=ideal, jig_pose=pose,
+                                                    station_seed=station_seed)
     groups = group_measurements(dec.angles, cap.rig, cap.stations, source=cap.path)
     node = scene.jig.node
     g = groups[node]
@@ -83,12 +85,15 @@ def simulate_and_decode(scene: config.Scene, pose: str, measurements: int, seed:
 
 def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path, *,
              solver: str, ideal: bool, sigma_deg: float = 2.5, calibrated: bool = True,
-             progress=None) -> dict:
+             progress=None, station_seed: int | None = None, station_poses=None) -> dict:
+    """One jig pose.  station_seed: the room's seed (one room for every pose);
+    station_poses: calibrated stations whose poses replace the survey's."""
     cap, dec, g, truth_path = simulate_and_decode(scene, pose, measurements, seed, out,
-                                                  ideal=ideal)
+                                                  ideal=ideal, station_seed=station_seed)
     node = g.node
     rig = cap.rig
     stations, cal_used = stations_with_ootx(cap.stations, dec.ootx)
+    stations = with_stations(stations, station_poses)
     poses = estimate_nodes({node: g}, rig, stations, solver=solver, sigma_deg=sigma_deg,
                            calibrated=calibrated, progress=progress)
     poses_path = out / f"pose_{pose}.poses.csv"
@@ -131,10 +136,13 @@ def table_row(r: dict) -> dict:
 def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed: int = 0,
               out_dir, solver: str = DEFAULT_SOLVER, noise_only: bool = False,
               calibrated: bool = True, quiet: bool = False, sigma_deg: float = 2.5,
-              calibration_errors: bool | None = None, label: str | None = None) -> dict:
+              calibration_errors: bool | None = None, label: str | None = None,
+              calibrate_stations: bool = False, calibration_scene=None) -> dict:
     """Tables I and II (+ CRLB ratios) for every jig pose.  calibration_errors (with
     noise_only) keeps the stations' calibration errors on; calibrated=False estimates without
-    the calibration correction."""
+    the calibration correction.  calibrate_stations: first the calibration procedure
+    (calibration_scene, default scenes/calibration_jig.toml) in the same room, then every
+    pose in that room with the calibrated stations instead of the survey (calibration.json)."""
     from tqdm import tqdm
 
     scene = config.load_scene(scene_path)
@@ -145,12 +153,18 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
     out.mkdir(parents=True, exist_ok=True)
     table, details = {}, {}
     poses = list(scene.jig.poses)
+    station_poses, cal_report, room = None, None, None
+    if calibrate_stations:
+        room = seed
+        station_poses, cal_report = calibrate_room(
+            scene, calibration_scene or SCENES / "calibration_jig.toml", out, seed=seed + 999,
+            station_seed=room, ideal=ideal)
     with tqdm(total=measurements * len(poses), desc=f"paper ({solver})", unit="pose",
               disable=None, leave=False, file=sys.stderr) as bar:
         for i, pose in enumerate(poses):
             r = run_pose(scene, pose, measurements, seed + 1000 * i, out, solver=solver,
                          ideal=ideal, calibrated=calibrated, sigma_deg=sigma_deg,
-                         progress=bar.update)
+                         progress=bar.update, station_seed=room, station_poses=station_poses)
             table[pose] = table_row(r)
             details[pose] = {"ok": r["ok"], "estimates": r["estimates"], "stats": r["stats"],
                              "nees_mean": r["nees_mean"], "crlb_note": r["crlb_note"],
@@ -169,7 +183,9 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
         "likelihood_sigma_deg": sigma_deg, "prior": PRIOR_TEXT,
         "angle_noise_sigma_rad": 0.0 if ideal else scene.noise.sweep_angle_sigma_rad,
         "noise": describe_noise(scene.noise), "calibration_correction": calibrated,
-        "calibration": cal_text, "crlb_sigma_rad": 0.0 if ideal else
+        "calibration": cal_text,
+        "stations": stations_used(cal_report, str(out / "calibrated_stations.json")),
+        "crlb_sigma_rad": 0.0 if ideal else
         scene.noise.sweep_angle_sigma_rad, "poses": details})
     if not quiet:
         print(paper_tables(table))
@@ -179,5 +195,9 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
         notes = {p: d["crlb_note"] for p, d in details.items() if d["crlb_note"]}
         if notes:
             print(f"CRLB: {notes}")
+        if cal_report is not None:
+            print("stations: calibrated (" + ", ".join(
+                f"{n}: {s['position_error_m'] * 1e3:.2f} mm, {s['orientation_error_deg']:.3f} deg "
+                "from the truth" for n, s in cal_report["stations"].items()) + "; calibration.json)")
         print(f"written: {out / 'paper_table.json'}")
     return table

@@ -92,12 +92,9 @@ def cmd_decode(a) -> int:
         dec = decode_capture(cap, progress=bar.update)
     out = _outfile(a.output)
     write_angles(out, dec.angles)
-    write_json(sidecar(out, ".meta.json"), {
-        "rig": cap.meta["rig"], "stations": cap.meta["stations"], "capture": str(a.capture),
-        "angle_noise_sigma_rad": cap.meta.get("angle_noise_sigma_rad"),
-        # the decoded OOTX per station index: lhtwin estimate takes the calibration from it
-        "ootx": {str(k): {f: v for f, v in o.items() if f != "payload"}
-                 for k, o in dec.ootx.items() if o}})
+    from lighthouse.pipeline import angles_meta
+    # the decoded OOTX per station index in it: lhtwin estimate takes the calibration from it
+    write_json(sidecar(out, ".meta.json"), angles_meta(cap, dec, a.capture))
     s = dec.stats
     dropped = {k: v for k, v in s.items() if v and k not in ("pulses_in", "angles_out",
                                                              "frames_out", "sync_copies",
@@ -174,6 +171,29 @@ def cmd_estimate(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- calibrate-stations
+def cmd_calibrate_stations(a) -> int:
+    from lighthouse import config
+    from lighthouse.formats import read_angles
+    from estimator.nodes import stations_with_ootx
+    from experiments.station_calibration import calibrate_and_report
+
+    table = read_angles(a.angles)
+    rig, stations = load_rig_and_stations(a.angles, a.rig, None)
+    meta_path = sidecar(Path(a.angles), ".meta.json")
+    meta = config.read_document(meta_path) if meta_path.is_file() else {}
+    ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
+    stations, _ = stations_with_ootx(stations, ootx)
+    initial = config.load_stations(a.stations) if a.stations else None
+    out = _outfile(a.output)
+    if out.resolve() in {Path(p).resolve() for p in (a.angles, a.stations) if p}:
+        raise InputError(out, None, "the output would overwrite an input")
+    _, report = calibrate_and_report(table, rig, stations, out, initial=initial,
+                                     report_path=a.json and _outfile(a.json),
+                                     capture_path=meta.get("capture"), source=a.angles)
+    return 0 if report["status"] == "ok" else 3
+
+
 # ---------------------------------------------------------------- score
 def cmd_score(a) -> int:
     from lighthouse.formats import read_poses, read_truth, write_json
@@ -199,7 +219,8 @@ def cmd_paper(a) -> int:
 
     run_paper(a.scene, measurements=a.measurements, ideal=a.ideal, seed=a.seed, out_dir=a.out,
               solver=a.solver, noise_only=a.noise_only,
-              calibrated=not a.no_calibration_correction, sigma_deg=a.sigma_deg)
+              calibrated=not a.no_calibration_correction, sigma_deg=a.sigma_deg,
+              calibrate_stations=a.calibrate_stations, calibration_scene=a.calibration_scene)
     return 0
 
 
@@ -258,7 +279,8 @@ def cmd_multinode(a) -> int:
     from experiments.multinode import run_multinode
 
     res = run_multinode(a.scene, a.out, a.measurements, a.seed, a.solver, ideal=a.ideal,
-                        quiet=False, rrd=a.rrd, usd=a.usd)
+                        quiet=False, rrd=a.rrd, usd=a.usd, calibrate_stations=a.calibrate_stations,
+                        calibration_scene=a.calibration_scene)
     if not a.no_figures:
         from visualisation.figures import multinode_figures
         for p in multinode_figures(res, a.out):
@@ -376,6 +398,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore the stations' calibration in the measurement model")
     s.set_defaults(func=cmd_estimate)
 
+    s = sub.add_parser("calibrate-stations", help="angles of a calibration capture -> every "
+                       "station's pose (bundle adjustment; docs/station-calibration.md)")
+    s.add_argument("angles", help="angles of the calibration capture (lhtwin decode)")
+    s.add_argument("-o", "--output", required=True,
+                   help="station file to write (.json or .toml), with each station's sigmas")
+    s.add_argument("--rig", help="the calibration rig (default: the angles' .meta.json)")
+    s.add_argument("--stations", help="surveyed stations to start from (default: no survey)")
+    s.add_argument("--json", help="write the report (default: <output stem>.calibration.json "
+                   "when the capture came from the twin, with the errors against its truth)")
+    s.set_defaults(func=cmd_calibrate_stations)
+
     s = sub.add_parser("score", help="poses vs ground truth: MAE and standard deviation per DoF")
     s.add_argument("poses")
     s.add_argument("--truth", required=True, help="truth poses (CSV, t_s,node,x_m,...,qz)")
@@ -403,6 +436,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sigma-deg", type=float, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--out", required=True, help="folder for captures, angles, poses, tables")
+    s.add_argument("--calibrate-stations", action="store_true",
+                   help="first calibrate the stations in the same room (a simulated 60 s "
+                   "calibration capture) and use them instead of the survey (calibration.json)")
+    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
+                   "scenes/calibration_jig.toml)")
     s.set_defaults(func=cmd_paper)
 
     s = sub.add_parser("calibration", help="the paper experiment with the stations' calibration "
@@ -436,7 +474,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin"])
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "calibrate-stations"])
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
@@ -463,6 +501,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-figures", action="store_true")
     s.add_argument("--rrd", help="rerun recording, one per motion: FILE -> FILE_<motion>.rrd")
     s.add_argument("--usd", help="USD stage, one per motion: FILE -> FILE_<motion>.usda/.usdc")
+    s.add_argument("--calibrate-stations", action="store_true",
+                   help="first calibrate the stations in the same room (a simulated 60 s "
+                   "calibration capture) and use them instead of the survey (calibration.json)")
+    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
+                   "scenes/calibration_room.toml)")
     s.set_defaults(func=cmd_multinode)
 
     s = sub.add_parser("tracking", help="the per-sweep EKF against frame-by-frame MAP "

@@ -310,8 +310,43 @@ def load_stations(path) -> list[Station]:
     return parse_stations(read_document(path), path)
 
 
-def stations_to_dict(stations: list[Station]) -> dict:
-    return {"stations": [s.to_dict() for s in stations]}
+def stations_to_dict(stations: list[Station], extra: dict | None = None) -> dict:
+    """The station file's document; extra: name -> more keys for that station (e.g. the
+    calibrated pose's position_sigma_m, orientation_sigma_deg, covariance)."""
+    return {"stations": [{**s.to_dict(), **(extra or {}).get(s.name, {})} for s in stations]}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def write_stations(path, stations: list[Station], extra: dict | None = None) -> None:
+    """A station file load_stations reads back: JSON for a .json path, else TOML."""
+    doc = stations_to_dict(stations, extra)
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        return
+    lines = []
+    for st in doc["stations"]:
+        lines.append("[[stations]]")
+        tables = {k: v for k, v in st.items() if isinstance(v, dict)}
+        lines += [f"{k} = {_toml_value(v)}" for k, v in st.items() if not isinstance(v, dict)]
+        for name, t in tables.items():
+            lines.append(f"\n[stations.{name}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in t.items()]
+        lines.append("")
+    path.write_text("\n".join(lines), encoding="utf-8")
 
 
 # ---------------------------------------------------------------- the twin's error sources

@@ -81,6 +81,15 @@ def decode_capture(cap: Capture, progress=None) -> Decoded:
     return Decoded(angles, len(frames.cycle), dec.stats, dec.ootx)
 
 
+def angles_meta(cap, dec, capture_path) -> dict:
+    """The angles' .meta.json sidecar, as `lhtwin decode` writes it: rig, stations, the
+    capture it came from, the angle noise and the decoded OOTX per station index."""
+    return {"rig": cap.meta["rig"], "stations": cap.meta["stations"], "capture": str(capture_path),
+            "angle_noise_sigma_rad": cap.meta.get("angle_noise_sigma_rad"),
+            "ootx": {str(k): {f: v for f, v in o.items() if f != "payload"}
+                     for k, o in dec.ootx.items() if o}}
+
+
 @dataclass
 class NodeMeasurements:
     """All measurements of one node: angles (m, n_pd, n_st, 2) with NaN where missing."""

@@ -93,11 +93,15 @@ class TrueWorld:
     st_rot: np.ndarray          # (S', 3, 3)
 
 
-def true_world(scene: Scene, seed: int, ideal: bool, jig_pose_name, motion):
-    """(TrueWorld, the run's random streams) for a scene and seed."""
+def true_world(scene: Scene, seed: int, ideal: bool, jig_pose_name, motion,
+               station_seed: int | None = None):
+    """(TrueWorld, the run's random streams) for a scene and seed.  station_seed: the seed of
+    the stations' errors alone (default: seed), so that runs with different seeds can share
+    one room (a calibration capture and the experiment after it)."""
     noise = Noise.ideal() if ideal else scene.noise
     rng = rngs(seed)
-    st_true = true_stations(scene.stations, noise, rng["stations"])
+    st_rng = rng["stations"] if station_seed is None else rngs(station_seed)["stations"]
+    st_true = true_stations(scene.stations, noise, st_rng)
     rig_true = true_rig(scene.rig, noise, rng["rig"])
     poser, model = _stage_inputs(scene, noise, jig_pose_name, motion, rng["jig"])
     by_index = {s.index: s for s in st_true}
@@ -158,14 +162,15 @@ def sweep_reach(w: TrueWorld, sched, faults: F.Faults, optics, start_time_s: flo
 
 def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
              jig_pose: str | None = None, faults: F.Faults | None = None,
-             start_time_s: float = 0.0, motion=None) -> SimResult:
+             start_time_s: float = 0.0, motion=None, station_seed: int | None = None) -> SimResult:
     """Simulate `seconds` of the scene from start_time_s.  ideal: every noise and error
     source off (config.Noise.ideal()).  motion: an object with qpos(model, times) to play on
-    the scene's model (default: the scene's motion file, else its jig pose, else static)."""
+    the scene's model (default: the scene's motion file, else its jig pose, else static).
+    station_seed: draw the stations' errors from this seed (default: seed; true_world)."""
     bd = board_constants()
     optics = scene.optics
     faults = faults or F.Faults()
-    w, rng = true_world(scene, seed, ideal, jig_pose, motion)
+    w, rng = true_world(scene, seed, ideal, jig_pose, motion, station_seed)
     noise, st_true, st_believed, rig_true, stage = w.noise, w.stations_true, \
         w.stations_believed, w.rig_true, w.stage
     by_index, S, idx, row, st_pos = w.by_index, w.n_stations, w.idx, w.row, w.st_pos

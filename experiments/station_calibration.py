@@ -1,0 +1,188 @@
+"""Station self-calibration end to end (docs/station-calibration.md): a calibration capture
+-> estimator.stations.calibrate_stations -> the station file and the report, scored against
+the twin's truth where the capture came from the twin; and the simulated procedure the
+experiments run before they measure (`lhtwin paper --calibrate-stations`).
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from estimator.stations import calibrate_stations, rigid_body
+from evaluation.stations import station_errors
+from lighthouse import config
+from lighthouse.formats import read_truth, sidecar, write_json
+
+from .common import capture_and_decode
+
+SCENES = Path(__file__).resolve().parent.parent / "scenes"
+CALIBRATION_SECONDS = 60.0
+
+
+def station_extras(cal) -> dict:
+    """The keys a calibrated station carries in its file: its sigmas and covariance."""
+    out = {}
+    for s in cal.stations:
+        ps, os_ = cal.sigmas(s.name)
+        out[s.name] = {"position_sigma_m": ps, "orientation_sigma_deg": os_,
+                       "covariance": [[float(v) for v in row] for row in cal.covariance[s.name]]}
+    return out
+
+
+def twin_truth(capture_path):
+    """(true stations, truth track) from a twin capture's sidecars, or None."""
+    if capture_path is None:
+        return None
+    st_path = sidecar(Path(capture_path), ".stations_true.json")
+    tr_path = sidecar(Path(capture_path), ".truth.csv")
+    if not (st_path.is_file() and tr_path.is_file()):
+        return None
+    doc = config.read_document(st_path)
+    return config.parse_stations({"stations": doc["stations"]}, st_path), read_truth(tr_path)
+
+
+def calibrate_and_report(table, rig, stations, out, *, initial=None, report_path=None,
+                         capture_path=None, source="angles", quiet=False) -> dict:
+    """Calibrate, write the station file `out` (with each station's sigmas) and the report.
+
+    The report (report_path, else <out stem>.calibration.json beside out when the capture
+    came from the twin) holds the calibration (estimator.stations.StationCalibration.report)
+    and, with the twin's truth, each station's errors in the same gauge
+    (evaluation.stations.station_errors).  Returns (calibration, report)."""
+    from tqdm import tqdm
+
+    with tqdm(total=4, desc="calibrate-stations", disable=None, leave=False,
+              file=sys.stderr) as bar:
+        cal = calibrate_stations(table, rig, stations, initial=initial, source=source,
+                                 progress=bar.update)
+    config.write_stations(out, cal.stations, station_extras(cal))
+    report = cal.report()
+    truth = twin_truth(capture_path)
+    if truth is not None:
+        errs = station_errors(cal, truth[0], truth[1], rig.nodes[0].name)
+        for name, e in errs["stations"].items():
+            report["stations"][name].update(e)
+        report["truth_alignment"] = errs["alignment"]
+        report["truth"] = str(sidecar(Path(capture_path), ".stations_true.json"))
+        if report_path is None:
+            report_path = sidecar(Path(out), ".calibration.json")
+    if report_path is not None:
+        write_json(report_path, report)
+    if not quiet:
+        print(summary(report))
+        print(f"written: {out}" + (f", {report_path}" if report_path else ""))
+    return cal, report
+
+
+def summary(report: dict) -> str:
+    lines = [f"station calibration: {report['status']}; residual rms "
+             f"{report['residual_rms_rad'] * 1e6:.1f} urad over {report['angles_used']} angles, "
+             f"{report['samples']} samples; {report['gauge']['description']}"]
+    for name, s in report["stations"].items():
+        line = (f"  {name}: position {np.round(s['position_m'], 4).tolist()} m "
+                f"+- {s['position_sigma_m'] * 1e3:.2f} mm, orientation +- "
+                f"{s['orientation_sigma_deg']:.3f} deg")
+        if "position_error_m" in s:
+            line += (f"; vs truth {s['position_error_m'] * 1e3:.2f} mm, "
+                     f"{s['orientation_error_deg']:.3f} deg")
+        lines.append(line)
+    if report["dropped"]:
+        lines.append(f"  dropped: {report['dropped']}")
+    for u in report["unobserved"]:
+        lines.append(f"  not observed: {u['station']} {u['what']} (sigma {u['sigma']:.3g} "
+                     f"{u['unit']})")
+    return "\n".join(lines)
+
+
+def calibration_scene(scene: config.Scene, calibration_scene_path) -> config.Scene:
+    """The calibration procedure (a scene file: the bar, its motion and its construction
+    errors) in the experiment's room: the experiment scene's stations and station errors."""
+    cal = config.load_scene(calibration_scene_path)
+    n = scene.noise
+    noise = replace(cal.noise, station_position_sigma_m=n.station_position_sigma_m,
+                    station_orientation_sigma_deg=n.station_orientation_sigma_deg,
+                    sweep_angle_sigma_rad=n.sweep_angle_sigma_rad,
+                    sync_jitter_s=n.sync_jitter_s, calibration=n.calibration)
+    return replace(cal, stations=scene.stations, noise=noise)
+
+
+def calibrate_room(scene: config.Scene, calibration_scene_path, out, *, seed: int,
+                   station_seed: int, seconds: float = CALIBRATION_SECONDS,
+                   ideal: bool = False, quiet: bool = True):
+    """Simulate the calibration capture in the scene's room (the room's stations drawn from
+    station_seed), decode it, calibrate: writes calibration.lhc (+ sidecars),
+    calibrated_stations.json and calibration.json in out.  Returns (calibrated stations with
+    the decoded OOTX calibration, report)."""
+    from estimator.nodes import stations_with_ootx
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    sc = calibration_scene(scene, calibration_scene_path)
+    cap, dec, _, _, _ = capture_and_decode(sc, seconds, seed, out, "calibration", ideal=ideal,
+                                           station_seed=station_seed)
+    stations, _ = stations_with_ootx(cap.stations, dec.ootx)
+    cal, report = calibrate_and_report(dec.angles, cap.rig, stations,
+                                       out / "calibrated_stations.json",
+                                       report_path=out / "calibration.json",
+                                       capture_path=cap.path, source=str(cap.path), quiet=quiet)
+    by_name = {s.name: s for s in cal.stations}
+    used = [replace(s, pose=by_name[s.name].pose) if s.name in by_name else s
+            for s in stations]
+    report["calibration_scene"] = str(calibration_scene_path)
+    write_json(out / "calibration.json", report)
+    return used, report
+
+
+def stations_used(report: dict | None, path: str) -> dict:
+    """What an experiment's JSON says about its stations."""
+    if report is None:
+        return {"source": "survey (the scene's station file, as the capture's META carries it)"}
+    return {"source": "calibrated (lhtwin calibrate-stations on a simulated calibration capture)",
+            "file": path, "status": report["status"],
+            "stations": {n: {k: s[k] for k in ("position_m", "quat_wxyz", "position_sigma_m",
+                                               "orientation_sigma_deg", "position_error_m",
+                                               "orientation_error_deg") if k in s}
+                         for n, s in report["stations"].items()}}
+
+
+def with_stations(stations, calibrated) -> list:
+    """The capture's stations with the calibrated poses put in, by name."""
+    if calibrated is None:
+        return stations
+    by_name = {s.name: s for s in calibrated}
+    return [replace(s, pose=by_name[s.name].pose) if s.name in by_name else s for s in stations]
+
+
+def bench_calibrate_stations(seconds: float = 60.0, seed: int = 0, out=None) -> dict:
+    """CPU seconds of calibrate_stations on a simulated capture of `seconds` in the jig's
+    room, against the CPU seconds of one batched MAP estimate of the same samples' rig poses
+    with the true stations (the baseline, measured in the same process)."""
+    import tempfile
+    import time
+
+    from estimator.api import estimate_batch
+    from estimator.model import MeasurementModel
+    from estimator.nodes import stations_with_ootx
+    from estimator.prior import Prior
+    from estimator.stations import observations
+
+    scene = config.load_scene(SCENES / "calibration_jig.toml")
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(out or tmp)
+        cap, dec, _, sim, _ = capture_and_decode(scene, seconds, seed, folder, "bench_calibration")
+        stations, _ = stations_with_ootx(cap.stations, dec.ootx)
+        t0 = time.process_time()
+        cal = calibrate_stations(dec.angles, cap.rig, stations)
+        t_cal = time.process_time() - t0
+        obs = observations(dec.angles, cap.rig, stations)
+        model = MeasurementModel(rigid_body(cap.rig), stations)
+        t0 = time.process_time()
+        estimate_batch(obs.dense(), model, sigma=1e-3, prior=Prior.none(), covariance=False)
+        t_base = time.process_time() - t0
+    return {"capture_s": seconds, "samples": int(len(cal.rig_times)), "angles": cal.n_angles,
+            "calibrate_cpu_s": t_cal, "baseline_map_batch_cpu_s": t_base,
+            "ratio_to_baseline": t_cal / t_base if t_base > 0 else None,
+            "target_cpu_s": 10.0, "status": cal.status}
