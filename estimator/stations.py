@@ -337,8 +337,8 @@ def _single_station_pose(node: Node, station: Station, angles: np.ndarray):
 
 def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
     """Each sample's rig pose from the stations: the MAP estimator, batched, for the samples
-    the stations triangulate; the others (one station sees the rig) start from the nearest
-    such sample (the bundle adjustment moves them).  (K, 3), (K, 3, 3) and which are set."""
+    the stations triangulate; the others (one station sees the rig) one at a time, warm
+    started from the nearest pose found.  (K, 3), (K, 3, 3) and which are set."""
     from .api import estimate_batch
     from .initial import triangulation_starts
     from .model import MeasurementModel
@@ -356,14 +356,24 @@ def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
         if e.ok and np.all(np.isfinite(e.position)):
             pos[i], rot[i], ok[i] = e.position, Rotation.from_quat(
                 np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix(), True
-    good = np.flatnonzero(ok)
-    if good.size == 0:
-        return pos, rot, ok
+    # the rest (one station sees the rig): the estimator from the nearest pose, in order
+    from .api import estimate
+    from .measurement import Measurement
+
     seen = (~np.isnan(dense)).reshape(K, -1).sum(axis=1) >= MIN_SAMPLE_ANGLES
-    near = good[np.clip(np.searchsorted(good, np.arange(K)), 0, len(good) - 1)]
-    fill = ~ok & seen
-    pos[fill], rot[fill] = pos[near[fill]], rot[near[fill]]
-    return pos, rot, ok | fill
+    last = None
+    for i in np.flatnonzero(~ok & seen):
+        good = np.flatnonzero(ok)
+        if good.size:
+            j = good[np.argmin(np.abs(good - i))]
+            last = (pos[j], rot[j])
+        e = estimate(Measurement(node.name, int(i), 0.0, dense[i]), model, solver="lm",
+                     sigma=1e-3, prior=Prior.none(), x0=last, covariance=False)
+        if np.all(np.isfinite(e.position)) and e.status.split(":")[0] in ("ok", "ambiguous"):
+            pos[i] = e.position
+            rot[i] = Rotation.from_quat(np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
+            ok[i] = True
+    return pos, rot, ok
 
 
 def initial_stations(obs: Observations, node: Node) -> tuple[list[Station], dict]:

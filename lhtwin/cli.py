@@ -179,9 +179,10 @@ def cmd_calibrate_stations(a) -> int:
     from experiments.station_calibration import calibrate_and_report
 
     table = read_angles(a.angles)
-    rig, stations = load_rig_and_stations(a.angles, a.rig, None)
     meta_path = sidecar(Path(a.angles), ".meta.json")
     meta = config.read_document(meta_path) if meta_path.is_file() else {}
+    # the stations' names and calibration: the angles' sidecar, else the survey's file
+    rig, stations = load_rig_and_stations(a.angles, a.rig, None if meta else a.stations)
     ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
     stations, _ = stations_with_ootx(stations, ootx)
     initial = config.load_stations(a.stations) if a.stations else None

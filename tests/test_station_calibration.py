@@ -1,0 +1,221 @@
+"""Station self-calibration (estimator/stations.py): the model is the estimator's, the solver
+is tested against scipy's, and a short twin capture gives back the true stations in the
+documented gauge."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from estimator.model import MeasurementModel
+from estimator.nodes import stations_with_ootx
+from estimator.stations import (BundleModel, NormalSolver, Observations, calibrate_stations,
+                                gauge_frame, observations, rigid_body, solve_bundle, to_gauge)
+from experiments.common import capture_and_decode
+from experiments.station_calibration import SCENES, calibrate_and_report
+from lighthouse import config
+from lighthouse.formats import AngleTable
+
+ROOT = Path(__file__).resolve().parents[1]
+SECONDS = 12.0          # both rests and 1.5 s of carrying
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cal")
+    scene = config.load_scene(SCENES / "calibration_jig.toml")
+    cap, dec, truth, sim, _ = capture_and_decode(scene, SECONDS, 3, out, "cal")
+    stations, _ = stations_with_ootx(cap.stations, dec.ootx)
+    return {"out": out, "cap": cap, "dec": dec, "truth": truth, "sim": sim,
+            "stations": stations}
+
+
+def _synthetic(n=6, seed=1, near=False):
+    """Observations of the bar at n static poses from two stations, from the model itself
+    (near: poses a few mm and tenths of a degree apart, as neighbouring samples are)."""
+    rng = np.random.default_rng(seed)
+    rig = config.load_rig(SCENES / "rigs" / "calibration_bar.toml")
+    stations = config.load_stations(SCENES / "stations" / "jig_2stations.toml")
+    node = rigid_body(rig)
+    pos = np.column_stack([rng.uniform(-0.3, 0.8, n), rng.uniform(-0.2, 0.9, n),
+                           rng.uniform(0.3, 1.2, n)])
+    eul = np.column_stack([rng.uniform(5, 30, n), rng.uniform(-10, 10, n), rng.uniform(-40, 40, n)])
+    if near:
+        pos = pos[0] + np.cumsum(rng.normal(0, 0.005, (n, 3)), axis=0)
+        eul = eul[0] + np.cumsum(rng.normal(0, 0.3, (n, 3)), axis=0)
+    rot = Rotation.from_euler("xyz", eul, degrees=True)
+    model = MeasurementModel(node, stations)
+    ang = model.predict(pos, rot.as_matrix())                  # (n, P, S, 2)
+    k, p, s, r = np.nonzero(np.isfinite(ang))
+    names = np.array([pd.name for pd in node.photodiodes], dtype=object)
+    table = AngleTable(k.astype(np.int64), k / 30.0 + 0.0, np.array([stations[i].name for i in s],
+                       dtype=object), r, names[p], ang[k, p, s, r])
+    return table, rig, stations, pos, rot.as_matrix(), ang
+
+
+def test_bundle_model_is_the_estimators_model():
+    table, rig, stations, pos, rot, ang = _synthetic()
+    obs = observations(table, rig, stations)
+    model = BundleModel(obs)
+    st_pos = np.array([s.pose.position for s in stations])
+    st_rot = np.array([s.pose.rotation.as_matrix() for s in stations])
+    res = model.predict(st_pos, st_rot, pos, rot, jacobian=False)
+    assert np.max(np.abs(res)) < 1e-12                 # the angles came from MeasurementModel
+
+
+def test_bundle_jacobian_matches_finite_differences():
+    table, rig, stations, pos, rot, _ = _synthetic(n=3, near=True)
+    obs = observations(table, rig, stations)
+    # put the angles at different times within their cycles so that interpolation is used
+    obs = replace(obs, t=obs.t + np.linspace(-0.012, 0.012, len(obs.t)))
+    model = BundleModel(obs)
+    st_pos = np.array([s.pose.position for s in stations])
+    st_rot = np.array([s.pose.rotation.as_matrix() for s in stations])
+    _, jac = model.predict(st_pos, st_rot, pos, rot)
+    jac = jac.toarray()
+    h = 1e-7
+    S = len(stations)
+    for col in range(jac.shape[1]):
+        d = np.zeros(jac.shape[1])
+        d[col] = h
+        inc = d.reshape(-1, 6)
+        sp_ = st_pos + inc[:S, :3]
+        sr_ = Rotation.from_rotvec(inc[:S, 3:]).as_matrix() @ st_rot
+        rp_ = pos + inc[S:, :3]
+        rr_ = Rotation.from_rotvec(inc[S:, 3:]).as_matrix() @ rot
+        num = (model.predict(sp_, sr_, rp_, rr_, jacobian=False)
+               - model.predict(st_pos, st_rot, pos, rot, jacobian=False)) / h
+        # the interpolated rig rotation's derivative is first order in the turn between the
+        # samples (here tenths of a degree): a small relative error
+        scale = np.abs(jac[:, col]).max()
+        tol = 1e-6 if (col % 6) < 3 or col < 6 * S else 5e-3        # position/station: exact
+        assert np.abs(num - jac[:, col]).max() <= tol * scale + 1e-9, col
+
+
+def test_normal_solver_equals_a_dense_solve():
+    rng = np.random.default_rng(0)
+    S, K = 2, 7
+    n = 6 * (S + K)
+    j = sp.random(400, n, density=0.05, random_state=1).toarray()
+    # the bundle's structure: stations dense, rig poses tied to their neighbours only
+    mask = np.zeros((400, n), bool)
+    mask[:, :6 * S] = True
+    for r in range(400):
+        k = r % (K - 1)
+        mask[r, 6 * S + 6 * k: 6 * S + 6 * k + 12] = True
+    j = np.where(mask, rng.normal(size=(400, n)), 0.0)
+    h = j.T @ j
+    rhs = rng.normal(size=(n, 3))
+    x = NormalSolver(sp.csc_matrix(h), 6 * S).solve(rhs)
+    assert np.allclose(x, np.linalg.solve(h, rhs))
+
+
+def test_solver_reaches_scipys_least_squares_optimum():
+    """solve_bundle (LM on the banded normal equations) against scipy.optimize.least_squares
+    (trf, the same sparse Jacobian), from the same perturbed start, noisy angles."""
+    table, rig, stations, pos, rot, _ = _synthetic(n=5, seed=4)
+    rng = np.random.default_rng(2)
+    table = replace(table, angle=table.angle + rng.normal(0, 1e-4, len(table)))
+    obs = observations(table, rig, stations)
+    model = BundleModel(obs)
+    S, K = model.S, model.K
+    st_pos = np.array([s.pose.position for s in stations]) + rng.normal(0, 0.01, (S, 3))
+    st_rot = np.array([s.pose.rotation.as_matrix() for s in stations])
+    sol = solve_bundle(model, st_pos, st_rot, pos, rot, 0)
+    free = np.ones(6 * (S + K), bool)
+    free[6 * S: 6 * S + 6] = False
+
+    def unpack(x):
+        d = np.zeros(6 * (S + K))
+        d[free] = x
+        d = d.reshape(-1, 6)
+        return (st_pos + d[:S, :3], Rotation.from_rotvec(d[:S, 3:]).as_matrix() @ st_rot,
+                pos + d[S:, :3], Rotation.from_rotvec(d[S:, 3:]).as_matrix() @ rot)
+
+    ref = least_squares(lambda x: model.predict(*unpack(x), jacobian=False),
+                        np.zeros(int(free.sum())), method="trf", x_scale="jac",
+                        xtol=1e-14, ftol=1e-14, gtol=1e-14)
+    ref_st_pos = unpack(ref.x)[0]
+    assert sol.cost <= 0.5 * float(ref.fun @ ref.fun) * (1 + 1e-6)
+    assert np.allclose(sol.st_pos, ref_st_pos, atol=1e-6)
+
+
+def test_short_twin_capture_gives_the_true_stations_in_the_gauge(capture):
+    c = capture
+    cal = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"])
+    assert cal.status == "ok", cal.status
+    assert cal.gauge.rest1 is not None and cal.gauge.rest2 is not None
+    assert cal.gauge.floor_from == "rig x axes at the two rests"
+    # the gauge: the rig at its first rest is the origin, its x axis along x, z up
+    k1 = cal.gauge.rest1[0]
+    assert np.linalg.norm(cal.rig_pos[k1]) < 1e-9
+    assert np.allclose(cal.rig_rot[k1][:, 0], [1, 0, 0], atol=1e-9)
+    # the bar lies along y at the second rest, in the floor
+    k2 = cal.gauge.rest2[0]
+    assert abs(cal.rig_rot[k2][2, 0]) < 1e-9 and cal.rig_rot[k2][1, 0] > 0.99
+    # the twin's world is that frame (the bar was put on the origin mark, along x, then y)
+    # up to the bar's construction: compare in the gauge of the true rig poses
+    from evaluation.stations import station_errors
+    errs = station_errors(cal, c["sim"].stations_true, c["truth"], "left")
+    for name, e in errs["stations"].items():
+        assert e["position_error_m"] < 0.004, (name, e)
+        assert e["orientation_error_deg"] < 0.06, (name, e)
+        assert e["position_error_m"] < 3 * e["position_sigma_m"], (name, e)
+        assert e["orientation_error_deg"] < 3 * e["orientation_sigma_deg"], (name, e)
+    assert cal.residual_rms_rad < 1.5 * 65e-6
+
+
+def test_survey_start_and_no_survey_reach_the_same_stations(capture):
+    c = capture
+    a = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"])
+    b = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"], initial=c["stations"])
+    assert a.initial.startswith("no survey") and b.initial.startswith("survey")
+    for sa, sb in zip(a.stations, b.stations):
+        assert np.linalg.norm(sa.pose.position - sb.pose.position) < 1e-6
+
+
+def test_a_station_the_capture_barely_sees_is_reported_not_calibrated(capture):
+    c = capture
+    t = c["dec"].angles
+    # B sees one photodiode in a handful of cycles: nothing to place it from
+    keep = (t.station != "B") | ((t.cycle % 50 == 0) & (t.photodiode == "left/pd1"))
+    table = AngleTable(t.cycle[keep], t.t_s[keep], t.station[keep], t.rotor[keep],
+                       t.photodiode[keep], t.angle[keep])
+    cal = calibrate_stations(table, c["cap"].rig, c["stations"])
+    assert cal.status != "ok"
+    assert "B" in cal.status
+
+
+def test_cli_writes_stations_and_the_truth_report(capture, tmp_path):
+    c = capture
+    angles = c["out"] / "cal.angles.csv"
+    out = tmp_path / "stations.toml"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    p = subprocess.run([sys.executable, "-m", "lhtwin.cli", "calibrate-stations", str(angles),
+                        "-o", str(out)], capture_output=True, text=True, env=env)
+    assert p.returncode == 0, p.stderr
+    loaded = config.load_stations(out)
+    assert [s.name for s in loaded] == ["A", "B"]
+    report = json.loads((tmp_path / "stations.calibration.json").read_text())
+    assert set(report) >= {"stations", "residual_rms_rad"}
+    for s in report["stations"].values():
+        assert set(s) >= {"position_error_m", "orientation_error_deg", "position_sigma_m",
+                          "orientation_sigma_deg"}
+    doc = config.read_document(out)
+    assert all("position_sigma_m" in s and "orientation_sigma_deg" in s for s in doc["stations"])
+    # bad input: one line, exit 2
+    bad = tmp_path / "bad.angles.csv"
+    bad.write_text("cycle,t_s,station,rotor,photodiode,angle_rad\n1,0.0,A,0,nope/pd1,0.1\n")
+    p = subprocess.run([sys.executable, "-m", "lhtwin.cli", "calibrate-stations", str(bad),
+                        "--rig", str(SCENES / "rigs" / "calibration_bar.toml"), "-o",
+                        str(tmp_path / "x.json")], capture_output=True, text=True, env=env)
+    assert p.returncode == 2 and "error:" in p.stderr and "Traceback" not in p.stderr
