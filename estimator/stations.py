@@ -47,6 +47,7 @@ REST_MARGIN_S = 0.2              # and this much is left off each end of a rest
 MIN_REST_S = 1.0                 # a rest lasts at least this long
 MIN_REST_TURN_DEG = 30.0         # the second rest turned this much from the first (floor)
 OUTLIER_SIGMAS = 6.0             # angles this many robust sigmas off are dropped (reflections)
+STATIC_SHARE = 0.9               # a capture whose first rest is this share of it: one pose
 UNOBSERVED_POSITION_M = 0.05     # a station direction with a sigma above these is reported
 UNOBSERVED_ANGLE_DEG = 1.0       # as not observed by the capture
 
@@ -240,7 +241,7 @@ class NormalSolver:
         self.m = m
         a = h[m:, m:].tocsc()
         self.b = h[m:, :m].toarray()
-        c = h[:m, :m].toarray()
+        c = h[:m, :m].toarray() if m else np.eye(1)
         u = 11                                           # 6x6 blocks, neighbours only
         n = a.shape[0]
         ab = np.zeros((u + 1, n))
@@ -249,13 +250,15 @@ class NormalSolver:
             ab[u - d, d:] = diag
         self.u = u
         self.chol = cholesky_banded(ab)                  # raises LinAlgError if not SPD
-        self.ainv_b = cho_solve_banded((self.chol, False), self.b)
-        self.schur = cho_factor(c - self.b.T @ self.ainv_b)
+        self.ainv_b = cho_solve_banded((self.chol, False), self.b) if m else self.b
+        self.schur = cho_factor(c - self.b.T @ self.ainv_b) if m else None
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         rhs = np.asarray(rhs, float)
         rs, rr = rhs[:self.m], rhs[self.m:]
         y = cho_solve_banded((self.chol, False), rr)
+        if not self.m:
+            return y
         xs = cho_solve(self.schur, rs - self.b.T @ y)
         return np.concatenate([xs, y - self.ainv_b @ xs])
 
@@ -266,6 +269,7 @@ def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sam
     rig pose of fixed_sample held (the gauge); stopping when the cost stalls."""
     S, K = model.S, model.K
     free = _free_columns(S, K, fixed_sample, fixed_stations)
+    n_st_cols = 6 * (S - len(fixed_stations))
     st_pos, st_rot, rig_pos, rig_rot = (np.array(v, float) for v in (st_pos, st_rot, rig_pos,
                                                                       rig_rot))
     r, j = model.predict(st_pos, st_rot, rig_pos, rig_rot)
@@ -280,7 +284,7 @@ def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sam
         step_taken = False
         while lam < 1e12:
             try:
-                lu = NormalSolver(h + sp.diags(lam * np.maximum(diag, 1e-12)), 6 * S)
+                lu = NormalSolver(h + sp.diags(lam * np.maximum(diag, 1e-12)), n_st_cols)
             except np.linalg.LinAlgError:   # not positive definite: more damping
                 lam *= 10.0
                 continue
@@ -310,8 +314,10 @@ def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sam
 
 
 def _free_columns(S, K, fixed_sample, fixed_stations=()) -> np.ndarray:
+    """fixed_sample None: no rig pose held (the stations fix the frame)."""
     free = np.ones(6 * (S + K), bool)
-    free[6 * (S + fixed_sample): 6 * (S + fixed_sample) + 6] = False
+    if fixed_sample is not None:
+        free[6 * (S + fixed_sample): 6 * (S + fixed_sample) + 6] = False
     for s in fixed_stations:
         free[6 * s: 6 * s + 6] = False
     return np.flatnonzero(free)
@@ -744,9 +750,15 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
         cov[st.name], cov_noise[st.name] = cov_all[blk, blk], cov_n[blk, blk]
         unobs.extend(_unobserved(st.name, cov_all[blk, blk]))
     status = "ok"
+    still = 0 if gauge.rest1 is None else gauge.rest1[1] - gauge.rest1[0]
+    if still >= STATIC_SHARE * obs.n_samples:
+        unobs.append({"station": "all", "what": "range and scale: the rig rests for "
+                      f"{still} of {obs.n_samples} samples, so each station's distance comes "
+                      "from the rig's apparent size alone and model errors the residuals do "
+                      "not show are not in the covariance", "sigma": None, "unit": None})
     if unobs or missing:
         status = "underdetermined: " + "; ".join(
-            [f"{u['station']} {u['what']}" for u in unobs]
+            [f"{u['station']}: {u['what']}" for u in unobs]
             + [f"{m}: not placed (no sample it sees well enough)" for m in missing])
     elif not sol.converged:
         status = f"not converged after {sol.iterations} iterations"

@@ -92,8 +92,8 @@ def summary(report: dict) -> str:
     if report["dropped"]:
         lines.append(f"  dropped: {report['dropped']}")
     for u in report["unobserved"]:
-        lines.append(f"  not observed: {u['station']} {u['what']} (sigma {u['sigma']:.3g} "
-                     f"{u['unit']})")
+        sig = f" (sigma {u['sigma']:.3g} {u['unit']})" if u["sigma"] is not None else ""
+        lines.append(f"  not observed: {u['station']}: {u['what']}{sig}")
     return "\n".join(lines)
 
 
@@ -186,3 +186,126 @@ def bench_calibrate_stations(seconds: float = 60.0, seed: int = 0, out=None) -> 
             "calibrate_cpu_s": t_cal, "baseline_map_batch_cpu_s": t_base,
             "ratio_to_baseline": t_cal / t_base if t_base > 0 else None,
             "target_cpu_s": 10.0, "status": cal.status}
+
+
+# ---------------------------------------------------------------- the real capture
+REAL_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "libsurvive-lh1"
+# libsurvive's station frame -> ours (experiments/calibration.py, where it is checked)
+CYCLE_HZ = 30.0
+
+
+def libsurvive_inputs(data_dir=REAL_DIR, device: str = "HMD"):
+    """(angles, rig, stations, libsurvive's stations) from a libsurvive recording: libsurvive's
+    own A angles of the device (its photodiode geometry from the CONFIG line, channels by
+    its channelMap), the stations named L0, L1 with the OOTX calibration and the poses
+    libsurvive solved (lighthouses.json; in our station frame)."""
+    import json as _json
+
+    from scipy.spatial.transform import Rotation
+
+    from lighthouse.config import Node, Photodiode, Rig, Station
+    from lighthouse.formats import AngleTable
+    from lighthouse.geometry import Calibration, StationPose
+    from lighthouse.libsurvive import LIBSURVIVE_COUNTER_BITS, LIBSURVIVE_TICK_HZ, read_recording
+    from lighthouse.pipeline import unwrap_ticks
+
+    from .calibration import LIBSURVIVE_TO_STATION
+
+    data_dir = Path(data_dir)
+    rec = read_recording(data_dir / "hmd.rec.gz", device=device)
+    lc = (rec.config or {}).get("lighthouse_config") or {}
+    if "modelPoints" not in lc:
+        raise config.InputError(data_dir / "hmd.rec.gz", "CONFIG.lighthouse_config.modelPoints",
+                                "missing: no photodiode geometry")
+    pts, nrm = np.array(lc["modelPoints"], float), np.array(lc["modelNormals"], float)
+    node = Node("hmd", [Photodiode(f"p{i}", i, pts[i], nrm[i] / np.linalg.norm(nrm[i]))
+                        for i in range(len(pts))])
+    rig = Rig([node], str(data_dir / "hmd.rec.gz"))
+    a = rec.angles
+    chmap = lc.get("channelMap")
+    model_index = (np.array(chmap, int)[a["sensor"]] if chmap is not None else a["sensor"])
+    t = unwrap_ticks(a["timecode"], int(a["timecode"][0]), LIBSURVIVE_COUNTER_BITS) \
+        / LIBSURVIVE_TICK_HZ
+    order = np.argsort(t, kind="stable")
+    t, model_index, a = t[order], model_index[order], a[order]
+    lh = _json.loads((data_dir / "lighthouses.json").read_text())
+    m = np.array(LIBSURVIVE_TO_STATION)
+    stations, theirs = [], []
+    for k in (0, 1):
+        d = lh[f"lighthouse{k}"]
+        pose = np.array(d["pose"], float)
+        r = Rotation.from_quat(pose[[4, 5, 6, 3]]).as_matrix() @ m.T
+        cal = Calibration(*(np.array(d[n], float) for n in
+                            ("fcalphase", "fcaltilt", "fcalcurve", "fcalgibpha", "fcalgibmag")))
+        s = Station(f"L{k}", k, StationPose(pose[:3], Rotation.from_matrix(r)), cal)
+        theirs.append(s)
+        stations.append(replace(s, pose=StationPose(np.zeros(3), Rotation.identity())))
+    table = AngleTable(np.floor(t * CYCLE_HZ).astype(np.int64), t,
+                       np.array([f"L{x}" for x in a["lh"]], dtype=object),
+                       (a["acode"] & 1).astype(int),
+                       np.array([f"hmd/p{i}" for i in model_index], dtype=object),
+                       a["angle"].astype(float))
+    return table, rig, stations, theirs
+
+
+def fixed_station_residual(table, rig, stations) -> float:
+    """The residual rms of the same capture with the stations held at the given poses and
+    only the rig's poses fitted (the same model and solver): how well those stations explain
+    the angles."""
+    from estimator.stations import BundleModel, _rig_poses, observations, solve_bundle
+
+    obs = observations(table, rig, stations)
+    node = rigid_body(rig)
+    rp, rr, ok = _rig_poses(node, obs.stations, obs.dense())
+    from estimator.stations import keep_samples
+    obs = keep_samples(obs, ok, "no start")
+    model = BundleModel(obs)
+    st_pos = np.array([s.pose.position for s in obs.stations])
+    st_rot = np.array([s.pose.rotation.as_matrix() for s in obs.stations])
+    sol = solve_bundle(model, st_pos, st_rot, rp[ok], rr[ok], None,
+                       fixed_stations=tuple(range(len(stations))))
+    r = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot, jacobian=False)
+    return float(np.sqrt(np.mean(r * r)))
+
+
+def relative_pose(a, b):
+    """b's pose in a's frame: (position (3,), Rotation)."""
+    ra = a.pose.rotation
+    return ra.inv().apply(b.pose.position - a.pose.position), ra.inv() * b.pose.rotation
+
+
+def real_capture(out, data_dir=REAL_DIR, quiet: bool = False) -> dict:
+    """Calibrate the two stations of the real capture from no survey, the headset as the
+    known rig, and compare their relative pose with libsurvive's solve (lighthouses.json).
+    Writes real_stations.json and real_calibration.json in out."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table, rig, stations, theirs = libsurvive_inputs(data_dir)
+    cal, report = calibrate_and_report(table, rig, stations, out / "real_stations.json",
+                                       report_path=out / "real_calibration.json",
+                                       source=str(data_dir), quiet=quiet)
+    ours = {s.name: s for s in cal.stations}
+    p_ours, r_ours = relative_pose(ours["L0"], ours["L1"])
+    p_theirs, r_theirs = relative_pose(theirs[0], theirs[1])
+    cov = cal.covariance
+    cmp = {"baseline_m": {"ours": float(np.linalg.norm(p_ours)),
+                          "libsurvive": float(np.linalg.norm(p_theirs))},
+           "relative_position_difference_m": float(np.linalg.norm(p_ours - p_theirs)),
+           "relative_position_ours_m": p_ours.tolist(),
+           "relative_position_libsurvive_m": p_theirs.tolist(),
+           "relative_rotation_difference_deg": float(np.degrees(
+               (r_theirs.inv() * r_ours).magnitude())),
+           "our_sigmas": {n: cal.sigmas(n) for n in ours},
+           "note": "relative pose of L1 in L0's station frame: free of either solve's gauge"}
+    cmp["residual_rms_rad"] = {"ours": cal.residual_rms_rad,
+                               "libsurvive_stations": fixed_station_residual(table, rig, theirs)}
+    report["libsurvive_comparison"] = cmp
+    write_json(out / "real_calibration.json", report)
+    if not quiet:
+        print(f"relative pose of L1 in L0's frame vs libsurvive: baseline "
+              f"{cmp['baseline_m']['ours']:.4f} m (libsurvive {cmp['baseline_m']['libsurvive']:.4f}"
+              f" m), position differs by {cmp['relative_position_difference_m'] * 1e3:.1f} mm, "
+              f"rotation by {cmp['relative_rotation_difference_deg']:.3f} deg; residual rms "
+              f"{cmp['residual_rms_rad']['ours'] * 1e6:.1f} urad (libsurvive's stations: "
+              f"{cmp['residual_rms_rad']['libsurvive_stations'] * 1e6:.1f} urad)")
+    return report
