@@ -12,10 +12,12 @@ calibration): the same function the twin and the MAP estimator use.
 The solve is Levenberg-Marquardt on the sparse normal equations (scipy.sparse, SuperLU), with
 one sample's rig pose held fixed; the result is then expressed in the gauge frame:
 
-    origin and x axis: the rig at its first rest (its frame origin, its x axis on the floor);
-    floor:             the plane of the rig's x axes at its first and second rest (a bar laid
-                       along the intended x axis, then along y), else the rig's z axis at the
-                       first rest.  Each rest is one pose in the solve (the rig does not move).
+    origin: the rig's position at its first rest (the origin mark);
+    x axis: towards its position at its second rest (the x mark);
+    floor:  the plane of its positions at the first three rests (the y mark third).
+Positions, not the rig's axes: the rig rests on each mark the same way round, so the offset of
+its photodiodes from its feet (its construction error) is the same at every rest and cancels.
+Each rest is one pose in the solve (the rig does not move).
 
 Uncertainty: the Laplace covariance of the station poses (the angle noise as the residuals
 show it) plus the rig's construction tolerance propagated through the solution (d stations /
@@ -45,7 +47,8 @@ REST_MOVE_M = 0.002              # the rig rests while no photodiode moves more 
 REST_WINDOW_S = 0.5              # ... over this long
 REST_MARGIN_S = 0.2              # and this much is left off each end of a rest
 MIN_REST_S = 1.0                 # a rest lasts at least this long
-MIN_REST_TURN_DEG = 30.0         # the second rest turned this much from the first (floor)
+MIN_REST_BASELINE_M = 0.3        # the second rest this far from the first, the third from
+                                 # the line through them
 OUTLIER_SIGMAS = 6.0             # angles this many robust sigmas off are dropped (reflections)
 STATIC_SHARE = 0.9               # a capture whose first rest is this share of it: one pose
 UNOBSERVED_POSITION_M = 0.05     # a station direction with a sigma above these is reported
@@ -456,26 +459,28 @@ def find_rests(tau, rig_pos, rig_rot, points) -> list[tuple[int, int]]:
     return runs
 
 
-def gauge_frame(rest1_pos, rest1_rot, rest2_rot=None):
-    """(origin, F, floor_from): the gauge frame's origin and axes (columns x, y, z) in the
-    solve's frame, and where its floor came from.
+def gauge_frame(rest1_pos, rest1_rot, rest2_pos=None, rest3_pos=None):
+    """(origin, F, how): the gauge frame's origin and axes (columns x, y, z) in the solve's
+    frame, and how its axes were set.
 
-    origin: the rig's origin at the first rest; x: the rig's x axis there, on the floor;
-    z (floor normal): perpendicular to the rig's x axes at both rests when they are
-    MIN_REST_TURN_DEG or more apart (a bar laid along x, then along y), else the rig's z
-    axis at the first rest."""
-    r1 = np.asarray(rest1_rot)
-    x1, z = r1[:, 0], r1[:, 2]
-    floor_from = "rig z axis at the first rest"
-    if rest2_rot is not None:
-        x2 = np.asarray(rest2_rot)[:, 0]
-        n = np.cross(x1, x2)
-        if np.linalg.norm(n) >= np.sin(np.radians(MIN_REST_TURN_DEG)):
+    origin: the rig's position at the first rest.  x: towards its position at the second rest.
+    z (the floor's normal): perpendicular to the plane of the three rests' positions, on the
+    side of the rig's z axis.  With fewer rests the rig's own axes at the first rest stand in
+    (x, then z): weaker, since they carry the rig's construction error and, for a narrow rig,
+    the noise of its roll."""
+    p1, r1 = np.asarray(rest1_pos, float), np.asarray(rest1_rot, float)
+    z, x = r1[:, 2], r1[:, 0]
+    how = "x axis and floor: the rig's axes at the first rest"
+    if rest2_pos is not None:
+        x = np.asarray(rest2_pos, float) - p1
+        how = "x axis: towards the second rest; floor: the rig's z axis at the first rest"
+        if rest3_pos is not None:
+            n = np.cross(x, np.asarray(rest3_pos, float) - p1)
             z = np.sign(n @ z) * n / np.linalg.norm(n)
-            floor_from = "rig x axes at the two rests"
-    x = x1 - z * (x1 @ z)
+            how = "x axis: towards the second rest; floor: the plane of the three rests"
+    x = x - z * (x @ z)
     x = x / np.linalg.norm(x)
-    return np.asarray(rest1_pos, float), np.stack([x, np.cross(z, x), z], axis=1), floor_from
+    return p1, np.stack([x, np.cross(z, x), z], axis=1), how
 
 
 def to_gauge(origin, frame, pos, rot):
@@ -485,41 +490,58 @@ def to_gauge(origin, frame, pos, rot):
 
 @dataclass
 class Gauge:
-    rest1: tuple[int, int] | None    # samples [i, j) of the first rest
-    rest2: tuple[int, int] | None
+    rests: list                  # samples [i, j) of the first, second and third rest used
     floor_from: str
     description: str
 
+    @property
+    def rest1(self):
+        return self.rests[0] if self.rests else None
+
+    @property
+    def rest2(self):
+        return self.rests[1] if len(self.rests) > 1 else None
+
+    @property
+    def rest3(self):
+        return self.rests[2] if len(self.rests) > 2 else None
+
+
+def _middle(run) -> int:
+    return (run[0] + run[1] - 1) // 2
+
 
 def choose_gauge(obs: Observations, rig_pos, rig_rot, points) -> Gauge:
-    """The first rest, and the next rest at which the rig is turned MIN_REST_TURN_DEG or
-    more about the vertical (none: the first rest alone)."""
+    """The first rest; the next rest MIN_REST_BASELINE_M or more from it (the x mark); the
+    next rest as far from the line through those two (the y mark)."""
     rests = find_rests(obs.tau, rig_pos, rig_rot, points)
-    if not rests:
-        return Gauge(None, None, "rig z axis at the first sample",
-                     "no rest found: origin, floor and x axis from the rig at its first sample")
-    r1 = rests[0]
-    k1 = (r1[0] + r1[1] - 1) // 2
     span = lambda r: f"{obs.tau[r[0]]:.2f}-{obs.tau[r[1] - 1]:.2f} s"
-    for r2 in rests[1:]:
-        k2 = (r2[0] + r2[1] - 1) // 2
-        turn = np.degrees(np.arccos(np.clip(rig_rot[k1][:, 0] @ rig_rot[k2][:, 0], -1, 1)))
-        if MIN_REST_TURN_DEG <= turn <= 180 - MIN_REST_TURN_DEG:
-            return Gauge(r1, r2, "rig x axes at the two rests",
-                         f"origin and x axis: the rig at its first rest ({span(r1)}); floor: "
-                         f"the plane of its x axes at the first and second rest ({span(r2)}, "
-                         f"turned {turn:.0f} deg)")
-    return Gauge(r1, None, "rig z axis at the first rest",
-                 f"origin, x axis and floor: the rig at its first rest ({span(r1)}); no later "
-                 f"rest turned {MIN_REST_TURN_DEG:g} deg or more from it")
+    if not rests:
+        return Gauge([], "the rig's axes at its first sample",
+                     "no rest found: origin and axes from the rig at its first sample")
+    used = [rests[0]]
+    p1 = rig_pos[_middle(rests[0])]
+    for r in rests[1:]:
+        p = rig_pos[_middle(r)]
+        if len(used) == 1 and np.linalg.norm(p - p1) >= MIN_REST_BASELINE_M:
+            used.append(r)
+        elif len(used) == 2:
+            x = rig_pos[_middle(used[1])] - p1
+            off = np.linalg.norm(np.cross(x / np.linalg.norm(x), p - p1))
+            if off >= MIN_REST_BASELINE_M:
+                used.append(r)
+                break
+    _, _, how = gauge_frame(p1, rig_rot[_middle(rests[0])],
+                            *[rig_pos[_middle(r)] for r in used[1:]])
+    where = "; ".join(f"rest {i + 1} {span(r)}" for i, r in enumerate(used))
+    return Gauge(used, how, f"origin: the rig at its first rest; {how} ({where})")
 
 
 def rest_poses(n_samples: int, gauge: Gauge) -> np.ndarray:
     """pose_of for BundleModel: the samples of each rest share one pose."""
     pose_of = np.arange(n_samples)
-    for r in (gauge.rest1, gauge.rest2):
-        if r is not None:
-            pose_of[r[0]:r[1]] = r[0]
+    for r in gauge.rests:
+        pose_of[r[0]:r[1]] = r[0]
     _, pose_of = np.unique(pose_of, return_inverse=True)
     return pose_of
 
@@ -587,24 +609,24 @@ def construction_covariance(rig: Rig, node: Node) -> np.ndarray:
     return cov
 
 
-def _gauge_jacobian(sol, fixed: int, second: int | None, S: int):
-    """Numerical d (stations in the gauge frame, as increments) / d [stations (6S), the second
-    rest's rotation (3)] in the solve's frame; the first rest is the fixed pose."""
-    def stations_in_gauge(st_pos, st_rot, rest2_rot):
-        o, f, _ = gauge_frame(sol.rig_pos[fixed], sol.rig_rot[fixed], rest2_rot)
+def _gauge_jacobian(sol, fixed: int, others: list, S: int):
+    """Numerical d (stations in the gauge frame, as increments) / d [stations (6S), the other
+    rests' positions (3 each)] in the solve's frame; the first rest is the fixed pose."""
+    def stations_in_gauge(st_pos, st_rot, rest_pos):
+        o, f, _ = gauge_frame(sol.rig_pos[fixed], sol.rig_rot[fixed], *rest_pos)
         return to_gauge(o, f, st_pos, st_rot)
 
-    rest2 = None if second is None else sol.rig_rot[second]
-    p0, r0 = stations_in_gauge(sol.st_pos, sol.st_rot, rest2)
-    n = 6 * S + (3 if rest2 is not None else 0)
+    rest_pos = [sol.rig_pos[k] for k in others]
+    p0, r0 = stations_in_gauge(sol.st_pos, sol.st_rot, rest_pos)
+    n = 6 * S + 3 * len(others)
     g = np.zeros((6 * S, n))
     h = 1e-7
     for c in range(n):
         d = np.zeros(n)
         d[c] = h
         sp_, sr_ = _apply(sol.st_pos, sol.st_rot, d[:6 * S].reshape(S, 6))
-        r2 = None if rest2 is None else Rotation.from_rotvec(d[6 * S:]).as_matrix() @ rest2
-        p1, r1 = stations_in_gauge(sp_, sr_, r2)
+        moved = [p + d[6 * S + 3 * i: 6 * S + 3 * i + 3] for i, p in enumerate(rest_pos)]
+        p1, r1 = stations_in_gauge(sp_, sr_, moved)
         drot = Rotation.from_matrix(r1 @ np.swapaxes(r0, -1, -2)).as_rotvec()
         g[:, c] = np.concatenate([(p1 - p0) / h, drot / h], axis=1).reshape(-1)
     return g
@@ -653,8 +675,7 @@ class StationCalibration:
                 "converged": self.converged, "initial": self.initial,
                 "gauge": {"description": self.gauge.description,
                           "floor_from": self.gauge.floor_from,
-                          "rest1_s": _span(self.rig_times, self.gauge.rest1),
-                          "rest2_s": _span(self.rig_times, self.gauge.rest2)},
+                          "rests_s": [_span(self.rig_times, r) for r in self.gauge.rests]},
                 "unobserved": self.unobserved, "not_calibrated": self.not_calibrated,
                 "covariance_frame": "6x6 over [x, y, z (m), phi_x, phi_y, phi_z (rad)], phi a "
                                     "world-frame rotation of the station, gauge frame"}
@@ -720,7 +741,7 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
     gauge = choose_gauge(obs, sol.rig_pos, sol.rig_rot, obs.points)
     pose_of = rest_poses(obs.n_samples, gauge)
     first = pose_of[gauge.rest1[0]] if gauge.rest1 else 0
-    second = pose_of[gauge.rest2[0]] if gauge.rest2 else None
+    others = [int(pose_of[r[0]]) for r in gauge.rests[1:]]
     if gauge.rest1 is not None:
         rig_p = np.zeros((pose_of.max() + 1, 3))
         np.add.at(rig_p, pose_of, sol.rig_pos)
@@ -734,13 +755,12 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
     S, K = model.S, model.K
     dof = max(len(r) - 6 * (S + K - 1), 1)
     sigma = float(np.sqrt((r @ r) / dof))
-    extra = (np.arange(6 * (S + second) + 3, 6 * (S + second) + 6) if second is not None
-             else np.zeros(0, int))
+    extra = np.array([6 * (S + k) + i for k in others for i in range(3)], int)
     cov_n, cov_r = _covariances(model, sol, sigma, construction_covariance(rig, node), extra)
-    g = _gauge_jacobian(sol, first, second, S)
+    g = _gauge_jacobian(sol, first, others, S)
     cov_n, cov_all = g @ cov_n @ g.T, g @ (cov_n + cov_r) @ g.T
     origin, frame, _ = gauge_frame(sol.rig_pos[first], sol.rig_rot[first],
-                                   None if second is None else sol.rig_rot[second])
+                                   *[sol.rig_pos[k] for k in others])
     gp, gr = to_gauge(origin, frame, sol.st_pos, sol.st_rot)
     rig_p, rig_r = to_gauge(origin, frame, sol.rig_pos[pose_of], sol.rig_rot[pose_of])
     out_st, cov, cov_noise, unobs = [], {}, {}, []

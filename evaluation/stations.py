@@ -21,15 +21,10 @@ def true_gauge(cal: StationCalibration, truth: TruthTrack, node: str):
     """(origin, frame) of the gauge convention applied to the rig's true poses."""
     if node not in truth.nodes:
         raise InputError(None, "node", f"no truth for the rig's node {node!r}")
-    g = cal.gauge
-    first = g.rest1 or (0, 1)
-    t1 = cal.rig_times[(first[0] + first[1] - 1) // 2]
-    p1, r1 = truth_at(truth.nodes[node], np.array([t1]))
-    r2 = None
-    if g.rest2 is not None:
-        t2 = cal.rig_times[(g.rest2[0] + g.rest2[1] - 1) // 2]
-        r2 = truth_at(truth.nodes[node], np.array([t2]))[1][0].as_matrix()
-    o, f, _ = gauge_frame(p1[0], r1[0].as_matrix(), r2)
+    rests = cal.gauge.rests or [(0, 1)]
+    t = np.array([cal.rig_times[(r[0] + r[1] - 1) // 2] for r in rests])
+    p, r = truth_at(truth.nodes[node], t)
+    o, f, _ = gauge_frame(p[0], r[0].as_matrix(), *p[1:])
     return o, f
 
 

@@ -26,7 +26,7 @@ from lighthouse import config
 from lighthouse.formats import AngleTable
 
 ROOT = Path(__file__).resolve().parents[1]
-SECONDS = 12.0          # both rests and 1.5 s of carrying
+SECONDS = 17.0          # the three rests and 3 s of carrying
 
 
 @pytest.fixture(scope="module")
@@ -153,22 +153,25 @@ def test_short_twin_capture_gives_the_true_stations_in_the_gauge(capture):
     c = capture
     cal = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"])
     assert cal.status == "ok", cal.status
-    assert cal.gauge.rest1 is not None and cal.gauge.rest2 is not None
-    assert cal.gauge.floor_from == "rig x axes at the two rests"
-    # the gauge: the rig at its first rest is the origin, its x axis along x, z up
-    k1 = cal.gauge.rest1[0]
+    assert len(cal.gauge.rests) == 3
+    assert cal.gauge.floor_from == ("x axis: towards the second rest; floor: the plane of the "
+                                    "three rests")
+    # the gauge: the rig at its first rest is the origin, at its second on the x axis, at its
+    # third in the floor (z = 0); the rests are where the motion put them (origin, x, y mark)
+    k1, k2, k3 = (r[0] for r in cal.gauge.rests)
     assert np.linalg.norm(cal.rig_pos[k1]) < 1e-9
-    assert np.allclose(cal.rig_rot[k1][:, 0], [1, 0, 0], atol=1e-9)
-    # the bar lies along y at the second rest, in the floor
-    k2 = cal.gauge.rest2[0]
-    assert abs(cal.rig_rot[k2][2, 0]) < 1e-9 and cal.rig_rot[k2][1, 0] > 0.99
+    assert abs(cal.rig_pos[k2][1]) < 1e-9 and abs(cal.rig_pos[k2][2]) < 1e-9
+    assert cal.rig_pos[k2][0] == pytest.approx(1.0, abs=2e-3)
+    assert abs(cal.rig_pos[k3][2]) < 1e-9 and cal.rig_pos[k3][1] == pytest.approx(1.0, abs=2e-3)
+    assert [cal.rig_times[r[0]] < t < cal.rig_times[r[1] - 1] for r, t in
+            zip(cal.gauge.rests, (1.5, 7.0, 12.5))] == [True] * 3
     # the twin's world is that frame (the bar was put on the origin mark, along x, then y)
     # up to the bar's construction: compare in the gauge of the true rig poses
     from evaluation.stations import station_errors
     errs = station_errors(cal, c["sim"].stations_true, c["truth"], "left")
     for name, e in errs["stations"].items():
         assert e["position_error_m"] < 0.004, (name, e)
-        assert e["orientation_error_deg"] < 0.06, (name, e)
+        assert e["orientation_error_deg"] < 0.02, (name, e)
         assert e["position_error_m"] < 3 * e["position_sigma_m"], (name, e)
         assert e["orientation_error_deg"] < 3 * e["orientation_sigma_deg"], (name, e)
     assert cal.residual_rms_rad < 1.5 * 65e-6
