@@ -39,6 +39,12 @@ def capture(tmp_path_factory):
             "stations": stations}
 
 
+@pytest.fixture(scope="module")
+def calibrated(capture):
+    c = capture
+    return calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"])
+
+
 def _synthetic(n=6, seed=1, near=False):
     """Observations of the bar at n static poses from two stations, from the model itself
     (near: poses a few mm and tenths of a degree apart, as neighbouring samples are)."""
@@ -149,9 +155,8 @@ def test_solver_reaches_scipys_least_squares_optimum():
     assert np.allclose(sol.st_pos, ref_st_pos, atol=1e-6)
 
 
-def test_short_twin_capture_gives_the_true_stations_in_the_gauge(capture):
-    c = capture
-    cal = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"])
+def test_short_twin_capture_gives_the_true_stations_in_the_gauge(capture, calibrated):
+    c, cal = capture, calibrated
     assert cal.status == "ok", cal.status
     assert len(cal.gauge.rests) == 3
     assert cal.gauge.floor_from == ("x axis: towards the second rest; floor: the plane of the "
@@ -177,9 +182,8 @@ def test_short_twin_capture_gives_the_true_stations_in_the_gauge(capture):
     assert cal.residual_rms_rad < 1.5 * 65e-6
 
 
-def test_survey_start_and_no_survey_reach_the_same_stations(capture):
-    c = capture
-    a = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"])
+def test_survey_start_and_no_survey_reach_the_same_stations(capture, calibrated):
+    c, a = capture, calibrated
     b = calibrate_stations(c["dec"].angles, c["cap"].rig, c["stations"], initial=c["stations"])
     assert a.initial.startswith("no survey") and b.initial.startswith("survey")
     for sa, sb in zip(a.stations, b.stations):
