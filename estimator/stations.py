@@ -26,6 +26,7 @@ that the capture cannot pin down are reported, not hidden.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -659,6 +660,14 @@ class StationCalibration:
         return (float(np.sqrt(np.trace(c[:3, :3]))),
                 float(np.degrees(np.sqrt(np.trace(c[3:, 3:])))))
 
+    def axis_sigmas(self, name: str) -> tuple[float, float]:
+        """(m, deg): 1 sigma per axis along the worst axis (sqrt of the largest eigenvalue of
+        each 3x3 block), what a station file's position_sigma_m / orientation_sigma_deg mean
+        (lighthouse.config.Station, the estimator's consistency test: per axis, isotropic)."""
+        c = np.asarray(self.covariance[name])
+        return (float(np.sqrt(max(np.linalg.eigvalsh(c[:3, :3]).max(), 0.0))),
+                float(np.degrees(np.sqrt(max(np.linalg.eigvalsh(c[3:, 3:]).max(), 0.0)))))
+
     def report(self) -> dict:
         st = {}
         for s in self.stations:
@@ -666,6 +675,8 @@ class StationCalibration:
             st[s.name] = {"position_m": [float(v) for v in s.pose.position],
                           "quat_wxyz": [float(v) for v in rotation_to_quat_wxyz(s.pose.rotation)],
                           "position_sigma_m": ps, "orientation_sigma_deg": os_,
+                          "axis_sigma": dict(zip(("position_m", "orientation_deg"),
+                                                 self.axis_sigmas(s.name))),
                           "covariance": np.asarray(self.covariance[s.name]).tolist(),
                           "covariance_angle_noise_only":
                               np.asarray(self.covariance_noise[s.name]).tolist()}
@@ -678,7 +689,12 @@ class StationCalibration:
                           "rests_s": [_span(self.rig_times, r) for r in self.gauge.rests]},
                 "unobserved": self.unobserved, "not_calibrated": self.not_calibrated,
                 "covariance_frame": "6x6 over [x, y, z (m), phi_x, phi_y, phi_z (rad)], phi a "
-                                    "world-frame rotation of the station, gauge frame"}
+                                    "world-frame rotation of the station, gauge frame",
+                "sigma_meaning": "position_sigma_m, orientation_sigma_deg: the rms length of "
+                                 "the position and rotation errors (sqrt of each 3x3 block's "
+                                 "trace), to compare with position_error_m and "
+                                 "orientation_error_deg; axis_sigma: 1 sigma along the worst "
+                                 "axis, what the station file's keys of the same names hold"}
 
 
 def _span(times, run):
@@ -765,9 +781,10 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
     rig_p, rig_r = to_gauge(origin, frame, sol.rig_pos[pose_of], sol.rig_rot[pose_of])
     out_st, cov, cov_noise, unobs = [], {}, {}, []
     for s, st in enumerate(obs.stations):
-        out_st.append(replace(st, pose=StationPose(gp[s], Rotation.from_matrix(gr[s]))))
         blk = slice(6 * s, 6 * s + 6)
         cov[st.name], cov_noise[st.name] = cov_all[blk, blk], cov_n[blk, blk]
+        out_st.append(_with_sigmas(replace(st, pose=StationPose(gp[s], Rotation.from_matrix(gr[s]))),
+                                   cov_all[blk, blk]))
         unobs.extend(_unobserved(st.name, cov_all[blk, blk]))
     status = "ok"
     still = 0 if gauge.rest1 is None else gauge.rest1[1] - gauge.rest1[0]
@@ -787,6 +804,16 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
     return StationCalibration(out_st, cov, cov_noise, float(np.sqrt(np.mean(r * r))), gauge,
                               obs.tau, rig_p, rig_r, unobs, missing, sol.iterations,
                               sol.converged, len(r), obs.dropped, init_text, status)
+
+
+def _with_sigmas(st: Station, cov: np.ndarray) -> Station:
+    """The station with its pose's 1-sigma per axis (worst axis) in the Station fields the
+    estimator's consistency test reads, where lighthouse.config.Station has them."""
+    have = {f.name for f in dataclasses.fields(st)}
+    sig = {"position_sigma_m": float(np.sqrt(max(np.linalg.eigvalsh(cov[:3, :3]).max(), 0.0))),
+           "orientation_sigma_deg": float(np.degrees(np.sqrt(max(
+               np.linalg.eigvalsh(cov[3:, 3:]).max(), 0.0))))}
+    return replace(st, **{k: v for k, v in sig.items() if k in have})
 
 
 def _unobserved(name: str, cov: np.ndarray) -> list:

@@ -5,6 +5,7 @@ experiments run before they measure (`lhtwin paper --calibrate-stations`).
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -23,10 +24,12 @@ CALIBRATION_SECONDS = 60.0
 
 
 def station_extras(cal) -> dict:
-    """The keys a calibrated station carries in its file: its sigmas and covariance."""
+    """The keys a calibrated station carries in its file: its 1-sigma per axis (the worst
+    axis; lighthouse.config.Station's position_sigma_m, orientation_sigma_deg) and its
+    covariance."""
     out = {}
     for s in cal.stations:
-        ps, os_ = cal.sigmas(s.name)
+        ps, os_ = cal.axis_sigmas(s.name)
         out[s.name] = {"position_sigma_m": ps, "orientation_sigma_deg": os_,
                        "covariance": [[float(v) for v in row] for row in cal.covariance[s.name]]}
     return out
@@ -128,9 +131,7 @@ def calibrate_room(scene: config.Scene, calibration_scene_path, out, *, seed: in
                                        out / "calibrated_stations.json",
                                        report_path=out / "calibration.json",
                                        capture_path=cap.path, source=str(cap.path), quiet=quiet)
-    by_name = {s.name: s for s in cal.stations}
-    used = [replace(s, pose=by_name[s.name].pose) if s.name in by_name else s
-            for s in stations]
+    used = with_stations(stations, cal.stations)
     report["calibration_scene"] = str(calibration_scene_path)
     write_json(out / "calibration.json", report)
     return used, report
@@ -153,7 +154,14 @@ def with_stations(stations, calibrated) -> list:
     if calibrated is None:
         return stations
     by_name = {s.name: s for s in calibrated}
-    return [replace(s, pose=by_name[s.name].pose) if s.name in by_name else s for s in stations]
+    return [_calibrated(s, by_name[s.name]) if s.name in by_name else s for s in stations]
+
+
+def _calibrated(s, cal):
+    """s with cal's pose and, where config.Station has them, its sigmas."""
+    have = {f.name for f in dataclasses.fields(s)}
+    sig = {k: getattr(cal, k) for k in ("position_sigma_m", "orientation_sigma_deg") if k in have}
+    return replace(s, pose=cal.pose, **sig)
 
 
 def bench_calibrate_stations(seconds: float = 60.0, seed: int = 0, out=None) -> dict:
