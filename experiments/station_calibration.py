@@ -317,3 +317,20 @@ def real_capture(out, data_dir=REAL_DIR, quiet: bool = False) -> dict:
               f"{cmp['residual_rms_rad']['ours'] * 1e6:.1f} urad (libsurvive's stations: "
               f"{cmp['residual_rms_rad']['libsurvive_stations'] * 1e6:.1f} urad)")
     return report
+
+
+def main(argv=None) -> int:
+    """python3 -m experiments.station_calibration real OUT: the real capture's calibration."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("what", choices=["real"])
+    ap.add_argument("out")
+    ap.add_argument("--data", default=str(REAL_DIR))
+    a = ap.parse_args(argv)
+    real_capture(a.out, a.data)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
