@@ -28,7 +28,8 @@ from estimator import nodes
 from estimator.nodes import DEFAULT_SOLVER
 
 from . import common
-from .station_calibration import SCENES, calibrate_room, stations_used, with_stations
+from .station_calibration import (CALIBRATION_SECONDS, SCENES, calibrate_room, stations_used,
+                                  with_stations)
 from lighthouse.formats import PoseTable
 
 CYCLE_HZ = 30.0
@@ -189,7 +190,7 @@ def run_multinode(scene_path, out_dir, measurements: int = 30, seed: int = 0,
                   solver: str = DEFAULT_SOLVER, motions=("rest", "right_leg_raise"),
                   ideal: bool = False, sigma_deg: float = 2.5, quiet: bool = True,
                   rrd=None, usd=None, calibrate_stations: bool = False,
-                  calibration_scene=None) -> dict:
+                  calibration_scene=None, calibration_seconds: float = CALIBRATION_SECONDS) -> dict:
     """The paper's V.B on the twin: per motion, `measurements` cycles of all five nodes.
     Writes multinode.json (and the capture, truth, angles and poses files) in out_dir.
     calibrate_stations: first the calibration procedure (calibration_scene, default
@@ -205,6 +206,7 @@ def run_multinode(scene_path, out_dir, measurements: int = 30, seed: int = 0,
     if calibrate_stations:          # the same room: the stations' errors from the same seed
         station_poses, cal_report = calibrate_room(
             scene, calibration_scene or SCENES / "calibration_room.toml", out, seed=seed + 999,
+            seconds=calibration_seconds,
             station_seed=seed, ideal=ideal)
     result["stations"] = stations_used(cal_report, str(out / "calibrated_stations.json"))
     for motion in motions:          # one room: the same seed, so the same station errors

@@ -35,7 +35,8 @@ from estimator.nodes import (DEFAULT_SOLVER, describe_calibration, estimate_node
 from evaluation.report import paper_tables
 
 from .common import capture_and_decode
-from .station_calibration import SCENES, calibrate_room, stations_used, with_stations
+from .station_calibration import (CALIBRATION_SECONDS, SCENES, calibrate_room, stations_used,
+                                  with_stations)
 
 CYCLE_HZ = 30.0          # one measurement per 4-slot cycle
 WARMUP_CYCLES = 2        # the decoder's lock, and a first cycle that may start mid-way
@@ -137,7 +138,8 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
               out_dir, solver: str = DEFAULT_SOLVER, noise_only: bool = False,
               calibrated: bool = True, quiet: bool = False, sigma_deg: float = 2.5,
               calibration_errors: bool | None = None, label: str | None = None,
-              calibrate_stations: bool = False, calibration_scene=None) -> dict:
+              calibrate_stations: bool = False, calibration_scene=None,
+              calibration_seconds: float = CALIBRATION_SECONDS) -> dict:
     """Tables I and II (+ CRLB ratios) for every jig pose.  calibration_errors (with
     noise_only) keeps the stations' calibration errors on; calibrated=False estimates without
     the calibration correction.  calibrate_stations: first the calibration procedure
@@ -158,6 +160,7 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
         room = seed
         station_poses, cal_report = calibrate_room(
             scene, calibration_scene or SCENES / "calibration_jig.toml", out, seed=seed + 999,
+            seconds=calibration_seconds,
             station_seed=room, ideal=ideal)
     with tqdm(total=measurements * len(poses), desc=f"paper ({solver})", unit="pose",
               disable=None, leave=False, file=sys.stderr) as bar:

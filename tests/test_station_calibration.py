@@ -226,3 +226,18 @@ def test_cli_writes_stations_and_the_truth_report(capture, tmp_path):
                         "--rig", str(SCENES / "rigs" / "calibration_bar.toml"), "-o",
                         str(tmp_path / "x.json")], capture_output=True, text=True, env=env)
     assert p.returncode == 2 and "error:" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_multinode_with_calibrated_stations_says_which_it_used(tmp_path):
+    from experiments.multinode import run_multinode
+
+    res = run_multinode(ROOT / "scenes" / "humanoid_2stations.toml", tmp_path, measurements=3,
+                        motions=("rest",), calibrate_stations=True, calibration_seconds=SECONDS)
+    assert res["stations"]["source"].startswith("calibrated")
+    report = json.loads((tmp_path / "calibration.json").read_text())
+    assert report["status"] == "ok"
+    for name, s in report["stations"].items():
+        assert s["position_error_m"] < 0.005 and s["orientation_error_deg"] < 0.05, (name, s)
+    for name, n in res["motions"]["rest"]["nodes"].items():
+        assert n["ok"] == 3
+        assert n["position_error_mm"]["mean_norm"] < 5.0, name
