@@ -400,7 +400,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_estimate)
 
     s = sub.add_parser("calibrate-stations", help="angles of a calibration capture -> every "
-                       "station's pose (bundle adjustment; docs/station-calibration.md)")
+                       "station's pose (bundle adjustment; docs/station-calibration.md)",
+                       description="Every station's pose and the rig's pose at every sample "
+                       "from a calibration capture; the frame: origin at the rig's first rest, "
+                       "x towards its second, floor through its first three. Exit status 3 "
+                       "when the result is not ok (underdetermined, not converged: the report "
+                       "says why).")
     s.add_argument("angles", help="angles of the calibration capture (lhtwin decode)")
     s.add_argument("-o", "--output", required=True,
                    help="station file to write (.json or .toml), with each station's sigmas")
