@@ -50,6 +50,7 @@ REST_MARGIN_S = 0.2              # and this much is left off each end of a rest
 MIN_REST_S = 1.0                 # a rest lasts at least this long
 MIN_REST_BASELINE_M = 0.3        # the second rest this far from the first, the third from
                                  # the line through them
+TRACE = False
 OUTLIER_SIGMAS = 6.0             # angles this many robust sigmas off are dropped (reflections)
 STATIC_SHARE = 0.9               # a capture whose first rest is this share of it: one pose
 UNOBSERVED_POSITION_M = 0.05     # a station direction with a sigma above these is reported
@@ -305,6 +306,8 @@ def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sam
                 cost = c_new
                 lam = max(lam / 5.0, 1e-9)
                 step_taken = True
+                if TRACE:
+                    print(f"it {it} cost {cost:.9e} lam {lam:.1e} step {np.abs(dx).max():.2e}")
                 break
             lam *= 5.0
         if not step_taken:
@@ -597,16 +600,28 @@ def _point_jacobian(model: BundleModel, sol: BundleSolution) -> sp.csr_matrix:
 def construction_covariance(rig: Rig, node: Node) -> np.ndarray:
     """(3P, 3P) covariance of the photodiode positions from the rig's declared construction
     tolerance (config.Rig.construction): independent per photodiode, plus each node's mount
-    (a common offset of its photodiodes)."""
+    (its photodiodes shifted together, and turned together about their centroid: a board
+    tilted on a bar moves its photodiodes little, but a station that sees only that board
+    takes its tilt for the whole rig's)."""
     c = rig.construction or {}
     s_pd = float(c.get("photodiode_position_sigma_m", 0.0))
     s_mount = float(c.get("node_mount_position_sigma_m", 0.0))
+    s_turn = np.radians(float(c.get("node_mount_angle_sigma_deg", 0.0)))
     P = len(node.photodiodes)
     cov = np.eye(3 * P) * s_pd ** 2
-    if s_mount:
-        owner = np.array([p.name.split("/")[0] for p in node.photodiodes])
-        same = (owner[:, None] == owner[None, :]).astype(float)
-        cov += np.kron(same, np.eye(3)) * s_mount ** 2
+    owner = np.array([p.name.split("/")[0] for p in node.photodiodes])
+    pts = node.positions
+    for name in np.unique(owner):
+        idx = np.flatnonzero(owner == name)
+        cols = (3 * idx[:, None] + np.arange(3)).reshape(-1)
+        # d p_i = shift + turn x (p_i - centroid): the Jacobian over [shift, turn]
+        d = pts[idx] - pts[idx].mean(axis=0)
+        a = np.zeros((3 * len(idx), 6))
+        for k, v in enumerate(d):
+            a[3 * k:3 * k + 3, :3] = np.eye(3)
+            a[3 * k:3 * k + 3, 3:] = -np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]],
+                                                [-v[1], v[0], 0]])
+        cov[np.ix_(cols, cols)] += a @ np.diag([s_mount ** 2] * 3 + [s_turn ** 2] * 3) @ a.T
     return cov
 
 
@@ -749,8 +764,12 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
         if not bad.any():
             break
         obs = obs.subset(~bad, f"outliers (> {OUTLIER_SIGMAS:g} robust sigmas)")
+        # a sample left with too few angles would float: drop it (counted) with its pose
+        enough = np.bincount(obs.k, minlength=obs.n_samples) >= MIN_SAMPLE_ANGLES
+        obs = keep_samples(obs, enough, "angles of samples the outliers left sparse")
         model = BundleModel(obs)
-        sol = solve_bundle(model, sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot, 0)
+        sol = solve_bundle(model, sol.st_pos, sol.st_rot, sol.rig_pos[enough],
+                           sol.rig_rot[enough], 0)
     if progress:
         progress(1)
     # the rests: each one pose, the first held fixed (the gauge)
