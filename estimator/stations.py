@@ -382,7 +382,7 @@ def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
             last = (pos[j], rot[j])
         e = estimate(Measurement(node.name, int(i), 0.0, dense[i]), model, solver="lm",
                      sigma=1e-3, prior=Prior.none(), x0=last, covariance=False)
-        if np.all(np.isfinite(e.position)) and e.status.split(":")[0] in ("ok", "ambiguous"):
+        if e.ok:                        # an ambiguous single-station pose is left out
             pos[i] = e.position
             rot[i] = Rotation.from_quat(np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
             ok[i] = True
