@@ -50,7 +50,6 @@ REST_MARGIN_S = 0.2              # and this much is left off each end of a rest
 MIN_REST_S = 1.0                 # a rest lasts at least this long
 MIN_REST_BASELINE_M = 0.3        # the second rest this far from the first, the third from
                                  # the line through them
-TRACE = False
 OUTLIER_SIGMAS = 6.0             # angles this many robust sigmas off are dropped (reflections)
 STATIC_SHARE = 0.9               # a capture whose first rest is this share of it: one pose
 UNOBSERVED_POSITION_M = 0.05     # a station direction with a sigma above these is reported
@@ -306,8 +305,6 @@ def solve_bundle(model: BundleModel, st_pos, st_rot, rig_pos, rig_rot, fixed_sam
                 cost = c_new
                 lam = max(lam / 5.0, 1e-9)
                 step_taken = True
-                if TRACE:
-                    print(f"it {it} cost {cost:.9e} lam {lam:.1e} step {np.abs(dx).max():.2e}")
                 break
             lam *= 5.0
         if not step_taken:
@@ -561,7 +558,7 @@ def _covariances(model: BundleModel, sol: BundleSolution, sigma: float, sigma_q:
     pos_in_free[free] = np.arange(len(free))
     rows = np.concatenate([np.arange(6 * S), extra_rows])
     idx = pos_in_free[rows]
-    r, j = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot)
+    _, j = model.predict(sol.st_pos, sol.st_rot, sol.rig_pos, sol.rig_rot)
     jf = j[:, free]
     h = (jf.T @ jf).tocsc()
     lu = NormalSolver(h + sp.identity(h.shape[0], format="csc") * 1e-12 * h.diagonal().max(),

@@ -295,7 +295,6 @@ def real_capture(out, data_dir=REAL_DIR, quiet: bool = False) -> dict:
     ours = {s.name: s for s in cal.stations}
     p_ours, r_ours = relative_pose(ours["L0"], ours["L1"])
     p_theirs, r_theirs = relative_pose(theirs[0], theirs[1])
-    cov = cal.covariance
     cmp = {"baseline_m": {"ours": float(np.linalg.norm(p_ours)),
                           "libsurvive": float(np.linalg.norm(p_theirs))},
            "relative_position_difference_m": float(np.linalg.norm(p_ours - p_theirs)),

@@ -18,10 +18,10 @@ from scipy.spatial.transform import Rotation
 
 from estimator.model import MeasurementModel
 from estimator.nodes import stations_with_ootx
-from estimator.stations import (BundleModel, NormalSolver, Observations, calibrate_stations,
-                                gauge_frame, observations, rigid_body, solve_bundle, to_gauge)
+from estimator.stations import (BundleModel, NormalSolver, calibrate_stations, observations,
+                                rigid_body, solve_bundle)
 from experiments.common import capture_and_decode
-from experiments.station_calibration import SCENES, calibrate_and_report
+from experiments.station_calibration import SCENES
 from lighthouse import config
 from lighthouse.formats import AngleTable
 
