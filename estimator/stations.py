@@ -595,17 +595,19 @@ def _point_jacobian(model: BundleModel, sol: BundleSolution) -> sp.csr_matrix:
 
 
 def construction_covariance(rig: Rig, node: Node) -> np.ndarray:
-    """(3P, 3P) covariance of the photodiode positions from the rig's declared construction
-    tolerance (config.Rig.construction): independent per photodiode, plus each node's mount
+    """(3P, 3P) covariance of the photodiode positions from the rig's declared tolerance:
+    independent per photodiode (config.Node.photodiode_position_sigma_m), plus each node's mount
+    (config.Rig.construction)
     (its photodiodes shifted together, and turned together about their centroid: a board
     tilted on a bar moves its photodiodes little, but a station that sees only that board
     takes its tilt for the whole rig's)."""
     c = rig.construction or {}
-    s_pd = float(c.get("photodiode_position_sigma_m", 0.0))
+    s_pd = np.repeat([n.photodiode_position_sigma_m for n in rig.nodes],
+                     [len(n.photodiodes) for n in rig.nodes])
     s_mount = float(c.get("node_mount_position_sigma_m", 0.0))
     s_turn = np.radians(float(c.get("node_mount_angle_sigma_deg", 0.0)))
     P = len(node.photodiodes)
-    cov = np.eye(3 * P) * s_pd ** 2
+    cov = np.diag(np.repeat(s_pd ** 2, 3))
     owner = np.array([p.name.split("/")[0] for p in node.photodiodes])
     pts = node.positions
     for name in np.unique(owner):

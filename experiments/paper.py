@@ -30,6 +30,7 @@ from lighthouse.formats import read_truth, write_json, write_poses
 from lighthouse.pipeline import group_measurements
 from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
 
+from estimator.api import DEFAULT_PRIOR
 from estimator.nodes import (DEFAULT_SOLVER, describe_calibration, estimate_nodes, masks_of,
                              stations_with_ootx)
 from evaluation.report import paper_tables
@@ -40,7 +41,7 @@ from .station_calibration import (CALIBRATION_SECONDS, SCENES, calibrate_room, s
 
 CYCLE_HZ = 30.0          # one measurement per 4-slot cycle
 WARMUP_CYCLES = 2        # the decoder's lock, and a first cycle that may start mid-way
-PRIOR_TEXT = "upright cone 60 deg, width 5 deg"   # estimator.DEFAULT_PRIOR
+PRIOR_TEXT = (f"{DEFAULT_PRIOR.describe()}, width {DEFAULT_PRIOR.upright_width_deg:g} deg")
 
 
 def scene_noise(scene: config.Scene, ideal: bool, noise_only: bool,
@@ -95,8 +96,10 @@ def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: 
     rig = cap.rig
     stations, cal_used = stations_with_ootx(cap.stations, dec.ootx)
     stations = with_stations(stations, station_poses)
+    # without the calibration correction the model is wrong on purpose: measure its error
+    # on the bare fits (the estimator's checks would, rightly, reject most of them)
     poses = estimate_nodes({node: g}, rig, stations, solver=solver, sigma_deg=sigma_deg,
-                           calibrated=calibrated, progress=progress)
+                           calibrated=calibrated, progress=progress, checks=calibrated)
     poses_path = out / f"pose_{pose}.poses.csv"
     write_poses(poses_path, poses)
     sigma_true = 0.0 if ideal else scene.noise.sweep_angle_sigma_rad

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from .errors import InputError
-from .geometry import Calibration, StationPose, look_at_rotation, quat_wxyz_to_rotation
+from .geometry import (CURVE_SIGN, Calibration, StationPose, look_at_rotation,
+                       quat_wxyz_to_rotation)
 
 
 # ---------------------------------------------------------------- reading and field checks
@@ -144,6 +145,14 @@ class Node:
     # that its z axis (the board normal) stays in; None: the estimator's default (60 deg, a
     # board lying face up as on the jig).  A board strapped to a body faces any way but down.
     prior_cone_deg: float | None = None
+    # Named body frames of the node (e.g. an HMD's "head" and "imu"): name -> the frame's
+    # origin and axes in the node frame, {"position": (3,), "quat_wxyz": (4,)}; a pose of the
+    # node frame composed with one is the pose of that frame (node_from_frame).
+    frames: dict = field(default_factory=dict)
+    # How far each photodiode may sit from its stated position (1 sigma per axis, m): the
+    # rig file's `photodiode_position_sigma_m` (top level, or per node to override); 0 = exact.
+    # The estimator's consistency test and covariance take it into account.
+    photodiode_position_sigma_m: float = 0.0
 
     @property
     def positions(self) -> np.ndarray:
@@ -158,10 +167,11 @@ class Node:
         return np.array([p.channel for p in self.photodiodes], dtype=int)
 
 
-# A rig's declared construction tolerance (the [construction] table of a rig file), 1 sigma,
-# what the station calibration propagates into the stations' covariance (estimator/stations.py).
-CONSTRUCTION_KEYS = ("photodiode_position_sigma_m", "node_mount_position_sigma_m",
-                     "node_mount_angle_sigma_deg")
+# A rig's declared mount tolerance of its nodes (the [construction] table of a rig file),
+# 1 sigma: each node's photodiodes shifted and turned together (a board on a bar).  With the
+# photodiodes' own photodiode_position_sigma_m, what the station calibration propagates into
+# the stations' covariance (estimator/stations.py).
+CONSTRUCTION_KEYS = ("node_mount_position_sigma_m", "node_mount_angle_sigma_deg")
 
 
 @dataclass
@@ -187,6 +197,11 @@ class Rig:
         return {"nodes": [{
             "name": n.name, **({"body": n.body} if n.body else {}),
             **({"prior_cone_deg": n.prior_cone_deg} if n.prior_cone_deg is not None else {}),
+            **({"frames": {k: {"position": [float(v) for v in f["position"]],
+                               "quat_wxyz": [float(v) for v in f["quat_wxyz"]]}
+                           for k, f in n.frames.items()}} if n.frames else {}),
+            **({"photodiode_position_sigma_m": n.photodiode_position_sigma_m}
+               if n.photodiode_position_sigma_m else {}),
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
@@ -197,6 +212,7 @@ class Rig:
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
     out = []
     for pf in f.tables("photodiodes"):
+        pf.only(("name", "channel", "position", "normal"))
         normal = pf.vector("normal", 3)
         norm = np.linalg.norm(normal)
         if norm < 1e-9:
@@ -207,16 +223,20 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 
 def parse_rig(doc: dict, path) -> Rig:
-    top = Fields(doc, path, "")
+    top = Fields(doc, path, "").only(("nodes", "photodiode_position_sigma_m", "construction"))
+    pd_sigma = top.number("photodiode_position_sigma_m", 0.0, min=0.0, max=1.0)
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
+        nf.only(("name", "array", "channel_base", "photodiodes", "body", "prior_cone_deg",
+                 "frames", "photodiode_position_sigma_m"))
         name = nf.string("name")
         if "/" in name or name in names:
             raise nf.error("name", f"node names must be unique and contain no '/': {name!r}")
         names.add(name)
         if nf.has("array"):  # a shared photodiode-array file, channels offset by channel_base
             array_path = nf.path_to("array")
-            pds = _parse_photodiodes(Fields(read_document(array_path), array_path, ""),
+            pds = _parse_photodiodes(Fields(read_document(array_path), array_path,
+                                            "").only(("photodiodes",)),
                                      nf.integer("channel_base", 0, min=0))
         else:
             pds = _parse_photodiodes(nf, 0)
@@ -233,13 +253,21 @@ def parse_rig(doc: dict, path) -> Rig:
         if body is not None and not isinstance(body, str):
             raise nf.error("body", "expected a string")
         cone = nf.number("prior_cone_deg", min=1.0, max=180.0) if nf.has("prior_cone_deg") else None
-        nodes.append(Node(name, pds, body, cone))
+        frames = {}
+        if nf.has("frames"):
+            ff = nf.table("frames")
+            for fname in ff.t:
+                fr = ff.table(fname).only(("position", "quat_wxyz"))
+                q = fr.vector("quat_wxyz", 4)
+                if abs(np.linalg.norm(q) - 1.0) > 1e-3:
+                    raise fr.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
+                frames[fname] = {"position": fr.vector("position", 3),
+                                 "quat_wxyz": q / np.linalg.norm(q)}
+        nodes.append(Node(name, pds, body, cone, frames,
+                          nf.number("photodiode_position_sigma_m", pd_sigma, min=0.0, max=1.0)))
     construction = {}
     if top.has("construction"):
-        cf = top.table("construction")
-        unknown = set(cf.t) - set(CONSTRUCTION_KEYS)
-        if unknown:
-            raise cf.error(sorted(unknown)[0], f"unknown key (known: {', '.join(CONSTRUCTION_KEYS)})")
+        cf = top.table("construction").only(CONSTRUCTION_KEYS)
         construction = {k: cf.number(k, min=0.0) for k in CONSTRUCTION_KEYS if cf.has(k)}
     return Rig(nodes, str(path), construction)
 
@@ -257,11 +285,18 @@ class Station:
     calibration: Calibration = field(default_factory=Calibration)
     ootx: dict = field(default_factory=dict)  # id, fw_version, hw_version, ... (OOTX v6)
     fov_phase_deg: tuple[float, float] = (32.0, 156.0)  # laser-on rotor phase (LighthouseRedox)
+    # How well the pose is known (1 sigma per axis): the station file's `position_sigma_m` and
+    # `orientation_sigma_deg`, 0 = exact.  The estimator's consistency test and covariance use them.
+    position_sigma_m: float = 0.0
+    orientation_sigma_deg: float = 0.0
 
     def to_dict(self) -> dict:
         return {"name": self.name, "index": self.index, **self.pose.to_dict(),
                 "calibration": self.calibration.to_dict(), "ootx": dict(self.ootx),
-                "fov_phase_deg": list(self.fov_phase_deg)}
+                "fov_phase_deg": list(self.fov_phase_deg),
+                **({"position_sigma_m": self.position_sigma_m} if self.position_sigma_m else {}),
+                **({"orientation_sigma_deg": self.orientation_sigma_deg}
+                   if self.orientation_sigma_deg else {})}
 
 
 # fw_version: bits 15..6 firmware build, bits 5..0 protocol version 6 (OOTX v6; libsurvive
@@ -271,6 +306,15 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
+    sf.only(("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
+             "fov_phase_deg", "position_sigma_m", "orientation_sigma_deg", "covariance"))
+    if sf.has("covariance"):   # a calibrated pose's (lhtwin calibrate-stations): checked, kept out
+        cov = sf.get("covariance")
+        if (not isinstance(cov, list) or len(cov) != 6
+                or not all(isinstance(r, list) and len(r) == 6 and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in r) for r in cov)):
+            raise sf.error("covariance", "expected 6 rows of 6 numbers")
     position = sf.vector("position", 3)
     if sf.has("quat_wxyz"):
         q = sf.vector("quat_wxyz", 4)
@@ -286,12 +330,18 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
         raise sf.error("quat_wxyz", "missing (give quat_wxyz or look_at)")
     cal = Calibration()
     if sf.has("calibration"):
-        cf = sf.table("calibration")
+        cf = sf.table("calibration").only(Calibration.FIELDS + ("curve_sign",))
         for k in Calibration.FIELDS:
             setattr(cal, k, cf.vector(k, 2, [0.0, 0.0]))
+        # the sign with which this file's curve enters the model (geometry.CURVE_SIGN): +1
+        # libsurvive's and the project's, -1 the Crazyflie's; stored in the project's
+        sign = cf.number("curve_sign", CURVE_SIGN)
+        if sign not in (1.0, -1.0):
+            raise cf.error("curve_sign", f"expected 1 or -1, got {sign:g}")
+        cal.curve = cal.curve * sign * CURVE_SIGN
     ootx = dict(OOTX_DEFAULTS)
     if sf.has("ootx"):
-        of = sf.table("ootx")
+        of = sf.table("ootx").only(OOTX_DEFAULTS)
         for k, default in OOTX_DEFAULTS.items():
             if k == "accel_dir":
                 ootx[k] = [int(v) for v in of.vector(k, 3, default)]
@@ -301,7 +351,9 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
     if not 0 <= fov[0] < fov[1] <= 180:
         raise sf.error("fov_phase_deg", f"expected 0 <= start < end <= 180, got {list(fov)}")
     return Station(sf.string("name"), sf.integer("index", default_index, min=0, max=7),
-                   StationPose(position, rotation), cal, ootx, fov)
+                   StationPose(position, rotation), cal, ootx, fov,
+                   sf.number("position_sigma_m", 0.0, min=0.0, max=100.0),
+                   sf.number("orientation_sigma_deg", 0.0, min=0.0, max=180.0))
 
 
 def parse_stations(doc: dict, path) -> list[Station]:
@@ -379,14 +431,22 @@ class Noise:
     jig_position_sigma_m: float = 0.002          # jig fabrication tolerance (paper, V.A)
     jig_angle_sigma_deg: float = 0.3
     calibration: bool = True                    # stations' calibration errors applied
+    # The receiver's own crystal error: its capture timer runs at (1 + ppm 1e-6) times the
+    # nominal rate, while the stations' rotors keep theirs.  A plain crystal is specified to
+    # +-20..50 ppm (e.g. Abracon ABM8: +-20 ppm at 25 C); the real headset capture's clock
+    # runs -6.85 ppm against its stations (the decoder's Decoder.rate_ppm; firmware/DECODER.md
+    # "Clock rate").  Signed: a slow crystal is negative.
+    receiver_clock_ppm: float = 20.0
     # how each node (a photodiode array) sits on its body: a rigid offset and tilt of the
     # whole array, e.g. the two arrays of a calibration bar (scenes/rigs/calibration_bar.toml)
     node_mount_position_sigma_m: float = 0.0
     node_mount_angle_sigma_deg: float = 0.0
 
+    SIGNED = ("receiver_clock_ppm",)
+
     @staticmethod
     def ideal() -> "Noise":
-        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False)
+        return Noise(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0.0)
 
 
 @dataclass
@@ -431,7 +491,7 @@ def _fill(obj, f: Fields):
         if isinstance(v, bool):
             setattr(obj, k, f.boolean(k, v))
         else:
-            setattr(obj, k, f.number(k, v, min=0.0))
+            setattr(obj, k, f.number(k, v, min=None if k in getattr(obj, "SIGNED", ()) else 0.0))
     unknown = set(f.t) - set(vars(obj))
     if unknown:
         raise f.error(sorted(unknown)[0], f"unknown key (known: {', '.join(vars(obj))})")
