@@ -363,7 +363,7 @@ def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
     idx = np.flatnonzero(start)
     ests = estimate_batch(dense[idx], model, sigma=1e-3, prior=Prior.none(), covariance=False)
     for i, e in zip(idx, ests):
-        if e.ok and np.all(np.isfinite(e.position)):
+        if _usable(e):
             pos[i], rot[i], ok[i] = e.position, Rotation.from_quat(
                 np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix(), True
     # the rest (one station sees the rig): the estimator from the nearest pose, in order
@@ -379,11 +379,18 @@ def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
             last = (pos[j], rot[j])
         e = estimate(Measurement(node.name, int(i), 0.0, dense[i]), model, solver="lm",
                      sigma=1e-3, prior=Prior.none(), x0=last, covariance=False)
-        if e.ok:                        # an ambiguous single-station pose is left out
+        if _usable(e):                  # an ambiguous single-station pose is left out
             pos[i] = e.position
             rot[i] = Rotation.from_quat(np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix()
             ok[i] = True
     return pos, rot, ok
+
+
+def _usable(e) -> bool:
+    """A start pose: the estimator's ok, or "uncertain" (the fit is fine; the stations'
+    declared survey errors leave it loose, which the joint estimate is there to fix)."""
+    return (e.status.split(":")[0] in ("ok", "uncertain")
+            and bool(np.all(np.isfinite(e.position))))
 
 
 def initial_stations(obs: Observations, node: Node) -> tuple[list[Station], dict]:

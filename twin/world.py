@@ -49,9 +49,12 @@ def believed_stations(stations: list[Station], noise: Noise) -> list[Station]:
 
 
 def believed_rig(rig: Rig, noise: Noise) -> Rig:
-    """The rig as designed, declaring the placement tolerance the twin applies to it."""
+    """The rig as designed, declaring the placement and mount tolerances the twin applies."""
+    mounts = {k: float(getattr(noise, k)) for k in ("node_mount_position_sigma_m",
+                                                    "node_mount_angle_sigma_deg")
+              if getattr(noise, k) > 0}
     return Rig([replace(n, photodiode_position_sigma_m=float(noise.photodiode_position_sigma_m))
-                for n in rig.nodes], rig.source)
+                for n in rig.nodes], rig.source, {**rig.construction, **mounts})
 
 
 def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
