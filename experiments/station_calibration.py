@@ -198,62 +198,27 @@ def bench_calibrate_stations(seconds: float = 60.0, seed: int = 0, out=None) -> 
 
 # ---------------------------------------------------------------- the real capture
 REAL_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "libsurvive-lh1"
-# libsurvive's station frame -> ours (experiments/calibration.py, where it is checked)
-CYCLE_HZ = 30.0
 
 
-def libsurvive_inputs(data_dir=REAL_DIR, device: str = "HMD"):
-    """(angles, rig, stations, libsurvive's stations) from a libsurvive recording: libsurvive's
-    own A angles of the device (its photodiode geometry from the CONFIG line, channels by
-    its channelMap), the stations named L0, L1 with the OOTX calibration and the poses
-    libsurvive solved (lighthouses.json; in our station frame)."""
-    import json as _json
-
-    from scipy.spatial.transform import Rotation
-
-    from lighthouse.config import Node, Photodiode, Rig, Station
-    from lighthouse.formats import AngleTable
-    from lighthouse.geometry import Calibration, StationPose
-    from lighthouse.libsurvive import LIBSURVIVE_COUNTER_BITS, LIBSURVIVE_TICK_HZ, read_recording
-    from lighthouse.pipeline import unwrap_ticks
-
-    from .calibration import LIBSURVIVE_TO_STATION
+def libsurvive_inputs(data_dir, out, device: str = "HMD"):
+    """(angles, rig, stations, libsurvive's stations) of a libsurvive recording, through
+    `lhtwin import-libsurvive` (lighthouse.libsurvive.import_recording into out: the
+    decoder's angles, the device's CONFIG photodiodes as the rig, the decoded OOTX) with the
+    station poses libsurvive solved (lighthouses.json beside the recording)."""
+    from lighthouse.formats import read_angles
+    from lighthouse.libsurvive import import_recording
 
     data_dir = Path(data_dir)
-    rec = read_recording(data_dir / "hmd.rec.gz", device=device)
-    lc = (rec.config or {}).get("lighthouse_config") or {}
-    if "modelPoints" not in lc:
-        raise config.InputError(data_dir / "hmd.rec.gz", "CONFIG.lighthouse_config.modelPoints",
-                                "missing: no photodiode geometry")
-    pts, nrm = np.array(lc["modelPoints"], float), np.array(lc["modelNormals"], float)
-    node = Node("hmd", [Photodiode(f"p{i}", i, pts[i], nrm[i] / np.linalg.norm(nrm[i]))
-                        for i in range(len(pts))])
-    rig = Rig([node], str(data_dir / "hmd.rec.gz"))
-    a = rec.angles
-    chmap = lc.get("channelMap")
-    model_index = (np.array(chmap, int)[a["sensor"]] if chmap is not None else a["sensor"])
-    t = unwrap_ticks(a["timecode"], int(a["timecode"][0]), LIBSURVIVE_COUNTER_BITS) \
-        / LIBSURVIVE_TICK_HZ
-    order = np.argsort(t, kind="stable")
-    t, model_index, a = t[order], model_index[order], a[order]
-    lh = _json.loads((data_dir / "lighthouses.json").read_text())
-    m = np.array(LIBSURVIVE_TO_STATION)
-    stations, theirs = [], []
-    for k in (0, 1):
-        d = lh[f"lighthouse{k}"]
-        pose = np.array(d["pose"], float)
-        r = Rotation.from_quat(pose[[4, 5, 6, 3]]).as_matrix() @ m.T
-        cal = Calibration(*(np.array(d[n], float) for n in
-                            ("fcalphase", "fcaltilt", "fcalcurve", "fcalgibpha", "fcalgibmag")))
-        s = Station(f"L{k}", k, StationPose(pose[:3], Rotation.from_matrix(r)), cal)
-        theirs.append(s)
-        stations.append(replace(s, pose=StationPose(np.zeros(3), Rotation.identity())))
-    table = AngleTable(np.floor(t * CYCLE_HZ).astype(np.int64), t,
-                       np.array([f"L{x}" for x in a["lh"]], dtype=object),
-                       (a["acode"] & 1).astype(int),
-                       np.array([f"hmd/p{i}" for i in model_index], dtype=object),
-                       a["angle"].astype(float))
-    return table, rig, stations, theirs
+    lh = data_dir / "lighthouses.json"
+    res = import_recording(data_dir / "hmd.rec.gz", out, devices=[device],
+                           stations_json=lh if lh.is_file() else None)[device]
+    meta = config.read_document(sidecar(res["angles"], ".meta.json"))
+    rig = config.parse_rig(meta["rig"], res["angles"])
+    theirs = config.parse_stations({"stations": meta["stations"]}, res["angles"])
+    from estimator.nodes import stations_with_ootx
+    stations, _ = stations_with_ootx(theirs, {int(k): v for k, v in
+                                              (meta.get("ootx") or {}).items()})
+    return read_angles(res["angles"]), rig, stations, theirs
 
 
 def fixed_station_residual(table, rig, stations) -> float:
@@ -285,16 +250,17 @@ def relative_pose(a, b):
 def real_capture(out, data_dir=REAL_DIR, quiet: bool = False) -> dict:
     """Calibrate the two stations of the real capture from no survey, the headset as the
     known rig, and compare their relative pose with libsurvive's solve (lighthouses.json).
-    Writes real_stations.json and real_calibration.json in out."""
+    Writes the import (out/import), real_stations.json and real_calibration.json in out."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    table, rig, stations, theirs = libsurvive_inputs(data_dir)
+    table, rig, stations, theirs = libsurvive_inputs(data_dir, out / "import")
     cal, report = calibrate_and_report(table, rig, stations, out / "real_stations.json",
                                        report_path=out / "real_calibration.json",
                                        source=str(data_dir), quiet=quiet)
     ours = {s.name: s for s in cal.stations}
-    p_ours, r_ours = relative_pose(ours["L0"], ours["L1"])
-    p_theirs, r_theirs = relative_pose(theirs[0], theirs[1])
+    first, second = theirs[0], theirs[1]
+    p_ours, r_ours = relative_pose(ours[first.name], ours[second.name])
+    p_theirs, r_theirs = relative_pose(first, second)
     cmp = {"baseline_m": {"ours": float(np.linalg.norm(p_ours)),
                           "libsurvive": float(np.linalg.norm(p_theirs))},
            "relative_position_difference_m": float(np.linalg.norm(p_ours - p_theirs)),
@@ -303,13 +269,14 @@ def real_capture(out, data_dir=REAL_DIR, quiet: bool = False) -> dict:
            "relative_rotation_difference_deg": float(np.degrees(
                (r_theirs.inv() * r_ours).magnitude())),
            "our_sigmas": {n: cal.sigmas(n) for n in ours},
-           "note": "relative pose of L1 in L0's station frame: free of either solve's gauge"}
+           "note": f"the pose of {second.name} in {first.name}'s station frame: free of either "
+                   "solve's gauge; libsurvive's: lighthouses.json"}
     cmp["residual_rms_rad"] = {"ours": cal.residual_rms_rad,
                                "libsurvive_stations": fixed_station_residual(table, rig, theirs)}
     report["libsurvive_comparison"] = cmp
     write_json(out / "real_calibration.json", report)
     if not quiet:
-        print(f"relative pose of L1 in L0's frame vs libsurvive: baseline "
+        print(f"relative pose of {second.name} in {first.name}'s frame vs libsurvive: baseline "
               f"{cmp['baseline_m']['ours']:.4f} m (libsurvive {cmp['baseline_m']['libsurvive']:.4f}"
               f" m), position differs by {cmp['relative_position_difference_m'] * 1e3:.1f} mm, "
               f"rotation by {cmp['relative_rotation_difference_deg']:.3f} deg; residual rms "
