@@ -418,6 +418,10 @@ def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None =
         total = int(np.sum(poses.node == node))
         ok = (poses.node == node) & (poses.status == "ok")
         inside = truth_valid(track, poses.t_s, np.inf)
+        if ok.any() and not (ok & inside).any() and len(track[0]) > 1:
+            raise InputError(None, "t_s", f"none of the {int(ok.sum())} poses of node {node!r} "
+                             f"lies in the truth's time span [{track[0][0]:.3f}, "
+                             f"{track[0][-1]:.3f}] s: truth and poses of different runs?")
         stats = dof_stats(err)
         cs = crlb_stats(poses, truth, node, err, sel, unc) if sel.any() else \
             {"per_dof": {d: {"rmse_over_crlb": None, "std_over_crlb": None} for d in DOFS},
@@ -496,12 +500,12 @@ def load_uncertainty(poses_path, truth_path, *, rig_path=None, stations_path=Non
     docs = []
     meta = poses_meta_path(poses_path)
     if meta.is_file():
-        docs.append((meta, config.read_document(meta)))
+        docs.append((meta, config.read_sidecar(meta)))
     tp = Path(truth_path)
     if tp.name.endswith(".truth.csv"):
         st_true = tp.with_name(tp.name[: -len(".truth.csv")] + ".stations_true.json")
         if st_true.is_file():
-            docs.append((st_true, config.read_document(st_true)))
+            docs.append((st_true, config.read_sidecar(st_true)))
     for path, doc in docs:
         if rig is None and isinstance(doc.get("rig"), dict):
             rig, src["rig"] = config.parse_rig(doc["rig"], path), str(path)

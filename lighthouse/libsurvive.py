@@ -44,11 +44,15 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .errors import InputError
+from .limits import MAX_CHANNELS
 
 from .firmware import PULSE_DTYPE, PULSE_F_WIDTH_SATURATED, Decoder
 
 LIBSURVIVE_TICK_HZ = 48_000_000
 LIBSURVIVE_COUNTER_BITS = 32
+#: libsurvive stamps each line with seconds since the start; a step back by more than this
+#: is a second recording appended to the first (its decode would double-count matches).
+TIME_BACK_MAX_S = 1.0
 # Our station axes (x forward, y left, z up; docs/design.md) in libsurvive's station frame,
 # which looks along -z with y up: x_station = -z, y_station = -x, z_station = y (found by
 # fitting the ideal model over the 24 axis permutations on the real capture).
@@ -167,6 +171,7 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
     want = None if devices is None else set(devices)
     per: dict[str, dict] = {}
     order, lh_poses, has_pulses = [], {}, {}     # has_pulses: an ordered set
+    last_t: dict[str, float] = {}
 
     def dev_data(dev):
         d = per.get(dev)
@@ -180,6 +185,16 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
                 if len(parts) < 3:
                     continue
                 dev, kind = parts[1], parts[2]
+                try:
+                    t = float(parts[0])
+                except ValueError:
+                    raise InputError(path, f"line {lineno}", f"the first field is a time in s, "
+                                     f"got {parts[0][:20]!r}") from None
+                before = last_t.get(dev, -np.inf)   # per device: a file may hold them in turn
+                if t < before - TIME_BACK_MAX_S:
+                    raise InputError(path, f"line {lineno}", f"{dev}: time goes back from "
+                                     f"{before:g} to {t:g} s: recordings concatenated? split them")
+                last_t[dev] = max(before, t)
                 if dev not in order:
                     order.append(dev)
                 if kind == "LH_POSE":
@@ -197,7 +212,13 @@ def read_recordings(path, devices=None) -> dict[str, Recording]:
                     if kind == "C":
                         d = dev_data(dev)
                         s, r, w = parts[3].split()[:3]
-                        d["C"].append((int(s), int(r), int(w)))
+                        ch, rise, width = int(s), int(r), int(w)
+                        if not 0 <= ch < MAX_CHANNELS or not 0 <= rise < 2**LIBSURVIVE_COUNTER_BITS \
+                                or width < 0:
+                            raise InputError(path, f"line {lineno}", f"C line out of range "
+                                             f"(sensor 0..{MAX_CHANNELS - 1}, ticks 0..2^32-1, "
+                                             f"length >= 0): {line.strip()[:80]!r}")
+                        d["C"].append((ch, rise, width))
                         d["Ct"].append(float(parts[0]))
                     elif kind == "A":
                         a = parts[3].split()
@@ -714,8 +735,10 @@ def _match(ref_keys: np.ndarray, dec_keys: np.ndarray):
     pos = np.searchsorted(dp[order], rp)
     pos = np.minimum(pos, len(dp) - 1) if len(dp) else pos
     ok = (len(dp) > 0) & (dp[order][pos] == rp) if len(dp) else np.zeros(len(rp), bool)
-    ri = np.nonzero(ok)[0]
-    return ri, order[pos[ok]]
+    ri, di = np.nonzero(ok)[0], order[pos[ok]]
+    _, first = np.unique(di, return_index=True)   # one to one: a repeated A line matches once
+    first.sort()
+    return ri[first], di[first]
 
 
 def _ootx_out(dec: Decoder, n_stations: int) -> dict:

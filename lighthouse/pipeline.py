@@ -12,6 +12,7 @@ import numpy as np
 from . import firmware as fw
 from .capture import Capture
 from .config import Rig, Station
+from . import limits
 from .errors import InputError
 from .formats import AngleTable
 
@@ -61,6 +62,10 @@ def decode_capture(cap: Capture, progress=None) -> Decoded:
     """Run the firmware's decoder (through the binding) over a capture's pulse records."""
     stations = cap.stations
     n_stations = max(1, 1 + max(s.index for s in stations))
+    if n_stations > limits.MAX_STATIONS:
+        raise InputError(cap.path, "META.stations.index", f"flash position {n_stations - 1}: "
+                         f"the decoder separates {limits.MAX_STATIONS} stations (0..."
+                         f"{limits.MAX_STATIONS - 1}, LH_MAX_STATIONS)")
     dec = fw.Decoder(tick_hz=cap.tick_hz, counter_bits=cap.counter_bits,
                      n_channels=max(cap.rig.n_channels, 1), n_stations=n_stations)
     parts = []
@@ -96,8 +101,9 @@ class NodeMeasurements:
 
     node: str
     cycle: np.ndarray
-    t_s: np.ndarray
+    t_s: np.ndarray        # (m,) the cycle's mean angle time
     angles: np.ndarray
+    angle_t: np.ndarray | None = None   # (m, n_pd, n_st, 2) each angle's own time, NaN = missing
 
 
 def group_measurements(table: AngleTable, rig: Rig, stations: list[Station],
@@ -122,10 +128,12 @@ def group_measurements(table: AngleTable, rig: Rig, stations: list[Station],
         cycles, inv = np.unique(table.cycle[rows], return_inverse=True)
         m = np.full((len(cycles), len(node.photodiodes), len(stations), 2), np.nan)
         m[inv, pd_of[rows], st_of[rows], table.rotor[rows]] = table.angle[rows]
+        ta = np.full(m.shape, np.nan)
+        ta[inv, pd_of[rows], st_of[rows], table.rotor[rows]] = table.t_s[rows]
         t = np.zeros(len(cycles))
         np.add.at(t, inv, table.t_s[rows])
         t /= np.maximum(np.bincount(inv, minlength=len(cycles)), 1)
-        out[node.name] = NodeMeasurements(node.name, cycles, t, m)
+        out[node.name] = NodeMeasurements(node.name, cycles, t, m, ta)
     return out
 
 

@@ -25,6 +25,9 @@ from scipy.spatial.transform import Rotation
 from lighthouse.config import Fields, read_document
 from lighthouse.errors import InputError
 from lighthouse.geometry import EULER_ORDER, rotation_to_quat_wxyz
+from lighthouse.limits import RUN_SECONDS_MAX
+
+from .mjcf import compile_mjcf
 
 SCENES_DIR = Path(__file__).resolve().parent.parent / "scenes"
 HUMANOID_XML = SCENES_DIR / "humanoid.xml"
@@ -175,21 +178,24 @@ def body_poses(model: mujoco.MjModel, data: mujoco.MjData, qpos_rows, body_ids):
 
 
 def load_model(xml_path: str | Path = HUMANOID_XML, motion: Motion | None = None) -> mujoco.MjModel:
-    """The MJCF model with the motion's props (if any) added to the world body."""
+    """The MJCF model with the motion's props (if any) added to the world body.
+
+    Raises InputError for an MJCF that does not compile (twin.mjcf)."""
     if motion is None or not motion.props:
-        return mujoco.MjModel.from_xml_path(str(xml_path))
-    spec = mujoco.MjSpec.from_file(str(xml_path))
-    for prop in motion.props:
-        geom = spec.worldbody.add_geom()
-        geom.name = f"prop_{prop.name}"
-        geom.type = _PROP_TYPES[prop.type]
-        geom.size = np.pad(prop.size, (0, 3 - len(prop.size)))
-        geom.pos = prop.pos
-        geom.quat = euler_deg_to_quat_wxyz(prop.euler_deg[None])[0]
-        geom.rgba = prop.rgba
-        geom.group = PROP_GEOM_GROUP
-        geom.contype = geom.conaffinity = 0
-    return spec.compile()
+        return compile_mjcf(xml_path)
+
+    def add_props(spec):
+        for prop in motion.props:
+            geom = spec.worldbody.add_geom()
+            geom.name = f"prop_{prop.name}"
+            geom.type = _PROP_TYPES[prop.type]
+            geom.size = np.pad(prop.size, (0, 3 - len(prop.size)))
+            geom.pos = prop.pos
+            geom.quat = euler_deg_to_quat_wxyz(prop.euler_deg[None])[0]
+            geom.rgba = prop.rgba
+            geom.group = PROP_GEOM_GROUP
+            geom.contype = geom.conaffinity = 0
+    return compile_mjcf(xml_path, add_props)
 
 
 def load_motion(path: str | Path) -> Motion:
@@ -197,7 +203,7 @@ def load_motion(path: str | Path) -> Motion:
     InputError naming the bad field."""
     path = Path(path)
     f = Fields(read_document(path), path, "").only(_TOP_KEYS)
-    duration = f.number("duration_s", min=_POSITIVE)
+    duration = f.number("duration_s", min=_POSITIVE, max=RUN_SECONDS_MAX)  # limits.py
     loop = f.boolean("loop", False)
     period = None
     if loop:
