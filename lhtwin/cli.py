@@ -867,13 +867,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate",
-                                    "calibrate-stations"])
-    s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
-
-
     s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate", "placement",
-                                    "place-optimisers"])
+                                    "place-optimisers", "calibrate-stations"])
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement, place-optimisers: "
                    "a placement problem (default scenes/placement/room_2stations.toml)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
