@@ -190,12 +190,9 @@ def cmd_decode(a) -> int:
         dec = decode_capture(cap, progress=bar.update)
     write_angles(out, dec.angles)
     if not is_special(out):   # -o /dev/null: no sidecar beside a device
-        write_json(meta_out, {
-            "rig": cap.meta["rig"], "stations": cap.meta["stations"], "capture": str(a.capture),
-            "angle_noise_sigma_rad": cap.meta.get("angle_noise_sigma_rad"),
-            # the decoded OOTX per station index: lhtwin estimate takes the calibration from it
-            "ootx": {str(k): {f: v for f, v in o.items() if f != "payload"}
-                     for k, o in dec.ootx.items() if o}})
+        from lighthouse.pipeline import angles_meta
+        # the decoded OOTX per station index in it: lhtwin estimate takes the calibration from it
+        write_json(meta_out, angles_meta(cap, dec, a.capture))
     s = dec.stats
     dropped = {k: v for k, v in s.items() if v and k not in ("pulses_in", "angles_out",
                                                              "frames_out", "sync_copies",
@@ -372,6 +369,30 @@ def cmd_estimate(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- calibrate-stations
+def cmd_calibrate_stations(a) -> int:
+    from lighthouse import config
+    from lighthouse.formats import read_angles
+    from estimator.nodes import stations_with_ootx
+    from experiments.station_calibration import calibrate_and_report
+
+    meta_path = sidecar(Path(a.angles), ".meta.json")
+    inputs = (a.angles, a.rig, a.stations, meta_path)
+    out = _outfile(a.output, *inputs)
+    report_path = a.json and _outfile(a.json, *inputs, option="--json")
+    table = read_angles(a.angles)
+    meta = config.read_sidecar(meta_path) if meta_path.is_file() else {}
+    # the stations' names and calibration: the angles' sidecar, else the survey's file
+    rig, stations = load_rig_and_stations(a.angles, a.rig, None if meta else a.stations)
+    ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
+    stations, _ = stations_with_ootx(stations, ootx)
+    initial = config.load_stations(a.stations) if a.stations else None
+    _, report = calibrate_and_report(table, rig, stations, out, initial=initial,
+                                     report_path=report_path,
+                                     capture_path=meta.get("capture"), source=a.angles)
+    return 0 if report["status"] == "ok" else 3
+
+
 # ---------------------------------------------------------------- track
 def cmd_track(a) -> int:
     from estimator.track import track_angles
@@ -461,7 +482,8 @@ def cmd_paper(a) -> int:
     _outdir(a.out)
     run_paper(a.scene, measurements=a.measurements, ideal=a.ideal, seed=a.seed, out_dir=a.out,
               solver=a.solver, noise_only=a.noise_only,
-              calibrated=not a.no_calibration_correction, sigma_deg=a.sigma_deg)
+              calibrated=not a.no_calibration_correction, sigma_deg=a.sigma_deg,
+              calibrate_stations=a.calibrate_stations, calibration_scene=a.calibration_scene)
     return 0
 
 
@@ -542,7 +564,8 @@ def cmd_multinode(a) -> int:
 
     _outdir(a.out)
     res = run_multinode(a.scene, a.out, a.measurements, a.seed, a.solver, ideal=a.ideal,
-                        quiet=False, rrd=a.rrd, usd=a.usd)
+                        quiet=False, rrd=a.rrd, usd=a.usd, calibrate_stations=a.calibrate_stations,
+                        calibration_scene=a.calibration_scene)
     if not a.no_figures:
         from visualisation.figures import multinode_figures
         for p in multinode_figures(res, a.out):
@@ -718,6 +741,23 @@ def build_parser() -> argparse.ArgumentParser:
                         "node, else 60); 180 switches it off")
     s.set_defaults(func=cmd_estimate)
 
+    s = sub.add_parser("calibrate-stations", help="angles of a calibration capture -> every "
+                       "station's pose (bundle adjustment; docs/station-calibration.md)",
+                       description="Every station's pose and the rig's pose at every sample "
+                       "from a calibration capture; the frame: origin at the rig's first rest, "
+                       "x towards its second, floor through its first three. Exit status 3 "
+                       "when the result is not ok (underdetermined, not converged: the report "
+                       "says why).")
+    s.add_argument("angles", help="angles of the calibration capture (lhtwin decode)")
+    s.add_argument("-o", "--output", required=True,
+                   help="station file to write (.json or .toml), with each station's sigmas")
+    s.add_argument("--rig", help="the calibration rig (default: the angles' .meta.json)")
+    s.add_argument("--stations", help="surveyed stations to start from (default: no survey)")
+    s.add_argument("--json", help="write the report (default: <output stem>.calibration.json "
+                   "when the capture came from the twin, with the errors against its truth)")
+    s.set_defaults(func=cmd_calibrate_stations)
+
+
     s = sub.add_parser("track", help="angles -> node poses after every sweep (per-sweep EKF)")
     s.add_argument("angles")
     s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
@@ -781,6 +821,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sigma-deg", type=SIGMA_DEG, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--out", required=True, help="folder for captures, angles, poses, tables")
+    s.add_argument("--calibrate-stations", action="store_true",
+                   help="first calibrate the stations in the same room (a simulated 60 s "
+                   "calibration capture) and use them instead of the survey (calibration.json)")
+    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
+                   "scenes/calibration_jig.toml)")
     s.set_defaults(func=cmd_paper)
 
     s = sub.add_parser("calibration", help="the paper experiment with the stations' calibration "
@@ -824,7 +869,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
     s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate", "placement",
-                                    "place-optimisers"])
+                                    "place-optimisers", "calibrate-stations"])
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML); placement, place-optimisers: "
                    "a placement problem (default scenes/placement/room_2stations.toml)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
@@ -859,6 +904,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-figures", action="store_true")
     s.add_argument("--rrd", help="rerun recording, one per motion: FILE -> FILE_<motion>.rrd")
     s.add_argument("--usd", help="USD stage, one per motion: FILE -> FILE_<motion>.usda/.usdc")
+    s.add_argument("--calibrate-stations", action="store_true",
+                   help="first calibrate the stations in the same room (a simulated 60 s "
+                   "calibration capture) and use them instead of the survey (calibration.json)")
+    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
+                   "scenes/calibration_room.toml)")
     s.set_defaults(func=cmd_multinode)
 
     s = sub.add_parser("tracking", help="the per-sweep EKF against frame-by-frame MAP "

@@ -182,10 +182,18 @@ class Node:
         return np.array([p.channel for p in self.photodiodes], dtype=int)
 
 
+# A rig's declared mount tolerance of its nodes (the [construction] table of a rig file),
+# 1 sigma: each node's photodiodes shifted and turned together (a board on a bar).  With the
+# photodiodes' own photodiode_position_sigma_m, what the station calibration propagates into
+# the stations' covariance (estimator/stations.py).
+CONSTRUCTION_KEYS = ("node_mount_position_sigma_m", "node_mount_angle_sigma_deg")
+
+
 @dataclass
 class Rig:
     nodes: list[Node]
     source: str = ""
+    construction: dict = field(default_factory=dict)  # CONSTRUCTION_KEYS -> float
 
     def node(self, name: str) -> Node:
         for n in self.nodes:
@@ -212,7 +220,8 @@ class Rig:
             "photodiodes": [{"name": p.name, "channel": p.channel,
                              "position": [float(v) for v in p.position],
                              "normal": [float(v) for v in p.normal]} for p in n.photodiodes]}
-            for n in self.nodes]}
+            for n in self.nodes], **({"construction": dict(self.construction)}
+                                     if self.construction else {})}
 
 
 def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
@@ -248,7 +257,7 @@ def _parse_photodiodes(f: Fields, channel_base: int) -> list[Photodiode]:
 
 
 def parse_rig(doc: dict, path) -> Rig:
-    top = Fields(doc, path, "").only(("nodes", "photodiode_position_sigma_m"))
+    top = Fields(doc, path, "").only(("nodes", "photodiode_position_sigma_m", "construction"))
     pd_sigma = top.number("photodiode_position_sigma_m", 0.0, min=0.0, max=1.0)
     nodes, channels, names = [], {}, set()
     for nf in top.tables("nodes"):
@@ -290,7 +299,11 @@ def parse_rig(doc: dict, path) -> Rig:
                                  "quat_wxyz": q / np.linalg.norm(q)}
         nodes.append(Node(name, pds, body, cone, frames,
                           nf.number("photodiode_position_sigma_m", pd_sigma, min=0.0, max=1.0)))
-    return Rig(nodes, str(path))
+    construction = {}
+    if top.has("construction"):
+        cf = top.table("construction").only(CONSTRUCTION_KEYS)
+        construction = {k: cf.number(k, min=0.0) for k in CONSTRUCTION_KEYS if cf.has(k)}
+    return Rig(nodes, str(path), construction)
 
 
 def load_rig(path) -> Rig:
@@ -328,7 +341,14 @@ OOTX_DEFAULTS = {"fw_version": (436 << 6) | 6, "id": 0, "unlock_count": 0, "hw_v
 
 def _parse_station(sf: Fields, default_index: int) -> Station:
     sf.only(("name", "index", "position", "quat_wxyz", "look_at", "calibration", "ootx",
-             "fov_phase_deg", "position_sigma_m", "orientation_sigma_deg"))
+             "fov_phase_deg", "position_sigma_m", "orientation_sigma_deg", "covariance"))
+    if sf.has("covariance"):   # a calibrated pose's (lhtwin calibrate-stations): checked, kept out
+        cov = sf.get("covariance")
+        if (not isinstance(cov, list) or len(cov) != 6
+                or not all(isinstance(r, list) and len(r) == 6 and all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                    for v in r) for r in cov)):
+            raise sf.error("covariance", "expected 6 rows of 6 numbers")
     position = sf.vector("position", 3)
     if np.abs(position).max() > limits.ROOM_MAX_M or np.linalg.norm(position) > limits.ROOM_MAX_M:
         raise sf.error("position", f"{np.abs(position).max():.3g} m from the origin: a "
@@ -387,8 +407,43 @@ def load_stations(path) -> list[Station]:
     return parse_stations(read_document(path), path)
 
 
-def stations_to_dict(stations: list[Station]) -> dict:
-    return {"stations": [s.to_dict() for s in stations]}
+def stations_to_dict(stations: list[Station], extra: dict | None = None) -> dict:
+    """The station file's document; extra: name -> more keys for that station (e.g. the
+    calibrated pose's position_sigma_m, orientation_sigma_deg, covariance)."""
+    return {"stations": [{**s.to_dict(), **(extra or {}).get(s.name, {})} for s in stations]}
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+def write_stations(path, stations: list[Station], extra: dict | None = None) -> None:
+    """A station file load_stations reads back: JSON for a .json path, else TOML."""
+    doc = stations_to_dict(stations, extra)
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+        return
+    lines = []
+    for st in doc["stations"]:
+        lines.append("[[stations]]")
+        tables = {k: v for k, v in st.items() if isinstance(v, dict)}
+        lines += [f"{k} = {_toml_value(v)}" for k, v in st.items() if not isinstance(v, dict)]
+        for name, t in tables.items():
+            lines.append(f"\n[stations.{name}]")
+            lines += [f"{k} = {_toml_value(v)}" for k, v in t.items()]
+        lines.append("")
+    path.write_text("\n".join(lines), encoding="utf-8")
 
 
 # ---------------------------------------------------------------- the tools' sidecars
@@ -475,6 +530,10 @@ class Noise:
     # runs -6.85 ppm against its stations (the decoder's Decoder.rate_ppm; firmware/DECODER.md
     # "Clock rate").  Signed: a slow crystal is negative.
     receiver_clock_ppm: float = 20.0
+    # how each node (a photodiode array) sits on its body: a rigid offset and tilt of the
+    # whole array, e.g. the two arrays of a calibration bar (scenes/rigs/calibration_bar.toml)
+    node_mount_position_sigma_m: float = 0.0
+    node_mount_angle_sigma_deg: float = 0.0
 
     SIGNED = ("receiver_clock_ppm",)
 

@@ -49,9 +49,12 @@ def believed_stations(stations: list[Station], noise: Noise) -> list[Station]:
 
 
 def believed_rig(rig: Rig, noise: Noise) -> Rig:
-    """The rig as designed, declaring the placement tolerance the twin applies to it."""
+    """The rig as designed, declaring the placement and mount tolerances the twin applies."""
+    mounts = {k: float(getattr(noise, k)) for k in ("node_mount_position_sigma_m",
+                                                    "node_mount_angle_sigma_deg")
+              if getattr(noise, k) > 0}
     return Rig([replace(n, photodiode_position_sigma_m=float(noise.photodiode_position_sigma_m))
-                for n in rig.nodes], rig.source)
+                for n in rig.nodes], rig.source, {**rig.construction, **mounts})
 
 
 def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
@@ -61,7 +64,16 @@ def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
                           p.position + rng.normal(0.0, noise.photodiode_position_sigma_m, 3),
                           p.normal.copy()) for p in n.photodiodes]
         nodes.append(Node(n.name, pds, n.body, n.prior_cone_deg))
-    return Rig(nodes, rig.source)
+    if noise.node_mount_position_sigma_m > 0 or noise.node_mount_angle_sigma_deg > 0:
+        # drawn after every photodiode, so that scenes without mount errors keep their draws
+        for n in nodes:
+            c = n.positions.mean(axis=0)
+            turn = Rotation.from_rotvec(rng.normal(0.0, np.radians(noise.node_mount_angle_sigma_deg), 3))
+            shift = rng.normal(0.0, noise.node_mount_position_sigma_m, 3)
+            for p in n.photodiodes:
+                p.position = c + shift + turn.apply(p.position - c)
+                p.normal = turn.apply(p.normal)
+    return Rig(nodes, rig.source, dict(rig.construction))
 
 
 @dataclass
