@@ -276,6 +276,15 @@ def cmd_tracking(a) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- validate
+def cmd_validate(a) -> int:
+    from experiments.validation import run_validation
+
+    return run_validation(a.suite, junit=a.junit, json_path=a.json, baseline=a.baseline,
+                          write_baseline=a.write_baseline, workers=a.workers,
+                          scheduler=a.scheduler, report=a.report)
+
+
 # ---------------------------------------------------------------- record / stream
 def cmd_record(a) -> int:
     from lighthouse import config
@@ -474,6 +483,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise", choices=["default", "noise_only", "ideal"], default="default")
     s.add_argument("--out", required=True)
     s.set_defaults(func=cmd_tracking)
+
+    s = sub.add_parser("validate", help="run a validation suite (docs/validation.md): each case "
+                       "the whole chain against its thresholds and the baseline; exit 1 on a "
+                       "failure")
+    s.add_argument("suite", help="suite file (TOML), e.g. validation/default.toml")
+    s.add_argument("--junit", help="write a JUnit XML file (one testcase per case and group)")
+    s.add_argument("--json", help="write every figure of every case as JSON")
+    s.add_argument("--baseline", help="fail figures worse than this baseline by more than the "
+                   "suite's tolerance")
+    s.add_argument("--write-baseline", help="store every figure of every case as a baseline")
+    w = s.add_mutually_exclusive_group()
+    w.add_argument("--workers", type=int, help="local Dask workers (default: the machine's "
+                   "cores; 0: in this process)")
+    w.add_argument("--scheduler", help="a Dask scheduler address (tcp://host:8786)")
+    s.add_argument("--report", help="write report.md with one PNG per case into this folder")
+    s.set_defaults(func=cmd_validate)
 
     s = sub.add_parser("record", help="record a live board stream (serial or UDP) into a capture")
     src = s.add_mutually_exclusive_group(required=True)

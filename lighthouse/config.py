@@ -377,6 +377,14 @@ def _fill(obj, f: Fields):
     return obj
 
 
+def override(obj, table, path, prefix: str):
+    """A copy of a Noise or Optics with the values of `table` (a TOML table naming its fields,
+    e.g. a validation case's [case.noise]).  Raises InputError (file, field) for an unknown
+    key or a bad value."""
+    import copy
+    return _fill(copy.deepcopy(obj), Fields(table, path, prefix))
+
+
 def load_scene(path) -> Scene:
     path = Path(path)
     top = Fields(read_document(path), path, "")

@@ -287,13 +287,7 @@ def test_out_of_order(scene, window):
 
 
 def drop_bursts(res, n_bursts, lo, hi, seed):
-    """The board's capture ring overflowing: bursts of consecutive records lost (the ISR
-    drops what does not fit; the board counts them in STATUS ring_overflows)."""
-    rng = np.random.default_rng(seed)
-    keep = np.ones(len(res.pulses), bool)
-    for start in rng.integers(0, len(res.pulses) - hi, n_bursts):
-        keep[start:start + rng.integers(lo, hi + 1)] = False
-    return keep
+    return F.lost_bursts(len(res.pulses), n_bursts, lo, hi, np.random.default_rng(seed))
 
 
 def test_ring_overflow(scene):

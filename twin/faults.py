@@ -70,3 +70,15 @@ def bounded_shuffle(channel: np.ndarray, window: int, rng) -> np.ndarray:
     for c in np.unique(channel):
         out[new_channel == c] = np.nonzero(channel == c)[0]
     return out
+
+
+def lost_bursts(n_records: int, n_bursts: int, lo: int, hi: int, rng) -> np.ndarray:
+    """The board's capture ring overflowing: a keep mask over n_records that loses n_bursts
+    bursts of lo..hi consecutive records (the ISR drops what does not fit; the board counts
+    them in STATUS ring_overflows, the decoder never sees that count)."""
+    keep = np.ones(n_records, bool)
+    if n_records <= hi:
+        return keep
+    for start in rng.integers(0, n_records - hi, n_bursts):
+        keep[start:start + rng.integers(lo, hi + 1)] = False
+    return keep

@@ -1,0 +1,864 @@
+"""Estimator validation for CI: a suite (TOML) of cases, each the whole chain
+twin -> capture -> the C decoder -> estimator -> score against truth (or a real recording
+through the decoder, against libsurvive), judged by its thresholds and against a stored
+baseline.  `lhtwin validate` is the command; docs/validation.md the suite format; the figure
+names live in experiments/validation_figures.py.
+
+A case runs in one function of plain inputs (run_case), so the cases fan out over Dask
+(experiments/fanout.py) and give the same figures serially and on N workers.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tempfile
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from lighthouse import config
+from lighthouse.errors import InputError
+
+from . import validation_figures as reg
+
+CASE_KEYS = {"name", "description", "kind", "scene", "motion", "jig_pose", "stations", "seconds",
+             "start_s", "seed", "ideal", "noise", "faults", "estimator", "max", "min",
+             "recording", "device", "n_stations", "poses"}
+ESTIMATOR_KEYS = {"stage", "solver", "sigma_deg", "calibrated", "prior", "tracker"}
+STAGES = ("estimate", "track")
+SOLVERS = ("lm", "nelder-mead")
+PRIORS = ("rig", "body", "default")
+TRACKER_MODES = ("default", "noise_only")
+# record-stream edits beside the twin's own faults (twin.Faults): what the board's transport
+# does to the records after the twin emitted them (docs/faults.md)
+RECORD_FAULTS = {"lost_bursts", "counter_bits"}
+CYCLE_S = 1.0 / 30.0          # the track stage's output grid (experiments/tracking.py's)
+
+
+# ---------------------------------------------------------------- the suite
+@dataclass
+class Case:
+    name: str
+    kind: str                          # validation_figures.TWIN or LIBSURVIVE
+    description: str = ""
+    scene: str | None = None
+    motion: str | None = None
+    jig_pose: str | None = None
+    stations: str | None = None
+    seconds: float = 2.0
+    start_s: float = 0.0
+    seed: int = 0
+    ideal: bool = False
+    noise: dict = field(default_factory=dict)       # config.Noise fields
+    faults: dict = field(default_factory=dict)      # twin.Faults fields + RECORD_FAULTS
+    stage: str = "estimate"
+    solver: str = "lm"
+    sigma_deg: float = 2.5
+    calibrated: bool = True
+    prior: object = "rig"              # PRIORS, or {"cone_deg", "width_deg"}
+    tracker: str = "default"
+    recording: str | None = None
+    device: str = "HMD"
+    n_stations: int = 2
+    poses: bool = False
+    nodes: list = field(default_factory=list)
+    max: dict = field(default_factory=dict)         # figure name -> limit
+    min: dict = field(default_factory=dict)
+    source: str = ""                   # suite file, for messages
+
+
+@dataclass
+class Tolerance:
+    relative: float = 0.0
+    absolute: float = 0.0
+
+    def allowed(self, base: float) -> float:
+        return self.absolute + self.relative * abs(base)
+
+
+@dataclass
+class Suite:
+    path: Path
+    name: str
+    description: str
+    cases: list[Case]
+    tolerance: Tolerance
+    figure_tolerance: dict            # registry figure name -> Tolerance
+
+
+def _resolve(base: Path, value: str, root: Path | None = None) -> Path:
+    """A path in a suite: relative to the suite file, else to the repository root."""
+    p = Path(value)
+    if p.is_absolute():
+        return p
+    for cand in (base / p, (root or base) / p):
+        if cand.exists():
+            return cand.resolve()
+    return (base / p).resolve()
+
+
+def repo_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def _tolerance(f: config.Fields) -> Tolerance:
+    unknown = set(f.t) - {"relative", "absolute", "figures"}
+    if unknown:
+        raise f.error(sorted(unknown)[0], "unknown key (known: relative, absolute, figures)")
+    return Tolerance(f.number("relative", 0.0, min=0.0) if f.has("relative") else 0.0,
+                     f.number("absolute", 0.0, min=0.0) if f.has("absolute") else 0.0)
+
+
+def _faults(f: config.Fields) -> dict:
+    """[case.faults] -> keyword arguments of twin.Faults (+ the record edits), checked."""
+    import twin
+    defaults = {fl.name: (fl.default if fl.default is not dataclasses.MISSING
+                          else fl.default_factory()) for fl in dataclasses.fields(twin.Faults)}
+    out = {}
+    for k in f.t:
+        if k == "lost_bursts":
+            v = f.get(k)
+            if (not isinstance(v, list) or len(v) != 3
+                    or not all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in v)
+                    or v[1] > v[2]):
+                raise f.error(k, f"expected [bursts, min records, max records], got {v!r}")
+            out[k] = list(v)
+        elif k == "counter_bits":
+            out[k] = f.integer(k, min=8, max=32)
+        elif k not in defaults:
+            raise f.error(k, "unknown key (known: " + ", ".join(sorted(set(defaults) | RECORD_FAULTS))
+                          + "; twin/faults.py)")
+        elif k == "blocked":
+            v = f.get(k)
+            ok = isinstance(v, list) and all(
+                isinstance(b, list) and len(b) == 3 and isinstance(b[0], int)
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in b)
+                for b in v)
+            if not ok:
+                raise f.error(k, f"expected [[station index, t0 s, t1 s], ...], got {v!r}")
+            out[k] = [(int(b[0]), float(b[1]), float(b[2])) for b in v]
+        elif k == "stations_present":
+            v = f.get(k)
+            if not isinstance(v, list) or not all(isinstance(x, int) and not isinstance(x, bool)
+                                                  for x in v):
+                raise f.error(k, f"expected a list of station indices, got {v!r}")
+            out[k] = list(v)
+        elif isinstance(defaults[k], tuple):
+            out[k] = tuple(float(x) for x in f.vector(k, len(defaults[k])))
+        elif isinstance(defaults[k], int):
+            out[k] = f.integer(k, min=0)
+        else:
+            out[k] = f.number(k, min=0.0)
+    for k in ("reflection_p", "sync_drop_p"):
+        if k in out and out[k] > 1:
+            raise f.error(k, f"a probability, got {out[k]}")
+    return out
+
+
+def _thresholds(cf: config.Fields, key: str, case: Case) -> dict:
+    if not cf.has(key):
+        return {}
+    tf = cf.table(key)
+    out = {}
+    for name in tf.t:
+        try:
+            fig, _ = reg.lookup(name, case.nodes)
+        except KeyError as e:
+            raise tf.error(name, str(e.args[0])) from None
+        if case.kind not in fig.kinds:
+            raise tf.error(name, f"a {', '.join(fig.kinds)} figure: a {case.kind} case does not "
+                           "report it")
+        out[name] = tf.number(name)
+    return out
+
+
+def _case(cf: config.Fields, base: Path, root: Path, index: int) -> Case:
+    unknown = set(cf.t) - CASE_KEYS
+    if unknown:
+        raise cf.error(sorted(unknown)[0], f"unknown key (known: {', '.join(sorted(CASE_KEYS))})")
+    name = cf.string("name")
+    if not all(c.isalnum() or c in "_-" for c in name):
+        raise cf.error("name", f"letters, digits, _ and - only, got {name!r}")
+    kind = cf.string("kind", reg.TWIN)
+    if kind not in (reg.TWIN, reg.LIBSURVIVE):
+        raise cf.error("kind", f"expected {reg.TWIN} or {reg.LIBSURVIVE}, got {kind!r}")
+    c = Case(name, kind, description=cf.get("description", "") or "", source=str(cf.path))
+    if kind == reg.LIBSURVIVE:
+        for k in ("scene", "motion", "jig_pose", "stations", "noise", "faults", "estimator"):
+            if cf.has(k):
+                raise cf.error(k, "not a key of a libsurvive case (recording, device, n_stations, "
+                               "poses)")
+        c.recording = str(_resolve(base, cf.string("recording"), root))
+        if not Path(c.recording).is_file():
+            raise cf.error("recording", f"file not found: {c.recording}")
+        c.device = cf.string("device", "HMD")
+        c.n_stations = cf.integer("n_stations", 2, min=1, max=2)
+        c.poses = cf.boolean("poses", False)
+        if c.poses:
+            # pose agreement with libsurvive's own poses (lhtwin compare-libsurvive --poses,
+            # import-libsurvive) plugs in here once it is on main
+            raise cf.error("poses", "pose agreement with libsurvive's poses is not available in "
+                           "this version (decoder parity only)")
+    else:
+        for k in ("recording", "device", "n_stations", "poses"):
+            if cf.has(k):
+                raise cf.error(k, "a key of libsurvive cases only")
+        scene_path = _resolve(base, cf.string("scene"), root)
+        scene = config.load_scene(scene_path)
+        c.scene = str(scene_path)
+        if cf.has("motion"):
+            from twin.motion import resolve_motion
+            cand = _resolve(base, cf.string("motion"), root)
+            try:
+                c.motion = str((cand if cand.is_file() else resolve_motion(cf.string("motion")))
+                               .resolve())
+            except InputError as e:
+                raise cf.error("motion", e.message) from None
+        if cf.has("jig_pose"):
+            pose = cf.string("jig_pose")
+            if scene.jig is None or pose not in scene.jig.poses:
+                raise cf.error("jig_pose", f"no jig pose {pose!r} in {scene_path.name} (known: "
+                               f"{sorted(scene.jig.poses) if scene.jig else []})")
+            c.jig_pose = pose
+        if cf.has("stations"):
+            st = _resolve(base, cf.string("stations"), root)
+            config.load_stations(st)
+            c.stations = str(st)
+        c.seconds = cf.number("seconds", min=0.1)
+        c.start_s = cf.number("start_s", 0.0, min=0.0) if cf.has("start_s") else 0.0
+        c.seed = cf.integer("seed", 0, min=0)
+        c.ideal = cf.boolean("ideal", False)
+        c.noise = dict(cf.get("noise", {}) or {})
+        config.override(scene.noise, c.noise, cf.path, cf.name("noise"))
+        c.faults = _faults(cf.table("faults", {}))
+        ef = cf.table("estimator", {})
+        unknown = set(ef.t) - ESTIMATOR_KEYS
+        if unknown:
+            raise ef.error(sorted(unknown)[0], f"unknown key (known: {', '.join(sorted(ESTIMATOR_KEYS))})")
+        c.stage = ef.string("stage", "estimate")
+        if c.stage not in STAGES:
+            raise ef.error("stage", f"expected one of {STAGES}, got {c.stage!r}")
+        c.solver = ef.string("solver", "lm")
+        if c.solver not in SOLVERS:
+            raise ef.error("solver", f"expected one of {SOLVERS}, got {c.solver!r}")
+        c.sigma_deg = ef.number("sigma_deg", 2.5, min=1e-6) if ef.has("sigma_deg") else 2.5
+        c.calibrated = ef.boolean("calibrated", True)
+        pr = ef.get("prior", "rig")
+        if isinstance(pr, dict):
+            pf = ef.table("prior")
+            if set(pf.t) - {"cone_deg", "width_deg"}:
+                raise pf.error(sorted(set(pf.t) - {"cone_deg", "width_deg"})[0],
+                               "unknown key (known: cone_deg, width_deg)")
+            c.prior = {"cone_deg": pf.number("cone_deg", min=1.0, max=180.0),
+                       "width_deg": pf.number("width_deg", 5.0, min=1e-3)
+                       if pf.has("width_deg") else 5.0}
+        elif pr not in PRIORS:
+            raise ef.error("prior", f"expected one of {PRIORS} or a table {{cone_deg, width_deg}}, "
+                           f"got {pr!r}")
+        else:
+            c.prior = pr
+        c.tracker = ef.string("tracker", "default")
+        if c.tracker not in TRACKER_MODES:
+            raise ef.error("tracker", f"expected one of {TRACKER_MODES}, got {c.tracker!r}")
+        c.nodes = [n.name for n in scene.rig.nodes]
+    c.max = _thresholds(cf, "max", c)
+    c.min = _thresholds(cf, "min", c)
+    return c
+
+
+def load_suite(path) -> Suite:
+    """Read and check a suite file (docs/validation.md).  Raises InputError (file, field) for
+    anything unknown or malformed: a case key, a figure name, a node, a value."""
+    path = Path(path)
+    top = config.Fields(config.read_document(path), path, "")
+    unknown = set(top.t) - {"suite", "tolerance", "case"}
+    if unknown:
+        raise top.error(sorted(unknown)[0], "unknown key (known: suite, tolerance, case)")
+    sf = top.table("suite", {})
+    if set(sf.t) - {"name", "description"}:
+        raise sf.error(sorted(set(sf.t) - {"name", "description"})[0],
+                       "unknown key (known: name, description)")
+    tf = top.table("tolerance", {})
+    tol = _tolerance(tf)
+    fig_tol = {}
+    if tf.has("figures"):
+        ff = tf.table("figures")
+        for name in ff.t:
+            if name not in reg.CASE_FIGURES and name not in reg.NODE_FIGURES:
+                raise ff.error(name, "unknown figure (give the registry name: a case figure, or a "
+                               "node figure without the node; docs/validation.md)")
+            sub = ff.table(name)
+            if set(sub.t) - {"relative", "absolute"}:
+                raise sub.error(sorted(set(sub.t) - {"relative", "absolute"})[0],
+                                "unknown key (known: relative, absolute)")
+            fig_tol[name] = _tolerance(sub)
+    base, root = path.resolve().parent, repo_root()
+    cases = [_case(cf, base, root, i) for i, cf in enumerate(top.tables("case"))]
+    names = [c.name for c in cases]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise InputError(path, "case.name", f"must be unique, repeated: {', '.join(dup)}")
+    return Suite(path, sf.string("name", path.stem), sf.get("description", "") or "", cases,
+                 tol, fig_tol)
+
+
+# ---------------------------------------------------------------- running one case
+def _prior(case: Case):
+    from estimator.api import DEFAULT_PRIOR
+    from estimator.prior import Prior
+    if isinstance(case.prior, dict):
+        return Prior.upright(cone_deg=case.prior["cone_deg"], width_deg=case.prior["width_deg"])
+    if case.prior == "body":
+        from .multinode import BODY_PRIOR
+        return BODY_PRIOR
+    return DEFAULT_PRIOR if case.prior == "default" else None     # rig: estimate_nodes' own
+
+
+def _scene(case: Case):
+    scene = config.load_scene(case.scene)
+    noise = config.Noise.ideal() if case.ideal else scene.noise
+    scene = dataclasses.replace(scene, noise=config.override(noise, case.noise, case.source,
+                                                             f"case {case.name}.noise"))
+    if case.motion:
+        scene = dataclasses.replace(scene, motion=Path(case.motion))
+    if case.stations:
+        scene = dataclasses.replace(scene, stations=config.load_stations(case.stations))
+    return scene
+
+
+def _record_edit(case: Case):
+    """The record-stream edits of [case.faults] as a SimResult -> SimResult."""
+    bursts, bits = case.faults.get("lost_bursts"), case.faults.get("counter_bits")
+    if bursts is None and bits is None:
+        return None
+
+    def edit(sim):
+        from twin.faults import lost_bursts
+        pulses, truth = sim.pulses, sim.pulse_truth
+        if bursts is not None:
+            keep = lost_bursts(len(pulses), *bursts, np.random.default_rng([case.seed, 7]))
+            pulses, truth = pulses[keep], truth[keep]
+        out = dataclasses.replace(sim, pulses=pulses.copy(), pulse_truth=truth)
+        if bits is not None and bits < sim.counter_bits:
+            mask = (1 << bits) - 1
+            out.pulses["rise"] &= mask
+            out = dataclasses.replace(out, counter_bits=bits, counter_start=sim.counter_start & mask)
+        return out
+    return edit
+
+
+def angle_errors(angles, truth, sim) -> np.ndarray:
+    """Per decoded angle: decoded - true (rad), the true angle from the true stations (with
+    their calibration) and the true rig at the node's true pose at the angle's own time."""
+    from evaluation.score import truth_at
+    from lighthouse.geometry import measured_angles, wrap_angle
+    err = np.full(len(angles.angle), np.nan)
+    if not len(err):
+        return err
+    stations = {s.name: s for s in sim.stations_true}
+    pd_of = {f"{n.name}/{p.name}": (n.name, p.position) for n in sim.rig_true.nodes
+             for p in n.photodiodes}
+    node = np.array([pd_of[p][0] for p in angles.photodiode], dtype=object)
+    local = np.array([pd_of[p][1] for p in angles.photodiode], float).reshape(-1, 3)
+    world = np.zeros_like(local)
+    for n in np.unique(node):
+        r = node == n
+        p, rot = truth_at(truth.nodes[n], angles.t_s[r])
+        world[r] = p + rot.apply(local[r])
+    for name, st in stations.items():
+        r = angles.station == name
+        if r.any():
+            true = measured_angles(st.pose.to_station(world[r]), st.calibration)
+            err[r] = wrap_angle(angles.angle[r] - true[np.arange(r.sum()), angles.rotor[r]])
+    return err
+
+
+def _confident_wrong(poses, truth, node_sel: np.ndarray) -> int:
+    """ok poses more than CONFIDENT_WRONG_DEG or CONFIDENT_WRONG_SIGMAS of their own standard
+    deviations (any of [p, phi], the covariance's parameterisation) from the truth."""
+    from evaluation.score import truth_at
+    from lighthouse.geometry import quat_wxyz_to_rotation
+    n_wrong = 0
+    for n in np.unique(poses.node[node_sel]):
+        sel = node_sel & (poses.node == n)
+        if not sel.any():
+            continue
+        p_true, r_true = truth_at(truth.nodes[n], poses.t_s[sel])
+        r_est = quat_wxyz_to_rotation(poses.quat_wxyz[sel])
+        e = np.concatenate([poses.position[sel] - p_true, (r_est * r_true.inv()).as_rotvec()],
+                           axis=1)
+        wrong = np.degrees(np.linalg.norm(e[:, 3:], axis=1)) > reg.CONFIDENT_WRONG_DEG
+        if poses.cov is not None:
+            var = np.einsum("nii->ni", poses.cov[sel])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                z = np.abs(e) / np.sqrt(var)
+            wrong |= np.nan_to_num(z, nan=0.0).max(axis=1) > reg.CONFIDENT_WRONG_SIGMAS
+        n_wrong += int(wrong.sum())
+    return n_wrong
+
+
+def _flatten(prefix: str, d: dict, out: dict) -> None:
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            _flatten(key, v, out)
+        elif v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            out[key] = v
+
+
+def score_figures(score_json: dict) -> dict:
+    """evaluation.score.score()'s per-node numbers as figures NODE.FIGURE (every one that the
+    registry names; tests/test_validation.py checks the registry names every leaf)."""
+    out = {}
+    for node, d in score_json["nodes"].items():
+        flat = {}
+        _flatten("", d, flat)
+        for k, v in flat.items():
+            if k in reg.NODE_FIGURES:
+                out[f"{node}.{k}"] = v
+    return out
+
+
+def _track_poses(case: Case, dec, rig, stations, nodes_order):
+    """The track stage: one EKF per node (estimator.tracking), sampled on a 30 Hz grid, as a
+    PoseTable (status ok where the filter has a usable pose)."""
+    from estimator import MeasurementModel
+    from estimator.tracking import node_streams, track_node
+    from lighthouse.formats import PoseTable
+    from .tracking import WARMUP_S, tracker_config
+
+    streams = node_streams(dec.angles, rig, stations)
+    t0 = case.start_s
+    grid = np.arange(t0 + WARMUP_S, t0 + case.seconds - 0.5 * CYCLE_S, CYCLE_S) + 0.5 * CYCLE_S
+    parts = []
+    for nd in rig.nodes:
+        model = MeasurementModel(nd, stations, calibrated=case.calibrated)
+        r = track_node(model, streams[nd.name], grid, tracker_config(case.tracker, nd.name))
+        status = np.where(r.usable, "ok", r.status).astype(object)
+        parts.append((nd.name, r, status))
+    m = len(grid)
+
+    def cat(f):
+        return np.concatenate([f(p) for p in parts]) if parts else np.zeros(0)
+    quat = np.nan_to_num(cat(lambda p: p[1].quat_wxyz).reshape(-1, 4), nan=0.0)
+    quat[np.all(quat == 0, axis=1), 0] = 1.0        # rows without a pose (not ok)
+    return PoseTable(cycle=np.tile(np.arange(m, dtype=np.int64), len(parts)),
+                     t_s=np.tile(grid, len(parts)),
+                     node=np.concatenate([np.full(m, n, dtype=object) for n, _, _ in parts]),
+                     status=np.concatenate([s for _, _, s in parts]),
+                     position=cat(lambda p: p[1].position).reshape(-1, 3),
+                     quat_wxyz=quat,
+                     n_angles=np.zeros(m * len(parts), int),
+                     cov=cat(lambda p: p[1].pose_covariance).reshape(-1, 6, 6))
+
+
+def _series(poses, truth) -> dict:
+    """Per node: times, position and rotation error of the ok poses (for the report)."""
+    from evaluation.score import truth_at
+    from lighthouse.geometry import quat_wxyz_to_rotation
+    out = {}
+    for n in sorted(set(poses.node)):
+        sel = (poses.node == n) & (poses.status == "ok")
+        if not sel.any():
+            out[n] = {"t": [], "position_mm": [], "rotation_deg": []}
+            continue
+        p, r = truth_at(truth.nodes[n], poses.t_s[sel])
+        ang = np.degrees((quat_wxyz_to_rotation(poses.quat_wxyz[sel]) * r.inv()).magnitude())
+        out[n] = {"t": poses.t_s[sel].tolist(),
+                  "position_mm": (np.linalg.norm(poses.position[sel] - p, axis=1) * 1e3).tolist(),
+                  "rotation_deg": ang.tolist()}
+    return out
+
+
+def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
+    import twin
+    from estimator.nodes import estimate_nodes, masks_of, stations_with_ootx
+    from evaluation.score import Uncertainty, score
+    from lighthouse.pipeline import group_measurements
+    from .common import capture_and_decode
+
+    scene = _scene(case)
+    faults = twin.Faults(**{k: v for k, v in case.faults.items() if k not in RECORD_FAULTS})
+    cap, dec, truth, sim, _ = capture_and_decode(
+        scene, case.seconds, case.seed, work, case.name, jig_pose=case.jig_pose,
+        start_time_s=case.start_s, faults=faults, edit=_record_edit(case))
+    figs: dict = {}
+    n_sweeps = int(np.count_nonzero(sim.pulse_truth["kind"] == twin.KINDS.index("sweep")))
+    n_angles = int(len(dec.angles.angle))
+    err = angle_errors(dec.angles, truth, sim)
+    figs.update(sweeps_simulated=n_sweeps, angles_decoded=n_angles,
+                angles_fraction=n_angles / n_sweeps if n_sweeps else None,
+                angles_wrong=int(np.sum(np.abs(err) > reg.WRONG_ANGLE_RAD)),
+                angle_error_max_urad=float(np.max(np.abs(err)) * 1e6) if n_angles else None,
+                angle_error_rms_urad=float(np.sqrt(np.mean(err ** 2)) * 1e6) if n_angles else None)
+    figs.update({f"decoder.{k}": int(v) for k, v in dec.stats.items()})
+
+    rig = cap.rig
+    stations, _ = stations_with_ootx(cap.stations, dec.ootx)
+    groups = group_measurements(dec.angles, rig, cap.stations, source=case.name)
+    cpu = time.process_time()
+    if case.stage == "track":
+        poses = _track_poses(case, dec, rig, stations, case.nodes)
+    else:
+        poses = estimate_nodes(groups, rig, stations, solver=case.solver,
+                               sigma_deg=case.sigma_deg, calibrated=case.calibrated,
+                               prior=_prior(case))
+    cpu = time.process_time() - cpu
+    figs["estimate_realtime_factor"] = cpu / case.seconds
+
+    sigma_true = scene.noise.sweep_angle_sigma_rad
+    unc = Uncertainty(rig, stations, sigma_true, masks_of(groups), case.calibrated,
+                      source="the twin's angle noise; the estimator's rig and stations")
+    sc = score(poses, truth, unc)
+    figs.update(score_figures(sc))
+    ok_all = poses.status == "ok"
+    total_wrong = 0
+    for n in case.nodes:
+        rows = poses.node == n
+        ok = rows & ok_all
+        wrong = _confident_wrong(poses, truth, ok)
+        total_wrong += wrong
+        figs[f"{n}.ok_fraction"] = float(ok.sum() / rows.sum()) if rows.any() else 0.0
+        figs[f"{n}.confident_wrong"] = wrong
+        figs[f"{n}.confident_wrong_fraction"] = wrong / int(ok.sum()) if ok.any() else 0.0
+        if not rows.any():       # a node with no measurement at all: its score figures are null
+            for k in reg.NODE_FIGURES:
+                figs.setdefault(f"{n}.{k}", 0 if k in ("estimates", "ok", "failed") else None)
+    figs["estimates"] = int(len(poses))
+    figs["ok_fraction"] = float(ok_all.mean()) if len(poses) else 0.0
+    figs["confident_wrong"] = total_wrong
+    figs["confident_wrong_fraction"] = total_wrong / int(ok_all.sum()) if ok_all.any() else 0.0
+    return figs, _series(poses, truth)
+
+
+def _run_libsurvive(case: Case) -> tuple[dict, dict]:
+    from lighthouse.libsurvive import compare_libsurvive
+    r = compare_libsurvive(case.recording, case.device, case.n_stations)
+    figs = {f"decoder.{k}": int(v) for k, v in r["stats"].items()}
+    us = lambda x: None if x is None or not math.isfinite(x) else float(x) * 1e6
+    figs.update({"libsurvive.reference": r["n_reference"], "libsurvive.decoded": r["n_decoded"],
+                 "libsurvive.matched_fraction": r["matched_fraction"]
+                 if math.isfinite(r["matched_fraction"]) else None,
+                 "libsurvive.reference_unmatched": r["n_reference_unmatched"],
+                 "libsurvive.decoded_conflicting": r["n_decoded_conflicting"],
+                 "libsurvive.decoded_extra": r["n_decoded_extra"],
+                 "libsurvive.max_abs_diff_urad": us(r["max_abs_diff_rad"]),
+                 "libsurvive.median_abs_diff_urad": us(r["median_abs_diff_rad"]),
+                 "libsurvive.ootx_stations": sum(1 for o in r["ootx"].values() if o)})
+    return figs, {}
+
+
+def _finite(v):
+    """A figure's value as JSON can hold it: NaN and infinities are null (no value)."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def run_case(case: Case) -> dict:
+    """One case, whole chain; never raises: an exception is the case's error (reported,
+    the case fails).  Pure in its inputs (the seed is the case's), so it runs the same in
+    this process and on any Dask worker."""
+    t0 = time.perf_counter()
+    try:
+        if case.kind == reg.LIBSURVIVE:
+            figs, series = _run_libsurvive(case)
+        else:
+            with tempfile.TemporaryDirectory(prefix=f"lhtwin-validate-{case.name}-") as work:
+                figs, series = _run_twin(case, Path(work))
+        error = None
+        figs = {k: _finite(v) for k, v in figs.items()}
+    except Exception as e:          # noqa: BLE001 - a failing case must not stop the suite
+        figs, series = {}, {}
+        error = f"{type(e).__name__}: {e}\n" + traceback.format_exc(limit=6)
+    return {"name": case.name, "figures": figs, "series": series, "error": error,
+            "wall_s": time.perf_counter() - t0}
+
+
+# ---------------------------------------------------------------- judging
+def _fmt(v) -> str:
+    return "null" if v is None else f"{v:.6g}"
+
+
+def _expand(name: str, figures: dict, nodes: list) -> list[str]:
+    if name.startswith("*."):
+        return [f"{n}.{name[2:]}" for n in nodes]
+    return [name]
+
+
+def check_thresholds(case: Case, figures: dict) -> list[dict]:
+    """Every [case.max] / [case.min] threshold that fails, as {group, figure, value, limit,
+    message}."""
+    out = []
+    for group, table in (("max", case.max), ("min", case.min)):
+        for pattern, limit in table.items():
+            for name in _expand(pattern, figures, case.nodes):
+                v = figures.get(name)
+                bad = v is None or (v > limit if group == "max" else v < limit)
+                if bad:
+                    what = "no value" if v is None else ("above" if group == "max" else "below")
+                    out.append({"group": group, "figure": name, "value": v, "limit": limit,
+                                "message": f"{case.name}: {name} = {_fmt(v)}, {what} the "
+                                           f"threshold {group} {limit:g}"})
+    return out
+
+
+def worsening(fig: reg.Figure, value, base) -> float:
+    """How much worse value is than base in the figure's direction (negative: better)."""
+    if fig.direction == reg.HIGHER:
+        return base - value
+    if fig.direction == reg.ZERO:
+        return abs(value) - abs(base)
+    return value - base
+
+
+def check_baseline(suite: Suite, case: Case, figures: dict, base: dict | None) -> tuple[list, list]:
+    """Figures worse than the baseline by more than the suite's tolerance (failures), and the
+    figures the baseline does not have (notes)."""
+    if base is None:
+        return [], ["case not in the baseline"]
+    fails, notes = [], sorted(set(figures) - set(base))
+    for name, b in base.items():
+        try:
+            fig = reg.figure_of(name)
+        except KeyError:
+            notes.append(f"{name}: in the baseline, no longer a figure")
+            continue
+        key = name if name in reg.CASE_FIGURES else name.partition(".")[2]
+        tol = suite.figure_tolerance.get(key)
+        if fig.direction == reg.NONE or (tol is None and not fig.baseline):
+            continue
+        tol = tol or suite.tolerance
+        v = figures.get(name)
+        if b is None:
+            continue
+        if v is None:
+            fails.append({"group": "baseline", "figure": name, "value": None, "limit": b,
+                          "message": f"{case.name}: {name} = null, the baseline has {_fmt(b)}"})
+            continue
+        worse, allowed = worsening(fig, v, b), tol.allowed(b)
+        if worse > allowed + 1e-12 * max(1.0, abs(b)):
+            fails.append({"group": "baseline", "figure": name, "value": v, "limit": b,
+                          "message": f"{case.name}: {name} = {_fmt(v)}, worse than the baseline "
+                                     f"{_fmt(b)} by {worse:.3g} ({fig.direction} is better; "
+                                     f"tolerance {allowed:.3g} = absolute {tol.absolute:g} + "
+                                     f"relative {tol.relative:g})"})
+    return fails, notes
+
+
+# ---------------------------------------------------------------- the suite run
+@dataclass
+class SuiteResult:
+    suite: Suite
+    results: list[dict]            # run_case's, in case order
+    verdicts: dict                 # name -> {"passed", "failed", "groups", "baseline_notes"}
+    baseline: str | None
+    wall_s: float
+
+    @property
+    def passed(self) -> bool:
+        return all(v["passed"] for v in self.verdicts.values())
+
+    def failures(self) -> list[str]:
+        return [f["message"] for v in self.verdicts.values() for f in v["failed"]]
+
+
+def read_baseline(path) -> dict:
+    """A baseline file -> {case: {figure: value}}.  Raises InputError."""
+    doc = config.read_document(path)
+    if doc.get("format") != "lhtwin-validation-baseline" or not isinstance(doc.get("cases"), dict):
+        raise InputError(path, "format", "not a validation baseline (lhtwin validate "
+                         "--write-baseline writes one)")
+    out = {}
+    for name, c in doc["cases"].items():
+        if not isinstance(c, dict) or not isinstance(c.get("figures"), dict):
+            raise InputError(path, f"cases.{name}.figures", "expected a table of figures")
+        out[name] = c["figures"]
+    return out
+
+
+def run_suite(suite: Suite, *, client=None, baseline: dict | None = None,
+              baseline_path: str | None = None, progress=None) -> SuiteResult:
+    from .fanout import fan_out
+    t0 = time.perf_counter()
+    results = fan_out(run_case, suite.cases, client=client, progress=progress)
+    verdicts = {}
+    for case, r in zip(suite.cases, results):
+        groups = (["max"] if case.max else []) + (["min"] if case.min else []) \
+            + (["baseline"] if baseline is not None else [])
+        if r["error"]:
+            failed = [{"group": "run", "figure": None, "value": None, "limit": None,
+                       "message": f"{case.name}: the case did not run: "
+                                  f"{r['error'].splitlines()[0]}"}]
+            notes = []
+        else:
+            failed = check_thresholds(case, r["figures"])
+            notes = []
+            if baseline is not None:
+                bf, notes = check_baseline(suite, case, r["figures"], baseline.get(case.name))
+                failed += bf
+        verdicts[case.name] = {"passed": not failed, "failed": failed, "groups": groups or ["run"],
+                               "baseline_notes": notes}
+    return SuiteResult(suite, results, verdicts, baseline_path, time.perf_counter() - t0)
+
+
+def _plain(v):
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.floating,)):
+        return float(v)
+    return v
+
+
+def result_json(res: SuiteResult) -> dict:
+    """{"suite", "passed", "wall_s", "cases": {NAME: {"passed", "figures", "failed", ...}}}"""
+    cases = {}
+    for case, r in zip(res.suite.cases, res.results):
+        v = res.verdicts[case.name]
+        cases[case.name] = {"passed": v["passed"],
+                            "figures": {k: _plain(x) for k, x in sorted(r["figures"].items())},
+                            "failed": v["failed"], "error": r["error"],
+                            "thresholds": {"max": case.max, "min": case.min},
+                            "baseline_notes": v["baseline_notes"], "wall_s": r["wall_s"],
+                            "description": case.description}
+    return {"format": "lhtwin-validation", "suite": str(res.suite.path), "name": res.suite.name,
+            "passed": res.passed, "baseline": res.baseline, "wall_s": res.wall_s, "cases": cases}
+
+
+def baseline_json(res: SuiteResult) -> dict:
+    return {"format": "lhtwin-validation-baseline", "suite": res.suite.name,
+            "note": "written by lhtwin validate --write-baseline; docs/validation.md",
+            "cases": {c.name: {"figures": {k: _plain(x) for k, x in sorted(r["figures"].items())}}
+                      for c, r in zip(res.suite.cases, res.results) if not r["error"]}}
+
+
+def write_junit(res: SuiteResult, path) -> None:
+    """One testsuite, one testcase per case and threshold group (max, min, baseline; run when
+    the case has none), each failure with its messages."""
+    from junitparser import Error, Failure, JUnitXml, TestCase, TestSuite
+    ts = TestSuite(res.suite.name)
+    for case, r in zip(res.suite.cases, res.results):
+        v = res.verdicts[case.name]
+        groups = ["run"] if r["error"] else v["groups"]
+        for g in groups:
+            tc = TestCase(f"{case.name}.{g}", classname=f"validation.{res.suite.name}.{case.name}",
+                          time=round(r["wall_s"], 3) if g == groups[0] else 0.0)
+            if r["error"]:
+                e = Error(v["failed"][0]["message"], "error")
+                e.text = r["error"]
+                tc.result = [e]
+            else:
+                msgs = [f["message"] for f in v["failed"] if f["group"] == g]
+                if msgs:
+                    fl = Failure("; ".join(msgs), "threshold" if g != "baseline" else "baseline")
+                    fl.text = "\n".join(msgs)
+                    tc.result = [fl]
+            ts.add_testcase(tc)
+    ts.update_statistics()
+    xml = JUnitXml()
+    xml.add_testsuite(ts)
+    xml.write(str(path), pretty=True)
+
+
+def write_report(res: SuiteResult, out_dir) -> Path:
+    """report.md and one PNG per case (error over time; per-node figures against the
+    thresholds) in out_dir."""
+    from visualisation.validation import case_figure
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    lines = [f"# Validation: {res.suite.name}", "",
+             f"{'PASSED' if res.passed else 'FAILED'}: {sum(v['passed'] for v in res.verdicts.values())}"
+             f" of {len(res.verdicts)} cases passed; {res.wall_s:.0f} s"
+             + (f"; baseline {res.baseline}" if res.baseline else "; no baseline"), "",
+             "| case | passed | ok_fraction | angles_fraction | worst node rotation rmse (deg) | "
+             "worst node position rmse (mm) | wall (s) |", "|---|---|---:|---:|---:|---:|---:|"]
+    for case, r in zip(res.suite.cases, res.results):
+        f = r["figures"]
+        rot = [f.get(f"{n}.rotation.rmse_deg") for n in case.nodes]
+        pos = [np.sqrt(sum(f.get(f"{n}.{d}.rmse_mm") ** 2 for d in "XYZ"))
+               for n in case.nodes if f.get(f"{n}.X.rmse_mm") is not None]
+        rot = [x for x in rot if x is not None]
+        lines.append(f"| {case.name} | {'yes' if res.verdicts[case.name]['passed'] else '**no**'} "
+                     f"| {_fmt(f.get('ok_fraction'))} | {_fmt(f.get('angles_fraction'))} | "
+                     f"{_fmt(max(rot)) if rot else '-'} | {_fmt(max(pos)) if pos else '-'} | "
+                     f"{r['wall_s']:.1f} |")
+    fails = res.failures()
+    if fails:
+        lines += ["", "## Failures", ""] + [f"- {m}" for m in fails]
+    lines += ["", "## Cases", ""]
+    for case, r in zip(res.suite.cases, res.results):
+        lines += [f"### {case.name}", "", case.description or "", ""]
+        if r["error"]:
+            lines += ["```", r["error"], "```", ""]
+            continue
+        bars = {}
+        for group, table in (("max", case.max), ("min", case.min)):
+            for pattern, limit in table.items():
+                names = _expand(pattern, r["figures"], case.nodes)
+                if pattern.partition(".")[2] in reg.NODE_FIGURES and pattern not in reg.CASE_FIGURES:
+                    fig = pattern.partition(".")[2]
+                    for name in names:
+                        bars.setdefault(fig, {"limits": {}, "values": {}})
+                        bars[fig]["values"][name.partition(".")[0]] = r["figures"].get(name)
+                        bars[fig]["limits"][f"{group} {name.partition('.')[0]}"] = limit
+        if r["series"]:
+            png = case_figure(r["series"], bars, out / f"{case.name}.png", title=case.name)
+            lines += [f"![{case.name}]({png.name})", ""]
+        checked = [f"{k} <= {v:g}" for k, v in case.max.items()] + \
+                  [f"{k} >= {v:g}" for k, v in case.min.items()]
+        if checked:
+            lines += ["Thresholds: " + ", ".join(f"`{c}`" for c in checked), ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def run_validation(suite_path, *, junit=None, json_path=None, baseline=None, write_baseline=None,
+                   workers=None, scheduler=None, report=None, quiet: bool = False) -> int:
+    """`lhtwin validate`: run the suite, write what was asked, print every failure; 0 when
+    every case passed, 1 otherwise.  Raises InputError for a bad suite or baseline file, or
+    when asked to overwrite the baseline it compares against."""
+    import sys
+    from tqdm import tqdm
+    from lighthouse.formats import write_json
+    from .fanout import cluster
+
+    suite = load_suite(suite_path)
+    if baseline and write_baseline and Path(baseline).resolve() == Path(write_baseline).resolve():
+        raise InputError(write_baseline, None, "is the baseline being compared against: write "
+                         "the new baseline elsewhere (or run without --baseline)")
+    base = read_baseline(baseline) if baseline else None
+    outs = [p for p in (junit, json_path, write_baseline) if p]
+    for p in outs:
+        Path(p).parent.mkdir(parents=True, exist_ok=True)
+    with cluster(workers, scheduler) as client, \
+            tqdm(total=len(suite.cases), desc=f"validate {suite.name}", unit="case",
+                 file=sys.stderr, disable=None, leave=False) as bar:
+        res = run_suite(suite, client=client, baseline=base, baseline_path=baseline,
+                        progress=bar.update)
+    if json_path:
+        write_json(json_path, result_json(res))
+    if junit:
+        write_junit(res, junit)
+    if write_baseline:
+        write_json(write_baseline, baseline_json(res))
+    if report:
+        write_report(res, report)
+    if not quiet:
+        n_ok = sum(v["passed"] for v in res.verdicts.values())
+        print(f"{suite.name}: {n_ok} of {len(res.verdicts)} cases passed in {res.wall_s:.1f} s"
+              + (f" (baseline {baseline})" if baseline else ""))
+        for m in res.failures():
+            print(f"FAILED {m}")
+        for case, r in zip(suite.cases, res.results):
+            if r["error"]:
+                print(r["error"], file=sys.stderr)
+    return 0 if res.passed else 1
