@@ -13,7 +13,7 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 
-from evaluation.score import ANGLE_DOFS, DOFS, POSITION_DOFS
+from evaluation.score import DOFS, POSITION_DOFS
 from lighthouse.firmware import STATS_FIELDS
 
 LOWER, HIGHER, ZERO, NONE = "lower", "higher", "zero", "none"

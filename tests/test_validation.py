@@ -12,6 +12,8 @@ import pytest
 from junitparser import Failure, JUnitXml
 
 from experiments import validation as V
+from experiments import validation_output as O
+from experiments import validation_suite as S
 from experiments import validation_figures as reg
 from lighthouse.errors import InputError
 
@@ -71,7 +73,7 @@ def deterministic(figs: dict) -> dict:
 def test_tiny_suite_passes_and_reports_every_figure(tiny):
     suite, res = tiny
     assert res.passed, res.failures()
-    doc = V.result_json(res)
+    doc = O.result_json(res)
     assert set(doc["cases"]) == {"jig_a", "jig_b_sync_drop"}
     for c in doc["cases"].values():
         assert c["passed"] is True and c["failed"] == [] and c["error"] is None
@@ -113,7 +115,7 @@ def test_impossible_threshold_fails_with_named_case(tmp_path):
 
 def test_baseline_holds_and_catches_a_worse_estimator(tmp_path, tiny):
     suite, res = tiny
-    base = V.baseline_json(res)
+    base = O.baseline_json(res)
     assert set(base["cases"]["jig_a"]["figures"]) == set(res.results[0]["figures"])
     # the same suite again: identical figures (deterministic for a fixed seed), baseline passes
     again = V.run_suite(suite, baseline={k: c["figures"] for k, c in base["cases"].items()})
@@ -138,7 +140,7 @@ def test_baseline_direction_and_tolerance():
     assert V.worsening(hi, 0.9, 1.0) == pytest.approx(0.1)
     z = reg.figure_of("node.X.bias_mm")
     assert V.worsening(z, -3.0, 2.0) == 1.0
-    assert V.Tolerance(0.1, 0.5).allowed(-10.0) == pytest.approx(1.5)
+    assert S.Tolerance(0.1, 0.5).allowed(-10.0) == pytest.approx(1.5)
 
 
 def test_write_baseline_refuses_to_overwrite_the_one_it_reads(tmp_path):
