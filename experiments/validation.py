@@ -290,7 +290,7 @@ def run_case(case: Case) -> dict:
     """One case, whole chain; never raises: an exception is the case's error (reported,
     the case fails).  Pure in its inputs (the seed is the case's), so it runs the same in
     this process and on any Dask worker."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         if case.kind == reg.LIBSURVIVE:
             figs, series = _run_libsurvive(case)
@@ -303,7 +303,7 @@ def run_case(case: Case) -> dict:
         figs, series = {}, {}
         error = f"{type(e).__name__}: {e}\n" + traceback.format_exc(limit=6)
     return {"name": case.name, "figures": figs, "series": series, "error": error,
-            "wall_s": time.perf_counter() - t0}
+            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
 
 
 # ---------------------------------------------------------------- judging
@@ -468,7 +468,9 @@ def run_validation(suite_path, *, junit=None, json_path=None, baseline=None, wri
         write_report(res, report)
     if not quiet:
         n_ok = sum(v["passed"] for v in res.verdicts.values())
-        print(f"{suite.name}: {n_ok} of {len(res.verdicts)} cases passed in {res.wall_s:.1f} s"
+        cpu = sum(r["cpu_s"] for r in res.results)
+        print(f"{suite.name}: {n_ok} of {len(res.verdicts)} cases passed in {res.wall_s:.1f} s "
+              f"(cases' CPU time {cpu:.1f} s)"
               + (f" (baseline {baseline})" if baseline else ""))
         for m in res.failures():
             print(f"FAILED {m}")

@@ -28,6 +28,7 @@ def result_json(res: SuiteResult) -> dict:
                             "failed": v["failed"], "error": r["error"],
                             "thresholds": {"max": case.max, "min": case.min},
                             "baseline_notes": v["baseline_notes"], "wall_s": r["wall_s"],
+                            "cpu_s": r["cpu_s"],
                             "description": case.description}
     return {"format": "lhtwin-validation", "suite": str(res.suite.path), "name": res.suite.name,
             "passed": res.passed, "baseline": res.baseline, "wall_s": res.wall_s, "cases": cases}
@@ -76,10 +77,12 @@ def write_report(res: SuiteResult, out_dir) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# Validation: {res.suite.name}", "",
              f"{'PASSED' if res.passed else 'FAILED'}: {sum(v['passed'] for v in res.verdicts.values())}"
-             f" of {len(res.verdicts)} cases passed; {res.wall_s:.0f} s"
+             f" of {len(res.verdicts)} cases passed; {res.wall_s:.0f} s wall, "
+             f"{sum(r['cpu_s'] for r in res.results):.0f} s CPU in the cases"
              + (f"; baseline {res.baseline}" if res.baseline else "; no baseline"), "",
              "| case | passed | ok_fraction | angles_fraction | worst node rotation rmse (deg) | "
-             "worst node position rmse (mm) | wall (s) |", "|---|---|---:|---:|---:|---:|---:|"]
+             "worst node position rmse (mm) | wall (s) | CPU (s) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
     for case, r in zip(res.suite.cases, res.results):
         f = r["figures"]
         rot = [f.get(f"{n}.rotation.rmse_deg") for n in case.nodes]
@@ -89,7 +92,7 @@ def write_report(res: SuiteResult, out_dir) -> Path:
         lines.append(f"| {case.name} | {'yes' if res.verdicts[case.name]['passed'] else '**no**'} "
                      f"| {_fmt(f.get('ok_fraction'), '-')} | {_fmt(f.get('angles_fraction'), '-')} | "
                      f"{_fmt(max(rot)) if rot else '-'} | {_fmt(max(pos)) if pos else '-'} | "
-                     f"{r['wall_s']:.1f} |")
+                     f"{r['wall_s']:.1f} | {r['cpu_s']:.1f} |")
     fails = res.failures()
     if fails:
         lines += ["", "## Failures", ""] + [f"- {m}" for m in fails]

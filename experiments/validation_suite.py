@@ -91,9 +91,7 @@ def repo_root() -> Path:
 
 
 def _tolerance(f: config.Fields) -> Tolerance:
-    unknown = set(f.t) - {"relative", "absolute", "figures"}
-    if unknown:
-        raise f.error(sorted(unknown)[0], "unknown key (known: relative, absolute, figures)")
+    f.only({"relative", "absolute", "figures"})
     return Tolerance(f.number("relative", 0.0, min=0.0) if f.has("relative") else 0.0,
                      f.number("absolute", 0.0, min=0.0) if f.has("absolute") else 0.0)
 
@@ -162,9 +160,7 @@ def _thresholds(cf: config.Fields, key: str, case: Case) -> dict:
 
 
 def _case(cf: config.Fields, base: Path, root: Path) -> Case:
-    unknown = set(cf.t) - CASE_KEYS
-    if unknown:
-        raise cf.error(sorted(unknown)[0], f"unknown key (known: {', '.join(sorted(CASE_KEYS))})")
+    cf.only(CASE_KEYS)
     name = cf.string("name")
     if not all(c.isalnum() or c in "_-" for c in name):
         raise cf.error("name", f"letters, digits, _ and - only, got {name!r}")
@@ -221,9 +217,7 @@ def _case(cf: config.Fields, base: Path, root: Path) -> Case:
         config.override(scene.noise, c.noise, cf.path, cf.name("noise"))
         c.faults = _faults(cf.table("faults", {}))
         ef = cf.table("estimator", {})
-        unknown = set(ef.t) - ESTIMATOR_KEYS
-        if unknown:
-            raise ef.error(sorted(unknown)[0], f"unknown key (known: {', '.join(sorted(ESTIMATOR_KEYS))})")
+        ef.only(ESTIMATOR_KEYS)
         c.stage = ef.string("stage", "estimate")
         if c.stage not in STAGES:
             raise ef.error("stage", f"expected one of {STAGES}, got {c.stage!r}")
@@ -235,9 +229,7 @@ def _case(cf: config.Fields, base: Path, root: Path) -> Case:
         pr = ef.get("prior", "rig")
         if isinstance(pr, dict):
             pf = ef.table("prior")
-            if set(pf.t) - {"cone_deg", "width_deg"}:
-                raise pf.error(sorted(set(pf.t) - {"cone_deg", "width_deg"})[0],
-                               "unknown key (known: cone_deg, width_deg)")
+            pf.only({"cone_deg", "width_deg"})
             c.prior = {"cone_deg": pf.number("cone_deg", min=1.0, max=180.0),
                        "width_deg": pf.number("width_deg", 5.0, min=1e-3)
                        if pf.has("width_deg") else 5.0}
@@ -260,13 +252,9 @@ def load_suite(path) -> Suite:
     anything unknown or malformed: a case key, a figure name, a node, a value."""
     path = Path(path)
     top = config.Fields(config.read_document(path), path, "")
-    unknown = set(top.t) - {"suite", "tolerance", "case"}
-    if unknown:
-        raise top.error(sorted(unknown)[0], "unknown key (known: suite, tolerance, case)")
+    top.only({"suite", "tolerance", "case"})
     sf = top.table("suite", {})
-    if set(sf.t) - {"name", "description"}:
-        raise sf.error(sorted(set(sf.t) - {"name", "description"})[0],
-                       "unknown key (known: name, description)")
+    sf.only({"name", "description"})
     tf = top.table("tolerance", {})
     tol = _tolerance(tf)
     fig_tol = {}
@@ -277,9 +265,7 @@ def load_suite(path) -> Suite:
                 raise ff.error(name, "unknown figure (give the registry name: a case figure, or a "
                                "node figure without the node; docs/validation.md)")
             sub = ff.table(name)
-            if set(sub.t) - {"relative", "absolute"}:
-                raise sub.error(sorted(set(sub.t) - {"relative", "absolute"})[0],
-                                "unknown key (known: relative, absolute)")
+            sub.only({"relative", "absolute"})
             fig_tol[name] = _tolerance(sub)
     base, root = path.resolve().parent, repo_root()
     cases = [_case(cf, base, root) for cf in top.tables("case")]
