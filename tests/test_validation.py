@@ -236,3 +236,27 @@ recording = "{os.path.relpath(REC, tmp_path)}"
     assert res.passed, res.failures()
     f = res.results[0]["figures"]
     assert f["libsurvive.reference"] > 20000 and f["decoder.pulses_in"] > 40000
+
+
+def test_report_and_junit_of_a_case_that_did_not_run(tmp_path, tiny, monkeypatch):
+    """A case that raises fails (JUnit error, JSON error text) without stopping the suite; the
+    report has a table row and a figure for every case that ran."""
+    suite, res = tiny
+
+    def broken(case, work):
+        if case.name == "jig_a":
+            raise RuntimeError("the twin fell over")
+        return real(case, work)
+    real = V._run_twin
+    monkeypatch.setattr(V, "_run_twin", broken)
+    r = V.run_suite(suite)
+    assert not r.verdicts["jig_a"]["passed"] and r.verdicts["jig_b_sync_drop"]["passed"]
+    assert "the twin fell over" in r.verdicts["jig_a"]["failed"][0]["message"]
+    O.write_junit(r, tmp_path / "j.xml")
+    xml = JUnitXml.fromfile(str(tmp_path / "j.xml"))
+    by_name = {tc.name: tc for ts in xml for tc in ts}
+    assert by_name["jig_a.run"].result[0].message.startswith("jig_a: the case did not run")
+    md = O.write_report(res, tmp_path / "rep")
+    text = md.read_text()
+    assert "| jig_a | yes |" in text and "| jig_b_sync_drop | yes |" in text
+    assert (tmp_path / "rep" / "jig_a.png").stat().st_size > 10_000
