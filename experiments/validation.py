@@ -26,6 +26,7 @@ from . import validation_figures as reg
 from .validation_suite import RECORD_FAULTS, Case, Suite, load_suite
 
 CYCLE_S = 1.0 / 30.0          # the track stage's output grid (experiments/tracking.py's)
+PRINT_PER_CASE = 12           # failures printed per case (the JSON and JUnit have them all)
 
 
 # ---------------------------------------------------------------- running one case
@@ -472,8 +473,12 @@ def run_validation(suite_path, *, junit=None, json_path=None, baseline=None, wri
         print(f"{suite.name}: {n_ok} of {len(res.verdicts)} cases passed in {res.wall_s:.1f} s "
               f"(cases' CPU time {cpu:.1f} s)"
               + (f" (baseline {baseline})" if baseline else ""))
-        for m in res.failures():
-            print(f"FAILED {m}")
+        for name, v in res.verdicts.items():
+            for f in v["failed"][:PRINT_PER_CASE]:
+                print(f"FAILED {f['message']}")
+            if len(v["failed"]) > PRINT_PER_CASE:
+                print(f"FAILED {name}: ... and {len(v['failed']) - PRINT_PER_CASE} more "
+                      "(every one in --json and --junit)")
         for case, r in zip(suite.cases, res.results):
             if r["error"]:
                 print(r["error"], file=sys.stderr)
