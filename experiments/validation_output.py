@@ -111,7 +111,10 @@ def write_report(res: SuiteResult, out_dir) -> Path:
                     for name in names:
                         bars.setdefault(fig, {"limits": {}, "values": {}})
                         bars[fig]["values"][name.partition(".")[0]] = r["figures"].get(name)
-                        bars[fig]["limits"][f"{group} {name.partition('.')[0]}"] = limit
+                        key = f"{group} {name.partition('.')[0]}"
+                        old = bars[fig]["limits"].get(key)     # NODE.x and *.x: the tighter
+                        bars[fig]["limits"][key] = limit if old is None else \
+                            (min(old, limit) if group == "max" else max(old, limit))
         if r["series"]:
             png = case_figure(r["series"], bars, out / f"{case.name}.png", title=case.name)
             lines += [f"![{case.name}]({png.name})", ""]
