@@ -197,6 +197,14 @@ def _series(poses, truth) -> dict:
     return out
 
 
+def decoder_figures(stats: dict) -> dict:
+    """The decoder's counters as figures, and the pulses none of the partition counters took."""
+    from lighthouse.firmware import STATS_PARTITION
+    figs = {f"decoder.{k}": int(v) for k, v in stats.items()}
+    figs["decoder.uncounted"] = int(stats["pulses_in"]) - sum(int(stats[k]) for k in STATS_PARTITION)
+    return figs
+
+
 def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
     import twin
     from estimator.nodes import estimate_nodes, masks_of, stations_with_ootx
@@ -218,7 +226,7 @@ def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
                 angles_wrong=int(np.sum(np.abs(err) > reg.WRONG_ANGLE_RAD)),
                 angle_error_max_urad=float(np.max(np.abs(err)) * 1e6) if n_angles else None,
                 angle_error_rms_urad=float(np.sqrt(np.mean(err ** 2)) * 1e6) if n_angles else None)
-    figs.update({f"decoder.{k}": int(v) for k, v in dec.stats.items()})
+    figs.update(decoder_figures(dec.stats))
 
     rig = cap.rig
     stations, _ = stations_with_ootx(cap.stations, dec.ootx)
@@ -261,7 +269,7 @@ def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
 def _run_libsurvive(case: Case) -> tuple[dict, dict]:
     from lighthouse.libsurvive import compare_libsurvive
     r = compare_libsurvive(case.recording, case.device, case.n_stations)
-    figs = {f"decoder.{k}": int(v) for k, v in r["stats"].items()}
+    figs = decoder_figures(r["stats"])
     us = lambda x: None if x is None or not math.isfinite(x) else float(x) * 1e6
     figs.update({"libsurvive.reference": r["n_reference"], "libsurvive.decoded": r["n_decoded"],
                  "libsurvive.matched_fraction": r["matched_fraction"]

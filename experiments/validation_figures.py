@@ -14,7 +14,7 @@ import sys
 from dataclasses import dataclass
 
 from evaluation.score import DOFS, POSITION_DOFS
-from lighthouse.firmware import STATS_FIELDS
+from lighthouse.firmware import STATS_FIELDS, STATS_PARTITION
 
 LOWER, HIGHER, ZERO, NONE = "lower", "higher", "zero", "none"
 DIRECTIONS = {LOWER: "lower is better", HIGHER: "higher is better",
@@ -116,6 +116,9 @@ def _case_figures() -> list[Figure]:
            Figure("estimate_realtime_factor", LOWER, "", "CPU seconds of the estimate stage "
                   "(estimate or track) over the seconds of data", baseline=False,
                   deterministic=False)]
+    out.append(Figure("decoder.uncounted", LOWER, "", "pulses_in minus the pulses the partition "
+                      f"counters account for ({' + '.join(STATS_PARTITION)}; DECODER.md, "
+                      "'Counters'): 0 when every drop is counted", kinds=both))
     for k in STATS_FIELDS:
         out.append(Figure(f"decoder.{k}", DECODER_DIRECTIONS[k], "",
                           f"the decoder's `{k}` counter (lh_stats_t, DECODER.md)", kinds=both))

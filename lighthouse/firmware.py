@@ -50,6 +50,11 @@ STATS_FIELDS = (
     "ootx_frames_ok", "ootx_crc_errors", "ootx_framing_errors",
     "sweeps_width", "flashes_bad_code", "ootx_aborted", "angles_extrapolated",
 )
+#: every pulse ends in exactly one of these: pulses_in is their sum after a flush
+#: (DECODER.md, "Counters: every pulse ends in exactly one")
+STATS_PARTITION = ("bad_channel", "late", "noise", "ambient", "sync_copies", "sweeps_unlocked",
+                   "sweeps_no_station", "sweeps_outside", "sweeps_ambiguous", "sweeps_width",
+                   "angles_out")
 READER_STATS_FIELDS = ("frames_ok", "crc_errors", "framing_errors", "oversize", "lost",
                        "bytes_discarded")
 

@@ -28,10 +28,7 @@ REC = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 K_SWEEP = twin.KINDS.index("sweep")
 K_SYNC = twin.KINDS.index("sync")
 TICK_RAD = 2 * np.pi / ROTOR_PERIOD_S / twin.board().tick_hz
-#: every pulse ends in exactly one of these (DECODER.md, "Counters")
-PARTITION = ("bad_channel", "late", "noise", "ambient", "sync_copies", "sweeps_unlocked",
-             "sweeps_no_station", "sweeps_outside", "sweeps_ambiguous", "sweeps_width",
-             "angles_out")
+PARTITION = fw.STATS_PARTITION      # every pulse ends in exactly one (DECODER.md, "Counters")
 
 
 @pytest.fixture(scope="module")
