@@ -152,14 +152,20 @@ def test_write_baseline_refuses_to_overwrite_the_one_it_reads(tmp_path):
     assert (tmp_path / "b.json").read_text().startswith('{"format"')
 
 
-def test_serial_and_dask_cluster_give_the_same_figures(tiny):
-    from experiments.fanout import cluster
+def test_serial_and_dask_cluster_give_the_same_figures(tiny, tmp_path):
+    """The tiny suite on a real local cluster of 2 worker processes, reached through its
+    scheduler address as `lhtwin validate --scheduler` does: the same figures as serially."""
+    import logging
+    from distributed import LocalCluster
     suite, res = tiny
-    with cluster(2) as client:
-        par = V.run_suite(suite, client=client)
-    for a, b in zip(res.results, par.results):
-        assert a["name"] == b["name"]
-        assert deterministic(a["figures"]) == deterministic(b["figures"])
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None, silence_logs=logging.ERROR) as lc:
+        code = V.run_validation(suite.path, scheduler=lc.scheduler_address,
+                                json_path=tmp_path / "v.json", quiet=True)
+    assert code == 0
+    par = json.loads((tmp_path / "v.json").read_text())["cases"]
+    for r in res.results:
+        assert deterministic(par[r["name"]]["figures"]) == deterministic(r["figures"])
 
 
 @pytest.mark.parametrize("edit, field", [
