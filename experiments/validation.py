@@ -253,7 +253,6 @@ def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
         ok = rows & ok_all
         wrong = _confident_wrong(poses, truth, ok)
         total_wrong += wrong
-        figs[f"{n}.ok_fraction"] = float(ok.sum() / rows.sum()) if rows.any() else 0.0
         figs[f"{n}.confident_wrong"] = wrong
         figs[f"{n}.confident_wrong_fraction"] = wrong / int(ok.sum()) if ok.any() else 0.0
         if not rows.any():       # a node with no measurement at all: its score figures are null
@@ -267,19 +266,30 @@ def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
 
 
 def _run_libsurvive(case: Case) -> tuple[dict, dict]:
-    from lighthouse.libsurvive import compare_libsurvive
-    r = compare_libsurvive(case.recording, case.device, case.n_stations)
+    """A real recording: our decoder against libsurvive's angles and, with poses, our poses
+    (lhtwin estimate on the imported angles) against libsurvive's (compare-libsurvive --poses)."""
+    from evaluation.libsurvive import compare_recording
+    r = compare_recording(case.recording, case.device, poses=case.poses)
     figs = decoder_figures(r["stats"])
     us = lambda x: None if x is None or not math.isfinite(x) else float(x) * 1e6
     figs.update({"libsurvive.reference": r["n_reference"], "libsurvive.decoded": r["n_decoded"],
-                 "libsurvive.matched_fraction": r["matched_fraction"]
-                 if math.isfinite(r["matched_fraction"]) else None,
+                 "libsurvive.matched_fraction": r["matched_fraction"],
                  "libsurvive.reference_unmatched": r["n_reference_unmatched"],
                  "libsurvive.decoded_conflicting": r["n_decoded_conflicting"],
                  "libsurvive.decoded_extra": r["n_decoded_extra"],
                  "libsurvive.max_abs_diff_urad": us(r["max_abs_diff_rad"]),
                  "libsurvive.median_abs_diff_urad": us(r["median_abs_diff_rad"]),
                  "libsurvive.ootx_stations": sum(1 for o in r["ootx"].values() if o)})
+    if case.poses:
+        p = r["poses"]
+        figs.update({"libsurvive.pose_coverage": p.get("coverage"),
+                     "libsurvive.pose_ok_fraction": p["ours_ok"] / p["ours_total"]
+                     if p.get("ours_total") else None,
+                     "libsurvive.pose_position_diff_median_mm": p.get("median_position_diff_mm"),
+                     "libsurvive.pose_position_diff_p95_mm": p.get("p95_position_diff_mm"),
+                     "libsurvive.pose_orientation_diff_median_deg":
+                         p.get("median_orientation_diff_deg"),
+                     "libsurvive.pose_orientation_diff_p95_deg": p.get("p95_orientation_diff_deg")})
     return figs, {}
 
 

@@ -65,7 +65,18 @@ def _score_node_figures() -> list[Figure]:
     out = [Figure("estimates", NONE, "", "pose rows of the node (one per measurement or sample)",
                   node=True),
            Figure("ok", HIGHER, "", "pose rows with status ok", node=True),
-           Figure("failed", LOWER, "", "pose rows without status ok", node=True)]
+           Figure("failed", LOWER, "", "pose rows without status ok", node=True),
+           Figure("ok_fraction", HIGHER, "", "ok poses over pose rows", node=True),
+           Figure("scored", NONE, "", "ok poses where the truth is valid (scored)", node=True),
+           Figure("unscored.outside_truth", LOWER, "", "ok poses outside the truth's span",
+                  node=True),
+           Figure("unscored.in_truth_gap", LOWER, "", "ok poses in a gap of the truth", node=True),
+           Figure("euclidean_mm.mean", LOWER, "mm", "mean Euclidean position error", node=True),
+           Figure("euclidean_mm.median", LOWER, "mm", "median Euclidean position error",
+                  node=True),
+           Figure("euclidean_mm.max", LOWER, "mm", "largest Euclidean position error", node=True),
+           Figure("jitter_mm", LOWER, "mm", "rms of the consecutive differences of the position "
+                  "error (frame-to-frame noise)", node=True)]
     for dof in DOFS:
         u = "mm" if dof in POSITION_DOFS else "deg"
         out += [Figure(f"{dof}.mae_{u}", LOWER, u, f"mean absolute error of {dof} (Table I)",
@@ -90,8 +101,7 @@ def _score_node_figures() -> list[Figure]:
 
 
 def _pipeline_node_figures() -> list[Figure]:
-    return [Figure("ok_fraction", HIGHER, "", "ok poses over pose rows", node=True),
-            Figure("confident_wrong", LOWER, "", f"ok poses more than {CONFIDENT_WRONG_DEG:g} deg "
+    return [Figure("confident_wrong", LOWER, "", f"ok poses more than {CONFIDENT_WRONG_DEG:g} deg "
                    f"or {CONFIDENT_WRONG_SIGMAS:g} of their own standard deviations from the truth",
                    node=True),
             Figure("confident_wrong_fraction", LOWER, "", "confident_wrong over ok poses "
@@ -140,6 +150,20 @@ def _case_figures() -> list[Figure]:
                    "libsurvive's|", kinds=ls),
             Figure("libsurvive.ootx_stations", HIGHER, "", "stations whose OOTX frame we decoded",
                    kinds=ls)]
+    # pose agreement (a libsurvive case with poses = true): lhtwin estimate on the imported
+    # angles against libsurvive's POSE lines (evaluation/libsurvive.py compare_poses)
+    out += [Figure("libsurvive.pose_coverage", HIGHER, "", "libsurvive's pose times matched by an "
+                   "ok pose of ours within a cycle", kinds=ls),
+            Figure("libsurvive.pose_ok_fraction", HIGHER, "", "our ok poses over our pose rows",
+                   kinds=ls),
+            Figure("libsurvive.pose_position_diff_median_mm", LOWER, "mm", "median position "
+                   "difference from libsurvive's pose (in its body frame)", kinds=ls),
+            Figure("libsurvive.pose_position_diff_p95_mm", LOWER, "mm", "95th percentile position "
+                   "difference", kinds=ls),
+            Figure("libsurvive.pose_orientation_diff_median_deg", LOWER, "deg", "median "
+                   "orientation difference", kinds=ls),
+            Figure("libsurvive.pose_orientation_diff_p95_deg", LOWER, "deg", "95th percentile "
+                   "orientation difference", kinds=ls)]
     return out
 
 

@@ -13,7 +13,7 @@ from . import validation_figures as reg
 
 CASE_KEYS = {"name", "description", "kind", "scene", "motion", "jig_pose", "stations", "seconds",
              "start_s", "seed", "ideal", "noise", "faults", "estimator", "max", "min",
-             "recording", "device", "n_stations", "poses"}
+             "recording", "device", "poses"}
 ESTIMATOR_KEYS = {"stage", "solver", "sigma_deg", "calibrated", "prior", "tracker"}
 STAGES = ("estimate", "track")
 SOLVERS = ("lm", "nelder-mead")
@@ -48,7 +48,6 @@ class Case:
     tracker: str = "default"
     recording: str | None = None
     device: str = "HMD"
-    n_stations: int = 2
     poses: bool = False
     nodes: list = field(default_factory=list)
     max: dict = field(default_factory=dict)         # figure name -> limit
@@ -152,6 +151,8 @@ def _thresholds(cf: config.Fields, key: str, case: Case) -> dict:
             fig, _ = reg.lookup(name, case.nodes)
         except KeyError as e:
             raise tf.error(name, str(e.args[0])) from None
+        if fig.name.startswith("libsurvive.pose_") and not case.poses:
+            raise tf.error(name, "a pose-agreement figure: the case needs poses = true")
         if case.kind not in fig.kinds:
             raise tf.error(name, f"a {', '.join(fig.kinds)} figure: a {case.kind} case does not "
                            "report it")
@@ -171,21 +172,14 @@ def _case(cf: config.Fields, base: Path, root: Path) -> Case:
     if kind == reg.LIBSURVIVE:
         for k in ("scene", "motion", "jig_pose", "stations", "noise", "faults", "estimator"):
             if cf.has(k):
-                raise cf.error(k, "not a key of a libsurvive case (recording, device, n_stations, "
-                               "poses)")
+                raise cf.error(k, "not a key of a libsurvive case (recording, device, poses)")
         c.recording = str(_resolve(base, cf.string("recording"), root))
         if not Path(c.recording).is_file():
             raise cf.error("recording", f"file not found: {c.recording}")
         c.device = cf.string("device", "HMD")
-        c.n_stations = cf.integer("n_stations", 2, min=1, max=2)
         c.poses = cf.boolean("poses", False)
-        if c.poses:
-            # pose agreement with libsurvive's own poses (lhtwin compare-libsurvive --poses,
-            # import-libsurvive) plugs in here once it is on main
-            raise cf.error("poses", "pose agreement with libsurvive's poses is not available in "
-                           "this version (decoder parity only)")
     else:
-        for k in ("recording", "device", "n_stations", "poses"):
+        for k in ("recording", "device", "poses"):
             if cf.has(k):
                 raise cf.error(k, "a key of libsurvive cases only")
         scene_path = _resolve(base, cf.string("scene"), root)

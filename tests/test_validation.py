@@ -266,3 +266,19 @@ def test_report_and_junit_of_a_case_that_did_not_run(tmp_path, tiny, monkeypatch
     text = md.read_text()
     assert "| jig_a | yes |" in text and "| jig_b_sync_drop | yes |" in text
     assert (tmp_path / "rep" / "jig_a.png").stat().st_size > 10_000
+
+
+@pytest.mark.skipif(not REC.is_file(), reason="real capture not present")
+def test_pose_figures_need_poses(tmp_path):
+    path = write(tmp_path, f"""
+[[case]]
+name = "real"
+kind = "libsurvive"
+recording = "{REC}"
+[case.max]
+"libsurvive.pose_position_diff_median_mm" = 5
+""")
+    with pytest.raises(InputError) as e:
+        V.load_suite(path)
+    assert e.value.field == "case[0].max.libsurvive.pose_position_diff_median_mm"
+    assert "poses = true" in e.value.message
