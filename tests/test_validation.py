@@ -282,3 +282,27 @@ recording = "{REC}"
         V.load_suite(path)
     assert e.value.field == "case[0].max.libsurvive.pose_position_diff_median_mm"
     assert "poses = true" in e.value.message
+
+
+def test_confident_wrong_definition():
+    """ok and more than 10 deg, or more than 5 of its own sigmas (any of p, phi), from the
+    truth: wrong; the same error with a covariance that owns up to it: not; not ok: never."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+    from lighthouse.formats import PoseTable, TruthTrack
+    from lighthouse.geometry import rotation_to_quat_wxyz
+    truth = TruthTrack({"n": (np.array([0.0, 10.0]), np.zeros((2, 3)),
+                              np.tile([1.0, 0, 0, 0], (2, 1)))})
+    q_off = rotation_to_quat_wxyz(Rotation.from_euler("z", 20, degrees=True))
+    small = np.diag([1e-8] * 6)            # sigma 0.1 mm / 0.006 deg
+    broad = np.diag([1.0] * 6)
+    pos = np.array([[0, 0, 0], [0.001, 0, 0], [0.001, 0, 0], [0, 0, 0]], float)
+    quat = np.array([q_off, [1, 0, 0, 0], [1, 0, 0, 0], q_off], float)
+    poses = PoseTable(cycle=np.arange(4), t_s=np.array([1.0, 2, 3, 4]),
+                      node=np.array(["n"] * 4, dtype=object),
+                      status=np.array(["ok", "ok", "ok", "underdetermined"], dtype=object),
+                      position=pos, quat_wxyz=quat, n_angles=np.full(4, 12),
+                      cov=np.stack([broad, small, broad, broad]))
+    ok = poses.status == "ok"
+    assert V._confident_wrong(poses, truth, ok) == 2          # 20 deg off; 10 sigma off
+    assert V._confident_wrong(poses, truth, ok & (np.arange(4) == 2)) == 0
