@@ -235,6 +235,10 @@ def _case(cf: config.Fields, base: Path, root: Path) -> Case:
         c.tracker = ef.string("tracker", "default")
         if c.tracker not in TRACKER_MODES:
             raise ef.error("tracker", f"expected one of {TRACKER_MODES}, got {c.tracker!r}")
+        # a setting the stage does not use is an error, never ignored
+        for k in (("solver", "sigma_deg", "prior") if c.stage == "track" else ("tracker",)):
+            if ef.has(k):
+                raise ef.error(k, f"not a setting of stage {c.stage!r}")
         c.nodes = [n.name for n in scene.rig.nodes]
     c.max = _thresholds(cf, "max", c)
     c.min = _thresholds(cf, "min", c)

@@ -178,6 +178,8 @@ def test_serial_and_dask_cluster_give_the_same_figures(tiny, tmp_path):
     (("seed = 1\n", "seed = 1\n[case.noise]\nsweep_sigma = 1\n"), "case[0].noise.sweep_sigma"),
     (("seed = 1\n", "seed = 1\n[case.estimator]\nstage = \"ekf\"\n"), "case[0].estimator.stage"),
     (("relative = 0.02", "relativ = 0.02"), "tolerance.relativ"),
+    (("seed = 1\n", "seed = 1\n[case.estimator]\nstage = \"track\"\nsolver = \"lm\"\n"),
+     "case[0].estimator.solver"),
 ])
 def test_unknown_names_are_errors(tmp_path, edit, field):
     path = write(tmp_path, TINY.replace(*edit, 1))
