@@ -192,7 +192,8 @@ def load_rig_and_stations(angles_path, rig_path, stations_path):
 def cmd_estimate(a) -> int:
     from lighthouse.formats import read_angles, write_poses
     from lighthouse.pipeline import group_measurements
-    from estimator.nodes import describe_calibration, estimate_nodes, stations_with_ootx
+    from estimator.nodes import (describe_calibration, estimate_nodes, node_prior,
+                                 stations_with_ootx)
     from lighthouse.config import read_document
     from evaluation.score import write_poses_meta
 
@@ -207,7 +208,9 @@ def cmd_estimate(a) -> int:
     total = sum(len(g.cycle) for g in groups.values())
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
-                               calibrated=not a.no_calibration, progress=bar.update)
+                               calibrated=not a.no_calibration, progress=bar.update,
+                               prior_cone_deg=a.prior_cone_deg,
+                               angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"))
     if a.frame:
         from lighthouse.pipeline import poses_in_frame
         poses = poses_in_frame(poses, rig, a.frame)
@@ -218,7 +221,7 @@ def cmd_estimate(a) -> int:
                      angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
                      likelihood_sigma_rad=float(np.radians(a.sigma_deg)), solver=a.solver,
                      calibrated=not a.no_calibration, calibration_source=cal_used,
-                     prior={n.name: f"upright cone {n.prior_cone_deg or 60:g} deg" for n in rig.nodes},
+                     prior={n.name: node_prior(n, a.prior_cone_deg).describe() for n in rig.nodes},
                      extra={"frame": a.frame or "node"})
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
@@ -415,8 +418,20 @@ def cmd_stream(a) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """--solver defaults to the estimator's one default (estimator.api.DEFAULT_SOLVER), looked
+    up only when a command that takes it is parsed (so `--help` does not load numpy)."""
+
+    def parse_args(self, args=None, namespace=None):
+        a = super().parse_args(args, namespace)
+        if getattr(a, "solver", "") is None:
+            from estimator.api import DEFAULT_SOLVER
+            a.solver = DEFAULT_SOLVER
+        return a
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="lhtwin", description=(
+    p = _Parser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
         "captures, decode them with the firmware's decoder, estimate node poses, score them."))
     sub = p.add_subparsers(dest="command", metavar="COMMAND", required=True)
@@ -475,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
     s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
     s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm",
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None,
                    help=SOLVER_HELP)
     s.add_argument("--sigma-deg", type=float, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
@@ -483,6 +498,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ignore the stations' calibration in the measurement model")
     s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
                    "frames, e.g. an imported headset's head or imu) instead of the node frame")
+    s.add_argument("--prior-cone-deg", type=float, default=None,
+                   help="upright prior: half-angle (deg) of the cone around world up the node's "
+                        "z axis stays in, for every node (default: the rig's prior_cone_deg per "
+                        "node, else 60); 180 switches it off")
     s.set_defaults(func=cmd_estimate)
 
     s = sub.add_parser("score", help="poses vs ground truth (the twin's, or a real reference: "
@@ -520,7 +539,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-only", action="store_true",
                    help="every error source off except the angle noise")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None, help=SOLVER_HELP)
     s.add_argument("--no-calibration-correction", action="store_true",
                    help="the estimator ignores the stations' calibration (ideal atan2 model) "
                    "while the twin still applies it: the error the correction removes")
@@ -534,7 +553,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scene", default=str(DEFAULT_SCENE))
     s.add_argument("--measurements", type=int, default=200)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["lm", "nelder-mead"], default="lm", help=SOLVER_HELP)
+    s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None, help=SOLVER_HELP)
     s.add_argument("--all-errors", action="store_true",
                    help="keep every error source on (default: angle noise + calibration only)")
     s.add_argument("--real-capture", action="store_true",
@@ -569,12 +588,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_efficiency)
 
     s = sub.add_parser("bench", help="benchmarks (ratios against a baseline in the same run)")
-    s.add_argument("what", choices=["pipeline", "solvers", "twin"])
+    s.add_argument("what", choices=["pipeline", "solvers", "twin", "estimate"])
     s.add_argument("scene", nargs="?", help="twin: scene file (TOML)")
     s.add_argument("motion", nargs="?", help="twin: motion file or name in scenes/motions")
     s.add_argument("--json", help="write the figures as JSON")
     s.add_argument("--seconds", type=float, default=None,
-                   help="simulated seconds (pipeline: 5, twin: 20 by default)")
+                   help="simulated seconds (pipeline: 5, twin and estimate: 20 by default)")
     s.set_defaults(func=cmd_bench)
 
     s = sub.add_parser("compare-libsurvive",
@@ -594,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", required=True)
     s.add_argument("--measurements", type=int, default=30)
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--solver", choices=["nelder-mead", "lm"], default="lm",
+    s.add_argument("--solver", choices=["nelder-mead", "lm"], default=None,
                    help="lm (default) or the paper's Nelder-Mead; both reach the same optimum")
     s.add_argument("--ideal", action="store_true")
     s.add_argument("--no-figures", action="store_true")
