@@ -347,10 +347,11 @@ def check_thresholds(case: Case, figures: dict) -> list[dict]:
                 v = figures.get(name)
                 bad = v is None or (v > limit if group == "max" else v < limit)
                 if bad:
-                    what = "no value" if v is None else ("above" if group == "max" else "below")
+                    msg = (f"{name} has no value (threshold {group} {limit:g})" if v is None else
+                           f"{name} = {_fmt(v)}, {'above' if group == 'max' else 'below'} the "
+                           f"threshold {group} {limit:g}")
                     out.append({"group": group, "figure": name, "value": v, "limit": limit,
-                                "message": f"{case.name}: {name} = {_fmt(v)}, {what} the "
-                                           f"threshold {group} {limit:g}"})
+                                "message": f"{case.name}: {msg}"})
     return out
 
 
@@ -385,7 +386,8 @@ def check_baseline(suite: Suite, case: Case, figures: dict, base: dict | None) -
             continue
         if v is None:
             fails.append({"group": "baseline", "figure": name, "value": None, "limit": b,
-                          "message": f"{case.name}: {name} = null, the baseline has {_fmt(b)}"})
+                          "message": f"{case.name}: {name} has no value, the baseline has "
+                                     f"{_fmt(b)}"})
             continue
         worse, allowed = worsening(fig, v, b), tol.allowed(b)
         if worse > allowed + 1e-12 * max(1.0, abs(b)):

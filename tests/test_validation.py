@@ -128,9 +128,10 @@ def test_baseline_holds_and_catches_a_worse_estimator(tmp_path, tiny):
     r = V.run_suite(worse, baseline={k: c["figures"] for k, c in base["cases"].items()})
     fails = r.verdicts["jig_a"]["failed"]
     assert not r.verdicts["jig_a"]["passed"] and r.verdicts["jig_b_sync_drop"]["passed"]
-    assert all(f["group"] == "baseline" for f in fails)
-    assert any("worse than the baseline" in f["message"] and "mae_mm" in f["figure"]
-               for f in fails)
+    # (worse poses, or none ok at all where the estimator's consistency test rejects them)
+    assert any(f["group"] == "baseline" and "mae_mm" in f["figure"] for f in fails)
+    assert any(("worse than the baseline" in f["message"] or "has no value, the baseline has"
+                in f["message"]) for f in fails)
 
 
 def test_baseline_direction_and_tolerance():
