@@ -124,3 +124,150 @@ def test_uninitialised_until_determinable(model):
     assert np.all(res.status[grid < 0.3] == "uninitialised")
     assert res.events[0]["event"] == "initialised" and res.events[0]["t_s"] >= 0.3
     assert res.status[-1] == "tracking"
+
+
+# ---------------------------------------------------------------- the compiled filter
+@pytest.mark.parametrize("station_file", ["room_2stations.toml", "room_4stations.toml"])
+def test_one_row_model_equals_the_full_model(station_file):
+    from estimator.sweep_row import RowConstants, predict_row
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    stations = config.load_stations(ROOT / "scenes" / "stations" / station_file)
+    rng = np.random.default_rng(3)
+    for calibrated in (True, False):
+        mdl = MeasurementModel(rig.node("thigh_r"), stations, calibrated=calibrated)
+        if calibrated:      # non-zero calibration on every field, so that each term is tested
+            for s in mdl.stations:
+                for f in ("phase", "tilt", "curve", "gibphase", "gibmag"):
+                    setattr(s.calibration, f, rng.normal(0, 0.01, 2))
+            mdl = MeasurementModel(rig.node("thigh_r"), stations)
+        rc = RowConstants.of(mdl)
+        for _ in range(5):
+            p = P0 + rng.normal(0, 0.3, 3)
+            R = exp_so3(rng.normal(0, 0.4, 3)) @ R0
+            c, j = mdl.predict_with_jacobian(p, R)
+            for i in range(mdl.n_pd):
+                for s in range(mdl.n_st):
+                    for r in (0, 1):
+                        f, H = predict_row(rc, p, R, i, s, r)
+                        assert abs(f - c[i, s, r]) < 1e-13
+                        np.testing.assert_allclose(H, j[i, s, r], rtol=1e-10, atol=1e-12)
+
+
+def _reference_at_sweep_ends(model, s, cfg):
+    """tracking.track_node (the reference, full-model updates) sampled just after each
+    sweep's last angle."""
+    from estimator.sweep_filter import sweeps_of
+    _, start = sweeps_of(s)
+    ends = np.r_[start[1:] - 1, len(s) - 1]
+    return track_node(model, s, s.t[ends] + 1e-9, cfg)
+
+
+@pytest.mark.parametrize("blind,stations", [(None, 2), ([(0.8, 2.0)], 2), (None, 4)])
+def test_compiled_filter_equals_the_reference(model, blind, stations):
+    from estimator.sweep_filter import filter_stream
+    if stations == 4:       # two more stations in front of the board (4 slots per cycle more)
+        from dataclasses import replace as _r
+        from lighthouse.geometry import StationPose
+        two = model.stations
+        more = [_r(s, name=s.name + "2", index=s.index + 2,
+                   pose=StationPose(s.pose.position + [0.0, 0.4, 0.3], s.pose.rotation))
+                for s in two]
+        model = MeasurementModel(model.node, two + more)
+    cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0)
+    s = synthetic_stream(model, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4), blind)
+    s.angle[int(np.searchsorted(s.t, 0.5))] += 0.01          # one gated out
+    ref = _reference_at_sweep_ends(model, s, cfg)
+    run = filter_stream(model, s, cfg)
+    # the sweeps of a (re)initialising cycle hold the MAP start at the cycle's mean time (the
+    # reference predicts it on to the sample time): compared from the next cycle on
+    has = (~np.isnan(run.x[:, 0]) & ~run.map_init
+           & np.isin(ref.status, ["tracking", "coasting"]))
+    assert has.sum() > 0.8 * (~np.isnan(run.x[:, 0])).sum()
+    np.testing.assert_allclose(run.x[has, :3], ref.position[has], atol=1e-7)
+    np.testing.assert_allclose(run.x[has, 3:6], ref.velocity[has], atol=1e-5)
+    np.testing.assert_allclose(run.P[has][:, :6, :6], ref.pose_covariance[has],
+                               rtol=1e-5, atol=1e-10)   # the 1e-9 s sampling offset
+    assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
+    assert int((run.accepted == 1).sum()) == ref.stats["accepted"]
+    assert int((run.accepted == 0).sum()) == ref.stats["rejected"]
+
+
+# ---------------------------------------------------------------- lhtwin track
+@pytest.fixture(scope="module")
+def chest_only():
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    return (config.Rig([rig.node("chest")]),
+            config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml"))
+
+
+def _table(rig, stations, sigma, t1=3.0, seed=1):
+    from estimator.tracking import stream_table
+    node = rig.node("chest")
+    s = synthetic_stream(MeasurementModel(node, stations), pose_at, 0.0, t1, sigma,
+                         np.random.default_rng(seed))
+    return stream_table(s, node, stations)
+
+
+@pytest.mark.parametrize("sigma", [65e-6, 3e-4])
+def test_track_estimates_the_angle_noise_and_is_ok_when_consistent(chest_only, sigma):
+    from estimator.track import track_angles
+    rig, stations = chest_only
+    out = track_angles(_table(rig, stations, sigma), rig, stations)
+    assert out.sigma_source.startswith("estimated")
+    # measured: 63.8 urad for 65, 262 urad for 300
+    assert 0.8 * sigma < out.sigma_rad["chest"] < 1.2 * sigma
+    p = out.poses
+    ok = p.status == "ok"
+    assert ok.mean() > 0.9 and np.all(np.diff(p.t_s) >= 0)
+    e = np.array([np.linalg.norm(p.position[i] - pose_at(p.t_s[i])[0]) for i in np.flatnonzero(ok)])
+    assert np.median(e) < 4e-3 * sigma / 65e-6 and e.max() < 12e-3 * sigma / 65e-6
+    not_ok = set(s.split(":")[0] for s in p.status[~ok])
+    assert not_ok <= {"initialising", "converging"}, not_ok
+
+
+def test_track_with_an_understated_noise_is_not_ok(chest_only):
+    from estimator.track import track_angles
+    rig, stations = chest_only
+    out = track_angles(_table(rig, stations, 3e-4, t1=2.0), rig, stations, sigma_rad=3e-5)
+    assert not (out.poses.status == "ok").any()
+    assert any(s.startswith("inconsistent: ") for s in out.poses.status)
+
+
+def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path, capsys):
+    import json
+    from lhtwin.cli import main
+    from lighthouse.config import stations_to_dict
+    from lighthouse.formats import POSE_COLUMNS, read_poses, write_angles
+    rig, stations = chest_only
+    table = _table(rig, stations, 65e-6, t1=1.5)
+    path = tmp_path / "run.angles.csv"
+    write_angles(path, table)
+    (tmp_path / "run.angles.meta.json").write_text(json.dumps(
+        {"rig": rig.to_dict(), **stations_to_dict(stations)}))
+    argv = ["track", str(path), "-o", str(tmp_path / "p.csv")]
+    assert main(argv) == 0
+    header = (tmp_path / "p.csv").read_text().splitlines()[0].split(",")
+    assert header[:len(POSE_COLUMNS)] == POSE_COLUMNS and header[-1] == "t_sweep_s"
+    poses = read_poses(tmp_path / "p.csv")
+    assert len(poses) == 180                         # 1.5 s x 120 sweeps per second
+    assert (poses.status == "ok").sum() > 150
+    ok = poses.status == "ok"
+    assert np.all(np.isfinite(poses.rms_residual_rad[ok])) and np.all(poses.cov[ok, 0, 0] > 0)
+    # a filtered pose holds for its sweep's last angle; an initialising cycle's sweeps report
+    # the MAP start at the cycle's mean angle time
+    assert np.all(np.abs(poses.t_sweep[ok] - poses.t_s[ok]) < 1 / 120)
+    assert np.all(np.abs(poses.t_sweep - poses.t_s) < 1 / 30)
+    meta = json.loads((tmp_path / "p.meta.json").read_text())
+    assert meta["tracker"]["angle_noise_source"].startswith("estimated")
+    # bad input: one line, exit 2
+    table.station[3] = "nowhere"
+    write_angles(path, table)
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "unknown station" in err and str(path) in err and len(err.strip().splitlines()) == 1
+
+
+def test_compile_kernels_runs_the_filter():
+    from estimator.sweep_filter import compile_kernels
+    compile_kernels()          # raises if the warm-up stream was not filtered
