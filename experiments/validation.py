@@ -25,7 +25,6 @@ from lighthouse.errors import InputError
 from . import validation_figures as reg
 from .validation_suite import RECORD_FAULTS, Case, Suite, load_suite
 
-CYCLE_S = 1.0 / 30.0          # the track stage's output grid (experiments/tracking.py's)
 PRINT_PER_CASE = 12           # failures printed per case (the JSON and JUnit have them all)
 
 
@@ -146,37 +145,14 @@ def score_figures(score_json: dict) -> dict:
     return out
 
 
-def _track_poses(case: Case, dec, rig, stations):
-    """The track stage: one EKF per node (estimator.tracking), sampled on a 30 Hz grid, as a
-    PoseTable (status ok where the filter has a usable pose)."""
-    from estimator import MeasurementModel
-    from estimator.tracking import node_streams, track_node
-    from lighthouse.formats import PoseTable
-    from .tracking import WARMUP_S, tracker_config
-
-    streams = node_streams(dec.angles, rig, stations)
-    t0 = case.start_s
-    grid = np.arange(t0 + WARMUP_S, t0 + case.seconds - 0.5 * CYCLE_S, CYCLE_S) + 0.5 * CYCLE_S
-    parts = []
-    for nd in rig.nodes:
-        model = MeasurementModel(nd, stations, calibrated=case.calibrated)
-        r = track_node(model, streams[nd.name], grid, tracker_config(case.tracker, nd.name))
-        status = np.where(r.usable, "ok", r.status).astype(object)
-        parts.append((nd.name, r, status))
-    m = len(grid)
-
-    def cat(f):
-        return np.concatenate([f(p) for p in parts]) if parts else np.zeros(0)
-    quat = np.nan_to_num(cat(lambda p: p[1].quat_wxyz).reshape(-1, 4), nan=0.0)
-    quat[np.all(quat == 0, axis=1), 0] = 1.0        # rows without a pose (not ok)
-    return PoseTable(cycle=np.tile(np.arange(m, dtype=np.int64), len(parts)),
-                     t_s=np.tile(grid, len(parts)),
-                     node=np.concatenate([np.full(m, n, dtype=object) for n, _, _ in parts]),
-                     status=np.concatenate([s for _, _, s in parts]),
-                     position=cat(lambda p: p[1].position).reshape(-1, 3),
-                     quat_wxyz=quat,
-                     n_angles=np.zeros(m * len(parts), int),
-                     cov=cat(lambda p: p[1].pose_covariance).reshape(-1, 6, 6))
+def _track_poses(case: Case, cap, dec, rig, stations):
+    """The track stage as `lhtwin track` runs it (estimator.track.track_angles: the per-sweep
+    filter, one pose row per sweep): the angle noise the capture states (the twin's), or
+    estimated from the innovations (tracker = "auto")."""
+    from estimator.track import track_angles
+    sigma = cap.meta.get("angle_noise_sigma_rad") if case.tracker == "stated" else None
+    return track_angles(dec.angles, rig, stations, sigma_rad=sigma or None,
+                        calibrated=case.calibrated, source=case.name).poses
 
 
 def _series(poses, truth) -> dict:
@@ -233,7 +209,7 @@ def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
     groups = group_measurements(dec.angles, rig, cap.stations, source=case.name)
     cpu = time.process_time()
     if case.stage == "track":
-        poses = _track_poses(case, dec, rig, stations)
+        poses = _track_poses(case, cap, dec, rig, stations)
     else:
         poses = estimate_nodes(groups, rig, stations, solver=case.solver,
                                sigma_deg=case.sigma_deg, calibrated=case.calibrated,

@@ -18,7 +18,7 @@ ESTIMATOR_KEYS = {"stage", "solver", "sigma_deg", "calibrated", "prior", "tracke
 STAGES = ("estimate", "track")
 SOLVERS = ("lm", "nelder-mead")
 PRIORS = ("rig", "body", "default")
-TRACKER_MODES = ("default", "noise_only")
+TRACKER_MODES = ("stated", "auto")
 # record-stream edits beside the twin's own faults (twin.Faults): what the board's transport
 # does to the records after the twin emitted them (docs/faults.md)
 RECORD_FAULTS = {"lost_bursts", "counter_bits"}
@@ -45,7 +45,7 @@ class Case:
     sigma_deg: float = 2.5
     calibrated: bool = True
     prior: object = "rig"              # PRIORS, or {"cone_deg", "width_deg"}
-    tracker: str = "default"
+    tracker: str = "stated"
     recording: str | None = None
     device: str = "HMD"
     poses: bool = False
@@ -232,7 +232,7 @@ def _case(cf: config.Fields, base: Path, root: Path) -> Case:
                            f"got {pr!r}")
         else:
             c.prior = pr
-        c.tracker = ef.string("tracker", "default")
+        c.tracker = ef.string("tracker", "stated")
         if c.tracker not in TRACKER_MODES:
             raise ef.error("tracker", f"expected one of {TRACKER_MODES}, got {c.tracker!r}")
         # a setting the stage does not use is an error, never ignored
