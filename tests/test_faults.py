@@ -28,10 +28,7 @@ REC = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 K_SWEEP = twin.KINDS.index("sweep")
 K_SYNC = twin.KINDS.index("sync")
 TICK_RAD = 2 * np.pi / ROTOR_PERIOD_S / twin.board().tick_hz
-#: every pulse ends in exactly one of these (DECODER.md, "Counters")
-PARTITION = ("bad_channel", "late", "noise", "ambient", "sync_copies", "sweeps_unlocked",
-             "sweeps_no_station", "sweeps_outside", "sweeps_ambiguous", "sweeps_width",
-             "angles_out")
+PARTITION = fw.STATS_PARTITION      # every pulse ends in exactly one (DECODER.md, "Counters")
 
 
 @pytest.fixture(scope="module")
@@ -287,13 +284,7 @@ def test_out_of_order(scene, window):
 
 
 def drop_bursts(res, n_bursts, lo, hi, seed):
-    """The board's capture ring overflowing: bursts of consecutive records lost (the ISR
-    drops what does not fit; the board counts them in STATUS ring_overflows)."""
-    rng = np.random.default_rng(seed)
-    keep = np.ones(len(res.pulses), bool)
-    for start in rng.integers(0, len(res.pulses) - hi, n_bursts):
-        keep[start:start + rng.integers(lo, hi + 1)] = False
-    return keep
+    return F.lost_bursts(len(res.pulses), n_bursts, lo, hi, np.random.default_rng(seed))
 
 
 def test_ring_overflow(scene):
