@@ -657,6 +657,22 @@ class _MainParser(_Parser):
         return a
 
 
+def _angle_run_args(s) -> None:
+    """The options `estimate` and `track` share (_AngleRun)."""
+    s.add_argument("angles")
+    s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
+    s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
+    s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
+    s.add_argument("--no-calibration", action="store_true",
+                   help="ignore the stations' calibration in the measurement model")
+    s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
+                   "frames, e.g. an imported headset's head or imu) instead of the node frame")
+    s.add_argument("--prior-cone-deg", type=CONE_DEG, default=None,
+                   help="upright prior: half-angle (deg) of the cone around world up the node's "
+                        "z axis stays in, for every node (default: the rig's prior_cone_deg per "
+                        "node, else 60); 180 switches it off")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _MainParser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
@@ -732,22 +748,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_import_libsurvive)
 
     s = sub.add_parser("estimate", help="angles -> node poses (MAP estimate)")
-    s.add_argument("angles")
-    s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
-    s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
-    s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
+    _angle_run_args(s)
     s.add_argument("--solver", choices=["lm", "nelder-mead"], default=None,
                    help=SOLVER_HELP)
     s.add_argument("--sigma-deg", type=SIGMA_DEG, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
-    s.add_argument("--no-calibration", action="store_true",
-                   help="ignore the stations' calibration in the measurement model")
-    s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
-                   "frames, e.g. an imported headset's head or imu) instead of the node frame")
-    s.add_argument("--prior-cone-deg", type=CONE_DEG, default=None,
-                   help="upright prior: half-angle (deg) of the cone around world up the node's "
-                        "z axis stays in, for every node (default: the rig's prior_cone_deg per "
-                        "node, else 60); 180 switches it off")
     s.set_defaults(func=cmd_estimate)
 
     s = sub.add_parser("calibrate-stations", help="angles of a calibration capture -> every "
@@ -768,10 +773,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
     s = sub.add_parser("track", help="angles -> node poses after every sweep (per-sweep EKF)")
-    s.add_argument("angles")
-    s.add_argument("-o", "--output", required=True, help="poses file to write (.csv)")
-    s.add_argument("--rig", help="rig file (default: the angles' .meta.json sidecar)")
-    s.add_argument("--stations", help="station file (default: the angles' .meta.json sidecar)")
+    _angle_run_args(s)
     s.add_argument("--sigma-rad", help="angle noise, rad 1 sigma, or 'auto' (default: the "
                    "angles' .meta.json angle_noise_sigma_rad, else estimated from the "
                    "innovations)")
@@ -779,13 +781,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "from the innovations)")
     s.add_argument("--angular-accel-psd", type=PSD, help="process noise, rad^2/s^3 "
                    "(default: chosen from the innovations)")
-    s.add_argument("--prior-cone-deg", type=CONE_DEG, help="upright prior of the MAP starts: "
-                   "half-angle of the cone around world up of the node's z axis (default: "
-                   "the rig's prior_cone_deg, else 60)")
-    s.add_argument("--no-calibration", action="store_true",
-                   help="ignore the stations' calibration in the measurement model")
-    s.add_argument("--frame", help="write the poses of this body frame of each node (the rig's "
-                   "frames) instead of the node frame")
     s.set_defaults(func=cmd_track)
 
     s = sub.add_parser("score", help="poses vs ground truth (the twin's, or a real reference: "
