@@ -13,8 +13,14 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from estimator.nodes import estimate_nodes, stations_with_ootx
+from lighthouse.errors import InputError
 from lighthouse.geometry import pose_in_frame, quat_wxyz_to_rotation, rotation_to_quat_wxyz
-from lighthouse.libsurvive import LIBSURVIVE_POSE_FRAME, DeviceImport, libsurvive_poses, time_base
+from lighthouse.libsurvive import (
+    LIBSURVIVE_POSE_FRAME, DeviceImport, compare_libsurvive, decode_device, libsurvive_poses,
+    read_recordings, time_base
+)
+from lighthouse.pipeline import group_measurements
 
 # One cycle of the decoder with two stations: a slot group of 4 sweeps (2 rotors x 2
 # stations) at 120 slots/s; with another station count, the poses' own cycle spacing.
@@ -130,8 +136,6 @@ def estimate_device(d: DeviceImport, *, cycles: slice | None = None, progress=No
     """The device's poses as `lhtwin estimate` makes them from the imported angles (calibration
     from the decoded OOTX).  cycles: a subset of the angle table's cycles (tests)."""
     from dataclasses import replace as dc_replace
-    from estimator.nodes import estimate_nodes, stations_with_ootx
-    from lighthouse.pipeline import group_measurements
     if d.stations is None:
         return None
     table = d.angles
@@ -172,8 +176,6 @@ def compare_recording(rec_path, device: str = "all", *, poses: bool = False,
     POSE lines ("poses": compare_poses).  device "all": every device with pulses, the result
     {"devices": {name: ...}}; a name: that device's object.  Raises InputError as
     lighthouse.libsurvive.read_recordings."""
-    from lighthouse.errors import InputError
-    from lighthouse.libsurvive import compare_libsurvive, decode_device, read_recordings
     recs = read_recordings(rec_path, None if device == "all" else [device])
     out = {}
     for name, rec in recs.items():

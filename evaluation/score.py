@@ -35,10 +35,16 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
+from estimator import MeasurementModel
+from estimator.uncertainty import euler_jacobian, fisher_information, pose_error
+from lighthouse import config
+from lighthouse.config import stations_to_dict
 from lighthouse.errors import InputError
-from lighthouse.formats import PoseTable, TruthTrack, sidecar
-from lighthouse.geometry import (quat_wxyz_to_rotation, rotation_to_euler, rotation_to_quat_wxyz,
-                                 wrap_angle)
+from lighthouse.formats import PoseTable, TruthTrack, read_angles, sidecar, write_json
+from lighthouse.geometry import (
+    quat_wxyz_to_rotation, rotation_to_euler, rotation_to_quat_wxyz, wrap_angle
+)
+from lighthouse.pipeline import group_measurements
 
 POSITION_DOFS = ("X", "Y", "Z")
 ANGLE_DOFS = ("alpha", "beta", "gamma")
@@ -256,8 +262,6 @@ def crlb_stats(poses: PoseTable, truth: TruthTrack, node: str, err: np.ndarray, 
                unc: Uncertainty) -> dict:
     """Per DoF rmse_over_crlb, std_over_crlb and crlb sigma (mm / deg), and nees_mean, for one
     node's ok estimates (err, sel from pose_errors)."""
-    from estimator import MeasurementModel
-    from estimator.uncertainty import euler_jacobian, fisher_information, pose_error
 
     empty = {"per_dof": {d: {"rmse_over_crlb": None, "std_over_crlb": None} for d in DOFS},
              "nees_mean": None, "crlb_estimates": 0}
@@ -460,8 +464,6 @@ def write_poses_meta(poses_path, *, rig, stations, angles_path=None, angle_noise
     measurement had), the true angle noise when known (the twin's), the likelihood sigma of
     the covariance columns."""
     import os
-    from lighthouse.config import stations_to_dict
-    from lighthouse.formats import write_json
     path = poses_meta_path(poses_path)
     ang = None
     if angles_path is not None:
@@ -482,9 +484,6 @@ def load_uncertainty(poses_path, truth_path, *, rig_path=None, stations_path=Non
     (<poses stem>.meta.json, written by lhtwin estimate); the truth's sidecar
     (<capture stem>.stations_true.json, written by lhtwin simulate: true rig, stations and
     the twin's angle noise).  Nothing found: ratios null, and the reason says what is missing."""
-    from lighthouse import config
-    from lighthouse.formats import read_angles
-    from lighthouse.pipeline import group_measurements
 
     rig = stations = sigma = angles = None
     calibrated = True

@@ -12,8 +12,11 @@ import tempfile
 import time
 from pathlib import Path
 
-
+import twin
+from estimator.nodes import estimate_nodes
 from lighthouse import config
+from lighthouse.capture import make_meta, read_capture, write_capture
+from lighthouse.pipeline import decode_capture, group_measurements
 
 DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 
@@ -23,10 +26,6 @@ def bench_pipeline(seconds: float = 5.0, scene_path=DEFAULT_SCENE, seed: int = 0
 
     realtime_factor is the pipeline as lhtwin runs it by default (LM); the paper's
     Nelder-Mead is timed on the same measurements in the same run."""
-    import twin
-    from lighthouse.capture import make_meta, read_capture, write_capture
-    from lighthouse.pipeline import decode_capture, group_measurements
-    from estimator.nodes import estimate_nodes
 
     scene = config.load_scene(scene_path)
     pose = next(iter(scene.jig.poses))
@@ -84,7 +83,8 @@ def run(what: str, args) -> dict:
         from .placement.bench import compare_optimisers
         return compare_optimisers(getattr(args, "scene", None))
     if what == "estimate":
-        from .bench_estimate import bench_estimate, format_bench as format_estimate
+        from .bench_estimate import bench_estimate
+        from .bench_estimate import format_bench as format_estimate
         res = bench_estimate(seconds=args.seconds or 20.0)
         print(format_estimate(res), file=sys.stderr)
         return res

@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+import twin
 from lighthouse import config
+from twin.motion import load_motion, resolve_motion
 
 SCENES = Path(__file__).resolve().parent.parent / "scenes"
 DEFAULT_SCENE = SCENES / "humanoid_2stations.toml"
@@ -62,10 +64,6 @@ def breakdown(stats: pstats.Stats, total: float) -> dict:
 
 def bench_twin(scene_path=None, motion_arg=None, seconds: float = 20.0, seed: int = 0,
                repeats: int = 3) -> dict:
-    import twin
-    from twin.motion import load_motion
-
-    from twin.motion import resolve_motion
 
     scene = config.load_scene(scene_path or DEFAULT_SCENE)
     motion = load_motion(resolve_motion(motion_arg or DEFAULT_MOTION))

@@ -12,12 +12,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from lighthouse.formats import write_json
-from evaluation.score import DOFS
-
-from estimator.nodes import DEFAULT_SOLVER
-from .paper import run_paper
+import lighthouse.geometry as geometry
+from estimator import MeasurementModel, Prior
+from estimator.api import estimate_batch
+from estimator.nodes import DEFAULT_SOLVER, estimate_nodes, stations_with_ootx
 from evaluation.report import LABELS, UNITS
+from evaluation.score import DOFS
+from lighthouse import libsurvive as ls
+from lighthouse.config import Node, Photodiode, Station
+from lighthouse.formats import write_json
+from lighthouse.geometry import Calibration, StationPose
+from lighthouse.libsurvive import lh_to_station, station_rotation_from_libsurvive
+from lighthouse.pipeline import group_measurements
+
+from .paper import run_paper
 
 
 def run_calibration(scene_path, *, measurements: int = 200, seed: int = 0, out_dir,
@@ -88,12 +96,6 @@ def real_capture_sign_check(data_dir=REAL_DIR, cycles: int = 120, quiet: bool = 
     import json
 
     import numpy as np
-
-    from estimator import MeasurementModel, Prior
-    from estimator.api import estimate_batch
-    from lighthouse.config import Node, Photodiode, Station
-    from lighthouse.geometry import Calibration, StationPose
-    from lighthouse.libsurvive import lh_to_station, station_rotation_from_libsurvive
 
     data_dir = Path(data_dir)
     cfg, rows = None, []
@@ -167,16 +169,12 @@ def curve_sign_with_a_free_station(cycles: int = 40, signs=(1.0, -1.0, 0.0),
     over `cycles` cycles and station LH1's pose (LH0 fixed: the gauge) are fitted jointly by
     least squares under each sign (lighthouse.geometry.CURVE_SIGN set for the run); the rms
     residuals say whether the data separate the signs."""
-    import numpy as np
     from dataclasses import replace
+
+    import numpy as np
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
     from scipy.spatial.transform import Rotation
-
-    import lighthouse.geometry as geometry
-    from estimator.nodes import estimate_nodes, stations_with_ootx
-    from lighthouse import libsurvive as ls
-    from lighthouse.pipeline import group_measurements
 
     rec = ls.read_recording(REAL_DIR / "hmd.rec.gz", "HMD")
     d = ls.decode_device(rec)

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+import twin
 from lighthouse import config
 from lighthouse import firmware as fw
 from lighthouse.formats import write_json
@@ -32,7 +33,6 @@ def correction_available() -> bool:
 def angle_errors(res, frames, after_s: float = 0.0) -> np.ndarray:
     """Decoded angles minus the twin's exact ones (rad), every valid angle of the frames from
     after_s on (the decoder's rate estimate settles within its first ~0.3 s)."""
-    import twin
     exp = twin.expected_angles(res.stations_true, res.rig_true, res.node_truth.positions[0],
                                res.node_truth.quats[0])            # (S, P, 2)
     ch = np.concatenate([n.channels for n in res.rig_true.nodes])
@@ -51,7 +51,6 @@ def run_clock(scene_path, *, ppms=DEFAULT_PPMS, seconds: float = 2.0, seed: int 
               jig_pose: str | None = None, out_dir=None, quiet: bool = False) -> dict:
     """Angle error against the receiver's clock error, decoder correction off and on: over
     every frame, and over the frames from SETTLED_S on."""
-    import twin
     scene = config.load_scene(scene_path)
     pose = jig_pose or (next(iter(scene.jig.poses)) if scene.jig else None)
     tick_rad = 2 * np.pi / ROTOR_PERIOD_S / twin.board().tick_hz

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+import twin
 from lighthouse import config
 from lighthouse import firmware as fw
 from lighthouse.capture import FrameWriter, capture_bytes, make_meta, read_capture
@@ -117,7 +118,6 @@ def _key(p: np.ndarray) -> np.ndarray:
 def run_damage(trials: int = 1000, seed: int = 0, seconds: float = 5.0, progress=True,
                single_meta: bool = False) -> dict:
     """single_meta: the baseline, one copy of META at the start only (as before copies)."""
-    import twin
     from tqdm import tqdm
 
     scene = config.load_scene(ROOT / "scenes" / "jig.toml")

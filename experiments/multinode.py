@@ -15,22 +15,20 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator import Prior, nodes
+from estimator.nodes import DEFAULT_SOLVER
+from evaluation.score import dof_stats, pose_errors, truth_at
 from lighthouse import config
-from lighthouse.formats import write_json, write_poses
+from lighthouse.formats import PoseTable, write_json, write_poses
 from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from lighthouse.pipeline import NodeMeasurements, group_measurements
-from evaluation.score import dof_stats, pose_errors, truth_at
-
-from estimator import Prior
 from twin.motion import resolve_motion
-
-from estimator import nodes
-from estimator.nodes import DEFAULT_SOLVER
+from visualisation.animation import animation_from_sim
 
 from . import common
-from .station_calibration import (CALIBRATION_SECONDS, SCENES, calibrate_room, stations_used,
-                                  with_stations)
-from lighthouse.formats import PoseTable
+from .station_calibration import (
+    CALIBRATION_SECONDS, SCENES, calibrate_room, stations_used, with_stations
+)
 
 CYCLE_HZ = 30.0
 WARMUP_CYCLES = 2
@@ -166,7 +164,6 @@ def run_motion(scene: config.Scene, motion: str, measurements: int, seed: int, o
 def write_views(sim, scene, poses, *, rrd=None, usd=None) -> None:
     """The run as a rerun recording and a USD stage: body, stations, rays, true and
     estimated nodes (visualisation/animation.py)."""
-    from visualisation.animation import animation_from_sim
 
     anim = animation_from_sim(sim, scene, estimates=poses)
     if rrd:

@@ -25,11 +25,15 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator import MeasurementModel
+from estimator.api import RANK_RTOL
 from lighthouse import config
 from lighthouse.files import atomic_path
+from lighthouse.formats import write_json
 from lighthouse.geometry import SLOT_S, quat_wxyz_to_rotation
-
-from twin.motion import resolve_motion
+from twin.motion import load_motion, resolve_motion
+from twin.visibility import sweep_visibility
+from visualisation.animation import animation_from_visibility
 
 
 @dataclass
@@ -123,7 +127,6 @@ def rank_test(model, jac: np.ndarray, mask: np.ndarray):
     """The estimator's determinability test, batched: jac (c, P, S, 2, 6) the model's
     Jacobians at the true poses, mask (c, P, S, 2) the angles present -> (n_angles (c,),
     determinable (c,), smallest / largest scaled singular value (c,), 0 below 6 angles)."""
-    from estimator.api import RANK_RTOL
 
     n_c = len(mask)
     j = (jac * mask[..., None]).reshape(n_c, -1, 6)                     # absent rows: zero
@@ -139,8 +142,6 @@ def rank_test(model, jac: np.ndarray, mask: np.ndarray):
 def occlusion_study(scene: config.Scene, motion, seconds: float | None = None, seed: int = 0,
                     ideal: bool = False, start_time_s: float = 0.0) -> OcclusionResult:
     """motion: a twin.motion.Motion (seconds default: its duration)."""
-    from estimator import MeasurementModel
-    from twin.visibility import sweep_visibility
 
     seconds = float(seconds if seconds is not None else motion.duration_s)
     vis = sweep_visibility(scene, seconds, seed=seed, ideal=ideal, motion=motion,
@@ -251,7 +252,6 @@ def plot_timeline(res: OcclusionResult, path) -> None:
 def occlusion_animation(res: OcclusionResult, scene, motion):
     """The study's run as an Animation, with per node and station 0/1 'seen' series and the
     per-cycle determinability (series/occlusion/...)."""
-    from visualisation.animation import animation_from_visibility
 
     anim = animation_from_visibility(res.visibility, scene, motion)
     for n, r in res.nodes.items():
@@ -268,9 +268,6 @@ def run_occlusion(scene_path, motion_arg, *, seconds=None, seed: int = 0, ideal:
     """stations_path: another station file in place of the scene's, to compare where to
     mount the stations without writing a scene for each layout."""
     from dataclasses import replace
-
-    from lighthouse.formats import write_json
-    from twin.motion import load_motion
 
     scene = config.load_scene(scene_path)
     if stations_path is not None:

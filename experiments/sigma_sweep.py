@@ -21,13 +21,18 @@ from pathlib import Path
 
 import numpy as np
 
-from lighthouse import config
-from lighthouse.formats import PoseTable, read_truth, write_json
-from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors
-
+from estimator import DEFAULT_PRIOR, MeasurementModel, Prior
+from estimator.api import estimate_batch
 from estimator.nodes import masks_of, stations_with_ootx
-from .paper import PRIOR_TEXT, scene_noise, simulate_and_decode
+from estimator.rotations import log_so3
 from evaluation.report import LABELS, UNITS
+from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors
+from lighthouse import config
+from lighthouse.formats import PoseTable, TruthTrack, read_truth, write_json
+from lighthouse.geometry import euler_to_rotation, rotation_to_quat_wxyz
+from lighthouse.pipeline import NodeMeasurements
+
+from .paper import PRIOR_TEXT, scene_noise, simulate_and_decode
 
 SIGMAS_RAD = (65e-6, 4e-4, np.radians(0.1), np.radians(0.5), np.radians(2.5), np.radians(10.0))
 TILT_DEG = 65.0
@@ -47,10 +52,6 @@ def _pose_table(ests, g) -> PoseTable:
 
 def synthetic_measurements(scene, pose: str, n: int, noise: float, seed: int):
     """n measurements of the jig node at a jig pose from the model itself, and its truth."""
-    from estimator import MeasurementModel
-    from lighthouse.formats import TruthTrack
-    from lighthouse.geometry import euler_to_rotation, rotation_to_quat_wxyz
-    from lighthouse.pipeline import NodeMeasurements
 
     jig = scene.jig
     node = jig.node
@@ -67,9 +68,6 @@ def synthetic_measurements(scene, pose: str, n: int, noise: float, seed: int):
 
 def run_sigma_sweep(scene_path, *, measurements: int = 200, seed: int = 0, out_dir,
                     sigmas=SIGMAS_RAD, quiet: bool = False) -> dict:
-    from estimator import DEFAULT_PRIOR, MeasurementModel, Prior
-    from estimator.api import estimate_batch
-    from estimator.rotations import log_so3
 
     base = scene_noise(config.load_scene(scene_path), False, True)
     out = Path(out_dir)
@@ -140,7 +138,6 @@ def run_sigma_sweep(scene_path, *, measurements: int = 200, seed: int = 0, out_d
 
 
 def format_case(name: str, tilt: float, rows: list) -> str:
-    from estimator import DEFAULT_PRIOR
     lines = [f"case {name} (tilt {tilt:g} deg; {DEFAULT_PRIOR.describe()})",
              f"{'prior':6}{'sigma':>11}" + "".join(f"{l + ' mae':>12}" for l in LABELS)
              + f"{'laplace/crlb':>14}{'nees(lap)':>11}{'outside cone':>13}"]

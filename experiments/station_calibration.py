@@ -12,10 +12,18 @@ from pathlib import Path
 
 import numpy as np
 
-from estimator.stations import calibrate_stations, rigid_body
+from estimator.api import estimate_batch
+from estimator.model import MeasurementModel
+from estimator.nodes import stations_with_ootx
+from estimator.prior import Prior
+from estimator.stations import (
+    BundleModel, _rig_poses, calibrate_stations, keep_samples, observations, rigid_body,
+    solve_bundle
+)
 from evaluation.stations import station_errors
 from lighthouse import config
-from lighthouse.formats import read_truth, sidecar, write_json
+from lighthouse.formats import read_angles, read_truth, sidecar, write_json
+from lighthouse.libsurvive import import_recording
 
 from .common import capture_and_decode
 
@@ -119,7 +127,6 @@ def calibrate_room(scene: config.Scene, calibration_scene_path, out, *, seed: in
     station_seed), decode it, calibrate: writes calibration.lhc (+ sidecars),
     calibrated_stations.json and calibration.json in out.  Returns (calibrated stations with
     the decoded OOTX calibration, report)."""
-    from estimator.nodes import stations_with_ootx
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -171,12 +178,6 @@ def bench_calibrate_stations(seconds: float = 60.0, seed: int = 0, out=None) -> 
     import tempfile
     import time
 
-    from estimator.api import estimate_batch
-    from estimator.model import MeasurementModel
-    from estimator.nodes import stations_with_ootx
-    from estimator.prior import Prior
-    from estimator.stations import observations
-
     scene = config.load_scene(SCENES / "calibration_jig.toml")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(out or tmp)
@@ -205,8 +206,6 @@ def libsurvive_inputs(data_dir, out, device: str = "HMD"):
     `lhtwin import-libsurvive` (lighthouse.libsurvive.import_recording into out: the
     decoder's angles, the device's CONFIG photodiodes as the rig, the decoded OOTX) with the
     station poses libsurvive solved (lighthouses.json beside the recording)."""
-    from lighthouse.formats import read_angles
-    from lighthouse.libsurvive import import_recording
 
     data_dir = Path(data_dir)
     lh = data_dir / "lighthouses.json"
@@ -215,7 +214,6 @@ def libsurvive_inputs(data_dir, out, device: str = "HMD"):
     meta = config.read_document(sidecar(res["angles"], ".meta.json"))
     rig = config.parse_rig(meta["rig"], res["angles"])
     theirs = config.parse_stations({"stations": meta["stations"]}, res["angles"])
-    from estimator.nodes import stations_with_ootx
     stations, _ = stations_with_ootx(theirs, {int(k): v for k, v in
                                               (meta.get("ootx") or {}).items()})
     return read_angles(res["angles"]), rig, stations, theirs
@@ -225,12 +223,10 @@ def fixed_station_residual(table, rig, stations) -> float:
     """The residual rms of the same capture with the stations held at the given poses and
     only the rig's poses fitted (the same model and solver): how well those stations explain
     the angles."""
-    from estimator.stations import BundleModel, _rig_poses, observations, solve_bundle
 
     obs = observations(table, rig, stations)
     node = rigid_body(rig)
     rp, rr, ok = _rig_poses(node, obs.stations, obs.dense())
-    from estimator.stations import keep_samples
     obs = keep_samples(obs, ok, "no start")
     model = BundleModel(obs)
     st_pos = np.array([s.pose.position for s in obs.stations])

@@ -13,19 +13,18 @@ in the cycle), how the coasting filter's error grows and whether its covariance 
 from __future__ import annotations
 
 import sys
-
 from pathlib import Path
 
 import numpy as np
 
 from estimator import MeasurementModel
 from estimator.tracking import TrackerConfig, node_streams, track_node
-from twin.motion import resolve_motion
+from evaluation.score import truth_at
 from lighthouse import config
 from lighthouse.formats import write_json
 from lighthouse.geometry import quat_wxyz_to_rotation
 from lighthouse.pipeline import group_measurements
-from evaluation.score import truth_at
+from twin.motion import load_motion, resolve_motion
 
 from .common import capture_and_decode
 from .multinode import BODY_PRIOR, estimate_nodes, plain, with_motion
@@ -216,7 +215,6 @@ def run_tracking(scene_path, motion_path, seconds=None, seed: int = 0, out_dir="
     """One motion on one scene: EKF vs frame-by-frame MAP.  noise: "default" (every error
     source of the scene), "noise_only" (angle noise and sync jitter only: the model is right,
     so NEES is meaningful) or "ideal".  Writes <motion>_<noise>.json/.png in out_dir."""
-    from twin.motion import load_motion
 
     motion_path = resolve_motion(motion_path)
     scene = config.load_scene(scene_path)

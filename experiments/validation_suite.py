@@ -6,6 +6,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import twin
 from lighthouse import config
 from lighthouse.errors import InputError
 
@@ -97,7 +98,6 @@ def _tolerance(f: config.Fields) -> Tolerance:
 
 def _faults(f: config.Fields) -> dict:
     """[case.faults] -> keyword arguments of twin.Faults (+ the record edits), checked."""
-    import twin
     defaults = {fl.name: (fl.default if fl.default is not dataclasses.MISSING
                           else fl.default_factory()) for fl in dataclasses.fields(twin.Faults)}
     out = {}

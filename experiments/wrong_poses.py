@@ -17,9 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator.nodes import estimate_nodes, stations_with_ootx
+from estimator.rotations import log_so3
+from evaluation.score import truth_at
+from experiments.common import capture_and_decode
+from experiments.multinode import with_motion
 from lighthouse import config
 from lighthouse.formats import PoseTable, TruthTrack
 from lighthouse.geometry import quat_wxyz_to_rotation
+from lighthouse.pipeline import group_measurements
 
 WRONG_DEG = 10.0
 WRONG_SIGMAS = 5.0
@@ -30,8 +36,6 @@ MOTIONS = ("rest", "right_leg_raise", "gait_in_place", "turn_360", "sit_to_stand
 def wrong_poses(poses: PoseTable, truth: TruthTrack) -> dict:
     """Per node and in total: ok poses, and how many are wrong (> WRONG_DEG or > WRONG_SIGMAS
     sigma in any DoF of [position, world rotation vector])."""
-    from evaluation.score import truth_at
-    from estimator.rotations import log_so3
 
     out, tot_ok, tot_bad = {}, 0, 0
     for node in sorted(set(poses.node)):
@@ -59,11 +63,6 @@ def wrong_poses(poses: PoseTable, truth: TruthTrack) -> dict:
 
 
 def check_motion(motion: str, seconds: float = 10.0, seed: int = 0, out_dir=None) -> dict:
-    from experiments.common import capture_and_decode
-    from experiments.multinode import with_motion
-    from estimator.nodes import estimate_nodes, stations_with_ootx
-    from lighthouse.pipeline import group_measurements
-
     scene = with_motion(config.load_scene(SCENE), SCENE.parent / "motions" / f"{motion}.toml")
     with tempfile.TemporaryDirectory() as d:
         cap, dec, truth, sim, _ = capture_and_decode(scene, seconds, seed, out_dir or d, motion)

@@ -43,10 +43,15 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from .config import (
+    OOTX_DEFAULTS, Node, Photodiode, Rig, Station, parse_rig, read_document, stations_to_dict
+)
 from .errors import InputError
+from .firmware import PULSE_DTYPE, PULSE_F_WIDTH_SATURATED, Decoder, board_info
+from .formats import write_angles, write_json, write_truth
+from .geometry import Calibration, StationPose, pose_in_frame, quat_wxyz_to_rotation
 from .limits import MAX_CHANNELS
-
-from .firmware import PULSE_DTYPE, PULSE_F_WIDTH_SATURATED, Decoder
+from .pipeline import frames_to_angles, unwrap_ticks
 
 LIBSURVIVE_TICK_HZ = 48_000_000
 LIBSURVIVE_COUNTER_BITS = 32
@@ -284,7 +289,6 @@ def decode_recording(rec: Recording, n_stations: int = 2, rate_correction: bool 
     rate_correction: angles corrected by the receiver's measured clock rate (the project's
     angles, decode_device) or not (libsurvive's, to compare with).  Raises InputError when
     the device has more inputs than the decoder takes."""
-    from .firmware import board_info
     limit = board_info()["LH_MAX_CHANNELS"]
     if rec.n_channels > limit:
         raise InputError(rec.path or None, "device", f"{rec.device}: {rec.n_channels} inputs, "
@@ -314,7 +318,6 @@ def lh_to_station(lh: int, n_stations: int = 2) -> int:
 def station_rotation_from_libsurvive(quat_wxyz) -> Rotation:
     """libsurvive's world_from_lighthouse rotation -> our world_from_station (station frame of
     docs/design.md: x forward, y left, z up)."""
-    from .geometry import quat_wxyz_to_rotation
     r = quat_wxyz_to_rotation(np.asarray(quat_wxyz, float)).as_matrix()
     return Rotation.from_matrix(r @ np.array(LIBSURVIVE_TO_STATION).T)
 
@@ -335,7 +338,6 @@ class TimeBase:
 def time_base(rec: Recording) -> tuple[TimeBase, np.ndarray]:
     """The recording's time base and every pulse's ticks since the first pulse (unwrapped in
     file order)."""
-    from .pipeline import unwrap_ticks
     first = int(rec.pulses["rise"][0])
     ticks = unwrap_ticks(rec.pulses["rise"], first, LIBSURVIVE_COUNTER_BITS)
     if len(rec.pulse_host_s) == len(ticks) and len(ticks):
@@ -415,7 +417,6 @@ def device_rig(rec: Recording):
     channels the channel map assigns them, named `s<model index>` (libsurvive's sensor
     index), its body frames, and a prior fitting the device.  Raises InputError when CONFIG
     lacks the photodiodes."""
-    from .config import Node, Photodiode, Rig, parse_rig
     cfg = rec.config or {}
     lc = cfg.get("lighthouse_config") or {}
     field_ = "CONFIG.lighthouse_config"
@@ -453,7 +454,6 @@ def read_stations_json(path) -> dict[int, dict]:
     """libsurvive's config sidecar (`lighthouses.json`: `lighthouseN` -> pose, fcal*, id) ->
     {lh: {"pose": (7,) or None, "calibration": {field: [h, v]} or None, "id": int or None,
     "mode": int or None}}.  Raises InputError naming the file and field."""
-    from .config import read_document
     doc = read_document(path)
     out = {}
     for key, v in doc.items():
@@ -502,7 +502,6 @@ SIDECAR_CALIBRATION = {"phase": "fcalphase", "tilt": "fcaltilt", "curve": "fcalc
 def station_count(rec: Recording, sidecar: dict | None = None) -> int:
     """Stations in the recording: the lighthouse indices libsurvive names (LH_POSE, its angles,
     the sidecar); 2 when none names any (the decoder's default slot group)."""
-    from .firmware import board_info
     lhs = set(rec.lh_poses) | set(int(x) for x in np.unique(rec.angles["lh"])) | set(sidecar or {})
     n = (max(lhs) + 1) if lhs else 2
     limit = board_info()["LH_MAX_STATIONS"]
@@ -522,8 +521,6 @@ def recording_stations(rec: Recording, ootx: dict, n_stations: int, sidecar: dic
     recording's LH_POSE (converted to our station frame); calibration from the decoded OOTX
     (station index -> fields), else the sidecar's.  Returns (stations or None when a pose is
     missing, {name: {"pose": source, "calibration": source, "id": hex}}, note)."""
-    from .config import OOTX_DEFAULTS, Station
-    from .geometry import Calibration, StationPose
     info, stations, missing = {}, [], []
     for lh in range(n_stations):
         idx = lh_to_station(lh, n_stations)
@@ -601,8 +598,6 @@ def decode_device(rec: Recording, stations_json=None) -> DeviceImport:
     (its channel map honoured), its rig, the stations, the decoded OOTX, and libsurvive's poses
     as the node frame's.  Raises InputError (CONFIG, channel map, sidecar)."""
     from types import SimpleNamespace
-    from .geometry import pose_in_frame
-    from .pipeline import frames_to_angles
     sidecar = read_stations_json(stations_json) if stations_json else None
     rig, rig_doc = device_rig(rec)
     n_st = station_count(rec, sidecar)
@@ -637,7 +632,6 @@ def decode_device(rec: Recording, stations_json=None) -> DeviceImport:
 def angles_meta(d: DeviceImport, rec_path) -> dict:
     """The angles' sidecar (`<angles stem>.meta.json`), as lhtwin decode writes for a capture:
     what lhtwin estimate needs to run with no further options."""
-    from .config import stations_to_dict
     return {"rig": d.rig_doc,
             "stations": stations_to_dict(d.stations)["stations"] if d.stations else None,
             **({"stations_note": d.note} if d.note else {}),
@@ -664,8 +658,6 @@ def import_recording(rec_path, out_dir, devices=None, stations_json=None) -> dic
     skipped, with the reason).  Returns {device: {"angles": Path, ..., "notes": [str]}} (a
     skipped device: {"skipped": reason}).  Raises InputError on a bad recording or sidecar,
     or a named device that cannot be imported."""
-    from .config import stations_to_dict
-    from .formats import write_angles, write_json, write_truth
     out = Path(out_dir)
     try:
         out.mkdir(parents=True, exist_ok=True)

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import firmware as fw
-from .capture import META_EVERY_FRAMES, FrameWriter, SeqGaps, parse_status
+from .capture import META_EVERY_FRAMES, FrameWriter, SeqGaps, parse_status, read_capture
 from .errors import EnvironmentProblem, InputError
 
 #: Receive buffer asked for (the kernel caps it at net.core.rmem_max): room for bursts.
@@ -207,7 +207,6 @@ def _wire(reader: "fw.FrameReader", gaps: SeqGaps) -> dict:
 
 def capture_frames(path) -> list[tuple[float, bytes]]:
     """(time in s of the frame's last pulse, encoded frame) for each non-META frame."""
-    from .capture import read_capture
 
     cap = read_capture(path)
     hz, bits = cap.tick_hz, cap.counter_bits

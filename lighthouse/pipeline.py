@@ -10,11 +10,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import firmware as fw
+from . import limits
 from .capture import Capture
 from .config import Rig, Station
-from . import limits
 from .errors import InputError
-from .formats import AngleTable
+from .formats import AngleTable, PoseTable
+from .geometry import pose_in_frame, quat_wxyz_to_rotation
 
 
 @dataclass
@@ -144,8 +145,6 @@ def poses_in_frame(poses, rig: Rig, frame: str, source="--frame"):
     rotation by -[R t]x).  Raises InputError when a node has no such frame."""
     from dataclasses import replace
 
-    from .formats import PoseTable
-    from .geometry import pose_in_frame, quat_wxyz_to_rotation
     out = replace(poses, position=poses.position.copy(), quat_wxyz=poses.quat_wxyz.copy(),
                   cov=None if poses.cov is None else poses.cov.copy())
     for node in sorted(set(poses.node)):

@@ -10,19 +10,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from lighthouse.config import Noise, Rig, Scene, Station
-from lighthouse.geometry import SLOT_S, measured_angles
+from lighthouse.geometry import SLOT_S, measured_angles, quat_wxyz_to_rotation
 
 from . import faults as F
 from .board import board as board_constants
 from .ootx import station_bits
 from .optics import amplitude, station_geometry, sweep_width_s, sync_delay_s, visible
-from .pulses import (K_AMBIENT, K_NOISE, K_REFLECTION, K_SWEEP, K_SYNC, KINDS, build_records,
-                     empty_events)
+from .pulses import (
+    K_AMBIENT, K_NOISE, K_REFLECTION, K_SWEEP, K_SYNC, KINDS, build_records, empty_events
+)
 from .schedule import make_schedule, sync_nominal_s
 from .stage import JigPoser, MotionPoser, Stage, StaticPoser
 from .sweep import angle_noise_s, crossings
 from .truthfile import attach_names
-from .world import believed_rig, believed_stations, jig_pose, rngs, true_jig_pose, true_rig, true_stations
+from .world import (
+    believed_rig, believed_stations, jig_pose, rngs, true_jig_pose, true_rig, true_stations
+)
 
 
 @dataclass
@@ -288,7 +291,6 @@ def expected_angles(stations: list[Station], rig: Rig, positions: np.ndarray,
     photodiode (rig order), with the station's calibration, for node poses (k, 3) and
     w-first quats (k, 4) (e.g. SimResult.node_truth at one time, with stations_true and
     rig_true)."""
-    from lighthouse.geometry import quat_wxyz_to_rotation
     pts = []
     for i, nd in enumerate(rig.nodes):
         R = quat_wxyz_to_rotation(quats[i]).as_matrix()

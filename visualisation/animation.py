@@ -18,7 +18,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lighthouse.geometry import SLOT_S
+from lighthouse.geometry import SLOT_S, quat_wxyz_to_rotation
+from twin.mjcf import compile_mjcf
+from twin.stage import JigPoser, MotionPoser, StaticPoser
+from twin.world import Pose
 
 DEFAULT_RATE_HZ = 60.0   # body samples for viewing (the twin samples at 120 Hz)
 
@@ -53,8 +56,6 @@ class Animation:
         """(t, position error in mm, orientation error in deg) of a node's estimates."""
         from scipy.spatial.transform import Slerp
 
-        from lighthouse.geometry import quat_wxyz_to_rotation
-
         est, tru = self.nodes_est[node], self.nodes_true[node]
         ok = np.all(np.isfinite(est.position), axis=1)
         t = est.t_s[ok]
@@ -83,12 +84,6 @@ def body_trajectory(scene, times: np.ndarray, motion=None, node_truth=None):
     A motion (given, else the scene's) is played at `times`; a jig scene puts the jig node's
     mocap body at node_truth's (true) pose; anything else is static (one sample)."""
     import mujoco
-
-    from twin.mjcf import compile_mjcf
-    from twin.stage import JigPoser, MotionPoser, StaticPoser
-    from twin.world import Pose
-
-    from lighthouse.geometry import quat_wxyz_to_rotation
 
     motion = _resolve_motion(scene, motion)
     if motion is not None:
@@ -142,7 +137,6 @@ def tracks_from_poses(poses) -> dict[str, NodeTrack]:
 
 def _pd_world(node_truth, rig) -> np.ndarray:
     """(n, P, 3) every photodiode (rig order) at the node-truth samples."""
-    from lighthouse.geometry import quat_wxyz_to_rotation
 
     n, k = node_truth.positions.shape[:2]
     R = quat_wxyz_to_rotation(node_truth.quats.reshape(-1, 4)).as_matrix().reshape(n, k, 3, 3)

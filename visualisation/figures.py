@@ -22,6 +22,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from lighthouse.files import atomic_path  # noqa: E402
 from lighthouse.geometry import quat_wxyz_to_rotation  # noqa: E402
+from twin.motion import HUMANOID_XML, load_model, load_motion
 
 NODES = ("chest", "thigh_r", "shank_r", "thigh_l", "shank_l")
 BOARD_HALF = (0.025, 0.025, 0.0015)        # humanoid.xml's node boards, m
@@ -104,7 +105,6 @@ class Body:
 
     def __init__(self, motion_path=None):
         import mujoco
-        from twin.motion import HUMANOID_XML, load_model, load_motion
         self.mujoco = mujoco
         self.motion = load_motion(motion_path) if motion_path else None
         self.model = load_model(HUMANOID_XML, self.motion)

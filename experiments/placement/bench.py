@@ -17,6 +17,15 @@ from pathlib import Path
 
 import numpy as np
 
+from twin.motion import load_motion, resolve_motion
+
+from ..fanout import cluster, on_every_worker
+from ..occlusion import occlusion_study
+from .layout import encode, guideline
+from .objective import Evaluator, warm
+from .problem import MotionSpec, load_problem
+from .search import _Scorer, run_search
+
 DEFAULT_PROBLEM = Path(__file__).resolve().parents[2] / "scenes" / "placement" / "room_2stations.toml"
 
 
@@ -25,14 +34,6 @@ def bench_placement(problem_path=None, seconds: float | None = 10.0, layouts: in
                     population: int | None = None) -> dict:
     """population: layouts per generation (default the problem's): the work each round trip
     to the workers carries."""
-    from twin.motion import load_motion, resolve_motion
-
-    from ..fanout import cluster
-    from ..occlusion import occlusion_study
-    from .layout import encode, guideline
-    from .objective import Evaluator
-    from .problem import MotionSpec, load_problem
-    from .search import _Scorer
 
     problem = load_problem(problem_path or DEFAULT_PROBLEM)
     if problem_path is None or seconds:
@@ -61,9 +62,6 @@ def bench_placement(problem_path=None, seconds: float | None = 10.0, layouts: in
     for _ in range(reference_layouts):
         occlusion_study(scene, motion, problem.motions[0].seconds, seed=seed)
     ref_per_layout = (time.perf_counter() - t0) / reference_layouts
-
-    from ..fanout import on_every_worker
-    from .objective import warm
 
     # 1, 2, 1, 2 workers back to back: each pair's ratio, the machine's load at that moment
     dask, cpu, pairs = {1: [], 2: []}, {1: [], 2: []}, []
@@ -117,9 +115,6 @@ def compare_optimisers(problem_path=None, budget: int = 800, seeds=(0, 1, 2),
                        workers: int | None = None) -> dict:
     """CMA-ES against differential evolution at the same budget, per seed: the best score
     and its coverage, and the layouts each needed to reach 99 % of the better final score."""
-    from ..fanout import cluster
-    from .problem import load_problem
-    from .search import run_search
 
     problem = load_problem(problem_path or DEFAULT_PROBLEM)
     runs = {"cmaes": [], "de": []}

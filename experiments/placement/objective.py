@@ -28,9 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator import MeasurementModel
 from lighthouse import config
 from lighthouse.config import Noise, Station
 from lighthouse.errors import InputError
+from twin.coverage import LayoutCaster, body_samples
+from twin.motion import load_model, load_motion
+from twin.world import believed_stations
 
 from ..occlusion import longest_blind, rank_test
 from .layout import decode
@@ -83,8 +87,6 @@ class Evaluator:
     def __init__(self, problem: Problem, scene: config.Scene | None = None, motions=None):
         """scene, motions: in place of the problem's (tests): a Scene, and a list of
         (motion, seconds), motion anything with name and qpos(model, times)."""
-        from twin.coverage import LayoutCaster, body_samples
-        from twin.motion import load_model, load_motion
 
         self.problem = problem
         self.scene = scene or config.load_scene(problem.scene)
@@ -117,12 +119,10 @@ class Evaluator:
 
     # ------------------------------------------------------------------ layouts
     def believed(self, stations: list[Station]) -> list[Station]:
-        from twin.world import believed_stations
         return believed_stations(stations, self.scene.noise)
 
     def node_samples(self, layouts: list[list[Station]]) -> list[dict]:
         """Per layout: {(motion, node): NodeSamples}."""
-        from estimator import MeasurementModel
 
         layouts = [self.believed(st) for st in layouts]
         out = [dict() for _ in layouts]

@@ -16,6 +16,7 @@ import numpy as np
 
 from lighthouse.config import Fields, read_document
 from lighthouse.errors import InputError
+from twin.motion import resolve_motion
 
 MOUNT_KINDS = ("wall", "tripod")
 OPTIMISERS = ("cmaes", "de")
@@ -133,7 +134,6 @@ def box_walls(room: Box) -> tuple[Wall, ...]:
 
 def load_problem(path) -> Problem:
     """Reads and checks a placement problem; raises InputError naming the file and field."""
-    from twin.motion import resolve_motion
 
     path = Path(path)
     text_doc = read_document(path)

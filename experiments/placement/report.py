@@ -19,13 +19,20 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator import MeasurementModel
 from lighthouse import config
 from lighthouse.errors import InputError
 from lighthouse.formats import write_json
+from twin.coverage import BodySamples
+from twin.motion import load_motion
+from visualisation.animation import write_outputs
 
+from ..fanout import cluster, n_workers
+from ..occlusion import occlusion_animation, occlusion_study, rank_test
 from .layout import guideline, yaw_tilt_deg
 from .objective import METRIC_KEYS, Evaluator, crlb_sigmas, evaluator_for
 from .problem import Problem, load_problem
+from .search import best_stations, run_search
 
 MAP_HEADINGS = 12          # body headings the precision map takes the median over
 MAP_GRID = 33              # grid points per axis
@@ -53,11 +60,6 @@ def precision_map(ev: Evaluator, stations, n: int = MAP_GRID, headings: int = MA
     occludes here.  -> (xs (n,), ys (n,), median sigma over the determinable headings (n, n)
     [y, x] (NaN: none), fraction of headings determinable (n, n), z)."""
     from scipy.spatial.transform import Rotation
-
-    from estimator import MeasurementModel
-    from twin.coverage import BodySamples
-
-    from ..occlusion import rank_test
 
     vol = ev.problem.volume
     smp = ev.motions[0][2]
@@ -172,10 +174,6 @@ def twin_check(ev: Evaluator, layouts: dict, seed: int, rrd_dir: Path | None = N
     """The twin's own occlusion study (experiments.occlusion: every slot, drawn station and
     photodiode errors) of each layout per motion: pose_determinable_fraction, mean over
     nodes; with rrd_dir, a rerun recording of the 'best' layout per motion."""
-    from twin.motion import load_motion
-    from visualisation.animation import write_outputs
-
-    from ..occlusion import occlusion_animation, occlusion_study
 
     out = {}
     for name, st in layouts.items():
@@ -201,8 +199,6 @@ def run_place(problem_path, out_dir, *, workers: int | None = None, scheduler: s
               seed: int = 0, budget: int = 2000, optimiser: str | None = None,
               force: bool = False, progress=None, quiet: bool = False) -> dict:
     """The whole command; raises InputError for a bad problem file or an output that exists."""
-    from ..fanout import cluster, n_workers
-    from .search import best_stations, run_search
 
     problem = load_problem(problem_path)
     out_dir = Path(out_dir)
