@@ -4,8 +4,9 @@ In one process, CPU time (time.process_time), estimation only (decode excluded):
 - gait: the 20 s two-station gait (`simulate scenes/humanoid_2stations.toml --motion
   gait_in_place --seconds 20`, then the firmware's decoder), estimated as `lhtwin estimate`
   does (estimator.nodes.estimate_nodes, LM, batched, warm starts on the stream);
-- hmd: the real HTC headset stream of ../shared/data/libsurvive-lh1 (libsurvive's angles,
-  the stations at libsurvive's solved poses with their OOTX calibration), the same way;
+- hmd: the real HTC headset stream of ../shared/data/libsurvive-lh1, imported as `lhtwin
+  import-libsurvive` does (the firmware decoder's angles, libsurvive's station poses, the
+  decoded OOTX calibration), the same way;
 - nelder_mead_us_per_pose: the paper's Nelder-Mead (one estimate() per measurement, warm
   started as estimate_nodes(solver="nelder-mead") does) on every NM_EVERY-th gait cycle of
   each node, in the same run; speedup_vs_nelder_mead = that / gait us_per_pose;
@@ -15,7 +16,6 @@ realtime_factor = seconds of data / CPU seconds of estimation.
 """
 from __future__ import annotations
 
-import json
 import tempfile
 import time
 from pathlib import Path
@@ -30,87 +30,28 @@ GAIT_SCENE = ROOT / "scenes" / "humanoid_2stations.toml"
 REAL_DIR = ROOT.parent / "shared" / "data" / "libsurvive-lh1"
 NM_EVERY = 40
 TRACK_SECONDS = 3.0
-# libsurvive's solved station poses, as declared for the consistency test: its own
-# reprojection on this capture leaves ~0.2 mrad (docs/experiments.md, sign check), i.e. about
-# 0.01 deg of orientation and 1 mm at 2-3 m; declared with margin.
-HMD_STATION_POSITION_SIGMA_M = 0.002
-HMD_STATION_ORIENTATION_SIGMA_DEG = 0.02
-HMD_CYCLE_HZ = 30.0      # two stations, 4 sweeps of 1/120 s each: one pose per 1/30 s
+HMD_DEVICE = "HMD"
 
 
-def headset(data_dir=REAL_DIR):
-    """(rig, stations, {"hmd": NodeMeasurements}, seconds, angle rows) of the real headset.
+def headset(out_dir, data_dir=REAL_DIR):
+    """(rig, stations, {node: NodeMeasurements}, seconds, angle table) of the real headset, through the
+    project's one converter (lighthouse.libsurvive.import_recording: the firmware decoder's
+    angles, the recording's station poses and the decoded OOTX), read back as `lhtwin
+    estimate` reads the imported files.  Raises InputError (recording missing or bad)."""
+    from lighthouse.formats import read_angles
+    from lighthouse.libsurvive import import_recording
+    from lighthouse.pipeline import group_measurements
+    from estimator.nodes import stations_with_ootx
 
-    A local reader of the recording (A lines: libsurvive's angles) until the libsurvive
-    import (lighthouse.libsurvive) lands on main: stations from lighthouses.json in the
-    estimator's frame (experiments.calibration.LIBSURVIVE_TO_STATION), photodiodes from the
-    recording's CONFIG, cycles of 1/HMD_CYCLE_HZ."""
-    import gzip
-
-    from scipy.spatial.transform import Rotation
-
-    from lighthouse.config import Node, Photodiode, Rig, Station
-    from lighthouse.geometry import Calibration, StationPose
-    from lighthouse.errors import InputError
-    from .calibration import LIBSURVIVE_TO_STATION
-
-    data_dir = Path(data_dir)
-    rec = data_dir / "hmd.rec.gz"
-    if not rec.is_file():
-        raise InputError(rec, None, "file not found (the real headset recording)")
-    cfg, rows = None, []
-    with gzip.open(rec, "rt") as f:
-        for line in f:
-            parts = line.split()
-            if len(parts) > 2 and parts[2] == "CONFIG" and parts[1] == "HMD":
-                cfg = json.loads(line.split(None, 3)[3])
-            elif len(parts) > 8 and parts[2] == "A" and parts[1] == "HMD":
-                rows.append((float(parts[0]), int(parts[3]), int(parts[4]) & 1,
-                             float(parts[7]), int(parts[8])))
-    a = np.array(rows)
-    lc = cfg["lighthouse_config"]
-    pts, nrm = np.array(lc["modelPoints"], float), np.array(lc["modelNormals"], float)
-    node = Node("hmd", [Photodiode(f"p{i}", i, pts[i], nrm[i] / np.linalg.norm(nrm[i]))
-                        for i in range(len(pts))], prior_cone_deg=180.0)
-    lh = json.loads((data_dir / "lighthouses.json").read_text())
-    m = np.array(LIBSURVIVE_TO_STATION)
-    stations = []
-    for k in (0, 1):
-        d = lh[f"lighthouse{k}"]
-        pose = np.array(d["pose"], float)
-        r = Rotation.from_quat(pose[[4, 5, 6, 3]]).as_matrix() @ m.T
-        cal = Calibration(*(np.array(d[n], float) for n in
-                            ("fcalphase", "fcaltilt", "fcalcurve", "fcalgibpha", "fcalgibmag")))
-        stations.append(Station(f"L{k}", k, StationPose(pose[:3], Rotation.from_matrix(r)), cal,
-                                position_sigma_m=HMD_STATION_POSITION_SIGMA_M,
-                                orientation_sigma_deg=HMD_STATION_ORIENTATION_SIGMA_DEG))
-    t = a[:, 0] - a[0, 0]
-    cyc = np.floor(t * HMD_CYCLE_HZ).astype(int)
-    ucyc, ci = np.unique(cyc, return_inverse=True)
-    ang = np.full((len(ucyc), len(pts), 2, 2), np.nan)
-    ang[ci, a[:, 1].astype(int), a[:, 4].astype(int), a[:, 2].astype(int)] = a[:, 3]
-    tc = np.bincount(ci, weights=t) / np.bincount(ci)
-    seconds = float(t[-1] - t[0])
-    table = {"cycle": cyc, "t_s": t, "station": np.where(a[:, 4] > 0, "L1", "L0"),
-             "rotor": a[:, 2].astype(int), "pd": a[:, 1].astype(int), "angle": a[:, 3]}
-    return Rig([node], str(rec)), stations, {"hmd": NodeMeasurements("hmd", ucyc, tc, ang)}, \
-        seconds, table
-
-
-def write_headset_angles(out_dir, data_dir=REAL_DIR) -> Path:
-    """The headset's angles as an open-format angles file with its .meta.json sidecar (rig,
-    stations), so that `lhtwin estimate` can be run on it from the command line."""
-    from lighthouse.formats import AngleTable, write_angles
-
-    rig, stations, _, _, tb = headset(data_dir)
-    out = Path(out_dir) / "hmd.angles.csv"
-    write_angles(out, AngleTable(tb["cycle"].astype(np.int64), tb["t_s"],
-                                 tb["station"].astype(object), tb["rotor"],
-                                 np.array([f"hmd/p{i}" for i in tb["pd"]], dtype=object),
-                                 tb["angle"]))
-    doc = {"rig": rig.to_dict(), **config.stations_to_dict(stations)}
-    out.with_name("hmd.angles.meta.json").write_text(json.dumps(doc, indent=1))
-    return out
+    files = import_recording(Path(data_dir) / "hmd.rec.gz", out_dir, devices=[HMD_DEVICE])
+    paths = files[HMD_DEVICE]
+    meta = config.read_document(paths["meta"])
+    rig = config.parse_rig(meta["rig"], paths["meta"])
+    stations = config.parse_stations({"stations": meta["stations"]}, paths["meta"])
+    stations, _ = stations_with_ootx(stations, {int(k): v for k, v in meta["ootx"].items()})
+    table = read_angles(paths["angles"])
+    seconds = float(table.t_s.max() - table.t_s.min())
+    return rig, stations, group_measurements(table, rig, stations), seconds, table
 
 
 def _cpu(f):
@@ -141,23 +82,26 @@ def _run(groups, rig, stations, seconds, noise):
                    "cpu_s": t, "seconds": seconds}
 
 
-def _track_us_per_angle(rig, stations, groups) -> float | None:
-    """The per-sweep filter's CPU time per angle on the headset's first TRACK_SECONDS."""
+def _track_us_per_angle(rig, stations, table) -> float | None:
+    """The per-sweep filter's CPU time per angle on the headset's first TRACK_SECONDS (each
+    angle at its own decoded time)."""
     try:
         from estimator import tracking
     except ImportError:
         return None
     from estimator.model import MeasurementModel
 
-    g = groups["hmd"]
-    model = MeasurementModel(rig.node("hmd"), stations)
-    sel = g.t_s < g.t_s[0] + TRACK_SECONDS
-    idx = np.argwhere(~np.isnan(g.angles[sel]))                 # (k, 4): cycle, pd, st, rotor
-    c = idx[:, 0]
-    t = g.t_s[sel][c] + (idx[:, 2] * 2 + idx[:, 3]) / (4 * HMD_CYCLE_HZ)   # sweep order
-    stream = tracking.AngleStream("hmd", t, g.cycle[sel][c], idx[:, 1], idx[:, 2], idx[:, 3],
-                                  g.angles[sel][tuple(idx.T)])
-    _, dt = _cpu(lambda: tracking.track_node(model, stream, g.t_s[sel]))
+    node = rig.nodes[0]
+    model = MeasurementModel(node, stations)
+    st_col = {s.name: i for i, s in enumerate(stations)}
+    pd_col = {f"{node.name}/{p.name}": i for i, p in enumerate(node.photodiodes)}
+    sel = np.flatnonzero(table.t_s < table.t_s.min() + TRACK_SECONDS)
+    stream = tracking.AngleStream(node.name, table.t_s[sel], table.cycle[sel],
+                                  np.array([pd_col[p] for p in table.photodiode[sel]]),
+                                  np.array([st_col[s] for s in table.station[sel]]),
+                                  table.rotor[sel], table.angle[sel])
+    out_t = np.unique(stream.t[np.r_[np.flatnonzero(np.diff(stream.cycle)), len(stream) - 1]])
+    _, dt = _cpu(lambda: tracking.track_node(model, stream, out_t))
     return dt / max(len(stream), 1) * 1e6
 
 
@@ -177,9 +121,10 @@ def bench_estimate(seconds: float = 20.0, seed: int = 0, data_dir=REAL_DIR) -> d
     _, gait = _run(g_groups, cap.rig, g_stations, seconds, noise)
     nm_us, nm_n = _nm_baseline(g_groups, cap.rig, g_stations, noise)
 
-    h_rig, h_stations, h_groups, h_seconds, _ = headset(data_dir)
+    with tempfile.TemporaryDirectory() as d:
+        h_rig, h_stations, h_groups, h_seconds, h_table = headset(d, data_dir)
     _, hmd = _run(h_groups, h_rig, h_stations, h_seconds, None)
-    track = _track_us_per_angle(h_rig, h_stations, h_groups)
+    track = _track_us_per_angle(h_rig, h_stations, h_table)
     return {"gait": gait, "hmd": hmd, "track_us_per_angle": track,
             "nelder_mead_us_per_pose": nm_us, "nelder_mead_poses": nm_n,
             "speedup_vs_nelder_mead": nm_us / gait["us_per_pose"]}
