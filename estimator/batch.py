@@ -51,12 +51,7 @@ WARM_MIN_REDUNDANCY = 2
 def _solve(model, angles, p0, r0, sigma, prior, max_iter=None):
     bobj = BatchObjective(model, angles, sigma, prior)
     kw = {} if max_iter is None else {"max_iter": max_iter}
-    p, R, cost, iters, conv = solve_lm_batch(bobj, p0, r0, **kw)
-    r, _ = bobj.residuals_and_jacobian(p, R)
-    m = bobj.mask.shape[1]
-    rd = r[:, :m] * sigma
-    rms = np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
-    return p, R, cost, iters, conv, rms
+    return solve_lm_batch(bobj, p0, r0, with_rms=True, **kw)
 
 
 def plausible_batch(model: MeasurementModel, angles, p, R) -> np.ndarray:

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .lm import predict_with_jacobian_batch
 from .model import MeasurementModel
 
 CONSISTENCY_K = 4.0
@@ -74,7 +75,7 @@ def error_jacobians(model: MeasurementModel, position, rotation, mask):
     rotation = np.asarray(rotation, float)
     N, P, S = len(position), model.n_pd, model.n_st
     w = np.asarray(mask, float).reshape(N, P, S, 2)
-    _, j = model.predict_with_jacobian(position, rotation)          # (N, P, S, 2, 6)
+    _, j = predict_with_jacobian_batch(model, position, rotation, mask)  # (N, P, S, 2, 6)
     j = j * w[..., None]
     g = j[..., :3]                                                    # d angle / d point (world)
     x = model.world_points(position, rotation)                        # (N, P, 3)
@@ -110,7 +111,7 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
     es = js * scale                                                   # (N, P, K, S*6)
     G = np.einsum("npki,npkj->nij", j, j) / sa2
     A = G if prior_hessian is None else G + prior_hessian
-    Ai = np.linalg.pinv(A)
+    Ai = np.linalg.pinv(A, hermitian=True)          # A is symmetric: eigh, not an SVD
     jte = np.einsum("npki,npkq->niq", j, es)                         # (N, 6, S*6)
     e2 = np.einsum("npkq,npkq->n", es, es)
     spd = errors.photodiode_position_sigma_m

@@ -234,16 +234,6 @@ def triangulation_starts(model: MeasurementModel, angles: np.ndarray):
 P3P_GRID = 400     # depth samples of the first photodiode per measurement
 
 
-def _rays(model: MeasurementModel, angles: np.ndarray, s: int) -> np.ndarray:
-    """World unit rays (..., P, 3) from station s through each photodiode, ideal model:
-    atan2(y, x) = azimuth and atan2(z, x) = elevation give the station-frame direction
-    (1, tan az, tan el)."""
-    a = angles[..., s, :]
-    v = np.stack([np.ones(a.shape[:-1]), np.tan(a[..., 0]), np.tan(a[..., 1])], axis=-1)
-    v /= np.linalg.norm(v, axis=-1, keepdims=True)
-    return v @ model.st_rot[s].T
-
-
 def _pick_three(body: np.ndarray, full: np.ndarray) -> np.ndarray:
     """(N, 3) photodiode indices among the full ones spanning the largest body triangle
     (first full one, the one farthest from it, then the largest area); -1 if fewer than 3."""
@@ -281,13 +271,19 @@ def p3p_starts(model: MeasurementModel, angles: np.ndarray):
         return np.zeros(0, int), np.zeros((0, 3)), np.zeros((0, 3, 3))
     n_ix = np.flatnonzero(has)
     s, idx = s[has], idx[has]
-    rays = np.stack([_rays(model, angles[i], si) for i, si in zip(n_ix, s)])  # (F, P, 3)
+    # world unit rays from station s through each photodiode, ideal model: atan2(y, x) =
+    # azimuth and atan2(z, x) = elevation give the station-frame direction (1, tan az, tan el)
+    a = angles[n_ix, :, s, :]                                   # (F, P, 2) station s's angles
+    v = np.stack([np.ones(a.shape[:-1]), np.tan(a[..., 0]), np.tan(a[..., 1])], axis=-1)
+    v /= np.sqrt(np.einsum("fpi,fpi->fp", v, v))[..., None]
+    rays = v @ np.swapaxes(model.st_rot[s], 1, 2)                # (F, P, 3) world rays
     u = np.take_along_axis(rays, idx[..., None], axis=1)        # (F, 3, 3)
     b = model.pd[idx]                                          # (F, 3, 3)
     d = lambda i, j: np.linalg.norm(b[:, i] - b[:, j], axis=1)  # noqa: E731
     d12, d13, d23 = d(0, 1), d(0, 2), d(1, 2)
     c12 = np.einsum("fi,fi->f", u[:, 0], u[:, 1])
     c13 = np.einsum("fi,fi->f", u[:, 0], u[:, 2])
+    c23 = np.einsum("fi,fi->f", u[:, 1], u[:, 2])[:, None]
     sin12 = np.sqrt(np.maximum(1 - c12 ** 2, 1e-30))
     sin13 = np.sqrt(np.maximum(1 - c13 ** 2, 1e-30))
     s_max = np.minimum(np.minimum(d12 / sin12, d13 / sin13), 100.0)
@@ -302,9 +298,8 @@ def p3p_starts(model: MeasurementModel, angles: np.ndarray):
         for sg3 in (1.0, -1.0):
             s2 = s1 * c12[:, None] + sg2 * r2
             s3 = s1 * c13[:, None] + sg3 * r3
-            x2 = s2[..., None] * u[:, None, 1]
-            x3 = s3[..., None] * u[:, None, 2]
-            f = np.linalg.norm(x2 - x3, axis=2) - d23[:, None]
+            # |s2 u2 - s3 u3| - d23 (unit rays: the law of cosines)
+            f = np.sqrt(np.maximum(s2 * s2 + s3 * s3 - 2.0 * s2 * s3 * c23, 0.0)) - d23[:, None]
             ok = valid & (s2 > 0) & (s3 > 0)
             cross = ok[:, :-1] & ok[:, 1:] & (np.sign(f[:, :-1]) != np.sign(f[:, 1:]))
             fi, gi = np.nonzero(cross)

@@ -126,7 +126,7 @@ class BatchObjective:
         self.w = self.mask / self.sigma
 
     def residuals_and_jacobian(self, position, rotation):
-        c, j = self.model.predict_with_jacobian(position, rotation)
+        c, j = predict_with_jacobian_batch(self.model, position, rotation, self.mask)
         n = position.shape[0]
         r = wrap_angle(self.m - c.reshape(n, -1)) * self.w
         jac = j.reshape(n, -1, 6) * (-self.w[..., None])
@@ -137,11 +137,87 @@ class BatchObjective:
         return r, jac
 
 
+def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | None = None):
+    """model.predict_with_jacobian for N poses ((N, 3), (N, 3, 3)), compiled unless the
+    backend (default BATCH_BACKEND) is "numpy"; the compiled one evaluates only the angles
+    present (mask (N, P, S, 2) or (N, P S 2)) and leaves 0 elsewhere."""
+    backend = backend or BATCH_BACKEND
+    if backend == "compiled" and compiled_available() and len(position):
+        n = len(position)
+        c, j = _KERNEL.predict_with_jacobian_batch(
+            *_KERNEL.kernel_args(model), np.ascontiguousarray(position, float),
+            np.ascontiguousarray(rotation, float),
+            np.ascontiguousarray(np.asarray(mask, bool).reshape(n, -1)))
+        return c.reshape(n, model.n_pd, model.n_st, 2), j.reshape(n, model.n_pd, model.n_st, 2, 6)
+    return model.predict_with_jacobian(position, rotation)
+
+
+def compiled_available() -> bool:
+    """Whether the compiled kernel (estimator.lm_kernel, numba) can be used."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            from . import lm_kernel
+            _KERNEL = lm_kernel
+        except ImportError:            # numba missing: the numpy path
+            _KERNEL = False
+    return _KERNEL is not False
+
+
+_KERNEL = None
+
+
+def warm_up() -> None:
+    """Load (or compile, the first time on a machine) the compiled kernel on a tiny problem."""
+    if not compiled_available():
+        return
+    k = _KERNEL
+    z = np.zeros(3)
+    k.solve_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)) * 3.0, z[:2], z[:2],
+                  z[:2], z[:2], z[:2], np.zeros((1, 6)), np.ones((1, 6)), -1.0, 1.0, z, 0.0,
+                  np.zeros((1, 3)), np.eye(3)[None], 2, STEP_TOL, 1e-4, PRED_RTOL, COST_RTOL,
+                  FLOOR_STEP)
+# "compiled" (estimator.lm_kernel, when numba imports) or "numpy" (the reference): what
+# solve_lm_batch runs.  Set by the caller (the bench, the tests).
+BATCH_BACKEND = "compiled"
+
+
 def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
-                   max_iter: int = MAX_ITER, step_tol: float = STEP_TOL, lam0: float = 1e-4):
+                   max_iter: int = MAX_ITER, step_tol: float = STEP_TOL, lam0: float = 1e-4,
+                   backend: str | None = None, with_rms: bool = False):
     """LM on N measurements at once (same algorithm and stopping rules as solve_lm, each
     measurement with its own lambda).  Returns (position (N, 3), rotation (N, 3, 3),
-    cost (N,), iterations (N,), converged (N,))."""
+    cost (N,), iterations (N,), converged (N,)), and the data rms residual (N,) with_rms.
+    backend: "compiled" (default BATCH_BACKEND) or "numpy", the reference it is tested equal
+    to (tests/test_lm_kernel.py)."""
+    backend = backend or BATCH_BACKEND
+    if backend == "compiled" and compiled_available():
+        k = _KERNEL
+        up_cone, up_width, mean, psig = k.prior_args(bobj.prior)
+        n = len(position)
+        if n == 0:
+            e = np.zeros(0)
+            out = (np.zeros((0, 3)), np.zeros((0, 3, 3)), e, np.zeros(0, int), np.zeros(0, bool))
+            return out + (e,) if with_rms else out
+        p, R, cost, it, conv, rms = k.solve_batch(
+            *k.kernel_args(bobj.model), np.ascontiguousarray(bobj.m),
+            np.ascontiguousarray(bobj.w), up_cone, up_width, mean, psig,
+            np.ascontiguousarray(position, float), np.ascontiguousarray(rotation, float),
+            int(max_iter), float(step_tol), float(lam0), PRED_RTOL, COST_RTOL, FLOOR_STEP)
+        return (p, R, cost, it, conv, rms) if with_rms else (p, R, cost, it, conv)
+    out = solve_lm_batch_numpy(bobj, position, rotation, max_iter=max_iter, step_tol=step_tol,
+                               lam0=lam0)
+    if not with_rms:
+        return out
+    r, _ = bobj.residuals_and_jacobian(out[0], out[1])
+    rd = r[:, :bobj.mask.shape[1]] * bobj.sigma
+    return out + (np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1)),)
+
+
+def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
+                         max_iter: int = MAX_ITER, step_tol: float = STEP_TOL,
+                         lam0: float = 1e-4):
+    """solve_lm_batch in numpy: the reference of the compiled kernel."""
     p = np.array(position, float)
     R = np.array(rotation, float)
     n = p.shape[0]

@@ -72,14 +72,36 @@ def _nm_baseline(groups, rig, stations, noise):
 
 
 def _run(groups, rig, stations, seconds, noise):
+    """The compiled LM (estimator.lm_kernel) and, in the same run, the numpy reference
+    (us_per_pose_numpy, numpy_ok_fraction, max_position_difference_m over poses ok in both).
+    The compiled kernel's first call is made before the clock starts (numba's cache load is
+    a start-up cost, measured by the command line's time, not here)."""
+    from estimator import lm
     from estimator.nodes import estimate_nodes
 
-    poses, t = _cpu(lambda: estimate_nodes(groups, rig, stations,
-                                           angle_noise_sigma_rad=noise))
+    def run(backend):
+        old, lm.BATCH_BACKEND = lm.BATCH_BACKEND, backend
+        try:
+            return _cpu(lambda: estimate_nodes(groups, rig, stations,
+                                               angle_noise_sigma_rad=noise))
+        finally:
+            lm.BATCH_BACKEND = old
+
+    if lm.compiled_available():
+        lm.warm_up()
+    poses, t = run("compiled")
+    ref, t_ref = run("numpy")
     n = len(poses)
+    both = (poses.status == "ok") & (ref.status == "ok")
+    dp = np.linalg.norm(poses.position[both] - ref.position[both], axis=1)
     return poses, {"poses": int(n), "ok_fraction": float((poses.status == "ok").mean()),
                    "us_per_pose": t / n * 1e6, "realtime_factor": seconds / t,
-                   "cpu_s": t, "seconds": seconds}
+                   "cpu_s": t, "seconds": seconds,
+                   "backend": "compiled" if lm.compiled_available() else "numpy",
+                   "us_per_pose_numpy": t_ref / n * 1e6,
+                   "numpy_ok_fraction": float((ref.status == "ok").mean()),
+                   "same_status_fraction": float((poses.status == ref.status).mean()),
+                   "max_position_difference_m": float(dp.max()) if dp.size else None}
 
 
 def _track_us_per_angle(rig, stations, table) -> float | None:
@@ -136,7 +158,8 @@ def format_bench(r: dict) -> str:
         v = r[k]
         lines.append(f"{k:5s} {v['poses']:5d} poses, ok {v['ok_fraction'] * 100:.1f}%, "
                      f"{v['us_per_pose']:.0f} us/pose, {v['realtime_factor']:.1f}x real time "
-                     f"({v['cpu_s']:.3f} s CPU for {v['seconds']:.1f} s)")
+                     f"({v['cpu_s']:.3f} s CPU for {v['seconds']:.1f} s; {v['backend']}; "
+                     f"numpy {v['us_per_pose_numpy']:.0f} us/pose)")
     tr = r["track_us_per_angle"]
     lines.append(f"filter {tr:.0f} us/angle" if tr is not None else "filter: not available")
     lines.append(f"Nelder-Mead {r['nelder_mead_us_per_pose']:.0f} us/pose on "
