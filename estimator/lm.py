@@ -8,6 +8,7 @@ data residuals and the prior's residuals (objective.Objective), J analytic (mode
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -165,10 +166,40 @@ def compiled_available() -> bool:
 
 
 _KERNEL = None
+_WARM = False
+# "compiled" (estimator.lm_kernel, when numba imports) or "numpy" (the reference): what
+# solve_lm_batch runs.  Set by the caller (the bench, the tests; `using`).
+BATCH_BACKEND = "compiled"
+# Below this many angles a fresh process is faster in numpy: importing numba and loading the
+# cached kernel cost ~0.45 s CPU (measured: numba 0.13-0.25 s, the first call 0.2 s), and the
+# kernel saves ~9 us per angle on the gait and ~16 on the real headset (lhtwin bench estimate).
+COMPILED_MIN_ANGLES = 40_000
+
+
+def choose_backend(n_angles: int) -> str:
+    """The backend for a job of n_angles present angles: "compiled" when the kernel is already
+    loaded in this process or the job is large enough to pay for loading it, else "numpy"."""
+    if BATCH_BACKEND != "compiled":
+        return BATCH_BACKEND
+    if _WARM or n_angles >= COMPILED_MIN_ANGLES:
+        return "compiled" if compiled_available() else "numpy"
+    return "numpy"
+
+
+@contextmanager
+def using(backend: str):
+    """BATCH_BACKEND set to backend within the block."""
+    global BATCH_BACKEND
+    old, BATCH_BACKEND = BATCH_BACKEND, backend
+    try:
+        yield
+    finally:
+        BATCH_BACKEND = old
 
 
 def warm_up() -> None:
-    """Load (or compile, the first time on a machine) the compiled kernel on a tiny problem."""
+    """Load (or compile, the first time on a machine) the compiled kernel on tiny problems."""
+    global _WARM
     if not compiled_available():
         return
     k = _KERNEL
@@ -177,9 +208,10 @@ def warm_up() -> None:
                   z[:2], z[:2], z[:2], np.zeros((1, 6)), np.ones((1, 6)), -1.0, 1.0, z, 0.0,
                   np.zeros((1, 3)), np.eye(3)[None], 2, STEP_TOL, 1e-4, PRED_RTOL, COST_RTOL,
                   FLOOR_STEP)
-# "compiled" (estimator.lm_kernel, when numba imports) or "numpy" (the reference): what
-# solve_lm_batch runs.  Set by the caller (the bench, the tests).
-BATCH_BACKEND = "compiled"
+    k.predict_with_jacobian_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)),
+                                  z[:2], z[:2], z[:2], z[:2], z[:2], np.zeros((1, 3)),
+                                  np.eye(3)[None], np.ones((1, 6), bool))
+    _WARM = True
 
 
 def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,

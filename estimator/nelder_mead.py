@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import minimize
 
 from .objective import Objective
 from .rotations import euler_to_matrix
@@ -40,6 +39,8 @@ def pose_vector_to_rt(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def solve_nelder_mead(obj: Objective, x0: np.ndarray, *, step=DEFAULT_STEP, xatol=XATOL,
                       fatol=FATOL, maxfev=MAXFEV, adaptive: bool = False) -> SolveResult:
     """x0 = (X, Y, Z, alpha, beta, gamma)."""
+    from scipy.optimize import minimize    # here: scipy.optimize is ~0.1 s of start-up
+
     x0 = np.asarray(x0, float)
     simplex = np.vstack([x0, x0 + np.diag(np.asarray(step, float))])
 

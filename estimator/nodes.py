@@ -69,8 +69,21 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     (the likelihood's width).  prior: unless given, node_prior(node, prior_cone_deg).
     angle_noise_sigma_rad: the angle noise the consistency test and covariance assume (with
     the stations' and rig's declared uncertainty); default the typical 65 urad.  checks=False:
-    the bare fits, no tests against the declared errors and no jump test (experiments only)."""
-    given = prior
+    the bare fits, no tests against the declared errors and no jump test (experiments only).
+    The batched LM runs compiled (estimator.lm_kernel) when the job pays for loading it
+    (lm.choose_backend), else in numpy; the two agree within the solver's tolerance."""
+    from . import lm
+
+    n_present = sum(int(np.isfinite(g.angles).sum()) for g in groups.values())
+    with lm.using(lm.choose_backend(n_present)):
+        return _estimate_nodes(groups, rig, stations, prior, solver, sigma_deg, calibrated,
+                               progress, warm_start, batch, sigma_rad, prior_cone_deg,
+                               angle_noise_sigma_rad, stream, checks)
+
+
+def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated, progress,
+                    warm_start, batch, sigma_rad, prior_cone_deg, angle_noise_sigma_rad, stream,
+                    checks) -> PoseTable:
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
     rows = []
