@@ -22,13 +22,16 @@ from .prior import Prior
 
 
 
-def stations_with_ootx(stations: list[Station], ootx: dict | None) -> tuple[list[Station], dict]:
+def stations_with_ootx(stations: list[Station], ootx: dict | None,
+                       decoded_index: dict | None = None) -> tuple[list[Station], dict]:
     """Each station's calibration from the OOTX frame the decoder decoded for its index
     (lighthouse.pipeline.decode_capture(...).ootx) when there is a valid one, else the station
-    file's.  Returns (stations, {name: "ootx" | "station file"})."""
+    file's.  decoded_index: {station name: the index its angles were decoded at} (the angles'
+    sidecar `stations`), default each station's own index: the angles bind to a station by
+    name.  Returns (stations, {name: "ootx" | "station file"})."""
     out, used = [], {}
     for s in stations:
-        o = (ootx or {}).get(s.index)
+        o = (ootx or {}).get((decoded_index or {}).get(s.name, s.index))
         if o:
             cal = Calibration(**{f: np.array(o[f], float) for f in Calibration.FIELDS})
             out.append(replace(s, calibration=cal, ootx=dict(s.ootx)))
@@ -37,6 +40,40 @@ def stations_with_ootx(stations: list[Station], ootx: dict | None) -> tuple[list
             out.append(replace(s, calibration=copy.deepcopy(s.calibration), ootx=dict(s.ootx)))
             used[s.name] = "station file"
     return out, used
+
+
+def station_identity(stations: list[Station], ootx: dict | None,
+                     decoded_index: dict | None = None) -> tuple[dict, list[str]]:
+    """What the decoded OOTX ids say about the station file.  For each station, the id the
+    decoder decoded at the index its angles came from (decoded_index, as stations_with_ootx)
+    against the id its station file entry declares (`[stations.ootx] id`; 0 = not declared).
+    Returns ({name: status} for each station whose id contradicts the file, the poses seeing it
+    cannot be ok; notes, e.g. an entry whose index is not the one its angles were decoded at).
+    A station file whose poses alone are exchanged, ids left with their indices, agrees with
+    every id: that is not visible here (docs/estimator.md)."""
+    decoded_index = decoded_index or {}
+    declared = {s.name: int(s.ootx.get("id") or 0) for s in stations}
+    bad, notes = {}, []
+    for s in stations:
+        idx = decoded_index.get(s.name, s.index)
+        o = (ootx or {}).get(idx)
+        if idx != s.index:
+            notes.append(f"station {s.name} is index {s.index} in the station file but its "
+                         f"angles were decoded at index {idx}: they are taken as station "
+                         f"{s.name}'s (by name), with index {idx}'s OOTX")
+        if not o or o.get("id") is None or not declared[s.name]:
+            continue
+        got = int(o["id"])
+        if got == declared[s.name]:
+            continue
+        owner = [n for n, d in declared.items() if d == got and n != s.name]
+        if owner:
+            bad[s.name] = (f"inconsistent: station {s.name}'s OOTX id 0x{got:08x} is station "
+                           f"{owner[0]}'s in the station file (stations swapped?)")
+        else:
+            bad[s.name] = (f"inconsistent: station {s.name}'s OOTX id 0x{got:08x} is not the "
+                           f"station file's 0x{declared[s.name]:08x}")
+    return bad, notes
 
 
 def describe_calibration(used: dict, calibrated: bool) -> str:
@@ -59,7 +96,7 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
                    progress=None, warm_start: bool = True, batch: bool = True,
                    sigma_rad: float | None = None, prior=None, prior_cone_deg=None,
                    angle_noise_sigma_rad: float | None = None, stream: bool = True,
-                   checks: bool = True) -> PoseTable:
+                   checks: bool = True, station_conflicts: dict | None = None) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
@@ -70,6 +107,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     angle_noise_sigma_rad: the angle noise the consistency test and covariance assume (with
     the stations' and rig's declared uncertainty); default the typical 65 urad.  checks=False:
     the bare fits, no tests against the declared errors and no jump test (experiments only).
+    station_conflicts: {station name: status} (station_identity): every pose with an angle
+    from such a station gets that status.
     The batched LM runs compiled (estimator.lm_kernel) when the job pays for loading it
     (lm.choose_backend), else in numpy; the two agree within the solver's tolerance."""
     from . import lm
@@ -78,12 +117,20 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     with lm.using(lm.choose_backend(n_present)):
         return _estimate_nodes(groups, rig, stations, prior, solver, sigma_deg, calibrated,
                                progress, warm_start, batch, sigma_rad, prior_cone_deg,
-                               angle_noise_sigma_rad, stream, checks)
+                               angle_noise_sigma_rad, stream, checks, station_conflicts or {})
 
 
 def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated, progress,
                     warm_start, batch, sigma_rad, prior_cone_deg, angle_noise_sigma_rad, stream,
-                    checks) -> PoseTable:
+                    checks, conflicts) -> PoseTable:
+    bad_cols = [k for k, st in enumerate(stations) if st.name in conflicts]
+
+    def conflict(angles_i):
+        """The status of a measurement with angles from a contradicted station, else ''."""
+        for k in bad_cols:
+            if np.isfinite(angles_i[:, k]).any():
+                return conflicts[stations[k].name]
+        return ""
 
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
     rows = []
@@ -98,6 +145,8 @@ def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated,
                                   stream=stream and warm_start, checks=checks)
             if stream and checks:
                 flag_jumps(ests)
+            for i, e in enumerate(ests):
+                e.status = conflict(g.angles[i]) or e.status
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
             continue
         previous = None
@@ -106,6 +155,7 @@ def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated,
                             angles=g.angles[i])
             est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
                            x0=previous if warm_start else None, errors=errors, checks=checks)
+            est.status = conflict(g.angles[i]) or est.status
             if est.status == "ok":
                 previous = est
             rows.append((g.cycle[i], g.t_s[i], node_name, est))

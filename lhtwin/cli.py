@@ -193,7 +193,7 @@ def cmd_estimate(a) -> int:
     from lighthouse.formats import read_angles, write_poses
     from lighthouse.pipeline import group_measurements
     from estimator.nodes import (describe_calibration, estimate_nodes, node_prior,
-                                 stations_with_ootx)
+                                 station_identity, stations_with_ootx)
     from lighthouse.config import read_document
     from evaluation.score import write_poses_meta
 
@@ -203,14 +203,20 @@ def cmd_estimate(a) -> int:
     meta = read_document(meta_path) if meta_path.is_file() else {}
     # calibration: the decoded OOTX (decode's sidecar) where present, else the station file's
     ootx = {int(k): v for k, v in (meta.get("ootx") or {}).items()}
-    stations, cal_used = stations_with_ootx(stations, ootx)
+    # the index each station's angles were decoded at (the decoder named them), and what the
+    # decoded OOTX ids say about the station file
+    decoded_index = {d["name"]: int(d["index"]) for d in (meta.get("stations") or [])
+                     if isinstance(d, dict) and "name" in d and "index" in d}
+    conflicts, notes = station_identity(stations, ootx, decoded_index)
+    stations, cal_used = stations_with_ootx(stations, ootx, decoded_index)
     groups = group_measurements(table, rig, stations, source=a.angles)
     total = sum(len(g.cycle) for g in groups.values())
     with _progress(total, f"estimate ({a.solver})", "pose") as bar:
         poses = estimate_nodes(groups, rig, stations, solver=a.solver, sigma_deg=a.sigma_deg,
                                calibrated=not a.no_calibration, progress=bar.update,
                                prior_cone_deg=a.prior_cone_deg,
-                               angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"))
+                               angle_noise_sigma_rad=meta.get("angle_noise_sigma_rad"),
+                               station_conflicts=conflicts)
     if a.frame:
         from lighthouse.pipeline import poses_in_frame
         poses = poses_in_frame(poses, rig, a.frame)
@@ -226,6 +232,10 @@ def cmd_estimate(a) -> int:
     ok = int((poses.status == "ok").sum())
     print(f"{out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} deg; "
           f"{describe_calibration(cal_used, not a.no_calibration)})")
+    for n in notes:
+        print(f"{out}: note: {n}")
+    for name, st in conflicts.items():
+        print(f"{out}: station {name}: {st.split(': ', 1)[1]}: none of its poses is ok")
     return 0
 
 

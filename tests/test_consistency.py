@@ -114,11 +114,87 @@ def test_rig_file_mistakes_give_no_ok_pose(capture, mistake, edit):
         assert set(c) == {"rank-deficient"}, c
 
 
+@pytest.fixture(scope="module")
+def jig_capture(tmp_path_factory):
+    """7 s of the jig: long enough for the decoder to decode each station's OOTX frame (id)."""
+    d = tmp_path_factory.mktemp("jig_ids")
+    assert lhtwin(["simulate", str(ROOT / "scenes" / "jig.toml"), "--seconds", "7",
+                   "-o", str(d / "j.lhc")]) == 0
+    assert lhtwin(["decode", str(d / "j.lhc"), "-o", str(d / "j.angles.csv")]) == 0
+    assert len(json.loads((d / "j.angles.meta.json").read_text())["ootx"]) == 2
+    return d
+
+
+def _jig_estimate(d, name, edit=None):
+    meta = json.loads((d / "j.angles.meta.json").read_text())
+    st = meta["stations"]
+    if edit:
+        edit(st)
+    path = d / f"{name}.stations.json"
+    path.write_text(json.dumps({"stations": st}))
+    out = d / f"{name}.poses.csv"
+    assert lhtwin(["estimate", str(d / "j.angles.csv"), "-o", str(out),
+                   "--stations", str(path)]) == 0
+    return read_poses(out)
+
+
+def _swap_keys(keys):
+    def edit(st):
+        for k in keys:
+            st[0][k], st[1][k] = st[1][k], st[0][k]
+    return edit
+
+
+# the ways a user swaps two entries: the tables' contents under their names, or the names
+@pytest.mark.parametrize("how,keys", [
+    ("contents", ("index", "position", "quat_wxyz", "calibration", "ootx", "fov_phase_deg")),
+    ("names", ("name",))])
+def test_stations_swapped_in_the_station_file_gives_no_ok_pose(jig_capture, how, keys):
+    right = _jig_estimate(jig_capture, "right")
+    assert (right.status == "ok").mean() > 0.9
+    poses = _jig_estimate(jig_capture, how, _swap_keys(keys))
+    assert (poses.status == "ok").sum() == 0
+    # every pose that was fitted at all says why: the decoded id belongs to the other entry
+    fitted = np.array([not s.startswith("underdetermined") for s in poses.status])
+    said = [s in ("inconsistent: station A's OOTX id 0x0aa54f65 is station B's in the station "
+                  "file (stations swapped?)",
+                  "inconsistent: station B's OOTX id 0xf77e21f3 is station A's in the station "
+                  "file (stations swapped?)") for s in poses.status]
+    assert fitted.sum() > 0 and np.all(np.array(said)[fitted]), Counter(poses.status)
+
+
+def test_station_indices_swapped_bind_by_name(jig_capture):
+    # the angles name their station; the decoded ids agree with the names: the same poses
+    right = _jig_estimate(jig_capture, "right")
+    poses = _jig_estimate(jig_capture, "indices", _swap_keys(("index",)))
+    assert (poses.status == right.status).all()
+    ok = right.status == "ok"
+    assert np.abs(poses.position[ok] - right.position[ok]).max() < 1e-9
+
+
+def test_a_wrong_id_names_both_ids(jig_capture):
+    def edit(st):
+        st[1]["ootx"]["id"] = 0x12345678
+    poses = _jig_estimate(jig_capture, "wrong_id", edit)
+    msg = "inconsistent: station B's OOTX id 0xf77e21f3 is not the station file's 0x12345678"
+    rows = list(csv.DictReader((jig_capture / "j.angles.csv").open()))
+    uses_b = {(int(r["cycle"]), r["photodiode"].split("/")[0]) for r in rows
+              if r["station"] == "B"}
+    has_b = np.array([(int(c), n) in uses_b for c, n in zip(poses.cycle, poses.node)])
+    assert has_b.any()
+    # every pose that used station B's angles says so; the others are untouched
+    assert (poses.status[has_b] == msg).all()
+    right = _jig_estimate(jig_capture, "right")
+    assert (poses.status[~has_b] == right.status[~has_b]).all()
+
+
 @pytest.mark.xfail(strict=True, reason=(
-    "the two stations of room_2stations.toml are mirror images (y -> -y): the world with the "
-    "station poses exchanged explains the angles as well as the true one (same rms residual), "
-    "so no test on one pose's angles can see it"))
-def test_stations_swapped_in_the_station_file_gives_no_ok_pose(capture):
+    "poses alone exchanged between the two stations of room_2stations.toml, ids left with "
+    "their indices: the stations are mirror images (y -> -y), so the exchanged world explains "
+    "every angle as well as the true one (same rms residual), the decoded ids agree with the "
+    "file, and no photodiode faces away (incidence <= 47 deg in the exchanged fits, 63 in the "
+    "true ones): nothing in the data contradicts it"))
+def test_station_poses_alone_swapped_gives_no_ok_pose(capture):
     st = _meta(capture)["stations"]
     for k in ("position", "quat_wxyz"):
         st[0][k], st[1][k] = st[1][k], st[0][k]
