@@ -96,7 +96,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
                    progress=None, warm_start: bool = True, batch: bool = True,
                    sigma_rad: float | None = None, prior=None, prior_cone_deg=None,
                    angle_noise_sigma_rad: float | None = None, stream: bool = True,
-                   checks: bool = True, station_conflicts: dict | None = None) -> PoseTable:
+                   checks: bool = True, intracycle: bool = True,
+                   station_conflicts: dict | None = None) -> PoseTable:
     """Every node's measurements -> one pose row each (status says why one is missing).
 
     solver "lm" with batch=True (the default) estimates each node's measurements together
@@ -107,6 +108,8 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     angle_noise_sigma_rad: the angle noise the consistency test and covariance assume (with
     the stations' and rig's declared uncertainty); default the typical 65 urad.  checks=False:
     the bare fits, no tests against the declared errors and no jump test (experiments only).
+    intracycle: each angle at its own time (estimator/intracycle.py: a constant-velocity pose
+    per cycle where the node moves within it), when the measurements carry the angle times.
     station_conflicts: {station name: status} (station_identity): every pose with an angle
     from such a station gets that status.
     The batched LM runs compiled (estimator.lm_kernel) when the job pays for loading it
@@ -117,12 +120,13 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     with lm.using(lm.choose_backend(n_present)):
         return _estimate_nodes(groups, rig, stations, prior, solver, sigma_deg, calibrated,
                                progress, warm_start, batch, sigma_rad, prior_cone_deg,
-                               angle_noise_sigma_rad, stream, checks, station_conflicts or {})
+                               angle_noise_sigma_rad, stream, checks, intracycle,
+                               station_conflicts or {})
 
 
 def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated, progress,
                     warm_start, batch, sigma_rad, prior_cone_deg, angle_noise_sigma_rad, stream,
-                    checks, conflicts) -> PoseTable:
+                    checks, intracycle, conflicts) -> PoseTable:
     bad_cols = [k for k, st in enumerate(stations) if st.name in conflicts]
 
     def conflict(angles_i):
@@ -139,28 +143,34 @@ def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated,
         model = MeasurementModel(node, stations, calibrated=calibrated)
         errors = DeclaredErrors.of(model, angle_noise_sigma_rad)
         prior = given if given is not None else node_prior(node, prior_cone_deg)
+        first = len(rows)
         if solver == "lm" and batch:
             ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
                                   sigma=sigma, prior=prior, progress=progress, errors=errors,
                                   stream=stream and warm_start, checks=checks)
-            if stream and checks:
-                flag_jumps(ests)
-            for i, e in enumerate(ests):
-                e.status = conflict(g.angles[i]) or e.status
             rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
-            continue
-        previous = None
-        for i in range(len(g.cycle)):
-            m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
-                            angles=g.angles[i])
-            est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
-                           x0=previous if warm_start else None, errors=errors, checks=checks)
-            est.status = conflict(g.angles[i]) or est.status
-            if est.status == "ok":
-                previous = est
-            rows.append((g.cycle[i], g.t_s[i], node_name, est))
-            if progress is not None:
-                progress(1)
+        else:
+            previous = None
+            for i in range(len(g.cycle)):
+                m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
+                                angles=g.angles[i])
+                est = estimate(m, model, solver=solver, sigma=sigma, prior=prior,
+                               x0=previous if warm_start else None, errors=errors,
+                               checks=checks)
+                if est.status == "ok":
+                    previous = est
+                rows.append((g.cycle[i], g.t_s[i], node_name, est))
+                if progress is not None:
+                    progress(1)
+        if intracycle and g.angle_t is not None:   # the hook: motion within each cycle
+            from .intracycle import correct_cycles
+            ests = correct_cycles(model, g.angles, g.angle_t, g.t_s, [r[3] for r in rows[first:]],
+                                  sigma, prior, errors if checks else None)
+            rows[first:] = [(*r[:3], e) for r, e in zip(rows[first:], ests)]
+        if solver == "lm" and batch and stream and checks:   # after the motion correction
+            flag_jumps([r[3] for r in rows[first:]])
+        for i, r in enumerate(rows[first:]):       # the station file contradicts the data
+            r[3].status = conflict(g.angles[i]) or r[3].status
     n = len(rows)
     cov = np.full((n, 6, 6), np.nan)
     for i, r in enumerate(rows):

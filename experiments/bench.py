@@ -74,6 +74,15 @@ def run(what: str, args) -> dict:
                          seconds=args.seconds or 20.0)
         print(format_bench(res))
         return res
+    if what == "placement":
+        from .placement.bench import bench_placement, format_bench
+        res = bench_placement(getattr(args, "scene", None), seconds=args.seconds or 10.0,
+                              population=getattr(args, "population", None))
+        print(format_bench(res))
+        return res
+    if what == "place-optimisers":
+        from .placement.bench import compare_optimisers
+        return compare_optimisers(getattr(args, "scene", None))
     if what == "estimate":
         from .bench_estimate import bench_estimate, format_bench as format_estimate
         res = bench_estimate(seconds=args.seconds or 20.0)

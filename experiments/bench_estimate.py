@@ -10,8 +10,8 @@ In one process, CPU time (time.process_time), estimation only (decode excluded):
 - nelder_mead_us_per_pose: the paper's Nelder-Mead (one estimate() per measurement, warm
   started as estimate_nodes(solver="nelder-mead") does) on every NM_EVERY-th gait cycle of
   each node, in the same run; speedup_vs_nelder_mead = that / gait us_per_pose;
-- track_us_per_angle: the per-sweep filter (estimator.tracking.track_node) on the headset's
-  first TRACK_SECONDS of angles.
+- track_us_per_angle: `lhtwin track`'s per-sweep filter (estimator.track.track_angles) on
+  the headset's first TRACK_SECONDS of angles.
 realtime_factor = seconds of data / CPU seconds of estimation.
 """
 from __future__ import annotations
@@ -34,8 +34,8 @@ HMD_DEVICE = "HMD"
 
 
 def headset(out_dir, data_dir=REAL_DIR):
-    """(rig, stations, {node: NodeMeasurements}, seconds, angle table) of the real headset, through the
-    project's one converter (lighthouse.libsurvive.import_recording: the firmware decoder's
+    """(rig, stations, {node: NodeMeasurements}, seconds, angle table) of the real headset,
+    through the project's one converter (lighthouse.libsurvive.import_recording: the firmware decoder's
     angles, the recording's station poses and the decoded OOTX), read back as `lhtwin
     estimate` reads the imported files.  Raises InputError (recording missing or bad)."""
     from lighthouse.formats import read_angles
@@ -105,26 +105,19 @@ def _run(groups, rig, stations, seconds, noise):
 
 
 def _track_us_per_angle(rig, stations, table) -> float | None:
-    """The per-sweep filter's CPU time per angle on the headset's first TRACK_SECONDS (each
-    angle at its own decoded time)."""
-    try:
-        from estimator import tracking
-    except ImportError:
-        return None
-    from estimator.model import MeasurementModel
+    """`lhtwin track`'s CPU time per angle (estimator.track.track_angles, the compiled
+    per-sweep filter, its kernels loaded first) on the headset's first TRACK_SECONDS."""
+    from dataclasses import replace
 
-    node = rig.nodes[0]
-    model = MeasurementModel(node, stations)
-    st_col = {s.name: i for i, s in enumerate(stations)}
-    pd_col = {f"{node.name}/{p.name}": i for i, p in enumerate(node.photodiodes)}
-    sel = np.flatnonzero(table.t_s < table.t_s.min() + TRACK_SECONDS)
-    stream = tracking.AngleStream(node.name, table.t_s[sel], table.cycle[sel],
-                                  np.array([pd_col[p] for p in table.photodiode[sel]]),
-                                  np.array([st_col[s] for s in table.station[sel]]),
-                                  table.rotor[sel], table.angle[sel])
-    out_t = np.unique(stream.t[np.r_[np.flatnonzero(np.diff(stream.cycle)), len(stream) - 1]])
-    _, dt = _cpu(lambda: tracking.track_node(model, stream, out_t))
-    return dt / max(len(stream), 1) * 1e6
+    from estimator.sweep_filter import compile_kernels
+    from estimator.track import track_angles
+
+    sel = table.t_s < table.t_s.min() + TRACK_SECONDS
+    part = replace(table, **{f: getattr(table, f)[sel] for f in
+                             ("cycle", "t_s", "station", "rotor", "photodiode", "angle")})
+    compile_kernels()
+    _, dt = _cpu(lambda: track_angles(part, rig, stations))
+    return dt / max(int(sel.sum()), 1) * 1e6
 
 
 def bench_estimate(seconds: float = 20.0, seed: int = 0, data_dir=REAL_DIR) -> dict:

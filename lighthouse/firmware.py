@@ -282,8 +282,9 @@ class Decoder:
             raise ValueError(f"n_channels {n_channels} outside 1..{_INFO['LH_MAX_CHANNELS']}")
         if not 1 <= self.n_stations <= _INFO["LH_MAX_STATIONS"]:
             raise ValueError(f"n_stations {n_stations} outside 1..{_INFO['LH_MAX_STATIONS']}")
-        if not 1 <= self.counter_bits <= 32 or self.tick_hz <= 0:
-            raise ValueError("counter_bits must be 1..32 and tick_hz > 0")
+        if not 1 <= self.counter_bits <= 32 or not 0 < self.tick_hz <= 0xFFFFFFFF:
+            # lh_config_t holds a uint32: ctypes would truncate a larger rate silently
+            raise ValueError("counter_bits must be 1..32 and tick_hz in 1..2^32-1")
         self._state = ct.create_string_buffer(int(_LIB.lh_decoder_size()))
         flags = (CFG_CENTRE_FLOOR if centre_floor else 0) | \
             (0 if rate_correction else CFG_NOMINAL_RATE)
@@ -420,6 +421,11 @@ class FrameReader:
     def stats(self) -> dict:
         s = self._r.stats
         return {n: int(getattr(s, n)) for n in READER_STATS_FIELDS}
+
+    @property
+    def pending(self) -> int:
+        """Bytes held of a frame not yet delimited: at the end of a stream, a cut-off frame."""
+        return 0 if self._r.skipping else int(self._r.n)
 
 
 def encode_angles_payload(frames: Frames, i: int) -> bytes:
