@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .consistency import DeclaredErrors, consistency, inconsistent_status
 from .batch import plausible_batch
-from .lm import BatchObjective, solve_lm_batch
+from .lm import BatchObjective, predict_rows, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
@@ -70,7 +70,8 @@ def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray
                  chunk: int = 4096):
     """delta (N, P, S, 2): each present angle's change from the pose at t_ref to the
     constant-velocity pose at its own time (NaN where missing).  The model is evaluated at
-    one pose per angle (MeasurementModel.predict, batched; the angle's own row taken)."""
+    one pose per angle (lm.predict_rows: the angle's own row, compiled, or
+    MeasurementModel.predict with the row taken)."""
     present = ~np.isnan(angle_t)
     c, i_pd, i_st, i_rot = np.nonzero(present)
     dt = angle_t[present] - t_ref[c]
@@ -80,8 +81,7 @@ def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray
         k = slice(a, a + chunk)
         pos_t = p[c[k]] + v[c[k]] * dt[k, None]
         rot_t = Rotation.from_rotvec(w[c[k]] * dt[k, None]).as_matrix() @ R[c[k]]
-        out[k] = model.predict(pos_t, rot_t)[np.arange(len(pos_t)), i_pd[k], i_st[k],
-                                            i_rot[k]] - at_ref[k]
+        out[k] = predict_rows(model, pos_t, rot_t, i_pd[k], i_st[k], i_rot[k]) - at_ref[k]
     delta = np.full(angle_t.shape, np.nan)
     delta[present] = out
     return delta

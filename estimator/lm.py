@@ -153,6 +153,19 @@ def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | 
     return model.predict_with_jacobian(position, rotation)
 
 
+def predict_rows(model, position, rotation, i_pd, i_st, i_rot, backend: str | None = None):
+    """One angle per pose: model.predict(position[m], rotation[m])[i_pd[m], i_st[m], i_rot[m]]
+    for M poses (M,), compiled unless the backend (default BATCH_BACKEND) is "numpy"."""
+    backend = backend or BATCH_BACKEND
+    if backend == "compiled" and compiled_available() and len(position):
+        return _KERNEL.predict_rows(*_KERNEL.kernel_args(model),
+                                    np.ascontiguousarray(position, float),
+                                    np.ascontiguousarray(rotation, float),
+                                    np.asarray(i_pd, np.int64),
+                                    2 * np.asarray(i_st, np.int64) + np.asarray(i_rot, np.int64))
+    return model.predict(position, rotation)[np.arange(len(position)), i_pd, i_st, i_rot]
+
+
 def compiled_available() -> bool:
     """Whether the compiled kernel (estimator.lm_kernel, numba) can be used."""
     global _KERNEL
@@ -211,6 +224,9 @@ def warm_up() -> None:
     k.predict_with_jacobian_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)),
                                   z[:2], z[:2], z[:2], z[:2], z[:2], np.zeros((1, 3)),
                                   np.eye(3)[None], np.ones((1, 6), bool))
+    k.predict_rows(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)), z[:2], z[:2],
+                   z[:2], z[:2], z[:2], np.zeros((1, 3)), np.eye(3)[None],
+                   np.zeros(1, np.int64), np.zeros(1, np.int64))
     _WARM = True
 
 

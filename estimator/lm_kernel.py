@@ -146,6 +146,20 @@ def predict_with_jacobian_batch(pd, A, t, cph, ctan, ccurve, cgm, cgp, p, R, mas
 
 
 @njit(cache=True)
+def predict_rows(pd, A, t, cph, ctan, ccurve, cgm, cgp, p, R, i_pd, k):
+    """One angle per pose: C(p[m], R[m]) at photodiode i_pd[m], column k[m] (M,)."""
+    M = p.shape[0]
+    out = np.empty(M)
+    for m in range(M):
+        i = i_pd[m]
+        x0 = p[m, 0] + R[m, 0, 0] * pd[i, 0] + R[m, 0, 1] * pd[i, 1] + R[m, 0, 2] * pd[i, 2]
+        x1 = p[m, 1] + R[m, 1, 0] * pd[i, 0] + R[m, 1, 1] * pd[i, 1] + R[m, 1, 2] * pd[i, 2]
+        x2 = p[m, 2] + R[m, 2, 0] * pd[i, 0] + R[m, 2, 1] * pd[i, 1] + R[m, 2, 2] * pd[i, 2]
+        out[m] = _rotor_angle(x0, x1, x2, k[m], A, t, cph, ctan, ccurve, cgm, cgp)[0]
+    return out
+
+
+@njit(cache=True)
 def _solve6(A, g, d):
     """d = -A^-1 g for a 6x6 A (copied), Gaussian elimination with partial pivoting."""
     M = A.copy()

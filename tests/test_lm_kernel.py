@@ -74,3 +74,20 @@ def test_kernel_equals_numpy_one_station_and_physical_sigma():
     rng = np.random.default_rng(4)
     ang, p0, r0 = _problem(one, poses, rng, n=60, missing=0.0)
     _compare(one, ang, p0, r0, Prior.upright(60.0), sigma=65e-6)
+
+
+def test_compiled_model_rows_and_jacobian_equal_the_fused_model():
+    model, poses, _ = jig_truth()
+    rng = np.random.default_rng(5)
+    ang, p, R = _problem(model, poses, rng, n=40, missing=0.2)
+    mask = ~np.isnan(ang)
+    c, j = lm.predict_with_jacobian_batch(model, p, R, mask, backend="compiled")
+    cr, jr = model.predict_with_jacobian(p, R)
+    np.testing.assert_allclose(c[mask], cr[mask], atol=1e-13)
+    np.testing.assert_allclose(j[mask], jr[mask], atol=1e-11)
+    assert (c[~mask] == 0).all()
+    n, i_pd, i_st, i_rot = np.nonzero(mask)
+    rows = lm.predict_rows(model, p[n], R[n], i_pd, i_st, i_rot, backend="compiled")
+    ref = lm.predict_rows(model, p[n], R[n], i_pd, i_st, i_rot, backend="numpy")
+    np.testing.assert_allclose(rows, ref, atol=1e-13)
+    np.testing.assert_allclose(rows, cr[mask], atol=1e-13)
