@@ -164,9 +164,10 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         cons &= shift_rms >= EXPLAINED_FRACTION * rms0[idx]
         status = [("ok" if cons[k] else inconsistent_status(float(rms[k]), float(expected[k])))
                   if st.startswith(INCONSISTENT) else st for k, st in enumerate(status)]
+    eulers = matrix_to_euler(R[idx])
     for k, i in enumerate(idx):
         e = estimates[i]
-        out[i] = replace(e, status=status[k], position=p[i].copy(), quat_wxyz=quats[k], euler=matrix_to_euler(R[i]),
+        out[i] = replace(e, status=status[k], position=p[i].copy(), quat_wxyz=quats[k], euler=eulers[k],
                          nll=float(cost[k]), rms_residual_rad=float(rms[k]),
                          # the covariance stays the frame-by-frame one: the declared errors'
                          # (estimator.consistency), at a pose a few millimetres away
