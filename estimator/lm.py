@@ -8,6 +8,7 @@ data residuals and the prior's residuals (objective.Objective), J analytic (mode
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -126,7 +127,7 @@ class BatchObjective:
         self.w = self.mask / self.sigma
 
     def residuals_and_jacobian(self, position, rotation):
-        c, j = self.model.predict_with_jacobian(position, rotation)
+        c, j = predict_with_jacobian_batch(self.model, position, rotation, self.mask)
         n = position.shape[0]
         r = wrap_angle(self.m - c.reshape(n, -1)) * self.w
         jac = j.reshape(n, -1, 6) * (-self.w[..., None])
@@ -137,11 +138,134 @@ class BatchObjective:
         return r, jac
 
 
+def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | None = None):
+    """model.predict_with_jacobian for N poses ((N, 3), (N, 3, 3)), compiled unless the
+    backend (default BATCH_BACKEND) is "numpy"; the compiled one evaluates only the angles
+    present (mask (N, P, S, 2) or (N, P S 2)) and leaves 0 elsewhere."""
+    backend = backend or BATCH_BACKEND
+    if backend == "compiled" and compiled_available() and len(position):
+        n = len(position)
+        c, j = _KERNEL.predict_with_jacobian_batch(
+            *_KERNEL.kernel_args(model), np.ascontiguousarray(position, float),
+            np.ascontiguousarray(rotation, float),
+            np.ascontiguousarray(np.asarray(mask, bool).reshape(n, -1)))
+        return c.reshape(n, model.n_pd, model.n_st, 2), j.reshape(n, model.n_pd, model.n_st, 2, 6)
+    return model.predict_with_jacobian(position, rotation)
+
+
+def predict_rows(model, position, rotation, i_pd, i_st, i_rot, backend: str | None = None):
+    """One angle per pose: model.predict(position[m], rotation[m])[i_pd[m], i_st[m], i_rot[m]]
+    for M poses (M,), compiled unless the backend (default BATCH_BACKEND) is "numpy"."""
+    backend = backend or BATCH_BACKEND
+    if backend == "compiled" and compiled_available() and len(position):
+        return _KERNEL.predict_rows(*_KERNEL.kernel_args(model),
+                                    np.ascontiguousarray(position, float),
+                                    np.ascontiguousarray(rotation, float),
+                                    np.asarray(i_pd, np.int64),
+                                    2 * np.asarray(i_st, np.int64) + np.asarray(i_rot, np.int64))
+    return model.predict(position, rotation)[np.arange(len(position)), i_pd, i_st, i_rot]
+
+
+def compiled_available() -> bool:
+    """Whether the compiled kernel (estimator.lm_kernel, numba) can be used."""
+    global _KERNEL
+    if _KERNEL is None:
+        try:
+            from . import lm_kernel
+            _KERNEL = lm_kernel
+        except ImportError:            # numba missing: the numpy path
+            _KERNEL = False
+    return _KERNEL is not False
+
+
+_KERNEL = None
+_WARM = False
+# "compiled" (estimator.lm_kernel, when numba imports) or "numpy" (the reference): what
+# solve_lm_batch runs.  Set by the caller (the bench, the tests; `using`).
+BATCH_BACKEND = "compiled"
+# Below this many angles a fresh process is faster in numpy: importing numba and loading the
+# cached kernel cost ~0.45 s CPU (measured: numba 0.13-0.25 s, the first call 0.2 s), and the
+# kernel saves ~9 us per angle on the gait and ~16 on the real headset (lhtwin bench estimate).
+COMPILED_MIN_ANGLES = 40_000
+
+
+def choose_backend(n_angles: int) -> str:
+    """The backend for a job of n_angles present angles: "compiled" when the kernel is already
+    loaded in this process or the job is large enough to pay for loading it, else "numpy"."""
+    if BATCH_BACKEND != "compiled":
+        return BATCH_BACKEND
+    if _WARM or n_angles >= COMPILED_MIN_ANGLES:
+        return "compiled" if compiled_available() else "numpy"
+    return "numpy"
+
+
+@contextmanager
+def using(backend: str):
+    """BATCH_BACKEND set to backend within the block."""
+    global BATCH_BACKEND
+    old, BATCH_BACKEND = BATCH_BACKEND, backend
+    try:
+        yield
+    finally:
+        BATCH_BACKEND = old
+
+
+def warm_up() -> None:
+    """Load (or compile, the first time on a machine) the compiled kernel on tiny problems."""
+    global _WARM
+    if not compiled_available():
+        return
+    k = _KERNEL
+    z = np.zeros(3)
+    k.solve_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)) * 3.0, z[:2], z[:2],
+                  z[:2], z[:2], z[:2], np.zeros((1, 6)), np.ones((1, 6)), -1.0, 1.0, z, 0.0,
+                  np.zeros((1, 3)), np.eye(3)[None], 2, STEP_TOL, 1e-4, PRED_RTOL, COST_RTOL,
+                  FLOOR_STEP)
+    k.predict_with_jacobian_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)),
+                                  z[:2], z[:2], z[:2], z[:2], z[:2], np.zeros((1, 3)),
+                                  np.eye(3)[None], np.ones((1, 6), bool))
+    k.predict_rows(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)), z[:2], z[:2],
+                   z[:2], z[:2], z[:2], np.zeros((1, 3)), np.eye(3)[None],
+                   np.zeros(1, np.int64), np.zeros(1, np.int64))
+    _WARM = True
+
+
 def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
-                   max_iter: int = MAX_ITER, step_tol: float = STEP_TOL, lam0: float = 1e-4):
+                   max_iter: int = MAX_ITER, step_tol: float = STEP_TOL, lam0: float = 1e-4,
+                   backend: str | None = None, with_rms: bool = False):
     """LM on N measurements at once (same algorithm and stopping rules as solve_lm, each
     measurement with its own lambda).  Returns (position (N, 3), rotation (N, 3, 3),
-    cost (N,), iterations (N,), converged (N,))."""
+    cost (N,), iterations (N,), converged (N,)), and the data rms residual (N,) with_rms.
+    backend: "compiled" (default BATCH_BACKEND) or "numpy", the reference it is tested equal
+    to (tests/test_lm_kernel.py)."""
+    backend = backend or BATCH_BACKEND
+    if backend == "compiled" and compiled_available():
+        k = _KERNEL
+        up_cone, up_width, mean, psig = k.prior_args(bobj.prior)
+        n = len(position)
+        if n == 0:
+            e = np.zeros(0)
+            out = (np.zeros((0, 3)), np.zeros((0, 3, 3)), e, np.zeros(0, int), np.zeros(0, bool))
+            return out + (e,) if with_rms else out
+        p, R, cost, it, conv, rms = k.solve_batch(
+            *k.kernel_args(bobj.model), np.ascontiguousarray(bobj.m),
+            np.ascontiguousarray(bobj.w), up_cone, up_width, mean, psig,
+            np.ascontiguousarray(position, float), np.ascontiguousarray(rotation, float),
+            int(max_iter), float(step_tol), float(lam0), PRED_RTOL, COST_RTOL, FLOOR_STEP)
+        return (p, R, cost, it, conv, rms) if with_rms else (p, R, cost, it, conv)
+    out = solve_lm_batch_numpy(bobj, position, rotation, max_iter=max_iter, step_tol=step_tol,
+                               lam0=lam0)
+    if not with_rms:
+        return out
+    r, _ = bobj.residuals_and_jacobian(out[0], out[1])
+    rd = r[:, :bobj.mask.shape[1]] * bobj.sigma
+    return out + (np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1)),)
+
+
+def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
+                         max_iter: int = MAX_ITER, step_tol: float = STEP_TOL,
+                         lam0: float = 1e-4):
+    """solve_lm_batch in numpy: the reference of the compiled kernel."""
     p = np.array(position, float)
     R = np.array(rotation, float)
     n = p.shape[0]

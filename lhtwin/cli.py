@@ -303,7 +303,7 @@ class _AngleRun:
     sidecar, and an output path checked against every input before any work."""
 
     def __init__(self, a):
-        from estimator.nodes import stations_with_ootx
+        from estimator.nodes import station_identity, stations_with_ootx
         from lighthouse.config import read_sidecar
         from lighthouse.formats import read_angles
 
@@ -319,7 +319,19 @@ class _AngleRun:
         self.rig, stations = load_rig_and_stations(a.angles, a.rig, a.stations)
         self.meta = read_sidecar(self.meta_path) if self.meta_path.is_file() else {}
         ootx = {int(k): v for k, v in (self.meta.get("ootx") or {}).items()}
-        self.stations, self.calibration_source = stations_with_ootx(stations, ootx)
+        # the index each station's angles were decoded at (the decoder named them), and what
+        # the decoded OOTX ids say about the station file (estimator.nodes.station_identity)
+        decoded_index = {d["name"]: int(d["index"]) for d in (self.meta.get("stations") or [])
+                         if isinstance(d, dict) and "name" in d and "index" in d}
+        self.conflicts, self.notes = station_identity(stations, ootx, decoded_index)
+        self.stations, self.calibration_source = stations_with_ootx(stations, ootx,
+                                                                    decoded_index)
+
+    def report_identity(self) -> None:
+        for n in self.notes:
+            print(f"{self.out}: note: {n}")
+        for name, st in self.conflicts.items():
+            print(f"{self.out}: station {name}: {st.split(': ', 1)[1]}: no pose using it is ok")
 
     def calibration_text(self) -> str:
         from estimator.nodes import describe_calibration
@@ -361,11 +373,13 @@ def cmd_estimate(a) -> int:
         poses = estimate_nodes(groups, run.rig, run.stations, solver=a.solver,
                                sigma_deg=a.sigma_deg, calibrated=not a.no_calibration,
                                progress=bar.update, prior_cone_deg=a.prior_cone_deg,
-                               angle_noise_sigma_rad=run.meta.get("angle_noise_sigma_rad"))
+                               angle_noise_sigma_rad=run.meta.get("angle_noise_sigma_rad"),
+                               station_conflicts=run.conflicts)
     poses = run.write(poses, solver=a.solver, likelihood_sigma_rad=math.radians(a.sigma_deg))
     ok = int((poses.status == "ok").sum())
     print(f"{run.out}: {ok} of {len(poses)} poses determined ({a.solver}, sigma {a.sigma_deg} "
           f"deg; {run.calibration_text()})")
+    run.report_identity()
     return 0
 
 
@@ -423,6 +437,8 @@ def cmd_track(a) -> int:
                            process_noise="given" if (a.accel_psd or a.angular_accel_psd) else "auto",
                            prior_cone_deg=a.prior_cone_deg, calibrated=not a.no_calibration,
                            source=a.angles, progress=bar.update)
+    if run.conflicts:   # the filter's state mixes every station's angles: none can be trusted
+        out.poses.status[:] = next(iter(run.conflicts.values()))
     poses = run.write(out.poses, solver="per-sweep EKF", likelihood_sigma_rad=None,
                       extra={"tracker": {"angle_noise_sigma_rad": out.sigma_rad,
                                          "angle_noise_source": why, "nodes": out.stats}})
@@ -430,6 +446,7 @@ def cmd_track(a) -> int:
     noise = ", ".join(f"{k} {v * 1e6:.0f} urad" for k, v in out.sigma_rad.items())
     print(f"{run.out}: {ok} of {len(poses)} sweep poses ok (angle noise {noise}: {why}; "
           f"{run.calibration_text()})")
+    run.report_identity()
     for name, st in out.stats.items():
         print(f"  {name}: {st['accepted']} of {st['angles']} angles used, {st['gated_out']} "
               f"gated out, {st['not_processed']} not filtered (before the start or while "
