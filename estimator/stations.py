@@ -37,10 +37,16 @@ from scipy.spatial.transform import Rotation
 from lighthouse.config import Node, Photodiode, Rig, Station
 from lighthouse.errors import InputError
 from lighthouse.formats import AngleTable
-from lighthouse.geometry import (Calibration, StationPose, measured_angles_and_jacobian,
-                                 rotation_to_quat_wxyz, rotor_calibration, wrap_angle)
+from lighthouse.geometry import (
+    Calibration, StationPose, measured_angles_and_jacobian, rotation_to_quat_wxyz,
+    rotor_calibration, wrap_angle
+)
 
-from .model import stacked_calibration
+from .api import estimate, estimate_batch
+from .initial import triangulation_starts
+from .measurement import Measurement
+from .model import MeasurementModel, stacked_calibration
+from .prior import Prior
 
 MIN_SAMPLE_ANGLES = 8            # a sample's rig pose needs this many angles (6 unknowns)
 MAX_INTERP_GAP_S = 0.1           # interpolate the rig pose only between samples this close
@@ -331,10 +337,6 @@ def _free_columns(S, K, fixed_sample, fixed_stations=()) -> np.ndarray:
 def _single_station_pose(node: Node, station: Station, angles: np.ndarray):
     """The rig's pose in one station's frame from that station's angles alone (P, 2), by the
     MAP estimator with the station at the origin; None if it finds none."""
-    from .api import estimate
-    from .measurement import Measurement
-    from .model import MeasurementModel
-    from .prior import Prior
 
     st = replace(station, pose=StationPose(np.zeros(3), Rotation.identity()))
     model = MeasurementModel(node, [st])
@@ -349,10 +351,6 @@ def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
     """Each sample's rig pose from the stations: the MAP estimator, batched, for the samples
     the stations triangulate; the others (one station sees the rig) one at a time, warm
     started from the nearest pose found.  (K, 3), (K, 3, 3) and which are set."""
-    from .api import estimate_batch
-    from .initial import triangulation_starts
-    from .model import MeasurementModel
-    from .prior import Prior
 
     model = MeasurementModel(node, stations)
     K = len(dense)
@@ -367,8 +365,6 @@ def _rig_poses(node: Node, stations: list[Station], dense: np.ndarray):
             pos[i], rot[i], ok[i] = e.position, Rotation.from_quat(
                 np.asarray(e.quat_wxyz)[[1, 2, 3, 0]]).as_matrix(), True
     # the rest (one station sees the rig): the estimator from the nearest pose, in order
-    from .api import estimate
-    from .measurement import Measurement
 
     seen = (~np.isnan(dense)).reshape(K, -1).sum(axis=1) >= MIN_SAMPLE_ANGLES
     last = None

@@ -11,7 +11,6 @@ fitted to the matched pairs (the JSON says which).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from estimator.nodes import estimate_nodes, stations_with_ootx
 from lighthouse.errors import InputError

@@ -22,8 +22,16 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator import lm
+from estimator.nodes import estimate_nodes, stations_with_ootx
+from estimator.sweep_filter import compile_kernels
+from estimator.track import track_angles
+from experiments.common import capture_and_decode
+from experiments.multinode import with_motion
 from lighthouse import config
-from lighthouse.pipeline import NodeMeasurements
+from lighthouse.formats import read_angles
+from lighthouse.libsurvive import import_recording
+from lighthouse.pipeline import NodeMeasurements, group_measurements
 
 ROOT = Path(__file__).resolve().parents[1]
 GAIT_SCENE = ROOT / "scenes" / "humanoid_2stations.toml"
@@ -38,10 +46,6 @@ def headset(out_dir, data_dir=REAL_DIR):
     through the project's one converter (lighthouse.libsurvive.import_recording: the firmware decoder's
     angles, the recording's station poses and the decoded OOTX), read back as `lhtwin
     estimate` reads the imported files.  Raises InputError (recording missing or bad)."""
-    from lighthouse.formats import read_angles
-    from lighthouse.libsurvive import import_recording
-    from lighthouse.pipeline import group_measurements
-    from estimator.nodes import stations_with_ootx
 
     files = import_recording(Path(data_dir) / "hmd.rec.gz", out_dir, devices=[HMD_DEVICE])
     paths = files[HMD_DEVICE]
@@ -62,7 +66,6 @@ def _cpu(f):
 
 def _nm_baseline(groups, rig, stations, noise):
     """Nelder-Mead us per pose on every NM_EVERY-th measurement of each node."""
-    from estimator.nodes import estimate_nodes
 
     sub = {k: NodeMeasurements(g.node, g.cycle[::NM_EVERY], g.t_s[::NM_EVERY],
                                g.angles[::NM_EVERY]) for k, g in groups.items()}
@@ -76,8 +79,6 @@ def _run(groups, rig, stations, seconds, noise):
     (us_per_pose_numpy, numpy_ok_fraction, max_position_difference_m over poses ok in both).
     The compiled kernel's first call is made before the clock starts (numba's cache load is
     a start-up cost, measured by the command line's time, not here)."""
-    from estimator import lm
-    from estimator.nodes import estimate_nodes
 
     def run(backend):
         old, lm.BATCH_BACKEND = lm.BATCH_BACKEND, backend
@@ -109,9 +110,6 @@ def _track_us_per_angle(rig, stations, table) -> float | None:
     per-sweep filter, its kernels loaded first) on the headset's first TRACK_SECONDS."""
     from dataclasses import replace
 
-    from estimator.sweep_filter import compile_kernels
-    from estimator.track import track_angles
-
     sel = table.t_s < table.t_s.min() + TRACK_SECONDS
     part = replace(table, **{f: getattr(table, f)[sel] for f in
                              ("cycle", "t_s", "station", "rotor", "photodiode", "angle")})
@@ -121,11 +119,6 @@ def _track_us_per_angle(rig, stations, table) -> float | None:
 
 
 def bench_estimate(seconds: float = 20.0, seed: int = 0, data_dir=REAL_DIR) -> dict:
-    from experiments.common import capture_and_decode
-    from experiments.multinode import with_motion
-    from estimator.nodes import stations_with_ootx
-    from lighthouse.pipeline import group_measurements
-
     scene = with_motion(config.load_scene(GAIT_SCENE),
                         GAIT_SCENE.parent / "motions" / "gait_in_place.toml")
     with tempfile.TemporaryDirectory() as d:

@@ -20,7 +20,6 @@ Not in CI (a minute or two):  python -m experiments.damage --trials 1000 --json 
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import tempfile

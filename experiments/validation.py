@@ -19,19 +19,30 @@ from pathlib import Path
 
 import numpy as np
 
+import twin
+from estimator.api import DEFAULT_PRIOR
+from estimator.nodes import estimate_nodes, masks_of, stations_with_ootx
+from estimator.prior import Prior
+from estimator.track import track_angles
+from evaluation.libsurvive import compare_recording
+from evaluation.score import Uncertainty, score, truth_at
 from lighthouse import config
 from lighthouse.errors import InputError
+from lighthouse.firmware import STATS_PARTITION
+from lighthouse.geometry import measured_angles, quat_wxyz_to_rotation, wrap_angle
+from lighthouse.pipeline import group_measurements
+from twin.faults import lost_bursts
 
 from . import validation_figures as reg
-from .validation_suite import RECORD_FAULTS, Case, Suite, load_suite
+from .common import capture_and_decode
+from .fanout import fan_out
+from .validation_suite import RECORD_FAULTS, Case, Suite, load_suite  # noqa: F401  (tests reach it here)
 
 PRINT_PER_CASE = 12           # failures printed per case (the JSON and JUnit have them all)
 
 
 # ---------------------------------------------------------------- running one case
 def _prior(case: Case):
-    from estimator.api import DEFAULT_PRIOR
-    from estimator.prior import Prior
     if isinstance(case.prior, dict):
         return Prior.upright(cone_deg=case.prior["cone_deg"], width_deg=case.prior["width_deg"])
     if case.prior == "body":
@@ -59,7 +70,6 @@ def _record_edit(case: Case):
         return None
 
     def edit(sim):
-        from twin.faults import lost_bursts
         pulses, truth = sim.pulses, sim.pulse_truth
         if bursts is not None:
             keep = lost_bursts(len(pulses), *bursts, np.random.default_rng([case.seed, 7]))
@@ -76,8 +86,6 @@ def _record_edit(case: Case):
 def angle_errors(angles, truth, sim) -> np.ndarray:
     """Per decoded angle: decoded - true (rad), the true angle from the true stations (with
     their calibration) and the true rig at the node's true pose at the angle's own time."""
-    from evaluation.score import truth_at
-    from lighthouse.geometry import measured_angles, wrap_angle
     err = np.full(len(angles.angle), np.nan)
     if not len(err):
         return err
@@ -102,8 +110,6 @@ def angle_errors(angles, truth, sim) -> np.ndarray:
 def _confident_wrong(poses, truth, node_sel: np.ndarray) -> int:
     """ok poses more than CONFIDENT_WRONG_DEG or CONFIDENT_WRONG_SIGMAS of their own standard
     deviations (any of [p, phi], the covariance's parameterisation) from the truth."""
-    from evaluation.score import truth_at
-    from lighthouse.geometry import quat_wxyz_to_rotation
     n_wrong = 0
     for n in np.unique(poses.node[node_sel]):
         sel = node_sel & (poses.node == n)
@@ -149,7 +155,6 @@ def _track_poses(case: Case, cap, dec, rig, stations):
     """The track stage as `lhtwin track` runs it (estimator.track.track_angles: the per-sweep
     filter, one pose row per sweep): the angle noise the capture states (the twin's), or
     estimated from the innovations (tracker = "auto")."""
-    from estimator.track import track_angles
     sigma = cap.meta.get("angle_noise_sigma_rad") if case.tracker == "stated" else None
     return track_angles(dec.angles, rig, stations, sigma_rad=sigma or None,
                         calibrated=case.calibrated, source=case.name).poses
@@ -157,8 +162,6 @@ def _track_poses(case: Case, cap, dec, rig, stations):
 
 def _series(poses, truth) -> dict:
     """Per node: times, position and rotation error of the ok poses (for the report)."""
-    from evaluation.score import truth_at
-    from lighthouse.geometry import quat_wxyz_to_rotation
     out = {}
     for n in sorted(set(poses.node)):
         sel = (poses.node == n) & (poses.status == "ok")
@@ -175,19 +178,12 @@ def _series(poses, truth) -> dict:
 
 def decoder_figures(stats: dict) -> dict:
     """The decoder's counters as figures, and the pulses none of the partition counters took."""
-    from lighthouse.firmware import STATS_PARTITION
     figs = {f"decoder.{k}": int(v) for k, v in stats.items()}
     figs["decoder.uncounted"] = int(stats["pulses_in"]) - sum(int(stats[k]) for k in STATS_PARTITION)
     return figs
 
 
 def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
-    import twin
-    from estimator.nodes import estimate_nodes, masks_of, stations_with_ootx
-    from evaluation.score import Uncertainty, score
-    from lighthouse.pipeline import group_measurements
-    from .common import capture_and_decode
-
     scene = _scene(case)
     faults = twin.Faults(**{k: v for k, v in case.faults.items() if k not in RECORD_FAULTS})
     cap, dec, truth, sim, _ = capture_and_decode(
@@ -244,7 +240,6 @@ def _run_twin(case: Case, work: Path) -> tuple[dict, dict]:
 def _run_libsurvive(case: Case) -> tuple[dict, dict]:
     """A real recording: our decoder against libsurvive's angles and, with poses, our poses
     (lhtwin estimate on the imported angles) against libsurvive's (compare-libsurvive --poses)."""
-    from evaluation.libsurvive import compare_recording
     r = compare_recording(case.recording, case.device, poses=case.poses)
     figs = decoder_figures(r["stats"])
     us = lambda x: None if x is None or not math.isfinite(x) else float(x) * 1e6
@@ -408,7 +403,6 @@ def read_baseline(path) -> dict:
 
 def run_suite(suite: Suite, *, client=None, baseline: dict | None = None,
               baseline_path: str | None = None, progress=None) -> SuiteResult:
-    from .fanout import fan_out
     t0 = time.perf_counter()
     results = fan_out(run_case, suite.cases, client=client, progress=progress)
     verdicts = {}
@@ -429,53 +423,3 @@ def run_suite(suite: Suite, *, client=None, baseline: dict | None = None,
         verdicts[case.name] = {"passed": not failed, "failed": failed, "groups": groups or ["run"],
                                "baseline_notes": notes}
     return SuiteResult(suite, results, verdicts, baseline_path, time.perf_counter() - t0)
-
-
-def run_validation(suite_path, *, junit=None, json_path=None, baseline=None, write_baseline=None,
-                   workers=None, scheduler=None, report=None, quiet: bool = False) -> int:
-    """`lhtwin validate`: run the suite, write what was asked, print every failure; 0 when
-    every case passed, 1 otherwise.  Raises InputError for a bad suite or baseline file, or
-    when asked to overwrite the baseline it compares against."""
-    import sys
-    from tqdm import tqdm
-    from lighthouse.formats import write_json
-    from .fanout import cluster
-    from .validation_output import baseline_json, result_json, write_junit, write_report
-
-    suite = load_suite(suite_path)
-    if baseline and write_baseline and Path(baseline).resolve() == Path(write_baseline).resolve():
-        raise InputError(write_baseline, None, "is the baseline being compared against: write "
-                         "the new baseline elsewhere (or run without --baseline)")
-    base = read_baseline(baseline) if baseline else None
-    outs = [p for p in (junit, json_path, write_baseline) if p]
-    for p in outs:
-        Path(p).parent.mkdir(parents=True, exist_ok=True)
-    with cluster(workers, scheduler) as client, \
-            tqdm(total=len(suite.cases), desc=f"validate {suite.name}", unit="case",
-                 file=sys.stderr, disable=None, leave=False) as bar:
-        res = run_suite(suite, client=client, baseline=base, baseline_path=baseline,
-                        progress=bar.update)
-    if json_path:
-        write_json(json_path, result_json(res))
-    if junit:
-        write_junit(res, junit)
-    if write_baseline:
-        write_json(write_baseline, baseline_json(res))
-    if report:
-        write_report(res, report)
-    if not quiet:
-        n_ok = sum(v["passed"] for v in res.verdicts.values())
-        cpu = sum(r["cpu_s"] for r in res.results)
-        print(f"{suite.name}: {n_ok} of {len(res.verdicts)} cases passed in {res.wall_s:.1f} s "
-              f"(cases' CPU time {cpu:.1f} s)"
-              + (f" (baseline {baseline})" if baseline else ""))
-        for name, v in res.verdicts.items():
-            for f in v["failed"][:PRINT_PER_CASE]:
-                print(f"FAILED {f['message']}")
-            if len(v["failed"]) > PRINT_PER_CASE:
-                print(f"FAILED {name}: ... and {len(v['failed']) - PRINT_PER_CASE} more "
-                      "(every one in --json and --junit)")
-        for case, r in zip(suite.cases, res.results):
-            if r["error"]:
-                print(r["error"], file=sys.stderr)
-    return 0 if res.passed else 1

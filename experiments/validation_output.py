@@ -6,6 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
+from visualisation.validation import case_figure
+
 from . import validation_figures as reg
 from .validation import SuiteResult, _expand, _fmt
 
@@ -72,7 +74,6 @@ def write_junit(res: SuiteResult, path) -> None:
 def write_report(res: SuiteResult, out_dir) -> Path:
     """report.md and one PNG per case (error over time; per-node figures against the
     thresholds) in out_dir."""
-    from visualisation.validation import case_figure
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     lines = [f"# Validation: {res.suite.name}", "",

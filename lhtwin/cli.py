@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from lighthouse import limits
-from lighthouse.errors import EnvironmentProblem, InputError
+from lighthouse.errors import InputError
 from lighthouse.files import check_folder, check_output, is_special
 from lighthouse.formats import sidecar
 
@@ -603,7 +603,7 @@ def cmd_tracking(a) -> int:
 
 # ---------------------------------------------------------------- validate
 def cmd_validate(a) -> int:
-    from experiments.validation import run_validation
+    from experiments.validate import run_validation
 
     return run_validation(a.suite, junit=a.junit, json_path=a.json, baseline=a.baseline,
                           write_baseline=a.write_baseline, workers=a.workers,

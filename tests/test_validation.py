@@ -13,6 +13,7 @@ from junitparser import Failure, JUnitXml
 
 from experiments import validation as V
 from experiments import validation_output as O
+from experiments.validate import run_validation
 from experiments import validation_suite as S
 from experiments import validation_figures as reg
 from lighthouse.errors import InputError
@@ -148,7 +149,7 @@ def test_write_baseline_refuses_to_overwrite_the_one_it_reads(tmp_path):
     suite = write(tmp_path, TINY)
     (tmp_path / "b.json").write_text('{"format": "lhtwin-validation-baseline", "cases": {}}')
     with pytest.raises(InputError, match="baseline being compared"):
-        V.run_validation(suite, baseline=tmp_path / "b.json", write_baseline=tmp_path / "b.json",
+        run_validation(suite, baseline=tmp_path / "b.json", write_baseline=tmp_path / "b.json",
                          workers=0, quiet=True)
     assert (tmp_path / "b.json").read_text().startswith('{"format"')
 
@@ -161,7 +162,7 @@ def test_serial_and_dask_cluster_give_the_same_figures(tiny, tmp_path):
     suite, res = tiny
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None, silence_logs=logging.ERROR) as lc:
-        code = V.run_validation(suite.path, scheduler=lc.scheduler_address,
+        code = run_validation(suite.path, scheduler=lc.scheduler_address,
                                 json_path=tmp_path / "v.json", quiet=True)
     assert code == 0
     par = json.loads((tmp_path / "v.json").read_text())["cases"]

@@ -5,7 +5,6 @@ reader of it.  If the firmware binding (lighthouse.firmware) offers board_info()
 """
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path

@@ -7,7 +7,6 @@ with rise_ticks/width_ticks exactly as in the record (wrapped, saturated).
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import numpy as np
 
