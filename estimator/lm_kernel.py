@@ -20,7 +20,7 @@ from numba import njit
 
 
 @njit(cache=True, inline="always")
-def _rotor_angle(x0, x1, x2, k, A, t, cph, ctan, ccurve, cgm, cgp):
+def rotor_angle(x0, x1, x2, k, A, t, cph, ctan, ccurve, cgm, cgp):
     """MeasurementModel._fused for one world point and rotor column k: the angle f and its
     gradient in the world (gw0, gw1, gw2)."""
     d0, d1, d2 = x0 - t[k, 0], x1 - t[k, 1], x2 - t[k, 2]
@@ -76,7 +76,7 @@ def _eval(p, R, pd, A, t, cph, ctan, ccurve, cgm, cgp, m, w, up_cone, up_width, 
                 for c6 in range(6):
                     J[row, c6] = 0.0
                 continue
-            f, gw0, gw1, gw2 = _rotor_angle(x0, x1, x2, k, A, t, cph, ctan, ccurve, cgm, cgp)
+            f, gw0, gw1, gw2 = rotor_angle(x0, x1, x2, k, A, t, cph, ctan, ccurve, cgm, cgp)
             e = m[row] - f                                   # wrapped to (-pi, pi]
             e = math.pi - ((math.pi - e) % (2.0 * math.pi))
             r[row] = e * wk
@@ -133,7 +133,7 @@ def predict_with_jacobian_batch(pd, A, t, cph, ctan, ccurve, cgm, cgp, p, R, mas
             for k in range(K):
                 if not mask[n, i * K + k]:
                     continue
-                f, gw0, gw1, gw2 = _rotor_angle(p[n, 0] + q0, p[n, 1] + q1, p[n, 2] + q2, k, A,
+                f, gw0, gw1, gw2 = rotor_angle(p[n, 0] + q0, p[n, 1] + q1, p[n, 2] + q2, k, A,
                                                 t, cph, ctan, ccurve, cgm, cgp)
                 C[n, i, k] = f
                 Jo[n, i, k, 0] = gw0
@@ -155,7 +155,7 @@ def predict_rows(pd, A, t, cph, ctan, ccurve, cgm, cgp, p, R, i_pd, k):
         x0 = p[m, 0] + R[m, 0, 0] * pd[i, 0] + R[m, 0, 1] * pd[i, 1] + R[m, 0, 2] * pd[i, 2]
         x1 = p[m, 1] + R[m, 1, 0] * pd[i, 0] + R[m, 1, 1] * pd[i, 1] + R[m, 1, 2] * pd[i, 2]
         x2 = p[m, 2] + R[m, 2, 0] * pd[i, 0] + R[m, 2, 1] * pd[i, 1] + R[m, 2, 2] * pd[i, 2]
-        out[m] = _rotor_angle(x0, x1, x2, k[m], A, t, cph, ctan, ccurve, cgm, cgp)[0]
+        out[m] = rotor_angle(x0, x1, x2, k[m], A, t, cph, ctan, ccurve, cgm, cgp)[0]
     return out
 
 

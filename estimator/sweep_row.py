@@ -2,8 +2,9 @@
 Jacobian row, for the per-sweep filter (estimator/sweep_filter.py).
 
 The same formula as MeasurementModel._fused (lighthouse.geometry.measured_angles with each
-rotor's calibration), evaluated for a single (photodiode, station, rotor) in scalar code
-compiled with numba, so that a scalar update costs one row, not the whole (P, S, 2) model.
+rotor's calibration), evaluated for a single (photodiode, station, rotor) with the LM
+kernel's compiled rotor angle (estimator/lm_kernel.py rotor_angle), so that a scalar update
+costs one row, not the whole (P, S, 2) model.
 tests/test_tracking.py holds it equal to MeasurementModel.predict_with_jacobian.
 
 Rotor column k = 2 station + rotor (the fused model's order): A[k] is the rotation from the
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from .lm_kernel import rotor_angle
 from .model import MeasurementModel
 
 
@@ -51,30 +53,8 @@ def row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
     q0 = R[0, 0] * pd[i, 0] + R[0, 1] * pd[i, 1] + R[0, 2] * pd[i, 2]    # lever arm R pd
     q1 = R[1, 0] * pd[i, 0] + R[1, 1] * pd[i, 1] + R[1, 2] * pd[i, 2]
     q2 = R[2, 0] * pd[i, 0] + R[2, 1] * pd[i, 1] + R[2, 2] * pd[i, 2]
-    d0 = p[0] + q0 - centre[k, 0]
-    d1 = p[1] + q1 - centre[k, 1]
-    d2 = p[2] + q2 - centre[k, 2]
-    a = A[k, 0, 0] * d0 + A[k, 0, 1] * d1 + A[k, 0, 2] * d2
-    b = A[k, 1, 0] * d0 + A[k, 1, 1] * d1 + A[k, 1, 2] * d2
-    c = A[k, 2, 0] * d0 + A[k, 2, 1] * d1 + A[k, 2, 2] * d2
-    ax = np.arctan2(b, a)
-    ay = np.arctan2(c, a)
-    iab = 1.0 / (a * a + b * b)
-    iac = 1.0 / (a * a + c * c)
-    inv_r = np.sqrt(iab)
-    ut = c * inv_r * tan_tilt[k]
-    phase_g = ax + gibphase[k]
-    f = (ax - np.arcsin(ut)) + gibmag[k] * np.sin(phase_g) - (phase[k] + curve[k] * ay * ay)
-    dasin = 1.0 / np.sqrt(1.0 - ut * ut)
-    k1 = (1.0 + gibmag[k] * np.cos(phase_g)) * iab
-    k2 = -2.0 * curve[k] * ay * iac
-    k3 = dasin * tan_tilt[k] * inv_r
-    k4 = k3 * c * iab
-    g0 = k4 * a - k1 * b - k2 * c
-    g1 = k1 * a + k4 * b
-    g2 = k2 * a - k3
-    for j in range(3):                     # world-frame gradient g A[k]
-        H[j] = g0 * A[k, 0, j] + g1 * A[k, 1, j] + g2 * A[k, 2, j]
+    f, H[0], H[1], H[2] = rotor_angle(p[0] + q0, p[1] + q1, p[2] + q2, k, A, centre, phase,
+                                      tan_tilt, curve, gibmag, gibphase)
     H[3] = q1 * H[2] - q2 * H[1]           # d / d phi: q x g
     H[4] = q2 * H[0] - q0 * H[2]
     H[5] = q0 * H[1] - q1 * H[0]

@@ -690,6 +690,15 @@ def _angle_run_args(s) -> None:
                         "node, else 60); 180 switches it off")
 
 
+def _calibrate_stations_args(s, default_scene: str) -> None:
+    """--calibrate-stations on the experiments that can run with calibrated stations."""
+    s.add_argument("--calibrate-stations", action="store_true",
+                   help="first calibrate the stations in the same room (a simulated 60 s "
+                   "calibration capture) and use them instead of the survey (calibration.json)")
+    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
+                   f"{default_scene})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _MainParser(prog="lhtwin", description=(
         "Digital twin of Lighthouse V1 body tracking: simulate a scene into board-format "
@@ -842,11 +851,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sigma-deg", type=SIGMA_DEG, default=2.5,
                    help="likelihood width per angle, degrees (paper: 2.5)")
     s.add_argument("--out", required=True, help="folder for captures, angles, poses, tables")
-    s.add_argument("--calibrate-stations", action="store_true",
-                   help="first calibrate the stations in the same room (a simulated 60 s "
-                   "calibration capture) and use them instead of the survey (calibration.json)")
-    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
-                   "scenes/calibration_jig.toml)")
+    _calibrate_stations_args(s, "scenes/calibration_jig.toml")
     s.set_defaults(func=cmd_paper)
 
     s = sub.add_parser("calibration", help="the paper experiment with the stations' calibration "
@@ -925,11 +930,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-figures", action="store_true")
     s.add_argument("--rrd", help="rerun recording, one per motion: FILE -> FILE_<motion>.rrd")
     s.add_argument("--usd", help="USD stage, one per motion: FILE -> FILE_<motion>.usda/.usdc")
-    s.add_argument("--calibrate-stations", action="store_true",
-                   help="first calibrate the stations in the same room (a simulated 60 s "
-                   "calibration capture) and use them instead of the survey (calibration.json)")
-    s.add_argument("--calibration-scene", help="the calibration procedure's scene (default: "
-                   "scenes/calibration_room.toml)")
+    _calibrate_stations_args(s, "scenes/calibration_room.toml")
     s.set_defaults(func=cmd_multinode)
 
     s = sub.add_parser("tracking", help="the per-sweep EKF against frame-by-frame MAP "
