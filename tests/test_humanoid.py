@@ -1,5 +1,4 @@
 """The humanoid model (scenes/humanoid.xml) and its motions (scenes/motions/*.toml)."""
-import time
 
 import mujoco
 import numpy as np
@@ -192,19 +191,17 @@ def test_body_poses_match_mujoco_for_nodes(model):
     assert np.allclose(pos[2], data.xpos[ids]) and np.allclose(quat[2], data.xquat[ids])
 
 
-def test_playback_of_60_s_at_120_hz_is_fast(model):
+def test_playback_of_60_s_at_120_hz(model):
+    """A whole minute at the twin's rate plays back to finite poses inside the room (its speed
+    is `lhtwin bench twin`'s to measure, not a test's)."""
     motion = load_motion(MOTIONS_DIR / "gait_in_place.toml")
     times = np.arange(60 * 120) / 120.0
     ids = [model.body(f"node_{n}").id for n in NODES]
-    start = time.perf_counter()
     qpos = motion.qpos(model, times)
-    t_qpos = time.perf_counter() - start
-    start = time.perf_counter()
-    pos, _ = body_poses(model, mujoco.MjData(model), qpos, ids)
-    t_poses = time.perf_counter() - start
-    print(f"60 s at 120 Hz: qpos {t_qpos * 1e3:.1f} ms, body_poses {t_poses * 1e3:.1f} ms")
-    assert np.isfinite(pos).all()
-    assert t_qpos < 0.5 and t_poses < 5.0
+    pos, quat = body_poses(model, mujoco.MjData(model), qpos, ids)
+    assert pos.shape == (len(times), len(NODES), 3) and quat.shape == (len(times), len(NODES), 4)
+    assert np.isfinite(pos).all() and np.all(np.abs(pos) < 5.0)
+    assert np.allclose(np.linalg.norm(quat, axis=-1), 1.0)
 
 
 def write(tmp_path, text):
