@@ -502,14 +502,6 @@ class Gauge:
     def rest1(self):
         return self.rests[0] if self.rests else None
 
-    @property
-    def rest2(self):
-        return self.rests[1] if len(self.rests) > 1 else None
-
-    @property
-    def rest3(self):
-        return self.rests[2] if len(self.rests) > 2 else None
-
 
 def _middle(run) -> int:
     return (run[0] + run[1] - 1) // 2
@@ -609,7 +601,6 @@ def construction_covariance(rig: Rig, node: Node) -> np.ndarray:
                      [len(n.photodiodes) for n in rig.nodes])
     s_mount = float(c.get("node_mount_position_sigma_m", 0.0))
     s_turn = np.radians(float(c.get("node_mount_angle_sigma_deg", 0.0)))
-    P = len(node.photodiodes)
     cov = np.diag(np.repeat(s_pd ** 2, 3))
     owner = np.array([p.name.split("/")[0] for p in node.photodiodes])
     pts = node.positions
@@ -851,11 +842,3 @@ def _unobserved(name: str, cov: np.ndarray) -> list:
                 out.append({"station": name, "what": f"{what} along {axis}",
                             "sigma": s, "unit": "m" if what == "position" else "deg"})
     return out
-
-
-def predicted_angles(obs: Observations, stations: list[Station], rig_pos, rig_rot) -> np.ndarray:
-    """The model's angle for every observation (tests: equal to MeasurementModel.predict)."""
-    model = BundleModel(obs)
-    st_pos = np.array([s.pose.position for s in stations])
-    st_rot = np.array([s.pose.rotation.as_matrix() for s in stations])
-    return model.predict(st_pos, st_rot, rig_pos, rig_rot, jacobian=False) + obs.angle

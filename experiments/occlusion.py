@@ -28,12 +28,12 @@ import numpy as np
 from estimator import MeasurementModel
 from estimator.api import RANK_RTOL
 from lighthouse import config
-from lighthouse.files import atomic_path
 from lighthouse.formats import write_json
 from lighthouse.geometry import SLOT_S, quat_wxyz_to_rotation
 from twin.motion import load_motion, resolve_motion
 from twin.visibility import sweep_visibility
 from visualisation.animation import animation_from_visibility
+from visualisation.png import save_figure
 
 
 @dataclass
@@ -244,9 +244,7 @@ def plot_timeline(res: OcclusionResult, path) -> None:
                         Patch(color=grey, label="< 6 angles")],
                loc="lower center", ncol=4, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.04, 1, 0.97))
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def occlusion_animation(res: OcclusionResult, scene, motion):

@@ -20,9 +20,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
-from lighthouse.files import atomic_path  # noqa: E402
 from lighthouse.geometry import quat_wxyz_to_rotation  # noqa: E402
 from twin.motion import HUMANOID_XML, load_model, load_motion
+from .png import save_figure  # noqa: E402
 
 NODES = ("chest", "thigh_r", "shank_r", "thigh_l", "shank_l")
 BOARD_HALF = (0.025, 0.025, 0.0015)        # humanoid.xml's node boards, m
@@ -67,11 +67,7 @@ def tracking_figure(series: dict, path, title: str = "") -> Path:
     if title:
         fig.suptitle(title, y=0.965, fontsize=10)
     fig.tight_layout(rect=(0, 0, 1, 0.94))
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def _shade(ax, t, blind):
@@ -257,11 +253,7 @@ def body_figure(motion_path, t_s: float, estimated: dict, path, title: str = "",
     if legend_note:
         fig.text(0.5, 0.055, legend_note, ha="center", fontsize=7, wrap=True)
     fig.tight_layout(rect=(0, 0.07, 1, 0.95))
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def multinode_figures(result: dict, out_dir) -> list[Path]:

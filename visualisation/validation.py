@@ -10,6 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from .png import save_figure  # noqa: E402
 
 
 def case_figure(series: dict, bars: dict, path, title: str = "") -> Path:
@@ -50,7 +51,4 @@ def case_figure(series: dict, bars: dict, path, title: str = "") -> Path:
         ax.text(0.5, 0.5, "no per-node thresholds", ha="center", va="center")
     fig.suptitle(title)
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=90)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=90)

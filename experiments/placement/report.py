@@ -26,6 +26,7 @@ from lighthouse.formats import write_json
 from twin.coverage import BodySamples
 from twin.motion import load_motion
 from visualisation.animation import write_outputs
+from visualisation.png import save_figure
 
 from ..fanout import cluster, n_workers
 from ..occlusion import occlusion_animation, occlusion_study, rank_test
@@ -143,8 +144,7 @@ def plot_precision_maps(ev: Evaluator, layouts: dict, path) -> None:
     fig.suptitle("Over the capture volume, the body turned to every heading (free space: no "
                  "occlusion; grey: never determinable)", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    save_figure(fig, path, dpi=100)
 
 
 def plot_progress(h, baseline_score: float, path, optimiser: str) -> None:
@@ -165,8 +165,7 @@ def plot_progress(h, baseline_score: float, path, optimiser: str) -> None:
     ax.set_title(f"{optimiser} search: score of each layout ({int(feasible.sum())} evaluated)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 # ---------------------------------------------------------------- the twin's check
