@@ -8,6 +8,7 @@ data residuals and the prior's residuals (objective.Objective), J analytic (mode
 from __future__ import annotations
 
 import math
+import sys
 from contextlib import contextmanager
 
 import numpy as np
@@ -144,12 +145,7 @@ def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | 
     present (mask (N, P, S, 2) or (N, P S 2)) and leaves 0 elsewhere."""
     backend = backend or BATCH_BACKEND
     if backend == "compiled" and compiled_available() and len(position):
-        n = len(position)
-        c, j = _KERNEL.predict_with_jacobian_batch(
-            *_KERNEL.kernel_args(model), np.ascontiguousarray(position, float),
-            np.ascontiguousarray(rotation, float),
-            np.ascontiguousarray(np.asarray(mask, bool).reshape(n, -1)))
-        return c.reshape(n, model.n_pd, model.n_st, 2), j.reshape(n, model.n_pd, model.n_st, 2, 6)
+        return _KERNEL.predict_with_jacobian_batch(model, position, rotation, mask)
     return model.predict_with_jacobian(position, rotation)
 
 
@@ -158,45 +154,39 @@ def predict_rows(model, position, rotation, i_pd, i_st, i_rot, backend: str | No
     for M poses (M,), compiled unless the backend (default BATCH_BACKEND) is "numpy"."""
     backend = backend or BATCH_BACKEND
     if backend == "compiled" and compiled_available() and len(position):
-        return _KERNEL.predict_rows(*_KERNEL.kernel_args(model),
-                                    np.ascontiguousarray(position, float),
-                                    np.ascontiguousarray(rotation, float),
-                                    np.asarray(i_pd, np.int64),
+        return _KERNEL.predict_rows(model, position, rotation, i_pd,
                                     2 * np.asarray(i_st, np.int64) + np.asarray(i_rot, np.int64))
     return model.predict(position, rotation)[np.arange(len(position)), i_pd, i_st, i_rot]
 
 
 def compiled_available() -> bool:
-    """Whether the compiled kernel (estimator.lm_kernel, numba) can be used."""
+    """Whether the compiled kernel (estimator/lm_core.c through estimator.lm_core) is built.
+    Not built: the numpy path, with a one-line warning on stderr the first time."""
     global _KERNEL
     if _KERNEL is None:
+        from . import lm_core
         try:
-            from . import lm_kernel
-            _KERNEL = lm_kernel
-        except ImportError:            # numba missing: the numpy path
+            lm_core.load()
+            _KERNEL = lm_core
+        except lm_core.LibraryMissing as e:
+            sys.stderr.write(f"warning: {e}; the estimator runs its numpy reference, slower\n")
             _KERNEL = False
     return _KERNEL is not False
 
 
 _KERNEL = None
-_WARM = False
-# "compiled" (estimator.lm_kernel, when numba imports) or "numpy" (the reference): what
+# "compiled" (estimator.lm_core, the C kernel, when built) or "numpy" (the reference): what
 # solve_lm_batch runs.  Set by the caller (the bench, the tests; `using`).
 BATCH_BACKEND = "compiled"
-# Below this many angles a fresh process is faster in numpy: importing numba and loading the
-# cached kernel cost ~0.45 s CPU (measured: numba 0.13-0.25 s, the first call 0.2 s), and the
-# kernel saves ~9 us per angle on the gait and ~16 on the real headset (lhtwin bench estimate).
-COMPILED_MIN_ANGLES = 40_000
 
 
-def choose_backend(n_angles: int) -> str:
-    """The backend for a job of n_angles present angles: "compiled" when the kernel is already
-    loaded in this process or the job is large enough to pay for loading it, else "numpy"."""
-    if BATCH_BACKEND != "compiled":
-        return BATCH_BACKEND
-    if _WARM or n_angles >= COMPILED_MIN_ANGLES:
-        return "compiled" if compiled_available() else "numpy"
-    return "numpy"
+def choose_backend() -> str:
+    """The backend the estimator runs: BATCH_BACKEND, "numpy" where the C kernel is not
+    built.  The C kernel loads in ~1 ms and is faster than numpy at every job size
+    (lhtwin bench estimate), so no job is too small for it."""
+    if BATCH_BACKEND == "compiled" and not compiled_available():
+        return "numpy"
+    return BATCH_BACKEND
 
 
 @contextmanager
@@ -211,23 +201,9 @@ def using(backend: str):
 
 
 def warm_up() -> None:
-    """Load (or compile, the first time on a machine) the compiled kernel on tiny problems."""
-    global _WARM
-    if not compiled_available():
-        return
-    k = _KERNEL
-    z = np.zeros(3)
-    k.solve_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)) * 3.0, z[:2], z[:2],
-                  z[:2], z[:2], z[:2], np.zeros((1, 6)), np.ones((1, 6)), -1.0, 1.0, z, 0.0,
-                  np.zeros((1, 3)), np.eye(3)[None], 2, STEP_TOL, 1e-4, PRED_RTOL, COST_RTOL,
-                  FLOOR_STEP)
-    k.predict_with_jacobian_batch(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)),
-                                  z[:2], z[:2], z[:2], z[:2], z[:2], np.zeros((1, 3)),
-                                  np.eye(3)[None], np.ones((1, 6), bool))
-    k.predict_rows(np.eye(3), np.tile(np.eye(3), (2, 1, 1)), np.ones((2, 3)), z[:2], z[:2],
-                   z[:2], z[:2], z[:2], np.zeros((1, 3)), np.eye(3)[None],
-                   np.zeros(1, np.int64), np.zeros(1, np.int64))
-    _WARM = True
+    """Load the compiled kernel (a dlopen; nothing to compile), so that a timed run does not
+    pay for it."""
+    compiled_available()
 
 
 def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
@@ -237,21 +213,17 @@ def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndar
     measurement with its own lambda).  Returns (position (N, 3), rotation (N, 3, 3),
     cost (N,), iterations (N,), converged (N,)), and the data rms residual (N,) with_rms.
     backend: "compiled" (default BATCH_BACKEND) or "numpy", the reference it is tested equal
-    to (tests/test_lm_kernel.py)."""
+    to (tests/test_lm_core.py)."""
     backend = backend or BATCH_BACKEND
     if backend == "compiled" and compiled_available():
-        k = _KERNEL
-        up_cone, up_width, mean, psig = k.prior_args(bobj.prior)
         n = len(position)
         if n == 0:
             e = np.zeros(0)
             out = (np.zeros((0, 3)), np.zeros((0, 3, 3)), e, np.zeros(0, int), np.zeros(0, bool))
             return out + (e,) if with_rms else out
-        p, R, cost, it, conv, rms = k.solve_batch(
-            *k.kernel_args(bobj.model), np.ascontiguousarray(bobj.m),
-            np.ascontiguousarray(bobj.w), up_cone, up_width, mean, psig,
-            np.ascontiguousarray(position, float), np.ascontiguousarray(rotation, float),
-            int(max_iter), float(step_tol), float(lam0), PRED_RTOL, COST_RTOL, FLOOR_STEP)
+        p, R, cost, it, conv, rms = _KERNEL.solve_batch(
+            bobj.model, bobj.prior, bobj.m, bobj.w, position, rotation, max_iter, step_tol,
+            lam0, PRED_RTOL, COST_RTOL, FLOOR_STEP)
         return (p, R, cost, it, conv, rms) if with_rms else (p, R, cost, it, conv)
     out = solve_lm_batch_numpy(bobj, position, rotation, max_iter=max_iter, step_tol=step_tol,
                                lam0=lam0)

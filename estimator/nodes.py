@@ -112,12 +112,11 @@ def estimate_nodes(groups: dict[str, NodeMeasurements], rig: Rig, stations: list
     per cycle where the node moves within it), when the measurements carry the angle times.
     station_conflicts: {station name: status} (station_identity): every pose with an angle
     from such a station gets that status.
-    The batched LM runs compiled (estimator.lm_kernel) when the job pays for loading it
-    (lm.choose_backend), else in numpy; the two agree within the solver's tolerance."""
+    The batched LM runs compiled (estimator/lm_core.c) where it is built (lm.choose_backend),
+    else in numpy; the two agree within the solver's tolerance."""
     from . import lm
 
-    n_present = sum(int(np.isfinite(g.angles).sum()) for g in groups.values())
-    with lm.using(lm.choose_backend(n_present)):
+    with lm.using(lm.choose_backend()):
         return _estimate_nodes(groups, rig, stations, prior, solver, sigma_deg, calibrated,
                                progress, warm_start, batch, sigma_rad, prior_cone_deg,
                                angle_noise_sigma_rad, stream, checks, intracycle,

@@ -1,0 +1,83 @@
+/* The batched Levenberg-Marquardt of the pose estimator, in C11 (host code).
+ *
+ * The same algorithm as estimator/lm.py's solve_lm_batch_numpy (the reference it is tested
+ * equal to: tests/test_lm_core.py) on the fused calibrated Lighthouse V1 model of
+ * estimator/model.py MeasurementModel._fused (lighthouse/geometry.py measured_angles: phase,
+ * tilt, curve, gibmag/gibphase; the tilt term's argument clipped to [-1, 1] near the rotor
+ * axes), with the prior of estimator/prior.py Prior.residuals_batch.
+ *
+ * Built by setup.py as estimator/_lmcore*.so and opened with ctypes by estimator/lm_core.py.
+ * Arrays in, arrays out: one call per batch of poses.  Every array is C-contiguous float64
+ * (int64 for indices, uint8 for masks).  Any photodiode and station count: work space is
+ * sized per call from the model.
+ */
+#ifndef LM_CORE_H
+#define LM_CORE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#define LM_CORE_VERSION 1
+
+/* Return codes */
+#define LM_OK 0
+#define LM_ENOMEM (-1)     /* work space could not be allocated */
+#define LM_EINDEX (-2)     /* a photodiode or rotor column index out of range */
+#define LM_EARG (-3)       /* an empty model or a bad size */
+
+/* The model's per-rotor constants.  Rotor column k = 2 station + rotor, K = 2 S columns. */
+typedef struct {
+    int64_t n_pd;            /* P photodiodes */
+    int64_t n_col;           /* K rotor columns */
+    const double *pd;        /* (P, 3) photodiode positions, node frame */
+    const double *A;         /* (K, 3, 3) world -> rotor (a, b, c) frame */
+    const double *centre;    /* (K, 3) rotor centre (its station's position), world */
+    const double *phase;     /* (K,) calibration: phase */
+    const double *tan_tilt;  /* (K,) tan(tilt) */
+    const double *curve;     /* (K,) the fused model's signed curve coefficient */
+    const double *gibmag;    /* (K,) */
+    const double *gibphase;  /* (K,) */
+} lm_model_t;
+
+/* Prior.residuals_batch's terms, whitened. */
+typedef struct {
+    double up_cone;          /* upright cone half-angle, rad; < 0: no upright term */
+    double up_width;         /* rad: one "sigma" beyond the cone */
+    double pos_mean[3];      /* m */
+    double pos_sigma;        /* m; <= 0: no position term */
+} lm_prior_t;
+
+/* lm.py's stopping rules (MAX_ITER, STEP_TOL, lam0, PRED_RTOL, COST_RTOL, FLOOR_STEP). */
+typedef struct {
+    int64_t max_iter;
+    double step_tol;
+    double lam0;
+    double pred_rtol;
+    double cost_rtol;
+    double floor_step;
+} lm_options_t;
+
+/* sizeof of the structs above (which: 0 model, 1 prior, 2 options) and, 3, LM_CORE_VERSION:
+ * the ctypes mirrors are checked against these at load. */
+size_t lm_sizeof(unsigned which);
+
+/* solve_lm_batch for N measurements.  m, w (N, M), M = P K: angles (row i K + k: photodiode i,
+ * column k) and weights (1/sigma; 0 where the angle is missing, m there is ignored).
+ * p (N, 3) and R (N, 3, 3): the starts in, the solutions out (R orthonormalised).
+ * Out: cost (N,) 0.5 |r|^2, iters (N,), converged (N,) 0/1, rms (N,) the data rms residual in
+ * units of 1/w at the solution before orthonormalisation.  Returns LM_OK or an error code. */
+int lm_solve_batch(const lm_model_t *model, const lm_prior_t *prior, const lm_options_t *opt,
+                   int64_t n, const double *m, const double *w, double *p, double *R,
+                   double *cost, int64_t *iters, uint8_t *converged, double *rms);
+
+/* MeasurementModel.predict_with_jacobian for N poses where mask (N, M) is nonzero:
+ * C (N, M) angles and J (N, M, 6) d angle / d[position, phi_world]; 0 elsewhere. */
+int lm_predict_with_jacobian_batch(const lm_model_t *model, int64_t n, const double *p,
+                                   const double *R, const uint8_t *mask, double *C, double *J);
+
+/* One angle per pose: out[i] = C(p[i], R[i]) at photodiode pd_index[i], rotor column
+ * col[i].  Returns LM_EINDEX (nothing written past the bad row) on an index out of range. */
+int lm_predict_rows(const lm_model_t *model, int64_t n, const double *p, const double *R,
+                    const int64_t *pd_index, const int64_t *col, double *out);
+
+#endif

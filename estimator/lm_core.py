@@ -1,0 +1,188 @@
+"""ctypes binding of the batched LM in C (estimator/lm_core.c, built as estimator/_lmcore*.so).
+
+The compiled path of estimator/lm.py: solve_batch, predict_with_jacobian_batch and
+predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch.  The
+numpy path (lm.solve_lm_batch_numpy, MeasurementModel.predict_with_jacobian) is the reference
+it is tested equal to (tests/test_lm_core.py).  Loading costs a dlopen (~1 ms), nothing to
+compile.  The struct mirrors are checked against the C sizeof at load, so a layout change in
+lm_core.h not mirrored here fails loudly.
+
+load() raises LibraryMissing (an ImportError) when the library is not built.
+"""
+from __future__ import annotations
+
+import ctypes as ct
+import math
+from pathlib import Path
+
+import numpy as np
+
+_VERSION = 1            # LM_CORE_VERSION of lm_core.h
+_ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
+           -3: "empty model or bad size"}
+
+
+class LibraryMissing(ImportError):
+    pass
+
+
+class _Model(ct.Structure):
+    _fields_ = [("n_pd", ct.c_int64), ("n_col", ct.c_int64)] + \
+        [(f, ct.c_void_p) for f in ("pd", "A", "centre", "phase", "tan_tilt", "curve",
+                                    "gibmag", "gibphase")]
+
+
+class _Prior(ct.Structure):
+    _fields_ = [("up_cone", ct.c_double), ("up_width", ct.c_double),
+                ("pos_mean", ct.c_double * 3), ("pos_sigma", ct.c_double)]
+
+
+class _Options(ct.Structure):
+    _fields_ = [("max_iter", ct.c_int64), ("step_tol", ct.c_double), ("lam0", ct.c_double),
+                ("pred_rtol", ct.c_double), ("cost_rtol", ct.c_double),
+                ("floor_step", ct.c_double)]
+
+
+def _find_library() -> Path:
+    here = Path(__file__).resolve().parent
+    cands = [p for pat in ("_lmcore*.so", "_lmcore*.pyd", "_lmcore*.dylib")
+             for p in here.glob(pat)]
+    if not cands:
+        raise LibraryMissing(
+            f"the batched LM library estimator/_lmcore*.so is missing in {here}: build it with "
+            "`pip install -e . --no-build-isolation` (or `python setup.py build_ext --inplace`) "
+            "at the repository root")
+    return max(cands, key=lambda p: p.stat().st_mtime)
+
+
+_LIB = None
+
+
+def load():
+    """The library, opened and checked once (LibraryMissing if not built, ImportError if its
+    layout differs from the mirrors here)."""
+    global _LIB
+    if _LIB is not None:
+        return _LIB
+    path = _find_library()
+    lib = ct.CDLL(str(path))
+    lib.lm_sizeof.restype = ct.c_size_t
+    lib.lm_sizeof.argtypes = [ct.c_uint]
+    sizes = {"lm_model_t": (lib.lm_sizeof(0), ct.sizeof(_Model)),
+             "lm_prior_t": (lib.lm_sizeof(1), ct.sizeof(_Prior)),
+             "lm_options_t": (lib.lm_sizeof(2), ct.sizeof(_Options))}
+    for name, (c_size, mirror) in sizes.items():
+        if c_size != mirror:
+            raise ImportError(f"{path}: {name} is {c_size} bytes in C, {mirror} in the binding: "
+                              "rebuild with `pip install -e .` or update estimator/lm_core.py")
+    if lib.lm_sizeof(3) != _VERSION:
+        raise ImportError(f"{path}: LM_CORE_VERSION {lib.lm_sizeof(3)}, binding {_VERSION}: "
+                          "rebuild with `pip install -e .`")
+    vp, i64 = ct.c_void_p, ct.c_int64
+    sigs = {
+        "lm_solve_batch": [ct.POINTER(_Model), ct.POINTER(_Prior), ct.POINTER(_Options), i64,
+                           vp, vp, vp, vp, vp, vp, vp, vp],
+        "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
+        "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
+    }
+    for name, args in sigs.items():
+        f = getattr(lib, name)
+        f.restype = ct.c_int
+        f.argtypes = args
+    _LIB = lib
+    return lib
+
+
+def _check(rc: int, what: str) -> None:
+    if rc == -1:
+        raise MemoryError(f"{what}: {_ERRORS[rc]}")
+    if rc == -2:
+        raise IndexError(f"{what}: {_ERRORS[rc]}")
+    if rc != 0:
+        raise ValueError(f"{what}: {_ERRORS.get(rc, f'error {rc}')}")
+
+
+def _f64(a, shape=None) -> np.ndarray:
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    return a if shape is None else a.reshape(shape)
+
+
+def model_args(model) -> _Model:
+    """The model's per-rotor constants as an lm_model_t (cached on the model, with the arrays
+    it points into)."""
+    c = getattr(model, "_lmcore_model", None)
+    if c is None:
+        arrays = (_f64(model.pd), _f64(model._A), _f64(np.repeat(model.st_pos, 2, axis=0)),
+                  _f64(model._c_phase), _f64(model._c_tan), _f64(model._c_curve),
+                  _f64(model._c_gibmag), _f64(model._c_gibphase))
+        s = _Model(model.n_pd, 2 * model.n_st, *(a.ctypes.data for a in arrays))
+        s._keep = arrays                     # the struct points into these
+        model._lmcore_model = c = s
+    return c
+
+
+def prior_args(prior) -> _Prior:
+    up_cone = -1.0 if prior.upright_cone_deg is None else math.radians(prior.upright_cone_deg)
+    up_width = math.radians(prior.upright_width_deg)
+    if prior.position_sigma_m is not None:
+        mean = (0.0, 0.0, 0.0) if prior.position_mean is None else \
+            tuple(float(v) for v in prior.position_mean)
+        return _Prior(up_cone, up_width, (ct.c_double * 3)(*mean), float(prior.position_sigma_m))
+    return _Prior(up_cone, up_width, (ct.c_double * 3)(0.0, 0.0, 0.0), 0.0)
+
+
+def solve_batch(model, prior, m, w, p0, R0, max_iter, step_tol, lam0, pred_rtol, cost_rtol,
+                floor_step):
+    """lm.solve_lm_batch for N measurements: m, w (N, M) angles and weights (1/sigma, 0 where
+    missing), p0 (N, 3), R0 (N, 3, 3).  Returns p, R, cost, iterations, converged, the data rms
+    residual in units of 1/w (the angle when w = 1/sigma)."""
+    lib = load()
+    n = len(p0)
+    M = model.n_pd * 2 * model.n_st
+    m = _f64(m, (n, M))
+    w = _f64(w, (n, M))
+    p = np.array(p0, dtype=np.float64, order="C").reshape(n, 3)
+    R = np.array(R0, dtype=np.float64, order="C").reshape(n, 3, 3)
+    cost, rms = np.empty(n), np.empty(n)
+    iters = np.empty(n, np.int64)
+    conv = np.empty(n, np.uint8)
+    opt = _Options(int(max_iter), float(step_tol), float(lam0), float(pred_rtol),
+                   float(cost_rtol), float(floor_step))
+    _check(lib.lm_solve_batch(model_args(model), prior_args(prior), opt, n, m.ctypes.data,
+                              w.ctypes.data, p.ctypes.data, R.ctypes.data, cost.ctypes.data,
+                              iters.ctypes.data, conv.ctypes.data, rms.ctypes.data),
+           "lm_solve_batch")
+    return p, R, cost, iters, conv.view(bool), rms
+
+
+def predict_with_jacobian_batch(model, position, rotation, mask):
+    """MeasurementModel.predict_with_jacobian for N poses: (C (N, P, S, 2), J (N, P, S, 2, 6)),
+    only where mask (N, P S 2, or any shape of N P S 2 elements) is true (0 elsewhere)."""
+    lib = load()
+    n = len(position)
+    shape = (n, model.n_pd, model.n_st, 2)
+    p = _f64(position, (n, 3))
+    R = _f64(rotation, (n, 3, 3))
+    mk = np.ascontiguousarray(np.asarray(mask, bool).reshape(shape))
+    C = np.empty(shape)
+    J = np.empty(shape + (6,))
+    _check(lib.lm_predict_with_jacobian_batch(model_args(model), n, p.ctypes.data,
+                                              R.ctypes.data, mk.ctypes.data, C.ctypes.data,
+                                              J.ctypes.data), "lm_predict_with_jacobian_batch")
+    return C, J
+
+
+def predict_rows(model, position, rotation, i_pd, column):
+    """One angle per pose: C(position[m], rotation[m]) at photodiode i_pd[m], rotor column
+    column[m] = 2 station + rotor (M,).  IndexError on an index out of range."""
+    lib = load()
+    n = len(position)
+    p = _f64(position, (n, 3))
+    R = _f64(rotation, (n, 3, 3))
+    i = np.ascontiguousarray(i_pd, np.int64).reshape(n)
+    k = np.ascontiguousarray(column, np.int64).reshape(n)
+    out = np.empty(n)
+    _check(lib.lm_predict_rows(model_args(model), n, p.ctypes.data, R.ctypes.data,
+                               i.ctypes.data, k.ctypes.data, out.ctypes.data),
+           "lm_predict_rows")
+    return out
