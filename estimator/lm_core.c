@@ -39,10 +39,12 @@ static double mod_floor(double x, double y)
     return r;
 }
 
-/* lighthouse.geometry.wrap_angle: to (-pi, pi]. */
+/* lighthouse.geometry.wrap_angle: to (-pi, pi].  pi - a already in [0, 2 pi) is its own
+ * remainder (fmod returns it exactly), so the common case skips fmod bit for bit. */
 static double wrap_angle(double a)
 {
-    return PI - mod_floor(PI - a, 2.0 * PI);
+    const double x = PI - a;
+    return PI - (x >= 0.0 && x < 2.0 * PI ? x : mod_floor(x, 2.0 * PI));
 }
 
 /* MeasurementModel._fused for the world point x and rotor column k: the angle, and its

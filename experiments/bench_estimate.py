@@ -75,10 +75,10 @@ def _nm_baseline(groups, rig, stations, noise):
 
 
 def _run(groups, rig, stations, seconds, noise):
-    """The compiled LM (estimator.lm_kernel) and, in the same run, the numpy reference
+    """The compiled LM (estimator/lm_core.c) and, in the same run, the numpy reference
     (us_per_pose_numpy, numpy_ok_fraction, max_position_difference_m over poses ok in both).
-    The compiled kernel's first call is made before the clock starts (numba's cache load is
-    a start-up cost, measured by the command line's time, not here)."""
+    The C library is loaded before the clock starts (a start-up cost, ~1 ms, measured by the
+    command line's time, not here)."""
 
     def run(backend):
         old, lm.BATCH_BACKEND = lm.BATCH_BACKEND, backend
