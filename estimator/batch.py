@@ -42,7 +42,7 @@ JUMP_SLACK_M = 0.02        # plus this, and 5 of the poses' own position sigmas
 JUMP_WINDOW_S = 0.25       # neighbours farther apart in time say nothing
 WARM_MAX_GAP_S = 0.2       # a pose this far away in time still starts its neighbour's solve
 WARM_ROUNDS = 12
-WARM_ANCHOR_EVERY = 8      # a run with no solved neighbour: explore 1 in 8, warm-start the rest
+WARM_ANCHOR_EVERY = 32     # a run with no solved neighbour: explore 1 in 32, warm-start the rest
 # A warm start finds one minimum and cannot see others: only for measurements this many angles
 # beyond the 6 unknowns (an exactly determined one-station fit has up to 4 exact solutions).
 WARM_MIN_REDUNDANCY = 2

@@ -67,10 +67,11 @@ class DeclaredErrors:
 
 
 def error_jacobians(model: MeasurementModel, position, rotation, mask):
-    """For N fits, per photodiode p and angle slot k = (station, rotor): the data Jacobian
-    J (N, P, K, 6) (zero where an angle is missing), its sensitivity to each station's pose
-    error Js (N, P, K, S, 6) [position 3, orientation 3] and to the photodiode's own position
-    Jb (N, P, K, 3); K = 2 S."""
+    """For N fits, per photodiode p, station s and rotor: the data Jacobian J (N, P, S, 2, 6)
+    (zero where an angle is missing), its sensitivity to the pose error of the angle's own
+    station Js (N, P, S, 2, 6) [position 3, orientation 3] (an angle does not depend on the
+    other stations) and to the photodiode's own position Jb (N, P, S, 2, 3); and the mask as
+    (N, P, S, 2) floats."""
     position = np.asarray(position, float)
     rotation = np.asarray(rotation, float)
     N, P, S = len(position), model.n_pd, model.n_st
@@ -80,15 +81,12 @@ def error_jacobians(model: MeasurementModel, position, rotation, mask):
     g = j[..., :3]                                                    # d angle / d point (world)
     x = model.world_points(position, rotation)                        # (N, P, 3)
     v = x[:, :, None, :] - model.st_pos[None, None]                   # (N, P, S, 3)
-    js = np.zeros((N, P, S, 2, S, 6))
-    idx = np.arange(S)
-    js[:, :, idx, :, idx, :3] = np.moveaxis(-g, 2, 0)
-    # station rotated by dphi (world): point in its frame R_s^T exp(-dphi)(x - s) -> g x v
-    js[:, :, idx, :, idx, 3:] = np.moveaxis(np.cross(g, v[:, :, :, None, :]), 2, 0)
-    jb = np.einsum("npski,nij->npskj", g, rotation)                 # d / d body position
-    K = 2 * S
-    return j.reshape(N, P, K, 6), js.reshape(N, P, K, S * 6), jb.reshape(N, P, K, 3), \
-        w.reshape(N, P * K)
+    # station moved by e (world): the point moves by -e in its frame; station rotated by dphi
+    # (world): the point in its frame is R_s^T exp(-dphi)(x - s), which moves the angle by
+    # (g x v) . dphi
+    js = np.concatenate([-g, np.cross(g, v[:, :, :, None, :])], axis=-1)
+    jb = g @ rotation[:, None, None]                                  # d / d body position
+    return j, js, jb, w
 
 
 def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotation, mask,
@@ -100,41 +98,44 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
     6x6 products: with G = J^T J / sa2, A = G + prior, X = A^-1 J^T E / sa2 (E: the error
     sources' columns, each of unit variance),
       tr(M M^T) = n - 2 tr(A^-1 G) + tr(A^-1 G A^-1 G),   |M E|^2 = |E|^2 - 2 tr(X^T J^T E)
-      + sa2 tr(X^T G X),   covariance = A^-1 G A^-1 + X X^T   (M = I - J J+)."""
+      + sa2 tr(X^T G X),   covariance = A^-1 G A^-1 + X X^T   (M = I - J J+).
+    The sources: each station's pose (6 columns, its own angles only), each photodiode's
+    position (3, its own angles only), each station rotor's offset (1)."""
     j, js, jb, w = error_jacobians(model, position, rotation, mask)
-    N = len(w)
+    N, P, S = j.shape[:3]
     sa2 = errors.angle_sigma_rad ** 2
     sp = np.asarray(errors.station_position_sigma_m, float)
     so = np.asarray(errors.station_orientation_sigma_rad, float)
     scale = np.concatenate([np.repeat(sp[:, None], 3, 1), np.repeat(so[:, None], 3, 1)],
-                           axis=1).reshape(-1)                      # (S*6,)
-    es = js * scale                                                   # (N, P, K, S*6)
-    G = np.einsum("npki,npkj->nij", j, j) / sa2
+                           axis=1)                                    # (S, 6)
+    es = js * scale[:, None, :]                                       # (N, P, S, 2, 6)
+    jt = np.swapaxes(j, -1, -2)                                       # (N, P, S, 6, 2)
+    jr = j.reshape(N, -1, 6)
+    G = np.swapaxes(jr, 1, 2) @ jr / sa2
     A = G if prior_hessian is None else G + prior_hessian
     Ai = np.linalg.pinv(A, hermitian=True)          # A is symmetric: eigh, not an SVD
-    jte = np.einsum("npki,npkq->niq", j, es)                         # (N, 6, S*6)
-    e2 = np.einsum("npkq,npkq->n", es, es)
+    # station columns: sum over photodiodes of each (6, 2) @ (2, 6) block, station by station
+    blocks = [(jt @ es).sum(axis=1)]                                  # (N, S, 6, 6)
+    blocks[0] = np.moveaxis(blocks[0], 1, 2).reshape(N, 6, S * 6)
+    e2 = (es * es).sum(axis=(1, 2, 3, 4))
     spd = errors.photodiode_position_sigma_m
     if spd > 0:                                       # each photodiode's own 3 columns
-        eb = jb * spd
-        jte = np.concatenate([jte, np.einsum("npki,npkq->nipq", j, eb).reshape(N, 6, -1)],
-                             axis=2)
-        e2 = e2 + np.einsum("npkq,npkq->n", eb, eb)
+        eb = (jb * spd).reshape(N, P, S * 2, 3)
+        jtb = np.swapaxes(j.reshape(N, P, S * 2, 6), -1, -2) @ eb    # (N, P, 6, 3)
+        blocks.append(np.moveaxis(jtb, 1, 2).reshape(N, 6, P * 3))
+        e2 = e2 + (eb * eb).sum(axis=(1, 2, 3))
     if any(errors.rotor_offset_rad):                  # one column per station and rotor
-        eo = np.zeros(w.shape + (len(errors.rotor_offset_rad),))
-        P = j.shape[1]
-        slot = np.tile(np.arange(j.shape[2]), P)                    # (P*K,) station-rotor
-        eo[:, np.arange(P * j.shape[2]), slot] = np.asarray(errors.rotor_offset_rad)[slot]
-        eo = eo * w[..., None]
-        jte = np.concatenate([jte, np.einsum("nmi,nmq->niq", j.reshape(N, -1, 6), eo)], axis=2)
-        e2 = e2 + np.einsum("nmq,nmq->n", eo, eo)
+        off = np.asarray(errors.rotor_offset_rad, float).reshape(S, 2)
+        blocks.append((jt * off[:, None, :]).sum(axis=1).transpose(0, 2, 1, 3).reshape(N, 6, -1))
+        e2 = e2 + (w * off * off).sum(axis=(1, 2, 3))
+    jte = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
     X = Ai @ jte / sa2                                                # (N, 6, q)
     AG = Ai @ G
-    n_present = w.sum(axis=1)
+    n_present = w.sum(axis=(1, 2, 3))
     trmm = n_present - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
-    me2 = e2 - 2 * np.einsum("niq,niq->n", X, jte) + sa2 * np.einsum("niq,nij,njq->n", X, G, X)
+    me2 = e2 - 2 * np.einsum("niq,niq->n", X, jte) + sa2 * np.einsum("niq,niq->n", X, G @ X)
     exp2 = np.maximum(sa2 * trmm + me2, 0.0)
-    cov = AG @ Ai + X @ X.transpose(0, 2, 1)
+    cov = AG @ Ai + X @ np.swapaxes(X, 1, 2)
     expected = np.sqrt(exp2 / np.maximum(n_present, 1))
     floor = TICK_ANGLE_SD_RAD   # a residual at the decoder's rounding is consistent anyhow
     ok = np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected, floor)

@@ -341,3 +341,50 @@ def test_no_calibration_declares_what_it_leaves_out(capture):
     c = _statuses(capture, capture / "s.angles.csv", "--no-calibration")
     assert "inconsistent" not in c, c
     assert c["ok"] < 0.5 * sum(c.values()), c
+
+
+def test_declared_errors_match_monte_carlo():
+    """consistency(): the expected rms residual and the pose covariance are what fits of
+    angles drawn with the declared errors really give (stations off by their survey sigma,
+    photodiodes off by their placement tolerance, angle noise), at the jig's pose."""
+    from estimator.bench import jig_truth
+    from estimator.consistency import consistency
+    from estimator.lm import BatchObjective, solve_lm_batch
+    from estimator.rotations import exp_so3, log_so3
+    from lighthouse.geometry import measured_angles
+
+    model, poses, _ = jig_truth()
+    _, p_true, r_true = poses[0]
+    errors = DeclaredErrors(65e-6, (4e-3,) * model.n_st, (np.radians(0.15),) * model.n_st,
+                            2e-4)
+    rng = np.random.default_rng(7)
+    n = 400
+    cal = model.cal
+    angles = np.empty((n,) + model.shape)
+    for k in range(n):
+        pd = model.pd + rng.normal(0.0, errors.photodiode_position_sigma_m, model.pd.shape)
+        x = p_true + pd @ r_true.T                                    # (P, 3) world
+        for s in range(model.n_st):
+            pos = model.st_pos[s] + rng.normal(0.0, errors.station_position_sigma_m[s], 3)
+            rot = exp_so3(rng.normal(0.0, errors.station_orientation_sigma_rad[s], 3)) @ \
+                model.st_rot[s]
+            ps = (x - pos) @ rot
+            c = None if cal is None else type(cal)(**{f: np.asarray(getattr(cal, f))[:, s]
+                                                     for f in cal.FIELDS})
+            angles[k, :, s] = measured_angles(ps, c)
+    angles += rng.normal(0.0, errors.angle_sigma_rad, angles.shape)
+    bobj = BatchObjective(model, angles, 0.0436, Prior.none())
+    p, R, _, _, conv, rms = solve_lm_batch(bobj, np.tile(p_true, (n, 1)),
+                                           np.tile(r_true, (n, 1, 1)), with_rms=True)
+    assert conv.all()
+    err = np.hstack([p - p_true, np.array([log_so3(r @ r_true.T) for r in R])])
+    expected, ok, cov = consistency(model, errors, p_true[None], r_true[None],
+                                    ~np.isnan(angles[:1]), [0.0])
+    ratio_rms = np.sqrt(np.mean(rms ** 2)) / expected[0]
+    assert 0.85 < ratio_rms < 1.15, ratio_rms
+    sample = np.cov(err.T)
+    ratio_sd = np.sqrt(np.diag(sample) / np.diag(cov[0]))
+    assert np.all((ratio_sd > 0.8) & (ratio_sd < 1.2)), ratio_sd
+    # and the test passes what the declared errors make, so an ok pose is not refused
+    _, ok_all, _ = consistency(model, errors, p, R, ~np.isnan(angles), rms)
+    assert ok_all.mean() > 0.99
