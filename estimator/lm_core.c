@@ -48,7 +48,7 @@ static double wrap_angle(double a)
 }
 
 /* MeasurementModel._fused for the world point x and rotor column k: the angle, and its
- * gradient in the world gw (3,). */
+ * gradient in the world gw (3,) unless gw is NULL. */
 static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, double gw[3])
 {
     const double *A = md->A + 9 * k, *t = md->centre + 3 * k;
@@ -69,6 +69,8 @@ static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, do
     const double tilt = asin(ut);
     const double phase_g = ax + md->gibphase[k];
     const double f = (ax - tilt) + cgm * sin(phase_g) - (md->phase[k] + ccurve * ay * ay);
+    if (!gw)
+        return f;
     const double one_m = 1.0 - ut * ut;
     const double dasin = one_m > 0.0 ? 1.0 / sqrt(one_m) : 0.0;
     const double k1 = (1.0 + cgm * cos(phase_g)) * iab;   /* f_ax / (a^2 + b^2) */
@@ -84,12 +86,17 @@ static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, do
     return f;
 }
 
-/* q = R pd_i (the lever arm in the world). */
-static void lever(const double R[9], const double *pd, double q[3])
+/* Photodiode i at (p, R): its lever arm q = R pd_i and world point x = p + q. */
+static void world_point(const lm_model_t *md, const double p[3], const double R[9], int64_t i,
+                        double q[3], double x[3])
 {
+    const double *pd = md->pd + 3 * i;
     q[0] = R[0] * pd[0] + R[1] * pd[1] + R[2] * pd[2];
     q[1] = R[3] * pd[0] + R[4] * pd[1] + R[5] * pd[2];
     q[2] = R[6] * pd[0] + R[7] * pd[1] + R[8] * pd[2];
+    x[0] = p[0] + q[0];
+    x[1] = p[1] + q[1];
+    x[2] = p[2] + q[2];
 }
 
 /* The angle of photodiode i on column k at (p, R) and its Jacobian row jr (6,) with respect
@@ -98,10 +105,7 @@ static double angle_row(const lm_model_t *md, const double p[3], const double R[
                         int64_t k, double jr[6])
 {
     double q[3], x[3], gw[3];
-    lever(R, md->pd + 3 * i, q);
-    x[0] = p[0] + q[0];
-    x[1] = p[1] + q[1];
-    x[2] = p[2] + q[2];
+    world_point(md, p, R, i, q, x);
     const double f = rotor_angle(md, x, k, gw);
     jr[0] = gw[0];
     jr[1] = gw[1];
@@ -415,11 +419,12 @@ int lm_predict_rows(const lm_model_t *md, int64_t n, const double *p, const doub
 {
     if (!model_ok(md) || n < 0)
         return LM_EARG;
-    double jr[6];
     for (int64_t s = 0; s < n; s++) {
         if (pd_index[s] < 0 || pd_index[s] >= md->n_pd || col[s] < 0 || col[s] >= md->n_col)
             return LM_EINDEX;
-        out[s] = angle_row(md, p + 3 * s, R + 9 * s, pd_index[s], col[s], jr);
+        double q[3], x[3];
+        world_point(md, p + 3 * s, R + 9 * s, pd_index[s], q, x);
+        out[s] = rotor_angle(md, x, col[s], NULL);
     }
     return LM_OK;
 }
