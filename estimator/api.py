@@ -193,6 +193,14 @@ def _fill(est: PoseEstimate, obj: Objective, res, model: MeasurementModel):
     est.rms_residual_rad = obj.rms_residual(res.position, res.rotation)
 
 
+def _mirror_ambiguous(model, angles, res, rms, prior, sigma) -> bool:
+    """batch.mirror_ambiguous for one fit (a warm start cannot see a one-station mirror)."""
+    from .batch import mirror_ambiguous
+
+    return bool(mirror_ambiguous(model, angles[None], np.asarray(res.position, float)[None],
+                                 np.asarray(res.rotation, float)[None], [rms], prior, sigma)[0])
+
+
 def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str = DEFAULT_SOLVER,
              sigma: float = SIGMA_PAPER, prior: Prior | None = DEFAULT_PRIOR, x0=None,
              covariance: bool = True, errors=None, checks: bool = True) -> PoseEstimate:
@@ -227,8 +235,11 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
     if x0 is not None:
         p, R = _pose_from_x0(x0)
         res = _run(obj, solver, p, R)
-        if obj.rms_residual(res.position, res.rotation) > RESTART_RMS_RAD:
+        rms = obj.rms_residual(res.position, res.rotation)
+        if rms > RESTART_RMS_RAD:
             res = None                      # lost the track: start cold
+        elif _mirror_ambiguous(model, angles, res, rms, prior, sigma):
+            res = None                      # a one-station fit with a mirror: explored cold
         else:
             est.note = "warm start"
     if res is None:

@@ -7,7 +7,8 @@ The single-measurement pipeline (api.estimate, docs/estimator.md), vectorised:
    pose of the same node at most WARM_MAX_GAP_S away, in rounds (a pose accepted in one round
    warm-starts its neighbours in the next).  A warm result is kept only if it converged, its
    residual is consistent with the declared errors (consistency.py), it is physically
-   plausible and inside the prior; otherwise
+   plausible and inside the prior, and, seen by one station alone, its mirror pose through
+   that station's line of sight is no minimum as good (mirror_ambiguous); otherwise
 3. the multi-start exploration (api.explore, all measurements' starts in one batched LM),
    with the same clustering and ambiguity rules, and the final solve from the best minimum;
 4. rank test, residual consistency test and covariance on stacked matrices.
@@ -28,7 +29,7 @@ from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANG
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
                           rotation_sd_deg, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
-from .lm import BatchObjective, solve_lm_batch
+from .lm import BatchObjective, _exp_so3_batch, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
@@ -80,6 +81,55 @@ def _distinct_matrix(p, R) -> np.ndarray:
     tr = np.einsum("aij,bij->ab", R, R)                              # trace(R_a R_b^T)
     ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
     return (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)
+
+
+def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, prior: Prior,
+                     sigma: float) -> np.ndarray:
+    """(N,) True where a fit (p, R) to angles from one station alone has a second minimum
+    that fits as well: the pose mirrored through the station's line of sight.
+
+    A flat or small array seen by one station has two poses that explain its rays (the plane's
+    normal reflected about the line of sight: Oberkampf, DeMenthon & Davis 1996, "Iterative
+    pose estimation using coplanar feature points"; Schweighofer & Pinz 2006, "Robust pose
+    estimation from a planar target").  A warm start lands in one of them and cannot see the
+    other; this starts LM from the mirrored pose (about the seen photodiodes' centroid, their
+    mean normal reflected) and reports whether it ends in a distinct, plausible minimum inside
+    the prior whose rms is within AMBIGUITY_RMS_RAD of the fit's, as explore would count it.
+    Fits with angles from two or more stations are never mirror-ambiguous here."""
+    n = len(p)
+    out = np.zeros(n, bool)
+    present = ~np.isnan(angles)
+    per_station = present.any(axis=(1, 3))                           # (N, S)
+    one = np.flatnonzero(per_station.sum(axis=1) == 1)
+    if not one.size:
+        return out
+    s = per_station[one].argmax(axis=1)
+    w = present[one].any(axis=(2, 3)).astype(float)                 # (n, P) photodiodes seen
+    c_body = (w @ model.pd) / w.sum(axis=1, keepdims=True)
+    n_body = w @ model.node.normals
+    c = p[one] + (R[one] @ c_body[..., None])[..., 0]
+    v = model.st_pos[s] - c
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    nw = (R[one] @ n_body[..., None])[..., 0]
+    size = np.linalg.norm(nw, axis=1)
+    ok = size > 1e-9                                  # photodiodes with no common facing
+    nw = nw / np.where(ok, size, 1.0)[:, None]
+    axis = np.cross(nw, v)
+    sin = np.linalg.norm(axis, axis=1)
+    turn = 2.0 * np.arctan2(sin, np.einsum("ni,ni->n", nw, v))
+    phi = axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * turn[:, None]
+    Rf = _exp_so3_batch(phi) @ R[one]
+    pf = c - (Rf @ c_body[..., None])[..., 0]
+    pm, rm, _, _, cv, rms_m = _solve(model, angles[one], pf, Rf, sigma, Prior.none(),
+                                     EXPLORE_MAX_ITER)
+    dp = np.linalg.norm(pm - p[one], axis=1)
+    tr = np.einsum("nij,nij->n", rm, R[one])
+    dang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+    distinct = (dp > DISTINCT_POSITION_M) | (dang > DISTINCT_ANGLE_RAD)
+    fits = rms_m ** 2 - np.asarray(rms, float)[one] ** 2 < AMBIGUITY_RMS_RAD ** 2
+    out[one] = ok & cv & distinct & fits & plausible_batch(model, angles[one], pm, rm) & \
+        (_prior_nll(prior, pm, rm) < AMBIGUITY_NATS)
+    return out
 
 
 def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sigma: float):
@@ -242,6 +292,13 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
                 (_prior_nll(prior, p, R) < AMBIGUITY_NATS) & \
                 (rotation_sd_deg(cv6) <= MAX_ROTATION_SD_DEG)
+            # a one-station fit with a mirror minimum: explored, where the ambiguity is counted
+            mirror = np.zeros(len(use), bool)
+            mirror[acc] = mirror_ambiguous(model, angles[use[acc]], p[acc], R[acc], rms[acc],
+                                           prior, sigma)
+            acc &= ~mirror
+            cold = np.union1d(cold, use[mirror])
+            todo = np.setdiff1d(todo, use[mirror])
             idx = use[acc]
             P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
             for i in idx:
@@ -351,4 +408,5 @@ def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -
     return int(bad.sum())
 
 
-__all__ = ["flag_jumps", "estimate_batch", "explore_batch", "plausible_batch", "RANK_RTOL"]
+__all__ = ["flag_jumps", "estimate_batch", "explore_batch", "mirror_ambiguous", "plausible_batch",
+           "RANK_RTOL"]

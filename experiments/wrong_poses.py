@@ -1,6 +1,6 @@
 """Never confidently wrong, per motion: how many `ok` poses are far from the truth.
 
-`python3 -m experiments.wrong_poses [SECONDS] [--json FILE]` simulates each body motion of
+`python3 -m experiments.wrong_poses [SECONDS] [--rig RIG] [--json FILE]` simulates each body motion of
 scenes/motions/ on the two-station humanoid with the default error sources, decodes it with
 the firmware's decoder and estimates it as `lhtwin estimate` does (angle noise from the
 capture, station and rig uncertainty as declared), then counts the ok poses more than
@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -62,8 +63,13 @@ def wrong_poses(poses: PoseTable, truth: TruthTrack) -> dict:
             "wrong_fraction": tot_bad / tot_ok if tot_ok else None, "nodes": out}
 
 
-def check_motion(motion: str, seconds: float = 10.0, seed: int = 0, out_dir=None) -> dict:
+def check_motion(motion: str, seconds: float = 10.0, seed: int = 0, out_dir=None,
+                 rig=None) -> dict:
+    """One motion on the two-station humanoid; rig: a rig file carried instead of the scene's
+    (e.g. scenes/rigs/humanoid_5decks.toml, four-photodiode decks at the same body sites)."""
     scene = with_motion(config.load_scene(SCENE), SCENE.parent / "motions" / f"{motion}.toml")
+    if rig is not None:
+        scene = replace(scene, rig=config.load_rig(rig))
     with tempfile.TemporaryDirectory() as d:
         cap, dec, truth, sim, _ = capture_and_decode(scene, seconds, seed, out_dir or d, motion)
     stations, _ = stations_with_ootx(cap.stations, dec.ootx)
@@ -83,11 +89,12 @@ def main(argv=None) -> int:
     ap.add_argument("seconds", nargs="?", type=float, default=10.0)
     ap.add_argument("--motions", nargs="*", default=list(MOTIONS))
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rig", help="a rig file carried instead of the scene's (same body sites)")
     ap.add_argument("--json")
     a = ap.parse_args(argv)
     results = []
     for m in a.motions:
-        r = check_motion(m, a.seconds, a.seed)
+        r = check_motion(m, a.seconds, a.seed, rig=a.rig)
         results.append(r)
         frac = r["wrong_fraction"]
         print(f"{m:16s} {r['ok']:5d} ok of {r['poses']:5d}; wrong {r['wrong']:3d} "

@@ -388,3 +388,58 @@ def test_declared_errors_match_monte_carlo():
     # and the test passes what the declared errors make, so an ok pose is not refused
     _, ok_all, _ = consistency(model, errors, p, R, ~np.isnan(angles), rms)
     assert ok_all.mean() > 0.99
+
+
+DECKS = ROOT / "scenes" / "rigs" / "humanoid_5decks.toml"
+
+
+def test_flat_decks_on_a_walking_body_give_no_wrong_ok_pose():
+    """Four-photodiode flat decks (the Crazyflie deck's geometry) seen by one station have a
+    mirror pose; warm starts on the stream must not pick one silently (before the mirror
+    check: 10 of 456 ok poses 95-113 deg off in these 4 s)."""
+    from experiments.wrong_poses import check_motion
+
+    r = check_motion("gait_in_place", 4.0, 0, rig=DECKS)
+    assert r["ok"] > 300
+    assert r["wrong"] == 0, r["nodes"]
+    assert r["statuses"].get("ambiguous", 0) > 0
+
+
+def _deck_one_station():
+    """(model, angles, p, R) of a deck tilted 40 deg, seen by the first station alone."""
+    from lighthouse.geometry import measured_angles
+    from estimator.rotations import exp_so3
+
+    rig = config.load_rig(DECKS)
+    sc = config.load_scene(SCENE)
+    model = MeasurementModel(rig.node("chest"), sc.stations)
+    p = model.st_pos[0] + model.st_rot[0][:, 0] * 2.5
+    R = exp_so3(np.radians([40.0, 10.0, 25.0]))
+    x = p + model.pd @ R.T
+    angles = np.full(model.shape, np.nan)
+    c = None if model.cal is None else type(model.cal)(
+        **{f: np.asarray(getattr(model.cal, f))[:, 0] for f in model.cal.FIELDS})
+    angles[:, 0] = measured_angles((x - model.st_pos[0]) @ model.st_rot[0], c)
+    return model, angles, p, R
+
+
+def test_a_one_station_deck_fit_has_its_mirror_found():
+    from estimator.api import SIGMA_PAPER
+    from estimator.batch import mirror_ambiguous
+
+    model, angles, p, R = _deck_one_station()
+    none = Prior.none()
+    assert mirror_ambiguous(model, angles[None], p[None], R[None], [0.0], none, SIGMA_PAPER)[0]
+    # the same deck seen by both stations: no mirror
+    from lighthouse.geometry import measured_angles
+    x = p + model.pd @ R.T
+    both = angles.copy()
+    c = None if model.cal is None else type(model.cal)(
+        **{f: np.asarray(getattr(model.cal, f))[:, 1] for f in model.cal.FIELDS})
+    both[:, 1] = measured_angles((x - model.st_pos[1]) @ model.st_rot[1], c)
+    assert not mirror_ambiguous(model, both[None], p[None], R[None], [0.0], none,
+                                SIGMA_PAPER)[0]
+    # the single-measurement path: a warm start at the truth is not taken as the answer
+    est = estimate(Measurement("chest", 0, 0.0, angles), model, prior=none,
+                   x0=(p, R), errors=DeclaredErrors.of(model))
+    assert est.status.startswith("ambiguous"), est.status
