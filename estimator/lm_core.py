@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes as ct
 import math
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -107,17 +108,22 @@ def _f64(a, shape=None) -> np.ndarray:
     return a if shape is None else a.reshape(shape)
 
 
+# model -> its lm_model_t, kept beside the model rather than on it: a struct of pointers
+# cannot be pickled, and models travel to Dask workers
+_MODELS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def model_args(model) -> _Model:
-    """The model's per-rotor constants as an lm_model_t (cached on the model, with the arrays
-    it points into)."""
-    c = getattr(model, "_lmcore_model", None)
+    """The model's per-rotor constants as an lm_model_t (cached per model, with the arrays it
+    points into)."""
+    c = _MODELS.get(model)
     if c is None:
         arrays = (_f64(model.pd), _f64(model._A), _f64(np.repeat(model.st_pos, 2, axis=0)),
                   _f64(model._c_phase), _f64(model._c_tan), _f64(model._c_curve),
                   _f64(model._c_gibmag), _f64(model._c_gibphase))
-        s = _Model(model.n_pd, 2 * model.n_st, *(a.ctypes.data for a in arrays))
-        s._keep = arrays                     # the struct points into these
-        model._lmcore_model = c = s
+        c = _Model(model.n_pd, 2 * model.n_st, *(a.ctypes.data for a in arrays))
+        c._keep = arrays                     # the struct points into these
+        _MODELS[model] = c
     return c
 
 

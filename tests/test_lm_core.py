@@ -229,3 +229,16 @@ def test_missing_library_falls_back_to_numpy_with_one_warning(monkeypatch, capsy
     ang, p0, r0 = _problem(model, poses, rng, n=5, missing=0.0)
     out = solve_lm_batch(BatchObjective(model, ang, 65e-6, Prior.none()), p0, r0)
     assert out[4].all()
+
+
+def test_model_still_pickles_after_a_compiled_call():
+    # models travel to Dask workers: the kernel's view of one (a struct of pointers) must not
+    # ride along
+    import pickle
+    model, poses, _ = jig_truth()
+    p, R = np.array([poses[0][1]]), np.array([poses[0][2]])
+    mask = np.ones((1,) + model.shape, bool)
+    c, _ = lm.predict_with_jacobian_batch(model, p, R, mask, backend="compiled")
+    copy = pickle.loads(pickle.dumps(model))
+    c2, _ = lm.predict_with_jacobian_batch(copy, p, R, mask, backend="compiled")
+    assert (c == c2).all()
