@@ -92,3 +92,18 @@ def test_humanoid_motion_plugs_in():
     assert res.node_truth.positions.shape == (61, 1, 3)
     assert np.ptp(res.node_truth.positions[:, 0, 2]) > 0      # it moves
     assert len(res.pulses) > 0
+
+
+def test_a_looped_walk_stops_drifting_at_its_duration():
+    """walk_across (1.2 m/s for 3.5 s, looped gait): a 20 s run stays where the walk ended
+    instead of leaving the room (its truth once went past the readers' 20 m range)."""
+    import mujoco
+    from twin.motion import load_motion
+
+    root = Path(__file__).resolve().parent.parent
+    m = load_motion(root / "scenes" / "motions" / "walk_across.toml")
+    model = mujoco.MjModel.from_xml_path(str(root / "scenes" / "humanoid.xml"))
+    q = m.qpos(model, np.array([0.0, 3.5, 10.0, 20.0]))
+    x = q[:, 0]
+    assert x[1] - x[0] == pytest.approx(1.2 * 3.5, abs=0.1)
+    assert np.all(np.abs(x[2:] - x[1]) < 0.1)

@@ -71,7 +71,7 @@ class Motion:
     duration_s: float
     loop: bool
     period_s: float | None
-    root_velocity: np.ndarray           # (3,) m/s, world frame, added as velocity * t
+    root_velocity: np.ndarray           # (3,) m/s, world frame, added as velocity * min(t, duration_s)
     times: np.ndarray                   # (K,) keyframe times, s
     root_pos: np.ndarray                # (K, 3) m; NaN rows: the model's standing root position
     root_euler_deg: np.ndarray          # (K, 3) roll, pitch, heading
@@ -126,7 +126,10 @@ class Motion:
         values = self._interpolate(np.hstack(channels), t)  # (n, C)
 
         qpos = np.tile(model.qpos0, (len(t), 1))
-        qpos[:, root_adr:root_adr + 3] = values[:, 0:3] + np.outer(t, self.root_velocity)
+        # the drift stops at duration_s: a longer run goes on in place where the motion ended
+        # (a looped walk does not leave the room)
+        qpos[:, root_adr:root_adr + 3] = values[:, 0:3] + np.outer(np.minimum(t, self.duration_s),
+                                                                    self.root_velocity)
         qpos[:, root_adr + 3:root_adr + 7] = euler_deg_to_quat_wxyz(values[:, 3:6])
 
         col = 6
