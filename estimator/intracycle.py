@@ -13,7 +13,8 @@ velocities of the corrected poses (where they move the angles by more than RESOL
 A cycle is corrected only where it helps: its neighbours within MAX_GAP_S give a plausible
 velocity (below MAX_SPEED_MPS / MAX_RATE_RAD_S), the motion moves its photodiodes by more than
 MIN_SHIFT_M within the cycle, and the corrected angles are fitted better (rms residual) than
-the raw ones; otherwise the first estimate stands.
+the raw ones, which a cycle of exactly 6 angles cannot show (it fits any shift exactly);
+otherwise the first estimate stands.
 """
 from __future__ import annotations
 
@@ -118,6 +119,9 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
                        initial=0.0)
     rms0 = np.array([e.rms_residual_rad for e in estimates], float)
+    # "fitted better" needs angles beyond the 6 unknowns: an exactly determined cycle fits
+    # every shift exactly, its rms is rounding, and comparing it would be a coin toss
+    redundant = (~np.isnan(angles)).reshape(n, -1).sum(axis=1) > 6
     p, R = p0.copy(), R0.copy()
     done = np.zeros(n, bool)
     vu, wu = np.zeros((n, 3)), np.zeros((n, 3))       # the velocities a corrected pose used
@@ -128,7 +132,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         # a corrected cycle whose velocity barely changed keeps its solution
         moved = dt_max * (np.linalg.norm(v - vu, axis=1)
                           + np.linalg.norm(w - wu, axis=1) * model.array_scale_m)
-        sel = np.flatnonzero(has & (shift > MIN_SHIFT_M) & (~done | (moved > RESOLVE_M)))
+        sel = np.flatnonzero(has & redundant & (shift > MIN_SHIFT_M) & (~done | (moved > RESOLVE_M)))
         if sel.size == 0:
             break
         delta = angle_shifts(model, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])

@@ -81,3 +81,31 @@ def test_neighbour_velocities_central_one_sided_and_gaps():
     assert list(has) == [True, True, False, True, False]   # the last is 0.4 s from the others
     np.testing.assert_allclose(v[[0, 1, 3]], [[3.0, 0, 0]] * 3, atol=1e-12)
     np.testing.assert_allclose(w[[0, 1, 3]], [[0, 0, 3.0]] * 3, atol=1e-9)
+
+
+def test_an_exactly_determined_cycle_is_left_as_it_was():
+    """The jig's 3-photodiode node still before one station: 6 angles a cycle, fitted exactly
+    whatever the shifts, so "fitted better" would compare rounding; the noise's apparent
+    velocities (the depth's sd is centimetres) once made the C kernel and numpy disagree by
+    8 mm there.  Never corrected, and both backends agree."""
+    from estimator import lm
+    from estimator.bench import jig_truth
+
+    model, poses, noise = jig_truth()
+    _, p, R = poses[0]
+    stations = model.stations[:1]
+    one = MeasurementModel(model.node, stations)
+    rig = config.Rig([model.node])
+    s = synthetic_stream(one, lambda t: (p, R), 0.0, 1.0, noise, np.random.default_rng(4))
+    g = group_measurements(stream_table(s, model.node, stations), rig, stations)
+    runs = {}
+    for be in ("numpy", "compiled"):
+        with lm.using(be):
+            runs[be] = (estimate_nodes(g, rig, stations), estimate_nodes(g, rig, stations,
+                                                                          intracycle=False))
+    for on, off in runs.values():
+        np.testing.assert_array_equal(on.position, off.position)
+    ok = (runs["numpy"][0].status == "ok") & (runs["compiled"][0].status == "ok")
+    assert ok.sum() > 20
+    np.testing.assert_allclose(runs["numpy"][0].position[ok], runs["compiled"][0].position[ok],
+                               atol=1e-8)
