@@ -618,6 +618,55 @@ def construction_covariance(rig: Rig, node: Node) -> np.ndarray:
     return cov
 
 
+def built_body(rig: Rig, source="rig") -> tuple[Node, np.ndarray, list]:
+    """The rig as built: (its rigid body with the photodiode positions the measurements after
+    assembly give, their (3P, 3P) covariance, the measurements with what they changed).
+
+    The declared construction tolerance (construction_covariance) is the prior; each distance
+    measured between two photodiodes (rig.construction["distances"], "node/photodiode" names)
+    is a reading of |q_b - q_a| with the measurement's sigma.  The positions are the Gaussian
+    posterior's mean (an iterated Kalman update: the distance is not linear in them), the
+    covariance its covariance: along each measured line the tolerance shrinks to the
+    measurement's, elsewhere it stays.  Without measurements: the nominal positions and the
+    declared tolerance.  Raises InputError as rigid_body does."""
+    node = rigid_body(rig, source)
+    cov = construction_covariance(rig, node)
+    dists = (rig.construction or {}).get("distances") or []
+    if not dists:
+        return node, cov, []
+    at = {p.name: i for i, p in enumerate(node.photodiodes)}
+    pairs = np.array([[at[d["between"][0]], at[d["between"][1]]] for d in dists])
+    z = np.array([d["distance_m"] for d in dists])
+    r = np.diag([d["sigma_m"] ** 2 for d in dists])
+    q0 = node.positions.reshape(-1)
+    q = q0.copy()
+    for _ in range(5):
+        pts = q.reshape(-1, 3)
+        v = pts[pairs[:, 1]] - pts[pairs[:, 0]]
+        h = np.linalg.norm(v, axis=1)
+        u = v / h[:, None]
+        jac = np.zeros((len(dists), q.size))
+        for i, (a, b) in enumerate(pairs):
+            jac[i, 3 * b:3 * b + 3], jac[i, 3 * a:3 * a + 3] = u[i], -u[i]
+        gain = cov @ jac.T @ np.linalg.pinv(jac @ cov @ jac.T + r, hermitian=True)
+        q_new = q0 + gain @ (z - h - jac @ (q0 - q))
+        done = np.abs(q_new - q).max() < 1e-12
+        q = q_new
+        if done:
+            break
+    post = cov - gain @ jac @ cov
+    pts = q.reshape(-1, 3)
+    built = Node(node.name, [replace(p, position=pts[i]) for i, p in enumerate(node.photodiodes)],
+                 node.body)
+    nominal = node.positions
+    report = [{"between": d["between"], "distance_m": d["distance_m"], "sigma_m": d["sigma_m"],
+               "nominal_m": float(np.linalg.norm(nominal[b] - nominal[a])),
+               "prior_sigma_m": float(np.sqrt(max(jac[i] @ cov @ jac[i], 0.0))),
+               "posterior_sigma_m": float(np.sqrt(max(jac[i] @ post @ jac[i], 0.0)))}
+              for i, (d, (a, b)) in enumerate(zip(dists, pairs))]
+    return built, 0.5 * (post + post.T), report
+
+
 def _gauge_jacobian(sol, fixed: int, others: list, S: int):
     """Numerical d (stations in the gauge frame, as increments) / d [stations (6S), the other
     rests' positions (3 each)] in the solve's frame; the first rest is the fixed pose."""
@@ -660,6 +709,7 @@ class StationCalibration:
     dropped: dict
     initial: str
     status: str
+    rig_measurements: list = field(default_factory=list)   # built_body's, what each changed
 
     def sigmas(self, name: str) -> tuple[float, float]:
         """(position_sigma_m, orientation_sigma_deg): the rms lengths of the position and
@@ -696,6 +746,7 @@ class StationCalibration:
                           "floor_from": self.gauge.floor_from,
                           "rests_s": [_span(self.rig_times, r) for r in self.gauge.rests]},
                 "unobserved": self.unobserved, "not_calibrated": self.not_calibrated,
+                "rig_measurements": self.rig_measurements,
                 "covariance_frame": "6x6 over [x, y, z (m), phi_x, phi_y, phi_z (rad)], phi a "
                                     "world-frame rotation of the station, gauge frame",
                 "sigma_meaning": "position_sigma_m, orientation_sigma_deg: the rms length of "
@@ -719,7 +770,8 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
     Raises InputError on angles the rig or stations do not name, or a capture from which no
     station can be placed."""
     obs = observations(table, rig, stations, source)
-    node = rigid_body(rig, source)
+    node, cov_q, measured = built_body(rig, source)
+    obs = replace(obs, points=node.positions)
     if initial is not None:
         by_name = {s.name: s for s in initial}
         start = [replace(s, pose=by_name[s.name].pose) for s in obs.stations if s.name in by_name]
@@ -784,7 +836,7 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
     dof = max(len(r) - 6 * (S + K - 1), 1)
     sigma = float(np.sqrt((r @ r) / dof))
     extra = np.array([6 * (S + k) + i for k in others for i in range(3)], int)
-    cov_n, cov_r = _covariances(model, sol, sigma, construction_covariance(rig, node), extra)
+    cov_n, cov_r = _covariances(model, sol, sigma, cov_q, extra)
     g = _gauge_jacobian(sol, first, others, S)
     cov_n, cov_all = g @ cov_n @ g.T, g @ (cov_n + cov_r) @ g.T
     origin, frame, _ = gauge_frame(sol.rig_pos[first], sol.rig_rot[first],
@@ -815,7 +867,7 @@ def calibrate_stations(table: AngleTable, rig: Rig, stations: list[Station], *,
         progress(1)
     return StationCalibration(out_st, cov, cov_noise, float(np.sqrt(np.mean(r * r))), gauge,
                               obs.tau, rig_p, rig_r, unobs, missing, sol.iterations,
-                              sol.converged, len(r), obs.dropped, init_text, status)
+                              sol.converged, len(r), obs.dropped, init_text, status, measured)
 
 
 def _with_sigmas(st: Station, cov: np.ndarray) -> Station:

@@ -13,18 +13,20 @@ from twin.run import write_run
 def capture_and_decode(scene, seconds: float, seed: int, out, stem: str, *,
                        ideal: bool = False, jig_pose: str | None = None,
                        start_time_s: float = 0.0, extra: dict | None = None,
-                       station_seed: int | None = None, faults=None, edit=None):
+                       station_seed: int | None = None, rig_seed: int | None = None,
+                       faults=None, edit=None):
     """Twin -> capture file -> read back -> C decoder, as `lhtwin simulate` and `decode` do.
 
     station_seed: the room's seed (twin.simulate), for runs that must share one set of true
-    stations; faults: twin.Faults injected by the twin; edit: SimResult -> SimResult applied to
+    stations; rig_seed: the rig's, for runs that must share one built rig; faults: twin.Faults injected by the twin; edit: SimResult -> SimResult applied to
     the record stream before it is written (what the board's transport does to it: records
     lost, a narrower counter).  Writes <stem>.lhc with its truth sidecars (twin.run.write_run)
     and .angles.csv in out; returns (capture, decoded, truth track, sim, truth path)."""
 
     out = Path(out)
     sim = twin.simulate(scene, seconds, seed=seed, ideal=ideal, jig_pose=jig_pose,
-                        start_time_s=start_time_s, station_seed=station_seed, faults=faults)
+                        start_time_s=start_time_s, station_seed=station_seed, rig_seed=rig_seed,
+                        faults=faults)
     if edit is not None:
         sim = edit(sim)
     files = write_run(sim, scene, out / f"{stem}.lhc", seed=seed, ideal=ideal, jig_pose=jig_pose,

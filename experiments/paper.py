@@ -67,13 +67,15 @@ def describe_noise(noise: config.Noise) -> str:
 
 
 def simulate_and_decode(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path,
-                        *, ideal: bool, station_seed: int | None = None):
+                        *, ideal: bool, station_seed: int | None = None,
+                        rig_seed: int | None = None):
     """Twin -> capture file -> C decoder for one jig pose.  Returns (capture, decoded, group of
     the jig node's measurements after the warm-up, truth path)."""
     seconds = (measurements + WARMUP_CYCLES + 2) / CYCLE_HZ
     cap, dec, _, _, truth_path = capture_and_decode(scene, seconds, seed, out, f"pose_{pose}",
                                                     ideal=ideal, jig_pose=pose,
-                                                    station_seed=station_seed)
+                                                    station_seed=station_seed,
+                                                    rig_seed=rig_seed)
     groups = group_measurements(dec.angles, cap.rig, cap.stations, source=cap.path)
     node = scene.jig.node
     g = groups[node]
@@ -87,13 +89,16 @@ def simulate_and_decode(scene: config.Scene, pose: str, measurements: int, seed:
 
 def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: Path, *,
              solver: str, ideal: bool, sigma_deg: float = 2.5, calibrated: bool = True,
-             progress=None, station_seed: int | None = None, station_poses=None) -> dict:
-    """One jig pose.  station_seed: the room's seed (one room for every pose);
-    station_poses: calibrated stations whose poses replace the survey's."""
+             progress=None, station_seed: int | None = None, station_poses=None,
+             rig_seed: int | None = None, rig: config.Rig | None = None) -> dict:
+    """One jig pose.  station_seed: the room's seed (one room for every pose); rig_seed: the
+    node's (one node for every pose); station_poses: calibrated stations whose poses replace
+    the survey's; rig: the node's geometry to estimate with (default the capture's)."""
     cap, dec, g, truth_path = simulate_and_decode(scene, pose, measurements, seed, out,
-                                                  ideal=ideal, station_seed=station_seed)
+                                                  ideal=ideal, station_seed=station_seed,
+                                                  rig_seed=rig_seed)
     node = g.node
-    rig = cap.rig
+    rig = rig or cap.rig
     stations, cal_used = stations_with_ootx(cap.stations, dec.ootx)
     stations = with_stations(stations, station_poses)
     # without the calibration correction the model is wrong on purpose: measure its error
@@ -123,6 +128,70 @@ def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: 
             "crlb_note": (cs or {}).get("note", "no ok estimates" if cs is None else ""),
             "calibration_source": cal_used, "group": g, "stations": stations, "rig": rig,
             "truth_path": truth_path}
+
+
+# The node's alignment on the jig (--calibrate-stations): placed on the jig's origin peg and
+# turned through these gamma, before the poses are measured.
+ALIGNMENT_TURNS_DEG = (0.0, 90.0, 180.0, 270.0)
+
+
+def align_node(scene: config.Scene, measurements: int, seed: int, out: Path, *, solver: str,
+               ideal: bool, sigma_deg: float, station_seed: int, rig_seed: int,
+               station_poses) -> tuple[config.Rig, dict]:
+    """The node's alignment on the jig, from data: the node (one build, rig_seed) is put on
+    the jig's origin peg at each of ALIGNMENT_TURNS_DEG and its orientation estimated with the
+    calibrated stations; the mean rotation from the jig's nominal orientation to the
+    estimated one is how the node's photodiodes sit turned on it (the rigid part of their
+    placement error, which no photodiode data can tell from the node's own pose: 0.2 mm on a
+    35 mm triangle is up to a degree).  Returns the rig with the node's photodiodes turned by
+    it (the node frame is then the jig's), and the report (node_alignment.json).  Its
+    uncertainty: the jig's angle tolerance over the placements, and the estimates' spread."""
+    from scipy.spatial.transform import Rotation
+    from twin.world import jig_pose
+
+    jig = scene.jig
+    names = {f"align_{g:g}": config.JigPose(f"align_{g:g}", 0, 0, g) for g in ALIGNMENT_TURNS_DEG}
+    sc = replace(scene, jig=replace(jig, poses={**jig.poses, **names}))
+    offsets, per = [], {}
+    rig = None
+    for i, name in enumerate(names):
+        cap, dec, g, _ = simulate_and_decode(sc, name, measurements, seed + 1000 * i, out,
+                                             ideal=ideal, station_seed=station_seed,
+                                             rig_seed=rig_seed)
+        rig = cap.rig
+        stations, _ = stations_with_ootx(cap.stations, dec.ootx)
+        poses = estimate_nodes({g.node: g}, rig, with_stations(stations, station_poses),
+                               solver=solver, sigma_deg=sigma_deg)
+        ok = np.array([str(st).split(":")[0] == "ok" for st in poses.status])
+        if not ok.any():
+            raise RuntimeError(f"node alignment: no ok estimate at {name}")
+        est = Rotation.from_quat(np.asarray(poses.quat_wxyz)[ok][:, [1, 2, 3, 0]])
+        off = jig_pose(sc, name).rotation.inv() * est          # node_from_photodiodes
+        mean = off.mean()
+        offsets.append(mean)
+        per[name] = {"gamma_deg": names[name].gamma_deg, "estimates_ok": int(ok.sum()),
+                     "offset_rotvec_deg": np.degrees(mean.as_rotvec()).tolist()}
+    turn = Rotation.concatenate(offsets).mean()
+    node = jig.node
+    nodes = [replace(n, photodiodes=[replace(p, position=turn.apply(p.position),
+                                             normal=turn.apply(p.normal))
+                                     for p in n.photodiodes]) if n.name == node else n
+             for n in rig.nodes]
+    spread = np.degrees(np.std([(turn.inv() * o).as_rotvec() for o in offsets], axis=0,
+                               ddof=1)) / np.sqrt(len(offsets))
+    sigma = float(np.hypot(scene.noise.jig_angle_sigma_deg / np.sqrt(len(offsets)),
+                           float(np.max(spread))))
+    report = {"node": node, "placements": per,
+              "offset_rotvec_deg": np.degrees(turn.as_rotvec()).tolist(),
+              "offset_deg": float(np.degrees(turn.magnitude())),
+              "sigma_deg_per_axis": sigma,
+              "method": "the node on the jig's origin peg turned through gamma "
+                        f"{list(ALIGNMENT_TURNS_DEG)} deg, its orientation estimated with the "
+                        "calibrated stations; the mean rotation from the jig's nominal "
+                        "orientation to the estimate turns the node's photodiodes (the jig's "
+                        "declared angle tolerance, over the placements, is its uncertainty)"}
+    write_json(out / "node_alignment.json", report)
+    return replace(rig, nodes=nodes), report
 
 
 TABLE_KEYS = ("mae", "std", "rmse_over_crlb", "std_over_crlb")
@@ -158,19 +227,24 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
     out.mkdir(parents=True, exist_ok=True)
     table, details = {}, {}
     poses = list(scene.jig.poses)
-    station_poses, cal_report, room = None, None, None
+    station_poses, cal_report, room, node_seed, rig, alignment = None, None, None, None, None, None
     if calibrate_stations:
-        room = seed
+        # one room and one node for every pose (pose a's, as without calibration)
+        room, node_seed = seed, seed
         station_poses, cal_report = calibrate_room(
             scene, calibration_scene or SCENES / "calibration_jig.toml", out, seed=seed + 999,
             seconds=calibration_seconds,
             station_seed=room, ideal=ideal)
+        rig, alignment = align_node(scene, measurements, seed + 7000, out, solver=solver,
+                                    ideal=ideal, sigma_deg=sigma_deg, station_seed=room,
+                                    rig_seed=node_seed, station_poses=station_poses)
     with tqdm(total=measurements * len(poses), desc=f"paper ({solver})", unit="pose",
               disable=None, leave=False, file=sys.stderr) as bar:
         for i, pose in enumerate(poses):
             r = run_pose(scene, pose, measurements, seed + 1000 * i, out, solver=solver,
                          ideal=ideal, calibrated=calibrated, sigma_deg=sigma_deg,
-                         progress=bar.update, station_seed=room, station_poses=station_poses)
+                         progress=bar.update, station_seed=room, station_poses=station_poses,
+                         rig_seed=node_seed, rig=rig)
             table[pose] = table_row(r)
             details[pose] = {"ok": r["ok"], "estimates": r["estimates"], "stats": r["stats"],
                              "nees_mean": r["nees_mean"], "crlb_note": r["crlb_note"],
@@ -191,6 +265,7 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
         "noise": describe_noise(scene.noise), "calibration_correction": calibrated,
         "calibration": cal_text,
         "stations": stations_used(cal_report, str(out / "calibrated_stations.json")),
+        **({"node_alignment": alignment} if alignment else {}),
         "crlb_sigma_rad": 0.0 if ideal else
         scene.noise.sweep_angle_sigma_rad, "poses": details})
     if not quiet:
@@ -205,5 +280,7 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
             print("stations: calibrated (" + ", ".join(
                 f"{n}: {s['position_error_m'] * 1e3:.2f} mm, {s['orientation_error_deg']:.3f} deg "
                 "from the truth" for n, s in cal_report["stations"].items()) + "; calibration.json)")
+            print(f"node alignment on the jig: {alignment['offset_deg']:.3f} deg (+- "
+                  f"{alignment['sigma_deg_per_axis']:.2f} deg per axis; node_alignment.json)")
         print(f"written: {out / 'paper_table.json'}")
     return table

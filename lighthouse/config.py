@@ -193,7 +193,7 @@ CONSTRUCTION_KEYS = ("node_mount_position_sigma_m", "node_mount_angle_sigma_deg"
 class Rig:
     nodes: list[Node]
     source: str = ""
-    construction: dict = field(default_factory=dict)  # CONSTRUCTION_KEYS -> float
+    construction: dict = field(default_factory=dict)  # CONSTRUCTION_KEYS -> float, "distances"
 
     def node(self, name: str) -> Node:
         for n in self.nodes:
@@ -301,9 +301,34 @@ def parse_rig(doc: dict, path) -> Rig:
                           nf.number("photodiode_position_sigma_m", pd_sigma, min=0.0, max=1.0)))
     construction = {}
     if top.has("construction"):
-        cf = top.table("construction").only(CONSTRUCTION_KEYS)
+        cf = top.table("construction").only(CONSTRUCTION_KEYS + ("distances",))
         construction = {k: cf.number(k, min=0.0) for k in CONSTRUCTION_KEYS if cf.has(k)}
+        if cf.has("distances"):
+            construction["distances"] = _parse_distances(cf, nodes)
     return Rig(nodes, str(path), construction)
+
+
+def _parse_distances(cf: Fields, nodes: list[Node]) -> list[dict]:
+    """[[construction.distances]]: distances between two photodiodes ("node/photodiode") of
+    the built rig, measured after assembly, with the measurement's 1 sigma (what the station
+    calibration takes its scale from; docs/station-calibration.md).  Both photodiodes in one
+    frame: the same node, or nodes on the same body."""
+    where = {f"{n.name}/{p.name}": n for n in nodes for p in n.photodiodes}
+    out = []
+    for df in cf.tables("distances"):
+        df.only(("between", "distance_m", "sigma_m"))
+        pair = df.get("between")
+        if (not isinstance(pair, list) or len(pair) != 2 or pair[0] == pair[1]
+                or not all(isinstance(x, str) and x in where for x in pair)):
+            raise df.error("between", "expected two different photodiodes named "
+                           f"\"node/photodiode\" of this rig, got {_show(pair)}")
+        a, b = where[pair[0]], where[pair[1]]
+        if a is not b and (a.body is None or a.body != b.body):
+            raise df.error("between", f"{pair[0]} and {pair[1]} are on nodes that do not "
+                           "share a body: their distance is not fixed")
+        out.append({"between": list(pair), "distance_m": df.number("distance_m", min=1e-6),
+                    "sigma_m": df.number("sigma_m", min=0.0, max=1.0)})
+    return out
 
 
 def load_rig(path) -> Rig:
@@ -534,6 +559,9 @@ class Noise:
     # whole array, e.g. the two arrays of a calibration bar (scenes/rigs/calibration_bar.toml)
     node_mount_position_sigma_m: float = 0.0
     node_mount_angle_sigma_deg: float = 0.0
+    # the error of the user's measurement of the built rig: the twin reads each distance a rig
+    # declares ([[construction.distances]]) off the true rig with this error (1 sigma, m)
+    rig_measurement_sigma_m: float = 0.0
 
     SIGNED = ("receiver_clock_ppm",)
 

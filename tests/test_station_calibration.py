@@ -241,3 +241,86 @@ def test_multinode_with_calibrated_stations_says_which_it_used(tmp_path):
     for name, n in res["motions"]["rest"]["nodes"].items():
         assert n["ok"] == 3
         assert n["position_error_mm"]["mean_norm"] < 5.0, name
+
+
+# ---------------------------------------------------------------- the bar as built (measured)
+def _bar_with(distances):
+    rig = config.load_rig(SCENES / "rigs" / "calibration_bar.toml")
+    return replace(rig, construction={**rig.construction, "distances": distances})
+
+
+def test_measured_spacing_sets_the_bar_as_built_within_its_posterior_sigma():
+    """built_body conditions the declared tolerance on the caliper readings: over builds drawn
+    from the tolerance and readings drawn with the caliper's error, the posterior spacing's
+    error is as large as its posterior sigma says (chi-square), far below the prior's."""
+    from estimator.stations import built_body, construction_covariance
+
+    rig = config.load_rig(SCENES / "rigs" / "calibration_bar.toml")
+    dists = rig.construction["distances"]
+    assert [d["between"] for d in dists] == [["left/pd1", "right/pd1"], ["left/pd2", "right/pd2"],
+                                            ["left/pd3", "right/pd3"]]
+    node = rigid_body(rig)
+    at = {p.name: i for i, p in enumerate(node.photodiodes)}
+    prior = construction_covariance(rig, node)
+    chol = np.linalg.cholesky(prior + 1e-20 * np.eye(len(prior)))
+    rng = np.random.default_rng(5)
+    # the bar's scale as the data would see it: the length of the photodiodes' spread
+    c = node.positions - node.positions.mean(axis=0)
+    g = c.reshape(-1) / (c.reshape(-1) @ c.reshape(-1))
+    z2, err_prior, err_post = [], [], []
+    for _ in range(300):
+        true = node.positions + (chol @ rng.standard_normal(len(prior))).reshape(-1, 3)
+        readings = [{**d, "distance_m": float(np.linalg.norm(true[at[d["between"][1]]]
+                                                              - true[at[d["between"][0]]])
+                                              + rng.normal(0, d["sigma_m"]))} for d in dists]
+        built, cov, rep = built_body(_bar_with(readings))
+        e = (built.positions - true).reshape(-1)
+        z2.append((g @ e) ** 2 / (g @ cov @ g))
+        err_post.append(g @ e)
+        err_prior.append(g @ (node.positions - true).reshape(-1))
+        assert [r["distance_m"] for r in rep] == [r["distance_m"] for r in readings]
+    assert 0.75 < np.mean(z2) < 1.3                  # chi-square(1) mean over 300 draws
+    assert np.std(err_post) < 0.3 * np.std(err_prior)
+    # a reading with no error makes that distance exact, whatever the prior said
+    exact = [{**dists[0], "distance_m": 1.0004, "sigma_m": 0.0}]
+    built, cov, rep = built_body(_bar_with(exact))
+    p = built.positions
+    assert np.linalg.norm(p[at["right/pd1"]] - p[at["left/pd1"]]) == pytest.approx(1.0004,
+                                                                                    abs=1e-9)
+    assert rep[0]["posterior_sigma_m"] < 1e-7 < 1e-4 < rep[0]["prior_sigma_m"]
+    # no readings: the design and its tolerance
+    built, cov, rep = built_body(replace(rig, construction={
+        k: v for k, v in rig.construction.items() if k != "distances"}))
+    assert rep == [] and np.array_equal(built.positions, node.positions)
+    assert np.array_equal(cov, prior)
+
+
+def test_rig_distances_are_checked_and_the_twin_reads_them_off_the_built_bar(capture,
+                                                                           calibrated):
+    from lighthouse.errors import InputError
+
+    doc = config.read_document(SCENES / "rigs" / "calibration_bar.toml")
+    for pair, word in ((["left/pd1", "left/pd9"], "two different photodiodes"),
+                       (["left/pd1", "left/pd1"], "two different photodiodes")):
+        bad = json.loads(json.dumps(doc))
+        bad["construction"]["distances"][0]["between"] = pair
+        with pytest.raises(InputError, match=word):
+            config.parse_rig(bad, "bar.toml")
+    apart = json.loads(json.dumps(doc))
+    apart["nodes"][1]["body"] = "elsewhere"
+    with pytest.raises(InputError, match="do not share a body"):
+        config.parse_rig(apart, "bar.toml")
+    # the capture's META: the readings of the bar the twin built, with the caliper's error
+    c = capture
+    true = {f"{n.name}/{p.name}": p.position for n in c["sim"].rig_true.nodes
+            for p in n.photodiodes}
+    read = c["cap"].rig.construction["distances"]
+    assert len(read) == 3
+    for d in read:
+        assert d["sigma_m"] == 1e-4
+        off = d["distance_m"] - np.linalg.norm(true[d["between"][1]] - true[d["between"][0]])
+        assert 0 < abs(off) < 5e-4
+    # and the report says what they changed
+    rep = calibrated.report()["rig_measurements"]
+    assert [r["distance_m"] for r in rep] == [d["distance_m"] for d in read]
+    assert all(r["posterior_sigma_m"] < r["prior_sigma_m"] for r in rep)

@@ -87,6 +87,7 @@ class TrueWorld:
     stations_true: list[Station]
     stations_believed: list[Station]
     rig_true: Rig
+    rig_believed: Rig           # the rig file's, with its declared measurements read off rig_true
     stage: Stage
     by_index: dict              # station index -> true Station
     n_stations: int             # S: flash positions in the slot pattern
@@ -97,19 +98,23 @@ class TrueWorld:
 
 
 def true_world(scene: Scene, seed: int, ideal: bool, jig_pose_name, motion,
-               station_seed: int | None = None):
+               station_seed: int | None = None, rig_seed: int | None = None):
     """(TrueWorld, the run's random streams) for a scene and seed.  station_seed: the seed of
     the stations' errors alone (default: seed), so that runs with different seeds can share
-    one room (a calibration capture and the experiment after it)."""
+    one room (a calibration capture and the experiment after it); rig_seed likewise for the
+    rig's construction errors and their measurement (one node built once, measured at several
+    poses)."""
     noise = Noise.ideal() if ideal else scene.noise
     rng = rngs(seed)
     st_rng = rng["stations"] if station_seed is None else rngs(station_seed)["stations"]
     st_true = true_stations(scene.stations, noise, st_rng)
-    rig_true = true_rig(scene.rig, noise, rng["rig"])
+    rig_rng = rng if rig_seed is None else rngs(rig_seed)
+    rig_true = true_rig(scene.rig, noise, rig_rng["rig"])
     poser, model = _stage_inputs(scene, noise, jig_pose_name, motion, rng["jig"])
     by_index = {s.index: s for s in st_true}
     idx = sorted(by_index)
     world = TrueWorld(noise, st_true, believed_stations(scene.stations, noise), rig_true,
+                      believed_rig(scene.rig, noise, rig_true, rig_rng["measure"]),
                       Stage(model, rig_true, poser), by_index, max(by_index) + 1, idx,
                       {s: k for k, s in enumerate(idx)},
                       np.array([by_index[s].pose.position for s in idx]),
@@ -165,18 +170,21 @@ def sweep_reach(w: TrueWorld, sched, faults: F.Faults, optics, start_time_s: flo
 
 def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
              jig_pose: str | None = None, faults: F.Faults | None = None,
-             start_time_s: float = 0.0, motion=None, station_seed: int | None = None) -> SimResult:
+             start_time_s: float = 0.0, motion=None, station_seed: int | None = None,
+             rig_seed: int | None = None) -> SimResult:
     """Simulate `seconds` of the scene from start_time_s.  ideal: every noise and error
     source off (config.Noise.ideal()).  motion: an object with qpos(model, times) to play on
     the scene's model (default: the scene's motion file, else its jig pose, else static).
-    station_seed: draw the stations' errors from this seed (default: seed; true_world)."""
+    station_seed, rig_seed: draw the stations' / the rig's errors from this seed (default:
+    seed; true_world)."""
     bd = board_constants()
     optics = scene.optics
     faults = faults or F.Faults()
-    w, rng = true_world(scene, seed, ideal, jig_pose, motion, station_seed)
+    w, rng = true_world(scene, seed, ideal, jig_pose, motion, station_seed, rig_seed)
     noise, st_true, st_believed, rig_true, stage = w.noise, w.stations_true, \
         w.stations_believed, w.rig_true, w.stage
     by_index, S, idx, row, st_pos = w.by_index, w.n_stations, w.idx, w.row, w.st_pos
+    rig_believed = w.rig_believed
 
     # ---- slots and flashes
     bits = [station_bits(by_index[i].ootx, by_index[i].calibration) if i in by_index else None
@@ -277,7 +285,7 @@ def simulate(scene: Scene, seconds: float, seed: int = 0, ideal: bool = False,
     nt_times = smp.times if not smp.static else np.array([start_time_s])
     node_truth = NodeTruth(nt_times, stage.node_names, smp.node_pos, smp.node_quat)
     return SimResult(rec, truth, node_truth, st_true, st_believed, rig_true,
-                     believed_rig(scene.rig, noise),
+                     rig_believed,
                      bd.tick_hz, bd.counter_bits, seconds, start_time_s, faults.counter_start, log)
 
 

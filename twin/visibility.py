@@ -25,7 +25,6 @@ from lighthouse.config import Rig, Scene, Station
 from . import faults as F
 from .schedule import make_schedule
 from .simulate import NodeTruth, sweep_reach, true_world
-from .world import believed_rig
 
 
 @dataclass
@@ -85,6 +84,6 @@ def sweep_visibility(scene: Scene, seconds: float, seed: int = 0, ideal: bool = 
     return Visibility(S, sched.slot, sched.t_start, sched.sweeper, sched.rotor, ok, cr.t,
                       cr.angle, cr.pd_world, pd_node.astype(int), pd_in_node.astype(int),
                       node_truth, w.stations_true, w.stations_believed, rig_true,
-                      believed_rig(scene.rig, w.noise),
+                      w.rig_believed,
                       start_time_s,
                       seconds)

@@ -17,7 +17,7 @@ from lighthouse.geometry import Calibration, StationPose, euler_to_rotation
 
 # One independent random stream per error source, so that switching one source off leaves
 # the draws of the others unchanged (an error budget compares like with like).
-STREAMS = ("stations", "rig", "jig", "timing", "faults")
+STREAMS = ("stations", "rig", "jig", "timing", "faults", "measure")
 
 
 def rngs(seed: int) -> dict[str, np.random.Generator]:
@@ -48,13 +48,24 @@ def believed_stations(stations: list[Station], noise: Noise) -> list[Station]:
             for s in stations]
 
 
-def believed_rig(rig: Rig, noise: Noise) -> Rig:
-    """The rig as designed, declaring the placement and mount tolerances the twin applies."""
+def believed_rig(rig: Rig, noise: Noise, rig_true: Rig | None = None, rng=None) -> Rig:
+    """The rig as designed, declaring the placement and mount tolerances the twin applies;
+    each distance it declares measured ([[construction.distances]]) read off the true rig
+    with the measurement's error (noise.rig_measurement_sigma_m), as the user would after
+    assembly."""
     mounts = {k: float(getattr(noise, k)) for k in ("node_mount_position_sigma_m",
                                                     "node_mount_angle_sigma_deg")
               if getattr(noise, k) > 0}
+    construction = {**rig.construction, **mounts}
+    if rig_true is not None and rig.construction.get("distances"):
+        at = {f"{n.name}/{p.name}": p.position for n in rig_true.nodes for p in n.photodiodes}
+        sigma = float(noise.rig_measurement_sigma_m)
+        construction["distances"] = [
+            {**d, "distance_m": float(np.linalg.norm(at[d["between"][1]] - at[d["between"][0]])
+                                      + (rng.normal(0.0, sigma) if sigma > 0 else 0.0)),
+             "sigma_m": sigma} for d in rig.construction["distances"]]
     return Rig([replace(n, photodiode_position_sigma_m=float(noise.photodiode_position_sigma_m))
-                for n in rig.nodes], rig.source, {**rig.construction, **mounts})
+                for n in rig.nodes], rig.source, construction)
 
 
 def true_rig(rig: Rig, noise: Noise, rng) -> Rig:
