@@ -215,8 +215,10 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
     """Tables I and II (+ CRLB ratios) for every jig pose.  calibration_errors (with
     noise_only) keeps the stations' calibration errors on; calibrated=False estimates without
     the calibration correction.  calibrate_stations: first the calibration procedure
-    (calibration_scene, default scenes/calibration_jig.toml) in the same room, then every
-    pose in that room with the calibrated stations instead of the survey (calibration.json)."""
+    (calibration_scene, default scenes/calibration_jig.toml) in the same room, then the
+    node's alignment on the jig (align_node: one node for every pose, node_alignment.json),
+    then every pose in that room with the calibrated stations instead of the survey
+    (calibration.json) and the aligned node."""
     from tqdm import tqdm
 
     scene = config.load_scene(scene_path)
