@@ -163,16 +163,22 @@ def align_node(scene: config.Scene, measurements: int, seed: int, out: Path, *, 
         poses = estimate_nodes({g.node: g}, rig, with_stations(stations, station_poses),
                                solver=solver, sigma_deg=sigma_deg)
         ok = np.array([str(st).split(":")[0] == "ok" for st in poses.status])
-        if not ok.any():
-            raise RuntimeError(f"node alignment: no ok estimate at {name}")
+        if not ok.any():            # nothing to align from here: counted, not guessed
+            per[name] = {"gamma_deg": names[name].gamma_deg, "estimates_ok": 0}
+            continue
         est = Rotation.from_quat(np.asarray(poses.quat_wxyz)[ok][:, [1, 2, 3, 0]])
         off = jig_pose(sc, name).rotation.inv() * est          # node_from_photodiodes
         mean = off.mean()
         offsets.append(mean)
         per[name] = {"gamma_deg": names[name].gamma_deg, "estimates_ok": int(ok.sum()),
                      "offset_rotvec_deg": np.degrees(mean.as_rotvec()).tolist()}
-    turn = Rotation.concatenate(offsets).mean()
     node = jig.node
+    if len(offsets) < 2:
+        report = {"node": node, "placements": per, "status": "not aligned: fewer than two "
+                  "placements with ok estimates; the node's nominal geometry is used"}
+        write_json(out / "node_alignment.json", report)
+        return rig, report
+    turn = Rotation.concatenate(offsets).mean()
     nodes = [replace(n, photodiodes=[replace(p, position=turn.apply(p.position),
                                              normal=turn.apply(p.normal))
                                      for p in n.photodiodes]) if n.name == node else n
@@ -181,7 +187,7 @@ def align_node(scene: config.Scene, measurements: int, seed: int, out: Path, *, 
                                ddof=1)) / np.sqrt(len(offsets))
     sigma = float(np.hypot(scene.noise.jig_angle_sigma_deg / np.sqrt(len(offsets)),
                            float(np.max(spread))))
-    report = {"node": node, "placements": per,
+    report = {"node": node, "status": "ok", "placements": per,
               "offset_rotvec_deg": np.degrees(turn.as_rotvec()).tolist(),
               "offset_deg": float(np.degrees(turn.magnitude())),
               "sigma_deg_per_axis": sigma,
@@ -283,6 +289,7 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
                 f"{n}: {s['position_error_m'] * 1e3:.2f} mm, {s['orientation_error_deg']:.3f} deg "
                 "from the truth" for n, s in cal_report["stations"].items()) + "; calibration.json)")
             print(f"node alignment on the jig: {alignment['offset_deg']:.3f} deg (+- "
-                  f"{alignment['sigma_deg_per_axis']:.2f} deg per axis; node_alignment.json)")
+                  f"{alignment['sigma_deg_per_axis']:.2f} deg per axis; node_alignment.json)"
+                  if alignment["status"] == "ok" else f"node alignment: {alignment['status']}")
         print(f"written: {out / 'paper_table.json'}")
     return table
