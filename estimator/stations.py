@@ -19,9 +19,12 @@ Positions, not the rig's axes: the rig rests on each mark the same way round, so
 its photodiodes from its feet (its construction error) is the same at every rest and cancels.
 Each rest is one pose in the solve (the rig does not move).
 
+The rig as built (built_body): its declared construction tolerance conditioned on the
+distances the user measured on it after assembly (the caliper readings that set the scale).
+
 Uncertainty: the Laplace covariance of the station poses (the angle noise as the residuals
-show it) plus the rig's construction tolerance propagated through the solution (d stations /
-d photodiode positions), both carried into the gauge frame.  Directions of a station's pose
+show it) plus the rig's construction tolerance, as the readings leave it, propagated through
+the solution (d stations / d photodiode positions), both carried into the gauge frame.  Directions of a station's pose
 that the capture cannot pin down are reported, not hidden.
 """
 from __future__ import annotations
@@ -656,11 +659,12 @@ def built_body(rig: Rig, source="rig") -> tuple[Node, np.ndarray, list]:
             break
     post = cov - gain @ jac @ cov
     pts = q.reshape(-1, 3)
-    built = Node(node.name, [replace(p, position=pts[i]) for i, p in enumerate(node.photodiodes)],
-                 node.body)
+    built = replace(node, photodiodes=[replace(p, position=pts[i])
+                                       for i, p in enumerate(node.photodiodes)])
     nominal = node.positions
     report = [{"between": d["between"], "distance_m": d["distance_m"], "sigma_m": d["sigma_m"],
                "nominal_m": float(np.linalg.norm(nominal[b] - nominal[a])),
+               "built_m": float(np.linalg.norm(pts[b] - pts[a])),
                "prior_sigma_m": float(np.sqrt(max(jac[i] @ cov @ jac[i], 0.0))),
                "posterior_sigma_m": float(np.sqrt(max(jac[i] @ post @ jac[i], 0.0)))}
               for i, (d, (a, b)) in enumerate(zip(dists, pairs))]

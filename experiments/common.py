@@ -18,9 +18,9 @@ def capture_and_decode(scene, seconds: float, seed: int, out, stem: str, *,
     """Twin -> capture file -> read back -> C decoder, as `lhtwin simulate` and `decode` do.
 
     station_seed: the room's seed (twin.simulate), for runs that must share one set of true
-    stations; rig_seed: the rig's, for runs that must share one built rig; faults: twin.Faults injected by the twin; edit: SimResult -> SimResult applied to
-    the record stream before it is written (what the board's transport does to it: records
-    lost, a narrower counter).  Writes <stem>.lhc with its truth sidecars (twin.run.write_run)
+    stations; rig_seed: the rig's, for runs that must share one built rig; faults: twin.Faults
+    injected by the twin; edit: SimResult -> SimResult applied to the record stream before it
+    is written (what the board's transport does to it: records lost, a narrower counter).  Writes <stem>.lhc with its truth sidecars (twin.run.write_run)
     and .angles.csv in out; returns (capture, decoded, truth track, sim, truth path)."""
 
     out = Path(out)
