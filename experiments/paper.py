@@ -130,74 +130,89 @@ def run_pose(scene: config.Scene, pose: str, measurements: int, seed: int, out: 
             "truth_path": truth_path}
 
 
-# The node's alignment on the jig (--calibrate-stations): placed on the jig's origin peg and
-# turned through these gamma, before the poses are measured.
-ALIGNMENT_TURNS_DEG = (0.0, 90.0, 180.0, 270.0)
+# The node's geometry calibrated on the jig (--calibrate-stations): the node placed on the
+# jig's origin peg and turned through these gamma, before the poses are measured.
+CALIBRATION_TURNS_DEG = (0.0, 90.0, 180.0, 270.0)
 
 
-def align_node(scene: config.Scene, measurements: int, seed: int, out: Path, *, solver: str,
-               ideal: bool, sigma_deg: float, station_seed: int, rig_seed: int,
-               station_poses) -> tuple[config.Rig, dict]:
-    """The node's alignment on the jig, from data: the node (one build, rig_seed) is put on
-    the jig's origin peg at each of ALIGNMENT_TURNS_DEG and its orientation estimated with the
-    calibrated stations; the mean rotation from the jig's nominal orientation to the
-    estimated one is how the node's photodiodes sit turned on it (the rigid part of their
-    placement error, which no photodiode data can tell from the node's own pose: 0.2 mm on a
-    35 mm triangle is up to a degree).  Returns the rig with the node's photodiodes turned by
-    it (the node frame is then the jig's), and the report (node_alignment.json).  Its
-    uncertainty: the jig's angle tolerance over the placements, and the estimates' spread."""
+def calibrate_node(scene: config.Scene, measurements: int, seed: int, out: Path, *,
+                   ideal: bool, station_seed: int, rig_seed: int,
+                   station_poses) -> tuple[config.Rig, dict]:
+    """The node's photodiode geometry from data, on the jig: the node (one build, rig_seed)
+    rests on the jig's origin peg at each of CALIBRATION_TURNS_DEG; each photodiode's world
+    position is triangulated from its mean angles with the calibrated stations
+    (estimator.initial.triangulate_calibrated) and put in the node frame by the jig's nominal
+    pose; the mean over the placements is the node's geometry.  The angles see the
+    triangle's shape; the jig supplies what no photodiode data can, the turn of the
+    photodiodes on the board (0.2 mm of placement on a 35 mm triangle is up to a degree), to
+    its angle tolerance over the placements.  The photodiodes' centroid stays the design's
+    (the jig's 2 mm peg tolerance would move it more than their placement does).  Returns the
+    rig with the node's calibrated photodiodes and the report (node_calibration.json)."""
+    from estimator.initial import rigid_fit, triangulate_calibrated
+    from estimator.model import MeasurementModel
     from scipy.spatial.transform import Rotation
     from twin.world import jig_pose
 
     jig = scene.jig
-    names = {f"align_{g:g}": config.JigPose(f"align_{g:g}", 0, 0, g) for g in ALIGNMENT_TURNS_DEG}
+    names = {f"peg0_{g:g}": config.JigPose(f"peg0_{g:g}", 0, 0, g) for g in CALIBRATION_TURNS_DEG}
     sc = replace(scene, jig=replace(jig, poses={**jig.poses, **names}))
-    offsets, per = [], {}
-    rig = None
+    local, per, rig = [], {}, None
     for i, name in enumerate(names):
         cap, dec, g, _ = simulate_and_decode(sc, name, measurements, seed + 1000 * i, out,
                                              ideal=ideal, station_seed=station_seed,
                                              rig_seed=rig_seed)
         rig = cap.rig
         stations, _ = stations_with_ootx(cap.stations, dec.ootx)
-        poses = estimate_nodes({g.node: g}, rig, with_stations(stations, station_poses),
-                               solver=solver, sigma_deg=sigma_deg)
-        ok = np.array([str(st).split(":")[0] == "ok" for st in poses.status])
-        if not ok.any():            # nothing to align from here: counted, not guessed
-            per[name] = {"gamma_deg": names[name].gamma_deg, "estimates_ok": 0}
-            continue
-        est = Rotation.from_quat(np.asarray(poses.quat_wxyz)[ok][:, [1, 2, 3, 0]])
-        off = jig_pose(sc, name).rotation.inv() * est          # node_from_photodiodes
-        mean = off.mean()
-        offsets.append(mean)
-        per[name] = {"gamma_deg": names[name].gamma_deg, "estimates_ok": int(ok.sum()),
-                     "offset_rotvec_deg": np.degrees(mean.as_rotvec()).tolist()}
-    node = jig.node
-    if len(offsets) < 2:
-        report = {"node": node, "placements": per, "status": "not aligned: fewer than two "
-                  "placements with ok estimates; the node's nominal geometry is used"}
-        write_json(out / "node_alignment.json", report)
+        model = MeasurementModel(rig.node(g.node), with_stations(stations, station_poses))
+        with np.errstate(invalid="ignore"):                 # NaN where never seen
+            mean_angles = np.nanmean(g.angles, axis=0)     # (P, S, 2): the node rests
+        x = triangulate_calibrated(model, mean_angles)
+        jp = jig_pose(sc, name)
+        local.append(jp.rotation.inv().apply(np.nan_to_num(x) - jp.position)
+                     + np.where(np.isnan(x), np.nan, 0.0))
+        per[name] = {"gamma_deg": names[name].gamma_deg, "measurements": len(g.cycle),
+                     "photodiodes_triangulated": int((~np.isnan(x[:, 0])).sum())}
+    node = rig.node(jig.node)
+    nom = node.positions
+    local = np.array(local)                                 # (placements, P, 3)
+    seen = (~np.isnan(local[..., 0])).sum(axis=0)
+    if seen.min() < 2:
+        report = {"node": node.name, "placements": per, "status": "not calibrated: a "
+                  "photodiode triangulated at fewer than two placements; the design is used"}
+        write_json(out / "node_calibration.json", report)
         return rig, report
-    turn = Rotation.concatenate(offsets).mean()
-    nodes = [replace(n, photodiodes=[replace(p, position=turn.apply(p.position),
-                                             normal=turn.apply(p.normal))
-                                     for p in n.photodiodes]) if n.name == node else n
-             for n in rig.nodes]
-    spread = np.degrees(np.std([(turn.inv() * o).as_rotvec() for o in offsets], axis=0,
-                               ddof=1)) / np.sqrt(len(offsets))
-    sigma = float(np.hypot(scene.noise.jig_angle_sigma_deg / np.sqrt(len(offsets)),
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(local, axis=0)
+    built = mean - mean.mean(axis=0) + nom.mean(axis=0)
+    _, turn = rigid_fit(nom, built)
+    turn = Rotation.from_matrix(turn)
+    turns = [Rotation.from_matrix(rigid_fit(nom[ok], q[ok])[1])
+             for q in local for ok in [~np.isnan(q[:, 0])] if ok.sum() >= 3]
+    spread = np.degrees(np.std([(turn.inv() * t).as_rotvec() for t in turns], axis=0, ddof=1)
+                        / np.sqrt(len(turns))) if len(turns) > 1 else np.zeros(3)
+    sigma = float(np.hypot(scene.noise.jig_angle_sigma_deg / np.sqrt(len(turns) or 1),
                            float(np.max(spread))))
-    report = {"node": node, "status": "ok", "placements": per,
-              "offset_rotvec_deg": np.degrees(turn.as_rotvec()).tolist(),
-              "offset_deg": float(np.degrees(turn.magnitude())),
-              "sigma_deg_per_axis": sigma,
+    shape = built - nom.mean(axis=0) - turn.apply(nom - nom.mean(axis=0))
+    calibrated = replace(node, photodiodes=[replace(p, position=built[k],
+                                                    normal=turn.apply(p.normal))
+                                            for k, p in enumerate(node.photodiodes)])
+    report = {"node": node.name, "status": "ok", "placements": per,
+              "positions_m": {p.name: built[k].tolist() for k, p in enumerate(node.photodiodes)},
+              "change_from_design_mm": {p.name: (1e3 * (built[k] - nom[k])).tolist()
+                                        for k, p in enumerate(node.photodiodes)},
+              "turn_rotvec_deg": np.degrees(turn.as_rotvec()).tolist(),
+              "turn_deg": float(np.degrees(turn.magnitude())),
+              "turn_sigma_deg_per_axis": sigma,
+              "shape_change_rms_mm": float(1e3 * np.sqrt(np.mean(np.sum(shape ** 2, axis=1)))),
               "method": "the node on the jig's origin peg turned through gamma "
-                        f"{list(ALIGNMENT_TURNS_DEG)} deg, its orientation estimated with the "
-                        "calibrated stations; the mean rotation from the jig's nominal "
-                        "orientation to the estimate turns the node's photodiodes (the jig's "
-                        "declared angle tolerance, over the placements, is its uncertainty)"}
-    write_json(out / "node_alignment.json", report)
-    return replace(rig, nodes=nodes), report
+                        f"{list(CALIBRATION_TURNS_DEG)} deg; each photodiode triangulated from "
+                        "its mean angles with the calibrated stations, in the node frame by the "
+                        "jig's nominal pose, averaged; centroid kept at the design's. The turn's "
+                        "uncertainty: the jig's declared angle tolerance over the placements "
+                        "and their spread"}
+    write_json(out / "node_calibration.json", report)
+    return replace(rig, nodes=[calibrated if n.name == node.name else n for n in rig.nodes]), \
+        report
 
 
 TABLE_KEYS = ("mae", "std", "rmse_over_crlb", "std_over_crlb")
@@ -222,9 +237,9 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
     noise_only) keeps the stations' calibration errors on; calibrated=False estimates without
     the calibration correction.  calibrate_stations: first the calibration procedure
     (calibration_scene, default scenes/calibration_jig.toml) in the same room, then the
-    node's alignment on the jig (align_node: one node for every pose, node_alignment.json),
-    then every pose in that room with the calibrated stations instead of the survey
-    (calibration.json) and the aligned node."""
+    node's geometry calibrated on the jig (calibrate_node: one node for every pose,
+    node_calibration.json), then every pose in that room with the calibrated stations instead
+    of the survey (calibration.json) and the calibrated node."""
     from tqdm import tqdm
 
     scene = config.load_scene(scene_path)
@@ -235,7 +250,7 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
     out.mkdir(parents=True, exist_ok=True)
     table, details = {}, {}
     poses = list(scene.jig.poses)
-    station_poses, cal_report, room, node_seed, rig, alignment = None, None, None, None, None, None
+    station_poses, cal_report, room, node_seed, rig, node_cal = None, None, None, None, None, None
     if calibrate_stations:
         # one room and one node for every pose (pose a's, as without calibration)
         room, node_seed = seed, seed
@@ -243,9 +258,9 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
             scene, calibration_scene or SCENES / "calibration_jig.toml", out, seed=seed + 999,
             seconds=calibration_seconds,
             station_seed=room, ideal=ideal)
-        rig, alignment = align_node(scene, measurements, seed + 7000, out, solver=solver,
-                                    ideal=ideal, sigma_deg=sigma_deg, station_seed=room,
-                                    rig_seed=node_seed, station_poses=station_poses)
+        rig, node_cal = calibrate_node(scene, measurements, seed + 7000, out, ideal=ideal,
+                                       station_seed=room, rig_seed=node_seed,
+                                       station_poses=station_poses)
     with tqdm(total=measurements * len(poses), desc=f"paper ({solver})", unit="pose",
               disable=None, leave=False, file=sys.stderr) as bar:
         for i, pose in enumerate(poses):
@@ -273,7 +288,7 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
         "noise": describe_noise(scene.noise), "calibration_correction": calibrated,
         "calibration": cal_text,
         "stations": stations_used(cal_report, str(out / "calibrated_stations.json")),
-        **({"node_alignment": alignment} if alignment else {}),
+        **({"node_calibration": node_cal} if node_cal else {}),
         "crlb_sigma_rad": 0.0 if ideal else
         scene.noise.sweep_angle_sigma_rad, "poses": details})
     if not quiet:
@@ -288,8 +303,9 @@ def run_paper(scene_path, *, measurements: int = 200, ideal: bool = False, seed:
             print("stations: calibrated (" + ", ".join(
                 f"{n}: {s['position_error_m'] * 1e3:.2f} mm, {s['orientation_error_deg']:.3f} deg "
                 "from the truth" for n, s in cal_report["stations"].items()) + "; calibration.json)")
-            print(f"node alignment on the jig: {alignment['offset_deg']:.3f} deg (+- "
-                  f"{alignment['sigma_deg_per_axis']:.2f} deg per axis; node_alignment.json)"
-                  if alignment["status"] == "ok" else f"node alignment: {alignment['status']}")
+            print(f"node geometry on the jig: photodiodes turned {node_cal['turn_deg']:.3f} deg "
+                  f"(+- {node_cal['turn_sigma_deg_per_axis']:.2f} deg per axis), shape changed "
+                  f"{node_cal['shape_change_rms_mm']:.3f} mm rms; node_calibration.json"
+                  if node_cal["status"] == "ok" else f"node geometry: {node_cal['status']}")
         print(f"written: {out / 'paper_table.json'}")
     return table

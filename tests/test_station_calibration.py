@@ -326,27 +326,34 @@ def test_rig_distances_are_checked_and_the_twin_reads_them_off_the_built_bar(cap
     assert all(r["posterior_sigma_m"] < r["prior_sigma_m"] for r in rep)
 
 
-def test_paper_with_calibrated_stations_aligns_one_node_on_the_jig(tmp_path):
+def test_paper_with_calibrated_stations_calibrates_one_node_on_the_jig(tmp_path):
     """paper --calibrate-stations: one node for every pose and placement (its errors drawn
-    once), aligned on the jig's origin peg, then the poses within the issue's targets."""
-    from experiments.paper import ALIGNMENT_TURNS_DEG, run_paper
+    once), its photodiodes calibrated on the jig's origin peg (closer to the twin's true ones
+    than the design is), then the poses within the issue's targets."""
+    from experiments.paper import CALIBRATION_TURNS_DEG, run_paper
 
     table = run_paper(ROOT / "scenes" / "jig.toml", measurements=20, out_dir=tmp_path,
                       calibrate_stations=True, calibration_seconds=SECONDS, quiet=True)
     details = json.loads((tmp_path / "paper_details.json").read_text())
-    al = details["node_alignment"]
-    assert len(al["placements"]) == len(ALIGNMENT_TURNS_DEG)
+    nc = details["node_calibration"]
+    assert nc["status"] == "ok" and len(nc["placements"]) == len(CALIBRATION_TURNS_DEG)
     assert details["stations"]["source"].startswith("calibrated")
-    rigs = {p.name: json.loads(p.read_text())["rig"] for p in tmp_path.glob("pose_*.stations_true.json")}
-    assert len(rigs) == 3 + len(ALIGNMENT_TURNS_DEG)
+    rigs = {p.name: json.loads(p.read_text())["rig"]
+            for p in tmp_path.glob("pose_*.stations_true.json")}
+    assert len(rigs) == 3 + len(CALIBRATION_TURNS_DEG)
     assert all(r == rigs["pose_a.stations_true.json"] for r in rigs.values())
-    # the node's photodiodes turned by the alignment, not moved
+    # the estimates used the calibrated photodiodes; they are the built node's, up to where
+    # the node's origin sits (the design's centroid is kept)
     used = json.loads((tmp_path / "pose_a.poses.meta.json").read_text())["rig"]["nodes"][0]
-    nominal = config.load_rig(ROOT / "scenes" / "rigs" / "hardware_stack.toml").nodes[0]
-    turn = Rotation.from_rotvec(np.radians(al["offset_rotvec_deg"]))
-    assert np.allclose([p["position"] for p in used["photodiodes"]],
-                       turn.apply(nominal.positions), atol=1e-9)
-    assert 0.0 < al["sigma_deg_per_axis"] < 0.5
+    got = np.array([p["position"] for p in used["photodiodes"]])
+    assert np.allclose(got, [nc["positions_m"][p["name"]] for p in used["photodiodes"]])
+    true = np.array([p["position"] for p in rigs["pose_a.stations_true.json"]["nodes"][0]
+                     ["photodiodes"]])
+    design = config.load_rig(ROOT / "scenes" / "rigs" / "hardware_stack.toml").nodes[0].positions
+    rms = lambda a: np.sqrt(np.mean(np.sum((a - a.mean(axis=0) - (true - true.mean(axis=0)))
+                                           ** 2, axis=1)))
+    assert rms(got) < 0.15e-3 and rms(got) < 0.5 * rms(design), (rms(got), rms(design))
+    assert 0.0 < nc["turn_sigma_deg_per_axis"] < 0.5
     for pose, row in table.items():
         for dof in ("X", "Y", "Z"):
             assert row[dof]["mae_mm"] <= 5.0, (pose, dof, row[dof])
