@@ -100,6 +100,11 @@ def summary(report: dict) -> str:
             line += (f"; vs truth {s['position_error_m'] * 1e3:.2f} mm, "
                      f"{s['orientation_error_deg']:.3f} deg")
         lines.append(line)
+    for m in report.get("rig_measurements", []):
+        lines.append(f"  rig as built: {m['between'][0]}-{m['between'][1]} read "
+                     f"{m['distance_m']:.5f} m (+- {m['sigma_m'] * 1e3:.2f} mm; design "
+                     f"{m['nominal_m']:.5f} m): +- {m['prior_sigma_m'] * 1e3:.2f} -> "
+                     f"{m['posterior_sigma_m'] * 1e3:.2f} mm")
     if report["dropped"]:
         lines.append(f"  dropped: {report['dropped']}")
     for u in report["unobserved"]:
