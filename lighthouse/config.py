@@ -326,7 +326,14 @@ def _parse_distances(cf: Fields, nodes: list[Node]) -> list[dict]:
         if a is not b and (a.body is None or a.body != b.body):
             raise df.error("between", f"{pair[0]} and {pair[1]} are on nodes that do not "
                            "share a body: their distance is not fixed")
-        out.append({"between": list(pair), "distance_m": df.number("distance_m", min=1e-6),
+        pa, pb = (next(p.position for p in n.photodiodes if f"{n.name}/{p.name}" == x)
+                  for n, x in ((a, pair[0]), (b, pair[1])))
+        design = float(np.linalg.norm(pb - pa))
+        reading = df.number("distance_m", min=1e-6)
+        if abs(reading - design) > 0.05 * design:   # a reading, not a redesign (or mm for m)
+            raise df.error("distance_m", f"{reading:g} m is more than 5% off the design's "
+                           f"{design:.6g} m between {pair[0]} and {pair[1]} (metres)")
+        out.append({"between": list(pair), "distance_m": reading,
                     "sigma_m": df.number("sigma_m", min=0.0, max=1.0)})
     return out
 

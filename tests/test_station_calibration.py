@@ -306,6 +306,10 @@ def test_rig_distances_are_checked_and_the_twin_reads_them_off_the_built_bar(cap
         bad["construction"]["distances"][0]["between"] = pair
         with pytest.raises(InputError, match=word):
             config.parse_rig(bad, "bar.toml")
+    mm = json.loads(json.dumps(doc))
+    mm["construction"]["distances"][1]["distance_m"] = 1000.3
+    with pytest.raises(InputError, match="5% off the design"):
+        config.parse_rig(mm, "bar.toml")
     apart = json.loads(json.dumps(doc))
     apart["nodes"][1]["body"] = "elsewhere"
     with pytest.raises(InputError, match="do not share a body"):
