@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import lm
 from .lm import predict_with_jacobian_batch
 from .model import MeasurementModel
 
@@ -66,17 +67,18 @@ class DeclaredErrors:
             float(model.node.photodiode_position_sigma_m), offsets)
 
 
-def error_jacobians(model: MeasurementModel, position, rotation, mask):
+def error_jacobians(model: MeasurementModel, position, rotation, mask, backend=None):
     """For N fits, per photodiode p, station s and rotor: the data Jacobian J (N, P, S, 2, 6)
     (zero where an angle is missing), its sensitivity to the pose error of the angle's own
     station Js (N, P, S, 2, 6) [position 3, orientation 3] (an angle does not depend on the
     other stations) and to the photodiode's own position Jb (N, P, S, 2, 3); and the mask as
-    (N, P, S, 2) floats."""
+    (N, P, S, 2) floats.  backend: the model's (lm.predict_with_jacobian_batch)."""
     position = np.asarray(position, float)
     rotation = np.asarray(rotation, float)
     N, P, S = len(position), model.n_pd, model.n_st
     w = np.asarray(mask, float).reshape(N, P, S, 2)
-    _, j = predict_with_jacobian_batch(model, position, rotation, mask)  # (N, P, S, 2, 6)
+    _, j = predict_with_jacobian_batch(model, position, rotation, mask,
+                                       backend)              # (N, P, S, 2, 6)
     j = j * w[..., None]
     g = j[..., :3]                                                    # d angle / d point (world)
     x = model.world_points(position, rotation)                        # (N, P, 3)
@@ -90,8 +92,41 @@ def error_jacobians(model: MeasurementModel, position, rotation, mask):
 
 
 def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotation, mask,
-                rms_residual, prior_hessian=None):
-    """(expected rms residual (N,), consistent (N,) bool, covariance (N, 6, 6)) for N fits.
+                rms_residual, prior_hessian=None, *, with_rotation_sd: bool = False,
+                backend: str | None = None):
+    """(expected rms residual (N,), consistent (N,) bool, covariance (N, 6, 6)) for N fits
+    at (position (N, 3), rotation (N, 3, 3)) with the angles where mask (N, P, S, 2) is
+    true, rms_residual (N,) their fits' rms; with_rotation_sd, also rotation_sd_deg of the
+    covariances (N,).  The covariance and expected rms as consistency_numpy computes them:
+    in C (estimator/lm_core.c, one pass per fit) unless the backend (default
+    lm.BATCH_BACKEND) is "numpy" or the kernel is not built; numpy is the reference it is
+    tested equal to (tests/test_consistency_core.py)."""
+    backend = backend or lm.BATCH_BACKEND
+    rot_sd = None
+    if backend == "compiled" and lm.compiled_available():
+        from . import lm_core
+        out = lm_core.consistency_batch(model, errors, position, rotation, mask, prior_hessian,
+                                        rotation_sd=with_rotation_sd)
+        expected, cov = out[:2]
+        if with_rotation_sd:
+            rot_sd = np.degrees(out[2])
+            bad = np.isnan(rot_sd)    # a covariance not finite: the reference's reading of it
+            if bad.any():
+                rot_sd[bad] = rotation_sd_deg(cov[bad])
+    else:
+        expected, cov = consistency_numpy(model, errors, position, rotation, mask,
+                                          prior_hessian, backend=backend)
+    floor = TICK_ANGLE_SD_RAD   # a residual at the decoder's rounding is consistent anyhow
+    ok = np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected, floor)
+    if not with_rotation_sd:
+        return expected, ok, cov
+    return expected, ok, cov, rotation_sd_deg(cov) if rot_sd is None else rot_sd
+
+
+def consistency_numpy(model: MeasurementModel, errors: DeclaredErrors, position, rotation,
+                      mask, prior_hessian=None, backend: str | None = None):
+    """(expected rms residual (N,), covariance (N, 6, 6)) of consistency(), in numpy: the
+    reference of the C kernel (backend: the model's, lm.predict_with_jacobian_batch).
 
     covariance: the pose error the declared errors give, J+ C J+^T, with the prior's
     information (prior_hessian (N, 6, 6), whitened prior J^T J) where given.  Everything in
@@ -101,7 +136,7 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
       + sa2 tr(X^T G X),   covariance = A^-1 G A^-1 + X X^T   (M = I - J J+).
     The sources: each station's pose (6 columns, its own angles only), each photodiode's
     position (3, its own angles only), each station rotor's offset (1)."""
-    j, js, jb, w = error_jacobians(model, position, rotation, mask)
+    j, js, jb, w = error_jacobians(model, position, rotation, mask, backend)
     N, P, S = j.shape[:3]
     sa2 = errors.angle_sigma_rad ** 2
     sp = np.asarray(errors.station_position_sigma_m, float)
@@ -110,7 +145,7 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
                            axis=1)                                    # (S, 6)
     es = js * scale[:, None, :]                                       # (N, P, S, 2, 6)
     jt = np.swapaxes(j, -1, -2)                                       # (N, P, S, 6, 2)
-    jr = j.reshape(N, -1, 6)
+    jr = j.reshape(N, P * S * 2, 6)
     G = np.swapaxes(jr, 1, 2) @ jr / sa2
     A = G if prior_hessian is None else G + prior_hessian
     Ai = np.linalg.pinv(A, hermitian=True)          # A is symmetric: eigh, not an SVD
@@ -126,7 +161,7 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
         e2 = e2 + (eb * eb).sum(axis=(1, 2, 3))
     if any(errors.rotor_offset_rad):                  # one column per station and rotor
         off = np.asarray(errors.rotor_offset_rad, float).reshape(S, 2)
-        blocks.append((jt * off[:, None, :]).sum(axis=1).transpose(0, 2, 1, 3).reshape(N, 6, -1))
+        blocks.append((jt * off[:, None, :]).sum(axis=1).transpose(0, 2, 1, 3).reshape(N, 6, 2 * S))
         e2 = e2 + (w * off * off).sum(axis=(1, 2, 3))
     jte = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
     X = Ai @ jte / sa2                                                # (N, 6, q)
@@ -136,10 +171,7 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
     me2 = e2 - 2 * np.einsum("niq,niq->n", X, jte) + sa2 * np.einsum("niq,niq->n", X, G @ X)
     exp2 = np.maximum(sa2 * trmm + me2, 0.0)
     cov = AG @ Ai + X @ np.swapaxes(X, 1, 2)
-    expected = np.sqrt(exp2 / np.maximum(n_present, 1))
-    floor = TICK_ANGLE_SD_RAD   # a residual at the decoder's rounding is consistent anyhow
-    ok = np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected, floor)
-    return expected, ok, cov
+    return np.sqrt(exp2 / np.maximum(n_present, 1)), cov
 
 
 def inconsistent_status(rms: float, expected: float) -> str:

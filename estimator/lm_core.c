@@ -9,6 +9,7 @@
  */
 #include "lm_core.h"
 
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -22,6 +23,7 @@ size_t lm_sizeof(unsigned which)
     case 1: return sizeof(lm_prior_t);
     case 2: return sizeof(lm_options_t);
     case 3: return LM_CORE_VERSION;
+    case 4: return sizeof(lm_errors_t);
     default: return 0;
     }
 }
@@ -100,11 +102,12 @@ static void world_point(const lm_model_t *md, const double p[3], const double R[
 }
 
 /* The angle of photodiode i on column k at (p, R) and its Jacobian row jr (6,) with respect
- * to [position, phi]: d p_world / d phi = -[q]x, so the phi part is q x gw. */
+ * to [position, phi]: d p_world / d phi = -[q]x, so the phi part is q x gw.  x: the world
+ * point, out. */
 static double angle_row(const lm_model_t *md, const double p[3], const double R[9], int64_t i,
-                        int64_t k, double jr[6])
+                        int64_t k, double jr[6], double x[3])
 {
-    double q[3], x[3], gw[3];
+    double q[3], gw[3];
     world_point(md, p, R, i, q, x);
     const double f = rotor_angle(md, x, k, gw);
     jr[0] = gw[0];
@@ -128,7 +131,8 @@ static double eval(const lm_model_t *md, const lm_prior_t *pr, const double p[3]
     int64_t j = 0;
     for (; j < n_rows; j++) {
         double *jr = J + 6 * j;
-        const double f = angle_row(md, p, R, row[j] / K, row[j] % K, jr);
+        double x[3];
+        const double f = angle_row(md, p, R, row[j] / K, row[j] % K, jr, x);
         const double wk = wj[j];
         r[j] = wrap_angle(mj[j] - f) * wk;
         cost += 0.5 * r[j] * r[j];
@@ -408,8 +412,9 @@ int lm_predict_with_jacobian_batch(const lm_model_t *md, int64_t n, const double
         for (int64_t i = 0; i < P; i++)
             for (int64_t k = 0; k < K; k++) {
                 const int64_t at = s * M + i * K + k;
+                double x[3];
                 if (mask[at])
-                    C[at] = angle_row(md, p + 3 * s, R + 9 * s, i, k, J + 6 * at);
+                    C[at] = angle_row(md, p + 3 * s, R + 9 * s, i, k, J + 6 * at, x);
             }
     return LM_OK;
 }
@@ -426,5 +431,305 @@ int lm_predict_rows(const lm_model_t *md, int64_t n, const double *p, const doub
         world_point(md, p + 3 * s, R + 9 * s, pd_index[s], q, x);
         out[s] = rotor_angle(md, x, col[s], NULL);
     }
+    return LM_OK;
+}
+
+/* ---- the consistency test's error propagation (estimator/consistency.py) ---- */
+
+/* Eigen-decomposition of the symmetric n x n a (row-major; destroyed, its diagonal ends as
+ * the eigenvalues) by cyclic Jacobi rotations, v (n x n) the eigenvectors as columns.  Each
+ * rotation zeroes one off-diagonal pair (Golub & Van Loan, Matrix Computations, sym.schur2);
+ * the sweeps stop when one rotates nothing, every off-diagonal below the rounding of its
+ * diagonal pair, or after JACOBI_SWEEPS (a NaN never converges; a 6x6 takes ~6 sweeps). */
+#define JACOBI_SWEEPS 60
+static void jacobi_eigen(int n, double *a, double *v)
+{
+    for (int r = 0; r < n; r++)
+        for (int c = 0; c < n; c++)
+            v[n * r + c] = r == c ? 1.0 : 0.0;
+    for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
+        int rotated = 0;
+        for (int p = 0; p < n - 1; p++) {
+            for (int q = p + 1; q < n; q++) {
+                const double apq = a[n * p + q], app = a[n * p + p], aqq = a[n * q + q];
+                if (apq == 0.0 || fabs(apq) <= 0.5 * DBL_EPSILON * sqrt(fabs(app) * fabs(aqq)))
+                    continue;
+                rotated = 1;
+                const double tau = (aqq - app) / (2.0 * apq);
+                /* the smaller root of t^2 + 2 tau t - 1 (1 / (2 tau) where tau^2 would
+                 * overflow) */
+                const double at = fabs(tau);
+                const double t = (tau >= 0.0 ? 1.0 : -1.0)
+                    / (at < 1e150 ? at + sqrt(1.0 + tau * tau) : 2.0 * at);
+                const double c = 1.0 / sqrt(1.0 + t * t), s = t * c;
+                a[n * p + p] = app - t * apq;
+                a[n * q + q] = aqq + t * apq;
+                a[n * p + q] = a[n * q + p] = 0.0;   /* also when tau overflowed (t = 0) */
+                for (int r = 0; r < n; r++) {
+                    if (r != p && r != q) {
+                        const double arp = a[n * r + p], arq = a[n * r + q];
+                        a[n * r + p] = a[n * p + r] = c * arp - s * arq;
+                        a[n * r + q] = a[n * q + r] = s * arp + c * arq;
+                    }
+                    const double vrp = v[n * r + p], vrq = v[n * r + q];
+                    v[n * r + p] = c * vrp - s * vrq;
+                    v[n * r + q] = s * vrp + c * vrq;
+                }
+            }
+        }
+        if (!rotated)
+            break;
+    }
+}
+
+/* The inverse of the symmetric 6x6 A (its lower triangle read) by Cholesky, A = L L^T,
+ * A^-1 = L^-T L^-1; 0 unless A is positive definite with ||A||_F ||A^-1||_F at most
+ * CHOL_MAX_COND, a bound on its 2-norm condition number. */
+#define CHOL_MAX_COND 1e10
+static int inverse_spd6(const double A[36], double Ai[36])
+{
+    double L[36] = {0}, Li[36] = {0}, a2 = 0.0, i2 = 0.0;
+    for (int r = 0; r < 6; r++)
+        for (int c = 0; c <= r; c++) {
+            double s = A[6 * r + c];
+            a2 += (r == c ? 1.0 : 2.0) * s * s;
+            for (int k = 0; k < c; k++)
+                s -= L[6 * r + k] * L[6 * c + k];
+            if (r == c) {
+                if (!(s > 0.0))
+                    return 0;
+                L[7 * r] = sqrt(s);
+            } else {
+                L[6 * r + c] = s / L[7 * c];
+            }
+        }
+    for (int c = 0; c < 6; c++) {            /* L^-1, column by column */
+        Li[7 * c] = 1.0 / L[7 * c];
+        for (int r = c + 1; r < 6; r++) {
+            double s = 0.0;
+            for (int k = c; k < r; k++)
+                s -= L[6 * r + k] * Li[6 * k + c];
+            Li[6 * r + c] = s / L[7 * r];
+        }
+    }
+    for (int r = 0; r < 6; r++)
+        for (int c = 0; c <= r; c++) {
+            double s = 0.0;
+            for (int k = r; k < 6; k++)
+                s += Li[6 * k + r] * Li[6 * k + c];
+            Ai[6 * r + c] = Ai[6 * c + r] = s;
+            i2 += (r == c ? 1.0 : 2.0) * s * s;
+        }
+    return sqrt(a2) * sqrt(i2) <= CHOL_MAX_COND;
+}
+
+/* numpy.linalg.pinv(A, hermitian=True) of the symmetric 6x6 A (its lower triangle read, as
+ * LAPACK's eigh reads it): the eigenvalues at most PINV_RCOND of the largest in magnitude
+ * dropped, the rest inverted.  A positive definite A whose condition number is at most
+ * CHOL_MAX_COND has no eigenvalue near that cut (eigh's are exact to ~1e-16 of the largest):
+ * its inverse, by Cholesky (~10x faster than the eigen-decomposition); any other, the
+ * eigen-decomposition. */
+#define PINV_RCOND 1e-15
+static void pinv_sym6(const double A[36], double Ai[36])
+{
+    if (inverse_spd6(A, Ai))
+        return;
+    double a[36], v[36];
+    for (int r = 0; r < 6; r++)
+        for (int c = 0; c <= r; c++)
+            a[6 * r + c] = a[6 * c + r] = A[6 * r + c];
+    jacobi_eigen(6, a, v);
+    double big = 0.0;
+    for (int k = 0; k < 6; k++)
+        big = fmax(big, fabs(a[7 * k]));
+    const double cutoff = PINV_RCOND * big;
+    memset(Ai, 0, 36 * sizeof *Ai);
+    for (int k = 0; k < 6; k++) {
+        const double w = a[7 * k];
+        if (!(fabs(w) > cutoff))
+            continue;
+        for (int r = 0; r < 6; r++)
+            for (int c = 0; c < 6; c++)
+                Ai[6 * r + c] += v[6 * r + k] * v[6 * c + k] / w;
+    }
+}
+
+/* out = X Y for 6x6 X, Y */
+static void mul6(const double X[36], const double Y[36], double out[36])
+{
+    for (int r = 0; r < 6; r++)
+        for (int c = 0; c < 6; c++) {
+            double s = 0.0;
+            for (int k = 0; k < 6; k++)
+                s += X[6 * r + k] * Y[6 * k + c];
+            out[6 * r + c] = s;
+        }
+}
+
+/* One error source's block B = J^T E_b (6 x m, row-major) into the sums of consistency_numpy:
+ * X_b = A^-1 B / sa2, XX += X_b X_b^T (upper triangle), tr_xb += tr(X_b^T B),
+ * tr_xgx += tr(X_b^T G X_b).  A block is used as X (the square-root form), never as B B^T: the
+ * product A^-1 B B^T A^-1 would lose to cancellation what A^-1 B keeps (1e-9 against 1e-12 at
+ * condition 4e3, measured). */
+static void add_source(const double *B, int m, const double Ai[36], const double G[36],
+                       double sa2, double XX[36], double *tr_xb, double *tr_xgx)
+{
+    for (int c = 0; c < m; c++) {
+        int zero = 1;
+        for (int a = 0; a < 6; a++)
+            zero &= B[m * a + c] == 0.0;
+        if (zero)                   /* an unseen photodiode's, a rotor without offset's */
+            continue;
+        double x[6];
+        for (int a = 0; a < 6; a++) {
+            double s = 0.0;
+            for (int k = 0; k < 6; k++)
+                s += Ai[6 * a + k] * B[m * k + c];
+            x[a] = s / sa2;
+        }
+        for (int a = 0; a < 6; a++) {
+            double gx = 0.0;
+            for (int k = 0; k < 6; k++)
+                gx += G[6 * a + k] * x[k];
+            *tr_xb += x[a] * B[m * a + c];
+            *tr_xgx += x[a] * gx;
+            for (int b = a; b < 6; b++)
+                XX[6 * a + b] += x[a] * x[b];
+        }
+    }
+}
+
+/* sqrt of the largest eigenvalue of the symmetric part of cov's orientation block (clipped at
+ * 0); NaN where the block is not finite (the caller's reference decides those). */
+static double rotation_sd(const double cov[36])
+{
+    double a[9], v[9];
+    for (int r = 0; r < 3; r++)
+        for (int c = 0; c < 3; c++) {
+            const double x = 0.5 * (cov[6 * (3 + r) + 3 + c] + cov[6 * (3 + c) + 3 + r]);
+            if (!isfinite(x))
+                return NAN;
+            a[3 * r + c] = x;
+        }
+    jacobi_eigen(3, a, v);
+    const double top = fmax(fmax(a[0], a[4]), a[8]);
+    return sqrt(top > 0.0 ? top : 0.0);
+}
+
+/* Per fit, in one pass over its angles: the data Jacobian row j (the same angle_row as the
+ * LM), G = sum j j^T / sa2, |E|^2 and each error source's column block J^T E (E: its columns
+ * at unit variance) -- a station's pose (6, its own angles), a photodiode's position (3, its
+ * own angles), a rotor's offset (1); then A = G + prior, its pseudo-inverse, and the sums of
+ * consistency_numpy source by source (add_source).  Work space: the blocks of one fit. */
+int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
+                         const double *p, const double *R, const uint8_t *mask,
+                         const double *prior_hessian, double *expected, double *cov,
+                         double *rot_sd)
+{
+    if (!model_ok(md) || !er || n < 0 || md->n_col % 2 != 0 || !(er->angle_var > 0.0)
+        || !er->station_pos_sd || !er->station_rot_sd)
+        return LM_EARG;
+    const int64_t P = md->n_pd, K = md->n_col, S = K / 2, M = P * K;
+    const double sa2 = er->angle_var, spd = er->pd_pos_sd;
+    const double *off = er->rotor_offset_sd;
+    /* per station its 6x6 block J^T E_s, per rotor its column J^T e_k (6 x 1), per
+     * photodiode its J^T E_b (6 x 3) */
+    const size_t n_work = (size_t)(36 * S + 6 * K + 18 * P);
+    double *bs = malloc(n_work * sizeof *bs);
+    if (!bs)
+        return LM_ENOMEM;
+    double *br = bs + 36 * S, *bp = br + 6 * K;
+    for (int64_t f = 0; f < n; f++) {
+        const double *pf = p + 3 * f, *Rf = R + 9 * f;
+        const uint8_t *mk = mask + f * M;
+        double G[36] = {0}, e2 = 0.0;
+        int64_t n_present = 0;
+        memset(bs, 0, n_work * sizeof *bs);
+        for (int64_t i = 0; i < P; i++) {
+            double *Bp = bp + 18 * i;
+            for (int64_t k = 0; k < K; k++) {
+                if (!mk[i * K + k])
+                    continue;
+                double j[6], x[3], es[6];
+                angle_row(md, pf, Rf, i, k, j, x);
+                n_present++;
+                const int64_t s = k / 2;
+                const double *t = md->centre + 3 * k, *g = j;   /* g: d angle / d point */
+                const double v0 = x[0] - t[0], v1 = x[1] - t[1], v2 = x[2] - t[2];
+                /* the station moved by e (world) moves the point by -e in its frame; rotated
+                 * by dphi, the angle moves by (g x v) . dphi */
+                const double sp = er->station_pos_sd[s], so = er->station_rot_sd[s];
+                es[0] = -sp * g[0];
+                es[1] = -sp * g[1];
+                es[2] = -sp * g[2];
+                es[3] = so * (g[1] * v2 - g[2] * v1);
+                es[4] = so * (g[2] * v0 - g[0] * v2);
+                es[5] = so * (g[0] * v1 - g[1] * v0);
+                double *B = bs + 36 * s;
+                for (int a = 0; a < 6; a++) {
+                    for (int b = a; b < 6; b++)
+                        G[6 * a + b] += j[a] * j[b];
+                    for (int b = 0; b < 6; b++)
+                        B[6 * a + b] += j[a] * es[b];
+                    e2 += es[a] * es[a];
+                }
+                if (spd > 0.0) {            /* the photodiode moved in the node frame */
+                    for (int c = 0; c < 3; c++) {
+                        const double eb = spd * (g[0] * Rf[c] + g[1] * Rf[3 + c]
+                                                 + g[2] * Rf[6 + c]);
+                        for (int a = 0; a < 6; a++)
+                            Bp[3 * a + c] += j[a] * eb;
+                        e2 += eb * eb;
+                    }
+                }
+                if (off) {
+                    for (int a = 0; a < 6; a++)
+                        br[6 * k + a] += j[a] * off[k];
+                    e2 += off[k] * off[k];
+                }
+            }
+        }
+        for (int a = 0; a < 6; a++)
+            for (int b = a; b < 6; b++) {
+                G[6 * a + b] /= sa2;
+                G[6 * b + a] = G[6 * a + b];
+            }
+        double A[36], Ai[36], AG[36], XX[36] = {0};
+        for (int a = 0; a < 36; a++)
+            A[a] = G[a] + (prior_hessian ? prior_hessian[36 * f + a] : 0.0);
+        pinv_sym6(A, Ai);
+        double tr_xb = 0.0, tr_xgx = 0.0;
+        for (int64_t s = 0; s < S; s++)
+            add_source(bs + 36 * s, 6, Ai, G, sa2, XX, &tr_xb, &tr_xgx);
+        if (spd > 0.0)
+            for (int64_t i = 0; i < P; i++)
+                add_source(bp + 18 * i, 3, Ai, G, sa2, XX, &tr_xb, &tr_xgx);
+        if (off)
+            for (int64_t k = 0; k < K; k++)
+                add_source(br + 6 * k, 1, Ai, G, sa2, XX, &tr_xb, &tr_xgx);
+        mul6(Ai, G, AG);
+        double tr_ag = 0.0, tr_agag = 0.0;
+        for (int a = 0; a < 6; a++) {
+            tr_ag += AG[7 * a];
+            for (int b = 0; b < 6; b++)
+                tr_agag += AG[6 * a + b] * AG[6 * b + a];
+        }
+        /* E|r|^2 of the residual r = M e (M = I - J J+): the noise's and the sources' */
+        const double trmm = (double)n_present - 2.0 * tr_ag + tr_agag;
+        const double me2 = e2 - 2.0 * tr_xb + sa2 * tr_xgx;
+        double exp2 = sa2 * trmm + me2;
+        if (exp2 < 0.0)             /* (a NaN stays NaN, as numpy.maximum keeps it) */
+            exp2 = 0.0;
+        expected[f] = sqrt(exp2 / (double)(n_present > 0 ? n_present : 1));
+        /* covariance A^-1 G A^-1 + X X^T */
+        double *cf = cov + 36 * f;
+        mul6(AG, Ai, cf);
+        for (int a = 0; a < 6; a++)
+            for (int b = 0; b < 6; b++)
+                cf[6 * a + b] += XX[b >= a ? 6 * a + b : 6 * b + a];
+        if (rot_sd)
+            rot_sd[f] = rotation_sd(cf);
+    }
+    free(bs);
     return LM_OK;
 }

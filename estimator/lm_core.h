@@ -17,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define LM_CORE_VERSION 1
+#define LM_CORE_VERSION 2
 
 /* Return codes */
 #define LM_OK 0
@@ -57,7 +57,17 @@ typedef struct {
     double floor_step;
 } lm_options_t;
 
-/* sizeof of the structs above (which: 0 model, 1 prior, 2 options) and, 3, LM_CORE_VERSION:
+/* estimator/consistency.py DeclaredErrors, for the model's S stations and K = 2 S rotors. */
+typedef struct {
+    double angle_var;               /* angle noise variance, rad^2 (> 0) */
+    const double *station_pos_sd;   /* (S,) station position sigma, m */
+    const double *station_rot_sd;   /* (S,) station orientation sigma, rad */
+    double pd_pos_sd;               /* photodiode placement sigma, m; 0: no such columns */
+    const double *rotor_offset_sd;  /* (K,) an offset each rotor's angles share, rad; NULL: none */
+} lm_errors_t;
+
+/* sizeof of the structs above (which: 0 model, 1 prior, 2 options, 4 errors) and, 3,
+ * LM_CORE_VERSION:
  * the ctypes mirrors are checked against these at load. */
 size_t lm_sizeof(unsigned which);
 
@@ -79,5 +89,16 @@ int lm_predict_with_jacobian_batch(const lm_model_t *model, int64_t n, const dou
  * col[i].  Returns LM_EINDEX (nothing written past the bad row) on an index out of range. */
 int lm_predict_rows(const lm_model_t *model, int64_t n, const double *p, const double *R,
                     const int64_t *pd_index, const int64_t *col, double *out);
+
+/* consistency.consistency_numpy for N fits at (p, R) with the angles where mask (N, M) is
+ * nonzero: the expected rms residual (N,) and the pose covariance cov (N, 6, 6) the declared
+ * errors give, with the whitened prior Hessian prior_hessian (N, 6, 6) added to the
+ * information where not NULL.  The inverse is the pseudo-inverse numpy.linalg.pinv(
+ * hermitian=True) takes (eigenvalues at most 1e-15 of the largest in magnitude dropped).
+ * rot_sd (N,), unless NULL: sqrt of the largest eigenvalue of cov's orientation block (rad). */
+int lm_consistency_batch(const lm_model_t *model, const lm_errors_t *errors, int64_t n,
+                         const double *p, const double *R, const uint8_t *mask,
+                         const double *prior_hessian, double *expected, double *cov,
+                         double *rot_sd);
 
 #endif

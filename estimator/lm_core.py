@@ -1,9 +1,10 @@
 """ctypes binding of the batched LM in C (estimator/lm_core.c, built as estimator/_lmcore*.so).
 
 The compiled path of estimator/lm.py: solve_batch, predict_with_jacobian_batch and
-predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch.  The
-numpy path (lm.solve_lm_batch_numpy, MeasurementModel.predict_with_jacobian) is the reference
-it is tested equal to (tests/test_lm_core.py).  Loading costs a dlopen (~1 ms), nothing to
+predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch; and of
+estimator/consistency.py: consistency_batch.  The numpy paths (lm.solve_lm_batch_numpy,
+MeasurementModel.predict_with_jacobian, consistency.consistency_numpy) are the references
+they are tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py).  Loading costs a dlopen (~1 ms), nothing to
 compile.  The struct mirrors are checked against the C sizeof at load, so a layout change in
 lm_core.h not mirrored here fails loudly.
 
@@ -18,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-_VERSION = 1            # LM_CORE_VERSION of lm_core.h
+_VERSION = 2            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
 
@@ -42,6 +43,12 @@ class _Options(ct.Structure):
     _fields_ = [("max_iter", ct.c_int64), ("step_tol", ct.c_double), ("lam0", ct.c_double),
                 ("pred_rtol", ct.c_double), ("cost_rtol", ct.c_double),
                 ("floor_step", ct.c_double)]
+
+
+class _Errors(ct.Structure):
+    _fields_ = [("angle_var", ct.c_double), ("station_pos_sd", ct.c_void_p),
+                ("station_rot_sd", ct.c_void_p), ("pd_pos_sd", ct.c_double),
+                ("rotor_offset_sd", ct.c_void_p)]
 
 
 def _find_library() -> Path:
@@ -71,7 +78,8 @@ def load():
     lib.lm_sizeof.argtypes = [ct.c_uint]
     sizes = {"lm_model_t": (lib.lm_sizeof(0), ct.sizeof(_Model)),
              "lm_prior_t": (lib.lm_sizeof(1), ct.sizeof(_Prior)),
-             "lm_options_t": (lib.lm_sizeof(2), ct.sizeof(_Options))}
+             "lm_options_t": (lib.lm_sizeof(2), ct.sizeof(_Options)),
+             "lm_errors_t": (lib.lm_sizeof(4), ct.sizeof(_Errors))}
     for name, (c_size, mirror) in sizes.items():
         if c_size != mirror:
             raise ImportError(f"{path}: {name} is {c_size} bytes in C, {mirror} in the binding: "
@@ -85,6 +93,8 @@ def load():
                            vp, vp, vp, vp, vp, vp, vp, vp],
         "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
+        "lm_consistency_batch": [ct.POINTER(_Model), ct.POINTER(_Errors), i64, vp, vp, vp, vp,
+                                 vp, vp, vp],
     }
     for name, args in sigs.items():
         f = getattr(lib, name)
@@ -192,3 +202,34 @@ def predict_rows(model, position, rotation, i_pd, column):
                                i.ctypes.data, k.ctypes.data, out.ctypes.data),
            "lm_predict_rows")
     return out
+
+
+def consistency_batch(model, errors, position, rotation, mask, prior_hessian=None,
+                      rotation_sd=False):
+    """consistency.consistency_numpy for N fits: (expected rms residual (N,), covariance
+    (N, 6, 6)) under the DeclaredErrors errors, with the whitened prior Hessian prior_hessian
+    (N, 6, 6) where given; and, rotation_sd, the 1-sigma orientation uncertainty (N,) in rad
+    (sqrt of the largest eigenvalue of the covariance's orientation block; NaN where that
+    block is not finite)."""
+    lib = load()
+    n = len(position)
+    S = model.n_st
+    p = _f64(position, (n, 3))
+    R = _f64(rotation, (n, 3, 3))
+    mk = np.ascontiguousarray(np.asarray(mask, bool).reshape(n, model.n_pd * 2 * S))
+    sp = _f64(errors.station_position_sigma_m, (S,))
+    so = _f64(errors.station_orientation_sigma_rad, (S,))
+    off = _f64(errors.rotor_offset_rad, (2 * S,)) if any(errors.rotor_offset_rad) else None
+    ph = None if prior_hessian is None else _f64(prior_hessian, (n, 6, 6))
+    err = _Errors(float(errors.angle_sigma_rad) ** 2, sp.ctypes.data, so.ctypes.data,
+                  float(errors.photodiode_position_sigma_m),
+                  None if off is None else off.ctypes.data)
+    expected = np.empty(n)
+    cov = np.empty((n, 6, 6))
+    rsd = np.empty(n) if rotation_sd else None
+    _check(lib.lm_consistency_batch(model_args(model), err, n, p.ctypes.data, R.ctypes.data,
+                                    mk.ctypes.data, None if ph is None else ph.ctypes.data,
+                                    expected.ctypes.data, cov.ctypes.data,
+                                    None if rsd is None else rsd.ctypes.data),
+           "lm_consistency_batch")
+    return (expected, cov, rsd) if rotation_sd else (expected, cov)
