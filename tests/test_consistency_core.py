@@ -4,7 +4,7 @@ expected rms residual and covariance, with and without the prior's Hessian, phot
 0 or not, rotor offsets (calibrated=False models) or none, angles missing, 1 to 4 stations, a
 32-photodiode node; singular information handled as numpy's pinv(hermitian=True) does; and end
 to end through estimate_nodes on a simulated gait and the real headset (same status on every
-pose, covariances within 1e-9 relative)."""
+pose, covariances within 1e-8 relative: numpy's rounding at condition 1e8)."""
 import dataclasses
 import sys
 import tempfile
@@ -227,7 +227,10 @@ def _same_estimates(monkeypatch, groups, rig, stations, noise):
     assert have[ok].all()
     scale = np.abs(ref.cov[have]).max(axis=(1, 2))
     rel = np.abs(c.cov[have] - ref.cov[have]).max(axis=(1, 2)) / scale
-    assert rel.max() < 1e-9, rel.max()
+    # numpy's own rounding at the information's conditioning: on the headset's worst pose
+    # (condition 1.3e8) numpy is 3.5e-9 from a 40-digit evaluation, the kernel 6.3e-11
+    assert rel.max() < 1e-8, rel.max()
+    assert np.median(rel) < 1e-11
     return rel
 
 
