@@ -567,12 +567,12 @@ static void mul6(const double X[36], const double Y[36], double out[36])
 }
 
 /* One error source's block B = J^T E_b (6 x m, row-major) into the sums of consistency_numpy:
- * X_b = A^-1 B / sa2, XX += X_b X_b^T (upper triangle), tr_xb += tr(X_b^T B),
- * tr_xgx += tr(X_b^T G X_b).  A block is used as X (the square-root form), never as B B^T: the
- * product A^-1 B B^T A^-1 would lose to cancellation what A^-1 B keeps (1e-9 against 1e-12 at
- * condition 4e3, measured). */
-static void add_source(const double *B, int m, const double Ai[36], const double G[36],
-                       double sa2, double XX[36], double *tr_xb, double *tr_xgx)
+ * X_b = A^-1 B / sa2, XX += X_b X_b^T (upper triangle), tr_xb += tr(X_b^T B) (and
+ * tr(X^T G X) = tr(G XX) after the last).  A block is used as X (the square-root form), never
+ * as B B^T: A^-1 B B^T A^-1 would lose to cancellation what A^-1 B keeps (1e-9 against 1e-12
+ * at condition 4e3, measured against a 40-digit evaluation). */
+static void add_source(const double *B, int m, const double Ai[36], double sa2, double XX[36],
+                       double *tr_xb)
 {
     for (int c = 0; c < m; c++) {
         int zero = 1;
@@ -588,11 +588,7 @@ static void add_source(const double *B, int m, const double Ai[36], const double
             x[a] = s / sa2;
         }
         for (int a = 0; a < 6; a++) {
-            double gx = 0.0;
-            for (int k = 0; k < 6; k++)
-                gx += G[6 * a + k] * x[k];
             *tr_xb += x[a] * B[m * a + c];
-            *tr_xgx += x[a] * gx;
             for (int b = a; b < 6; b++)
                 XX[6 * a + b] += x[a] * x[b];
         }
@@ -700,13 +696,16 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
         pinv_sym6(A, Ai);
         double tr_xb = 0.0, tr_xgx = 0.0;
         for (int64_t s = 0; s < S; s++)
-            add_source(bs + 36 * s, 6, Ai, G, sa2, XX, &tr_xb, &tr_xgx);
+            add_source(bs + 36 * s, 6, Ai, sa2, XX, &tr_xb);
         if (spd > 0.0)
             for (int64_t i = 0; i < P; i++)
-                add_source(bp + 18 * i, 3, Ai, G, sa2, XX, &tr_xb, &tr_xgx);
+                add_source(bp + 18 * i, 3, Ai, sa2, XX, &tr_xb);
         if (off)
             for (int64_t k = 0; k < K; k++)
-                add_source(br + 6 * k, 1, Ai, G, sa2, XX, &tr_xb, &tr_xgx);
+                add_source(br + 6 * k, 1, Ai, sa2, XX, &tr_xb);
+        for (int a = 0; a < 6; a++)
+            for (int b = a; b < 6; b++)
+                tr_xgx += (a == b ? 1.0 : 2.0) * G[6 * a + b] * XX[6 * a + b];
         mul6(Ai, G, AG);
         double tr_ag = 0.0, tr_agag = 0.0;
         for (int a = 0; a < 6; a++) {
