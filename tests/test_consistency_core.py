@@ -92,7 +92,10 @@ def _assert_equal(model, errors, p, R, mask, prior_hessian=None):
     scale = np.abs(c_ref).max(axis=(1, 2))
     rel = np.abs(c - c_ref).max(axis=(1, 2)) / scale
     assert (rel[well] <= tol[well]).all(), (rel[well] / tol[well]).max()
-    np.testing.assert_allclose(e[well], e_ref[well], rtol=tol[well].max())
+    # the expected rms: exp2 = sa2 tr(M M^T) + |M E|^2 rounds to ~eps (sa2 n + |E|^2), which
+    # its square root magnifies where it is ~0 (a fit with no redundancy)
+    np.testing.assert_allclose(e[well], e_ref[well], rtol=tol[well].max(),
+                               atol=1e-6 * errors.angle_sigma_rad)
     # the expected rms is the consistency test's threshold: the same verdict
     _, ok_ref, _ = consistency(model, errors, p, R, mask, np.full(n, 1e-4), prior_hessian,
                                backend="numpy")
