@@ -18,7 +18,7 @@ otherwise the first estimate stands.
 """
 from __future__ import annotations
 
-from dataclasses import replace
+from copy import copy
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -169,14 +169,16 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         status = [("ok" if cons[k] else inconsistent_status(float(rms[k]), float(expected[k])))
                   if st.startswith(INCONSISTENT) else st for k, st in enumerate(status)]
     eulers = matrix_to_euler(R[idx])
+    speed = np.linalg.norm(v[idx], axis=1)
+    rate = np.degrees(np.linalg.norm(w[idx], axis=1))
     for k, i in enumerate(idx):
-        e = estimates[i]
-        out[i] = replace(e, status=status[k], position=p[i].copy(), quat_wxyz=quats[k], euler=eulers[k],
-                         nll=float(cost[k]), rms_residual_rad=float(rms[k]),
-                         # the covariance stays the frame-by-frame one: the declared errors'
-                         # (estimator.consistency), at a pose a few millimetres away
-                         note=(e.note + "; " if e.note else "") + (
-                             f"motion within the cycle corrected (v {np.linalg.norm(v[i]):.2f} "
-                             f"m/s, w {np.degrees(np.linalg.norm(w[i])):.0f} deg/s; rms "
-                             f"{e.rms_residual_rad:.3g} -> {rms[k]:.3g} rad)"))
+        e = copy(estimates[i])           # a shallow copy: every field set below is new
+        e.status, e.position, e.quat_wxyz, e.euler = status[k], p[i].copy(), quats[k], eulers[k]
+        e.nll, e.rms_residual_rad = float(cost[k]), float(rms[k])
+        # the covariance stays the frame-by-frame one: the declared errors'
+        # (estimator.consistency), at a pose a few millimetres away
+        e.note = (e.note + "; " if e.note else "") + (
+            f"motion within the cycle corrected (v {speed[k]:.2f} m/s, w {rate[k]:.0f} deg/s; "
+            f"rms {estimates[i].rms_residual_rad:.3g} -> {rms[k]:.3g} rad)")
+        out[i] = e
     return out
