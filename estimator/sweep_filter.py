@@ -24,15 +24,15 @@ _SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT = range(7)
 _T, _LAST, _CONSEC, _NACC, _NREJ, _FRESH = range(6)
 
 
-@njit(cache=True)
-def _exp_so3(phi, out):
-    th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+@njit(cache=True, inline="always")
+def _exp_so3(x, y, z, out):
+    """out = exp([phi]x), phi = (x, y, z) (Rodrigues)."""
+    th2 = x * x + y * y + z * z
     if th2 < 1e-16:
         a, b = 1.0, 0.5
     else:
         th = np.sqrt(th2)
         a, b = np.sin(th) / th, (1.0 - np.cos(th)) / th2
-    x, y, z = phi[0], phi[1], phi[2]
     # I + a K + b K^2, K = [phi]x, K^2 = phi phi^T - th2 I
     out[0, 0] = 1.0 + b * (x * x - th2)
     out[1, 1] = 1.0 + b * (y * y - th2)
@@ -45,34 +45,60 @@ def _exp_so3(phi, out):
     out[2, 1] = a * x + b * y * z
 
 
+@njit(cache=True, inline="always")
+def _rotate_left(E, R):
+    """R <- E R (3x3, in place)."""
+    for c in range(3):
+        r0, r1, r2 = R[0, c], R[1, c], R[2, c]
+        for r in range(3):
+            R[r, c] = E[r, 0] * r0 + E[r, 1] * r1 + E[r, 2] * r2
+
+
 @njit(cache=True)
-def _predicted_cov(P, w, dt, qa, qw, E, out):
-    """F P F^T + Q of PoseTracker._transition, written out by blocks: F = I except
-    F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x)."""
-    phi = w * dt
-    _exp_so3(phi, E)
-    FP = np.empty((12, 12))
+def _predicted_cov(P, w, dt, qa, qw, E, FP, out):
+    """F P F^T + Q of PoseTracker._transition for a symmetric P, written out by blocks: F = I
+    except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x).  FP (6, 12): the
+    rows of F P that differ from P.  The lower triangle is computed, the upper mirrored."""
+    _exp_so3(w[0] * dt, w[1] * dt, w[2] * dt, E)
     for j in range(12):
         for i in range(3):
             FP[i, j] = P[i, j] + dt * P[6 + i, j]
             FP[3 + i, j] = (E[i, 0] * P[3, j] + E[i, 1] * P[4, j] + E[i, 2] * P[5, j]
                             + dt * P[9 + i, j])
-        for i in range(6, 12):
-            FP[i, j] = P[i, j]
-    for i in range(12):                      # (F P) F^T: the same on the columns
-        for j in range(3):
-            out[i, j] = FP[i, j] + dt * FP[i, 6 + j]
-            out[i, 3 + j] = (FP[i, 3] * E[j, 0] + FP[i, 4] * E[j, 1] + FP[i, 5] * E[j, 2]
-                             + dt * FP[i, 9 + j])
-        for j in range(6, 12):
-            out[i, j] = FP[i, j]
+    for i in range(12):                      # (F P) F^T, i >= j: the same on the columns
+        row = FP[i] if i < 6 else P[i]
+        for j in range(min(i + 1, 3)):
+            out[i, j] = row[j] + dt * row[6 + j]
+        for j in range(3, min(i + 1, 6)):
+            out[i, j] = (row[3] * E[j - 3, 0] + row[4] * E[j - 3, 1] + row[5] * E[j - 3, 2]
+                         + dt * row[6 + j])
+        for j in range(6, i + 1):
+            out[i, j] = row[j]
     d3, d2 = dt ** 3 / 3.0, dt ** 2 / 2.0
-    for a, b, q in ((0, 6, qa), (3, 9, qw)):
-        for i in range(3):
-            out[a + i, a + i] += q * d3
-            out[a + i, b + i] += q * d2
-            out[b + i, a + i] += q * d2
-            out[b + i, b + i] += q * dt
+    for i in range(3):
+        out[i, i] += qa * d3
+        out[6 + i, i] += qa * d2
+        out[6 + i, 6 + i] += qa * dt
+        out[3 + i, 3 + i] += qw * d3
+        out[9 + i, 3 + i] += qw * d2
+        out[9 + i, 9 + i] += qw * dt
+    for i in range(12):
+        for j in range(i):
+            out[j, i] = out[i, j]
+
+
+@njit(cache=True)
+def _max_sigma_beyond(P, o, limit):
+    """sqrt(largest eigenvalue of the symmetric 3x3 block P[o:o+3, o:o+3]) > limit.  The
+    eigenvalue lies between the largest diagonal element and the trace (P is positive
+    semi-definite): only a block near the limit needs the eigenvalues."""
+    d0, d1, d2 = P[o, o], P[o + 1, o + 1], P[o + 2, o + 2]
+    lim2 = limit * limit
+    if max(d0, d1, d2) > lim2 * (1.0 + 1e-6):
+        return True
+    if d0 + d1 + d2 < lim2 * (1.0 - 1e-6):
+        return False
+    return np.sqrt(max(np.linalg.eigvalsh(P[o:o + 3, o:o + 3].copy()).max(), 0.0)) > limit
 
 
 @njit(cache=True)
@@ -80,9 +106,8 @@ def _is_lost(P, consec, fresh, cfg):
     """PoseTracker.is_lost."""
     if fresh:
         return consec >= cfg[_REINIT]
-    sp = np.sqrt(max(np.linalg.eigvalsh(P[:3, :3].copy()).max(), 0.0))
-    sa = np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6].copy()).max(), 0.0))
-    return sp > cfg[_LOST_P] or sa > cfg[_LOST_A] or consec >= cfg[_REINIT]
+    return (_max_sigma_beyond(P, 0, cfg[_LOST_P]) or _max_sigma_beyond(P, 3, cfg[_LOST_A])
+            or consec >= cfg[_REINIT])
 
 
 @njit(cache=True)
@@ -95,26 +120,33 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
     n = len(t)
     H = np.empty(6)
     E = np.empty((3, 3))
+    FP = np.empty((6, 12))
+    Pc = P.copy()                # the covariance, swapped with Pn on each prediction
     Pn = np.empty((12, 12))
     PH = np.empty(12)
     K = np.empty(12)
     sig2 = cfg[_SIGMA] ** 2
+    stop = n
     for i in range(i0, n):
         dt = t[i] - s[_T]
+        predicted = False
         if cycle_start[i] and (i != i0 or check_first):
             if dt > 0:
-                _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
+                _predicted_cov(Pc, x[6:9], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
+                predicted = True
                 lost = _is_lost(Pn, s[_CONSEC], s[_FRESH] > 0, cfg)
             else:
-                lost = _is_lost(P, s[_CONSEC], s[_FRESH] > 0, cfg)
+                lost = _is_lost(Pc, s[_CONSEC], s[_FRESH] > 0, cfg)
             if lost:
-                return i
+                stop = i
+                break
         if dt > 0:                                   # predict
-            _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
-            P[:, :] = Pn
+            if not predicted:
+                _predicted_cov(Pc, x[6:9], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
+            Pc, Pn = Pn, Pc
             for j in range(3):
                 x[j] += x[3 + j] * dt
-            R[:, :] = E @ R                          # E = exp([w dt]x) from _predicted_cov
+            _rotate_left(E, R)                       # E = exp([w dt]x) from _predicted_cov
             s[_T] = t[i]
         h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                                x[0:3], R, ipd[i], col[i], H)
@@ -123,7 +155,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
         for r in range(12):                          # P h^T, h = [H, 0]
             acc = 0.0
             for j in range(6):
-                acc += P[r, j] * H[j]
+                acc += Pc[r, j] * H[j]
             PH[r] = acc
         for j in range(6):
             hph += H[j] * PH[j]
@@ -142,15 +174,15 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                 x[j] += K[j] * nu
                 x[3 + j] += K[6 + j] * nu
                 x[6 + j] += K[9 + j] * nu
-            _exp_so3(K[3:6] * nu, E)
-            R[:, :] = E @ R
+            _exp_so3(K[3] * nu, K[4] * nu, K[5] * nu, E)
+            _rotate_left(E, R)
             # Joseph form (I - K h) P (I - K h)^T + K sigma^2 K^T with P h^T = PH:
             # = P - K PH^T - PH K^T + (hph + sigma^2) K K^T  (symmetric by construction)
             for r in range(12):
                 for c in range(r, 12):
-                    v = P[r, c] - K[r] * PH[c] - PH[r] * K[c] + S * K[r] * K[c]
-                    P[r, c] = v
-                    P[c, r] = v
+                    v = Pc[r, c] - K[r] * PH[c] - PH[r] * K[c] + S * K[r] * K[c]
+                    Pc[r, c] = v
+                    Pc[c, r] = v
             s[_NACC] += 1
             s[_CONSEC] = 0
             s[_FRESH] = 0
@@ -159,9 +191,10 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             k = sweep_of[i]
             sw_x[k] = x
             sw_R[k] = R
-            sw_P[k] = P
+            sw_P[k] = Pc
             sw_s[k] = s
-    return n
+    P[:, :] = Pc
+    return stop
 
 
 @dataclass
