@@ -55,25 +55,31 @@ def _rotate_left(E, R):
 
 
 @njit(cache=True)
-def _predicted_cov(P, w, dt, qa, qw, E, FP, out):
+def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP, out):
     """F P F^T + Q of PoseTracker._transition for a symmetric P, written out by blocks: F = I
     except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x).  FP (6, 12): the
     rows of F P that differ from P.  The lower triangle is computed, the upper mirrored."""
-    _exp_so3(w[0] * dt, w[1] * dt, w[2] * dt, E)
+    _exp_so3(w0 * dt, w1 * dt, w2 * dt, E)
     for j in range(12):
         for i in range(3):
             FP[i, j] = P[i, j] + dt * P[6 + i, j]
             FP[3 + i, j] = (E[i, 0] * P[3, j] + E[i, 1] * P[4, j] + E[i, 2] * P[5, j]
                             + dt * P[9 + i, j])
-    for i in range(12):                      # (F P) F^T, i >= j: the same on the columns
-        row = FP[i] if i < 6 else P[i]
+    # (F P) F^T, i >= j: the same on the columns; row i of F P is FP[i] (i < 6), else P[i]
+    for i in range(6):
         for j in range(min(i + 1, 3)):
-            out[i, j] = row[j] + dt * row[6 + j]
-        for j in range(3, min(i + 1, 6)):
-            out[i, j] = (row[3] * E[j - 3, 0] + row[4] * E[j - 3, 1] + row[5] * E[j - 3, 2]
-                         + dt * row[6 + j])
+            out[i, j] = FP[i, j] + dt * FP[i, 6 + j]
+        for j in range(3, i + 1):
+            out[i, j] = (FP[i, 3] * E[j - 3, 0] + FP[i, 4] * E[j - 3, 1]
+                         + FP[i, 5] * E[j - 3, 2] + dt * FP[i, 6 + j])
+    for i in range(6, 12):
+        for j in range(3):
+            out[i, j] = P[i, j] + dt * P[i, 6 + j]
+        for j in range(3, 6):
+            out[i, j] = (P[i, 3] * E[j - 3, 0] + P[i, 4] * E[j - 3, 1]
+                         + P[i, 5] * E[j - 3, 2] + dt * P[i, 6 + j])
         for j in range(6, i + 1):
-            out[i, j] = row[j]
+            out[i, j] = P[i, j]
     d3, d2 = dt ** 3 / 3.0, dt ** 2 / 2.0
     for i in range(3):
         out[i, i] += qa * d3
@@ -132,7 +138,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
         predicted = False
         if cycle_start[i] and (i != i0 or check_first):
             if dt > 0:
-                _predicted_cov(Pc, x[6:9], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
+                _predicted_cov(Pc, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
                 predicted = True
                 lost = _is_lost(Pn, s[_CONSEC], s[_FRESH] > 0, cfg)
             else:
@@ -142,14 +148,14 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                 break
         if dt > 0:                                   # predict
             if not predicted:
-                _predicted_cov(Pc, x[6:9], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
+                _predicted_cov(Pc, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
             Pc, Pn = Pn, Pc
             for j in range(3):
                 x[j] += x[3 + j] * dt
             _rotate_left(E, R)                       # E = exp([w dt]x) from _predicted_cov
             s[_T] = t[i]
         h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
-                               x[0:3], R, ipd[i], col[i], H)
+                               x, R, ipd[i], col[i], H)
         nu = np.pi - np.mod(np.pi - (angle[i] - h), 2.0 * np.pi)
         hph = 0.0
         for r in range(12):                          # P h^T, h = [H, 0]
@@ -217,6 +223,10 @@ class StreamRun:
     why: np.ndarray          # (m,) object: why the filter was lost, for sweeps not filtered
     events: list
     sigma_rad: float
+    model: MeasurementModel = None
+    config: TrackerConfig = None
+    final: tuple = None      # the filter after the last angle: (x, R, P, s, t_init or None)
+    warm_hits: int = 0       # re-initialisations taken from the cache (warm_cache)
 
     @property
     def n_sweeps(self) -> int:
@@ -233,6 +243,47 @@ def sweeps_of(stream: AngleStream) -> tuple[np.ndarray, np.ndarray]:
     new[1:] = ((np.diff(stream.cycle) != 0) | (np.diff(stream.st) != 0)
                | (np.diff(stream.rotor) != 0))
     return np.cumsum(new) - 1, np.flatnonzero(new)
+
+
+@dataclass
+class _Layout:
+    """A stream's indexing, the kernel's arrays: the same for every run over the stream."""
+    sweep_of: np.ndarray
+    sweep_start: np.ndarray
+    sweep_end: np.ndarray    # (n,) bool: the last angle of a sweep
+    cycle_start: np.ndarray  # (n,) bool: the first angle of a cycle
+    starts: np.ndarray       # (b,) first angle of each cycle
+    stops: np.ndarray        # (b,) one past its last
+    t: np.ndarray
+    ipd: np.ndarray
+    col: np.ndarray          # rotor column 2 station + rotor
+    ang: np.ndarray
+
+
+def _layout(stream: AngleStream, cache: dict | None) -> _Layout:
+    """The stream's _Layout, kept in the runs' shared cache (keyed by the stream's length:
+    the streams sharing a cache are prefixes of one stream)."""
+    key = ("layout", len(stream))
+    if cache is not None and key in cache:
+        return cache[key]
+    n = len(stream)
+    sweep_of, sweep_start = sweeps_of(stream)
+    sweep_end = np.zeros(n, bool)
+    if n:
+        sweep_end[np.r_[sweep_start[1:] - 1, n - 1]] = True
+    blocks = stream.blocks()
+    starts = np.array([b[0] for b in blocks], np.int64)
+    stops = np.array([b[1] for b in blocks], np.int64)
+    cycle_start = np.zeros(n, bool)
+    cycle_start[starts] = True
+    lay = _Layout(sweep_of, sweep_start, sweep_end, cycle_start, starts, stops,
+                  np.ascontiguousarray(stream.t, float),
+                  np.ascontiguousarray(stream.pd, np.int64),
+                  np.ascontiguousarray(2 * stream.st + stream.rotor, np.int64),
+                  np.ascontiguousarray(stream.angle, float))
+    if cache is not None:
+        cache[key] = lay
+    return lay
 
 
 def _cfg_vector(c: TrackerConfig) -> np.ndarray:
@@ -252,35 +303,41 @@ def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
     return P
 
 
+def _prefix_length(prefix: StreamRun | None, model, cfg, stream: AngleStream) -> int:
+    """How many of stream's angles `prefix` filtered exactly as this run would (0: none)."""
+    if (prefix is None or prefix.final is None or prefix.warm_hits or prefix.model is not model
+            or prefix.config != cfg):
+        return 0
+    k, n = len(prefix.stream), len(stream)
+    if k == 0 or k > n or (k < n and stream.cycle[k] == stream.cycle[k - 1]):
+        return 0
+    same = all(np.array_equal(getattr(prefix.stream, f), getattr(stream, f)[:k])
+               for f in ("t", "cycle", "pd", "st", "rotor", "angle"))
+    return k if same else 0
+
+
 def filter_stream(model: MeasurementModel, stream: AngleStream,
                   config: TrackerConfig | None = None, map_cache: dict | None = None,
-                  warm_cache: bool = False) -> StreamRun:
+                  warm_cache: bool = False, prefix: StreamRun | None = None) -> StreamRun:
     """PoseTracker's algorithm (tracking.track_node) over one node's angles, compiled.
 
-    map_cache: a dict shared by runs over the same stream at different sigma_rad (the noise
-    estimate's passes): a cold MAP start (the multi-start search, the expensive part) is
-    computed once per cycle and its covariance rescaled to the run's sigma.  warm_cache:
-    also a re-initialisation warm-started from the prediction is taken from the cache when
-    that cycle re-initialised before (whatever the prediction was: an approximation for the
-    noise estimate's passes, not for the run that gives the poses)."""
+    map_cache: a dict shared by runs over the same stream (or its first cycles) at different
+    sigma_rad (the noise estimate's passes): a cold MAP start (the multi-start search, the
+    expensive part) is computed once per cycle and its covariance rescaled to the run's
+    sigma; the stream's indexing is kept there too.  warm_cache: also a re-initialisation
+    warm-started from the prediction is taken from the cache when that cycle re-initialised
+    before (whatever the prediction was: an approximation for the noise estimate's passes,
+    not for the run that gives the poses).  prefix: a run of the same model and config over
+    this stream's first cycles (the noise estimate's on its sample): the run goes on from
+    its end instead of filtering those angles again (the same result, the filter being
+    causal); ignored if it is not such a run or took a warm start from the cache."""
     cfg = config or TrackerConfig()
     n = len(stream)
-    sweep_of, sweep_start = sweeps_of(stream)
+    lay = _layout(stream, map_cache)
+    sweep_of, sweep_start, starts, stops = lay.sweep_of, lay.sweep_start, lay.starts, lay.stops
     m = len(sweep_start)
-    sweep_end = np.zeros(n, bool)
-    if n:
-        sweep_end[np.r_[sweep_start[1:] - 1, n - 1]] = True
-    blocks = stream.blocks()
-    cycle_start = np.zeros(n, bool)
-    cycle_start[[b[0] for b in blocks]] = True
-    block_end = {b[0]: b[1] for b in blocks}
-    starts = np.array([b[0] for b in blocks], int)
-
     rc = RowConstants.of(model)
-    t = np.ascontiguousarray(stream.t, float)
-    ipd = np.ascontiguousarray(stream.pd, np.int64)
-    col = np.ascontiguousarray(2 * stream.st + stream.rotor, np.int64)
-    ang = np.ascontiguousarray(stream.angle, float)
+    t = lay.t
     cv = _cfg_vector(cfg)
     x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(6)
     d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
@@ -293,9 +350,25 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     events = []
     initialised = False
     t_init = np.nan
+    warm_hits = 0
+    bi = 0
+
+    k = _prefix_length(prefix, model, cfg, stream)
+    if k:
+        mk = prefix.n_sweeps
+        d2[:k], nu[:k], hph[:k], acc[:k] = prefix.d2, prefix.nu, prefix.hph, prefix.accepted
+        sw_x[:mk], sw_R[:mk], sw_P[:mk] = prefix.x, prefix.R, prefix.P
+        sw_s[:mk, _T], sw_s[:mk, _LAST] = prefix.t, prefix.last_update_t
+        init_t[:mk], map_init[:mk], lost_why[:mk] = (prefix.init_t, prefix.map_init,
+                                                     prefix.why)
+        events = list(prefix.events)
+        fx, fR, fP, fs, ft = prefix.final
+        x[:], R[:], P[:], s[:] = fx, fR, fP, fs
+        initialised, t_init = ft is not None, (np.nan if ft is None else ft)
+        bi = int(np.searchsorted(starts, k))
 
     def try_map(i0, i1, why):
-        nonlocal initialised, t_init
+        nonlocal initialised, t_init, warm_hits
         t_mid = float(np.mean(t[i0:i1]))
         x0 = None
         if initialised:                      # warm start: the prediction at t_mid
@@ -307,6 +380,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         key = (i0, x0 is None)
         if map_cache is not None and key in map_cache and (x0 is None or warm_cache):
             est, sig0 = map_cache[key]
+            warm_hits += x0 is not None
             if est is not None and est.covariance is not None:
                 est = replace(est, covariance=est.covariance * (cfg.sigma_rad / sig0) ** 2)
         else:
@@ -334,33 +408,30 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
 
     def run_kernel(i0, check):
         """The compiled loop from angle i0 to where it stops; the sweeps it wrote get init_t."""
-        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
-                    i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
-        done = sweep_of[i0:stop]
-        if done.size:
-            init_t[np.unique(done)] = t_init
+        stop = _run(*rc.args(), t, lay.ipd, lay.col, lay.ang, lay.cycle_start, lay.sweep_end,
+                    sweep_of, i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P,
+                    sw_s)
+        if stop > i0:
+            init_t[sweep_of[i0]:sweep_of[stop - 1] + 1] = t_init
         return stop
 
-    bi = 0
     while bi < len(starts):
-        i0 = starts[bi]
-        i1 = block_end[i0]
-        check = True
+        i0, i1 = starts[bi], stops[bi]
         if not initialised:
             try_map(i0, i1, "first determinable cycle")
             bi += 1
             continue
-        stop = run_kernel(i0, check)
+        stop = run_kernel(i0, True)
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
-        i0, i1 = stop, block_end[stop]
+        i0, i1 = stop, stops[bi]
         why = ("innovations gated out" if s[_CONSEC] >= cfg.reinit_rejections
                else "uncertainty beyond the lost thresholds")
         if try_map(i0, i1, why):
             bi += 1
             continue
-        lost_why[np.unique(sweep_of[i0:i1])] = why
+        lost_why[sweep_of[i0]:sweep_of[i1 - 1] + 1] = why
         if not cfg.update_when_lost:
             bi += 1
             continue
@@ -368,9 +439,10 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
-    return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x[:, :9], sw_R, sw_P,
+    return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x, sw_R, sw_P,
                      sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
-                     cfg.sigma_rad)
+                     cfg.sigma_rad, model, cfg,
+                     (x, R, P, s, t_init if initialised else None), warm_hits)
 
 
 def compile_kernels() -> None:

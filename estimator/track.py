@@ -163,7 +163,8 @@ def innovation_loglik(run: StreamRun, gate_chi2: float) -> float:
 
 def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
                  sigma_rad: float | None, scales=PROCESS_SCALES, map_cache: dict | None = None):
-    """(config with the chosen process noise and angle noise, {scale: (loglik, sigma)}):
+    """(config with the chosen process noise and angle noise, {scale: (loglik, sigma)}, the
+    filter's run over the sample at that config):
     the process-noise scale of largest innovation likelihood on the stream's first
     SAMPLE_ANGLES angles, each scale with the angle noise estimated at it (or sigma_rad).
     The scales are tried from the largest down, until the likelihood falls (it has one
@@ -171,7 +172,7 @@ def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
     every cycle, are the expensive ones."""
     sample = _sample(stream, SAMPLE_ANGLES)
     cache = {} if map_cache is None else map_cache
-    trials = {}
+    trials, runs = {}, {}
     sigma0 = map_sigma(model, sample, config, cache) if sigma_rad is None else None
     for sc in sorted(scales, reverse=True):
         if len(trials) >= 2 and trials[min(trials)][0] < max(v[0] for v in trials.values()):
@@ -184,10 +185,11 @@ def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
             sg, run = float(sigma_rad), filter_stream(
                 model, sample, replace(c, sigma_rad=float(sigma_rad)), cache, warm_cache=True)
         trials[sc] = (innovation_loglik(run, c.gate_chi2), sg)
+        runs[sc] = run
     best = max(trials, key=lambda k: trials[k][0])
     return replace(config, accel_psd=config.accel_psd * best,
                    angular_accel_psd=config.angular_accel_psd * best,
-                   sigma_rad=trials[best][1]), trials
+                   sigma_rad=trials[best][1]), trials, runs[best]
 
 
 def _max_sigma(P: np.ndarray) -> np.ndarray:
@@ -298,12 +300,14 @@ def track_angles(table: AngleTable, rig: Rig, stations: list[Station], *,
         cfg = replace(cfg0, map_prior=node_prior(node, prior_cone_deg))
         trials, cache = None, {}      # cold MAP starts, shared by all the runs over s
         if process_noise == "auto":
-            est, trials = select_noise(model, s, cfg, None, map_cache=cache)
+            est, trials, sample_run = select_noise(model, s, cfg, None, map_cache=cache)
         else:
-            est = replace(cfg, sigma_rad=estimate_angle_noise(
-                model, _sample(s, SAMPLE_ANGLES), cfg, map_cache=cache)[0])
+            sg, sample_run, _ = estimate_angle_noise(model, _sample(s, SAMPLE_ANGLES), cfg,
+                                                     map_cache=cache)
+            est = replace(cfg, sigma_rad=sg)
         cfg = est if sigma_rad is None else replace(est, sigma_rad=float(sigma_rad))
-        run = filter_stream(model, s, cfg, cache)
+        # the sample's run at this config is this run's beginning (used when it is exact)
+        run = filter_stream(model, s, cfg, cache, prefix=sample_run)
         sg = cfg.sigma_rad
         sig[node.name] = sg
         status, rms = sweep_status(run, rules, cfg)

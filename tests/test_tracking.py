@@ -192,6 +192,38 @@ def test_compiled_filter_equals_the_reference(model, blind, stations):
     assert int((run.accepted == 0).sum()) == ref.stats["rejected"]
 
 
+
+@pytest.mark.parametrize("blind,update_when_lost", [(None, False), ([(0.8, 2.0)], False),
+                                                    ([(0.8, 2.0)], True)])
+def test_a_run_continued_from_its_first_cycles_equals_the_whole_run(model, blind,
+                                                                    update_when_lost):
+    from dataclasses import replace as _r
+    from estimator.sweep_filter import _prefix_length, filter_stream
+    cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0, update_when_lost=update_when_lost)
+    s = synthetic_stream(model, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4), blind)
+    whole = filter_stream(model, s, cfg)
+    for t_cut in (0.5, 1.2, 2.3):            # before, in and after the blind interval
+        k = int(np.searchsorted(s.cycle, s.cycle[np.searchsorted(s.t, t_cut)]))
+        head = AngleStream(s.node, s.t[:k], s.cycle[:k], s.pd[:k], s.st[:k], s.rotor[:k],
+                           s.angle[:k])
+        head_run = filter_stream(model, head, cfg)
+        assert _prefix_length(head_run, model, cfg, s) == k       # it is continued from
+        cont = filter_stream(model, s, cfg, prefix=head_run)
+        for f in ("d2", "nu", "hph", "accepted", "x", "R", "P", "t", "last_update_t",
+                  "init_t", "map_init", "why"):
+            np.testing.assert_array_equal(getattr(cont, f), getattr(whole, f), err_msg=f)
+        assert cont.events == whole.events
+    if blind:
+        assert any(e["event"] == "reinitialised" for e in whole.events)
+    # a prefix that is not this run's beginning is not used: another config, other angles
+    other = _r(cfg, sigma_rad=2 * cfg.sigma_rad)
+    np.testing.assert_array_equal(filter_stream(model, s, other, prefix=head_run).nu,
+                                  filter_stream(model, s, other).nu)
+    s2 = AngleStream(s.node, s.t, s.cycle, s.pd, s.st, s.rotor, s.angle + 1e-5)
+    np.testing.assert_array_equal(filter_stream(model, s2, cfg, prefix=head_run).nu,
+                                  filter_stream(model, s2, cfg).nu)
+
+
 # ---------------------------------------------------------------- lhtwin track
 @pytest.fixture(scope="module")
 def chest_only():
