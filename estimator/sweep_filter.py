@@ -24,7 +24,7 @@ _SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT = range(7)
 _T, _LAST, _CONSEC, _NACC, _NREJ, _FRESH = range(6)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _exp_so3(x, y, z, out):
     """out = exp([phi]x), phi = (x, y, z) (Rodrigues)."""
     th2 = x * x + y * y + z * z
@@ -45,7 +45,7 @@ def _exp_so3(x, y, z, out):
     out[2, 1] = a * x + b * y * z
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _rotate_left(E, R):
     """R <- E R (3x3, in place)."""
     for c in range(3):
@@ -54,7 +54,7 @@ def _rotate_left(E, R):
             R[r, c] = E[r, 0] * r0 + E[r, 1] * r1 + E[r, 2] * r2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP, out):
     """F P F^T + Q of PoseTracker._transition for a symmetric P, written out by blocks: F = I
     except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x).  FP (6, 12): the
@@ -93,7 +93,7 @@ def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP, out):
             out[j, i] = out[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _max_sigma_beyond(P, o, limit):
     """sqrt(largest eigenvalue of the symmetric 3x3 block P[o:o+3, o:o+3]) > limit.  The
     eigenvalue lies between the largest diagonal element and the trace (P is positive
@@ -107,7 +107,7 @@ def _max_sigma_beyond(P, o, limit):
     return np.sqrt(max(np.linalg.eigvalsh(P[o:o + 3, o:o + 3].copy()).max(), 0.0)) > limit
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _is_lost(P, consec, fresh, cfg):
     """PoseTracker.is_lost."""
     if fresh:
@@ -116,7 +116,7 @@ def _is_lost(P, consec, fresh, cfg):
             or consec >= cfg[_REINIT])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
          t, ipd, col, angle, cycle_start, sweep_end, sweep_of,
          i0, check_first, cfg, x, R, P, s,

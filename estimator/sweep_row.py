@@ -21,7 +21,7 @@ from numba import njit
 from .model import MeasurementModel
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def rotor_angle(x0, x1, x2, k, A, t, cph, ctan, ccurve, cgm, cgp):
     """MeasurementModel._fused for one world point and rotor column k: the angle f and its
     gradient in the world (gw0, gw1, gw2).  The filter's own copy (the batched LM's kernel,
@@ -83,7 +83,7 @@ class RowConstants:
                 self.gibmag, self.gibphase)
 
 
-@njit(cache=True, fastmath=False)
+@njit(cache=True, error_model="numpy")
 def row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                        p, R, i, k, H):
     """Angle of photodiode i on rotor column k at pose (p[:3], R); H (6,) <- d angle / d[p, phi]."""
