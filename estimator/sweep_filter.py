@@ -8,7 +8,7 @@ innovation and, after each sweep (the angles of one cycle, station and rotor), t
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -303,6 +303,17 @@ def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
     return P
 
 
+def _rotation_of(est, cache: dict | None) -> np.ndarray:
+    """A MAP start's rotation matrix (kept in the runs' cache with the start)."""
+    key = ("rotation", id(est))
+    if cache is not None and key in cache and cache[key][0] is est:
+        return cache[key][1]
+    R = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
+    if cache is not None:
+        cache[key] = (est, R)
+    return R
+
+
 def _prefix_length(prefix: StreamRun | None, model, cfg, stream: AngleStream) -> int:
     """How many of stream's angles `prefix` filtered exactly as this run would (0: none)."""
     if (prefix is None or prefix.final is None or prefix.warm_hits or prefix.model is not model
@@ -342,8 +353,9 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(6)
     d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     acc = np.full(n, -1, np.int8)
-    sw_x, sw_R = np.full((m, 9), np.nan), np.full((m, 3, 3), np.nan)
-    sw_P, sw_s = np.full((m, 12, 12), np.nan), np.full((m, 6), np.nan)
+    # per sweep; the state arrays are NaN where sw_s is (no state), set at the end
+    sw_x, sw_R, sw_P = np.empty((m, 9)), np.empty((m, 3, 3)), np.empty((m, 12, 12))
+    sw_s = np.full((m, 6), np.nan)
     init_t = np.full(m, np.nan)
     map_init = np.zeros(m, bool)
     lost_why = np.full(m, "", dtype=object)
@@ -369,6 +381,9 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
 
     def try_map(i0, i1, why):
         nonlocal initialised, t_init, warm_hits
+        key = (i0, not initialised)
+        if not initialised and map_cache is not None and map_cache.get(key, (1,))[0] is None:
+            return False                     # a cold start known to fail (most early cycles)
         t_mid = float(np.mean(t[i0:i1]))
         x0 = None
         if initialised:                      # warm start: the prediction at t_mid
@@ -377,15 +392,14 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
             from .rotations import exp_so3
             x0 = (x[0:3] + x[3:6] * max(dt, 0.0),
                   (exp_so3(w * dt) @ R) if dt > 0 else R.copy())
-        key = (i0, x0 is None)
         if map_cache is not None and key in map_cache and (x0 is None or warm_cache):
             est, sig0 = map_cache[key]
             warm_hits += x0 is not None
-            if est is not None and est.covariance is not None:
-                est = replace(est, covariance=est.covariance * (cfg.sigma_rad / sig0) ** 2)
+            scale = (cfg.sigma_rad / sig0) ** 2
         else:
             est = map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
                             int(stream.cycle[i0]), x0)
+            scale = 1.0
             if map_cache is not None and (x0 is None or warm_cache):
                 map_cache[key] = (est, cfg.sigma_rad)
         if est is None:
@@ -393,15 +407,15 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         first = not initialised
         x[:] = 0.0
         x[0:3] = est.position
-        R[:, :] = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
-        P[:, :] = _initial_P(cfg, est.covariance)
+        R[:, :] = _rotation_of(est, map_cache)
+        P[:, :] = _initial_P(cfg, None if est.covariance is None else est.covariance * scale)
         s[_T] = s[_LAST] = t_mid
         s[_CONSEC] = 0
         s[_FRESH] = 1
         initialised, t_init = True, t_mid
         ev = "initialised" if first else "reinitialised"
         events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]), "event": ev, "why": why})
-        ks = np.unique(sweep_of[i0:i1])     # the cycle's sweeps report the MAP start
+        ks = slice(sweep_of[i0], sweep_of[i1 - 1] + 1)   # the cycle's sweeps: the MAP start
         sw_x[ks], sw_R[ks], sw_P[ks], sw_s[ks] = x, R, P, s
         init_t[ks], map_init[ks] = t_mid, True
         return True
@@ -439,6 +453,8 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
+    none = np.isnan(sw_s[:, _T])
+    sw_x[none], sw_R[none], sw_P[none] = np.nan, np.nan, np.nan
     return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x, sw_R, sw_P,
                      sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
                      cfg.sigma_rad, model, cfg,
