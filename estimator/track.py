@@ -229,35 +229,41 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
     since_update = run.t - run.last_update_t
     since_init = run.t - run.init_t
     first = int(np.argmax(has)) if has.any() else m
-    for k in range(m):
-        if not has[k]:
-            status[k] = ("lost: " + run.why[k] + "; no MAP re-initialisation from this cycle"
-                         if k > first else
-                         f"uninitialised: no cycle with {config.init_min_angles}+ angles "
-                         "gave a MAP pose to start from yet")
-        elif run.map_init[k]:
-            status[k] = "initialising: the MAP pose of this cycle starts the filter"
-        elif sp[k] > config.lost_position_sigma_m or sa[k] > config.lost_angle_sigma_deg:
-            status[k] = (f"lost: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg beyond "
-                         f"{config.lost_position_sigma_m * 1e3:g} mm / "
-                         f"{config.lost_angle_sigma_deg:g} deg")
-        elif since_update[k] > config.coast_after_s:
-            status[k] = f"coasting: no accepted angle for {since_update[k]:.3f} s"
-        elif since_init[k] < rules.settle_s:
-            status[k] = (f"converging: {since_init[k]:.3f} s since the (re)initialisation, "
-                         f"need {rules.settle_s:g} s")
-        elif sp[k] > rules.converged_position_sigma_m or sa[k] > rules.converged_angle_sigma_deg:
-            status[k] = (f"converging: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg, need "
-                         f"{rules.converged_position_sigma_m * 1e3:g} mm / "
-                         f"{rules.converged_angle_sigma_deg:g} deg")
-        elif n_proc[k] and (n_proc[k] - n_acc[k]) > rules.max_gated_fraction * n_proc[k]:
-            status[k] = (f"inconsistent: {n_proc[k] - n_acc[k]} of {n_proc[k]} angles in the "
-                         f"last {rules.nis_window_s:g} s gated out (angle noise "
-                         f"{run.sigma_rad:.3g} rad)")
-        elif n_acc[k] and nis[k] > bound[k]:
-            status[k] = (f"inconsistent: NIS {nis[k]:.1f} over {n_acc[k]} angles, expected < "
-                         f"{bound[k]:.1f}; rms innovation {rms[k]:.3g} rad, angle noise "
-                         f"{run.sigma_rad:.3g} rad")
+    # the rules in order: a sweep gets the first that applies (strings only for those)
+    with np.errstate(invalid="ignore"):
+        rules_in_order = (
+            (~has, lambda k: ("lost: " + run.why[k] + "; no MAP re-initialisation from this "
+                              "cycle" if k > first else
+                              f"uninitialised: no cycle with {config.init_min_angles}+ angles "
+                              "gave a MAP pose to start from yet")),
+            (run.map_init, lambda k: "initialising: the MAP pose of this cycle starts the "
+                                     "filter"),
+            ((sp > config.lost_position_sigma_m) | (sa > config.lost_angle_sigma_deg),
+             lambda k: (f"lost: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg beyond "
+                        f"{config.lost_position_sigma_m * 1e3:g} mm / "
+                        f"{config.lost_angle_sigma_deg:g} deg")),
+            (since_update > config.coast_after_s,
+             lambda k: f"coasting: no accepted angle for {since_update[k]:.3f} s"),
+            (since_init < rules.settle_s,
+             lambda k: (f"converging: {since_init[k]:.3f} s since the (re)initialisation, "
+                        f"need {rules.settle_s:g} s")),
+            ((sp > rules.converged_position_sigma_m) | (sa > rules.converged_angle_sigma_deg),
+             lambda k: (f"converging: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg, need "
+                        f"{rules.converged_position_sigma_m * 1e3:g} mm / "
+                        f"{rules.converged_angle_sigma_deg:g} deg")),
+            ((n_proc > 0) & ((n_proc - n_acc) > rules.max_gated_fraction * n_proc),
+             lambda k: (f"inconsistent: {n_proc[k] - n_acc[k]} of {n_proc[k]} angles in the "
+                        f"last {rules.nis_window_s:g} s gated out (angle noise "
+                        f"{run.sigma_rad:.3g} rad)")),
+            ((n_acc > 0) & (nis > bound),
+             lambda k: (f"inconsistent: NIS {nis[k]:.1f} over {n_acc[k]} angles, expected < "
+                        f"{bound[k]:.1f}; rms innovation {rms[k]:.3g} rad, angle noise "
+                        f"{run.sigma_rad:.3g} rad")))
+    open_ = np.ones(m, bool)                 # no rule applied yet
+    for applies, text in rules_in_order:
+        for k in np.flatnonzero(applies & open_):
+            status[k] = text(k)
+        open_ &= ~applies
     return status, rms
 
 

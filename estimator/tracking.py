@@ -108,14 +108,16 @@ class AngleStream:
 def node_streams(table, rig, stations) -> dict[str, AngleStream]:
     """An AngleTable (lhtwin decode output) -> one AngleStream per node of the rig."""
     st_col = {s.name: i for i, s in enumerate(stations)}
-    pd_index = {f"{n.name}/{p.name}": (n.name, i) for n in rig.nodes
-                for i, p in enumerate(n.photodiodes)}
-    node_of = np.array([pd_index[p][0] for p in table.photodiode], dtype=object)
-    pd_of = np.array([pd_index[p][1] for p in table.photodiode], dtype=int)
-    st_of = np.array([st_col[s] for s in table.station], dtype=int)
+    flat = [(k, i, f"{n.name}/{p.name}") for k, n in enumerate(rig.nodes)
+            for i, p in enumerate(n.photodiodes)]
+    code = {name: c for c, (_, _, name) in enumerate(flat)}
+    c = np.fromiter((code[p] for p in table.photodiode), int, len(table.photodiode))
+    node_of = np.array([f[0] for f in flat], int)[c]       # node index of each row
+    pd_of = np.array([f[1] for f in flat], int)[c]
+    st_of = np.fromiter((st_col[s] for s in table.station), int, len(table.station))
     out = {}
-    for n in rig.nodes:
-        r = np.flatnonzero(node_of == n.name)
+    for k, n in enumerate(rig.nodes):
+        r = np.flatnonzero(node_of == k)
         out[n.name] = AngleStream(n.name, np.asarray(table.t_s, float)[r],
                                   np.asarray(table.cycle, np.int64)[r], pd_of[r], st_of[r],
                                   np.asarray(table.rotor, int)[r],
