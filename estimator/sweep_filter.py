@@ -55,42 +55,42 @@ def _rotate_left(E, R):
 
 
 @njit(cache=True, error_model="numpy")
-def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP, out):
-    """F P F^T + Q of PoseTracker._transition for a symmetric P, written out by blocks: F = I
+def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP):
+    """P <- F P F^T + Q of PoseTracker._transition (P symmetric), written out by blocks: F = I
     except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x).  FP (6, 12): the
     rows of F P that differ from P.  The lower triangle is computed, the upper mirrored."""
     _exp_so3(w0 * dt, w1 * dt, w2 * dt, E)
-    for j in range(12):
-        for i in range(3):
+    for i in range(3):
+        e0, e1, e2 = E[i, 0], E[i, 1], E[i, 2]
+        for j in range(12):
             FP[i, j] = P[i, j] + dt * P[6 + i, j]
-            FP[3 + i, j] = (E[i, 0] * P[3, j] + E[i, 1] * P[4, j] + E[i, 2] * P[5, j]
-                            + dt * P[9 + i, j])
-    # (F P) F^T, i >= j: the same on the columns; row i of F P is FP[i] (i < 6), else P[i]
+        for j in range(12):
+            FP[3 + i, j] = e0 * P[3, j] + e1 * P[4, j] + e2 * P[5, j] + dt * P[9 + i, j]
+    # (F P) F^T, i >= j: F on the columns.  Rows 6-11 of F P are P's (changed in place:
+    # their columns 6-11 stay), rows 0-5 are FP's
+    for i in range(6, 12):
+        r3, r4, r5 = P[i, 3], P[i, 4], P[i, 5]
+        for j in range(3):
+            P[i, j] = P[i, j] + dt * P[i, 6 + j]
+        for j in range(3):
+            P[i, 3 + j] = r3 * E[j, 0] + r4 * E[j, 1] + r5 * E[j, 2] + dt * P[i, 9 + j]
     for i in range(6):
         for j in range(min(i + 1, 3)):
-            out[i, j] = FP[i, j] + dt * FP[i, 6 + j]
+            P[i, j] = FP[i, j] + dt * FP[i, 6 + j]
         for j in range(3, i + 1):
-            out[i, j] = (FP[i, 3] * E[j - 3, 0] + FP[i, 4] * E[j - 3, 1]
-                         + FP[i, 5] * E[j - 3, 2] + dt * FP[i, 6 + j])
-    for i in range(6, 12):
-        for j in range(3):
-            out[i, j] = P[i, j] + dt * P[i, 6 + j]
-        for j in range(3, 6):
-            out[i, j] = (P[i, 3] * E[j - 3, 0] + P[i, 4] * E[j - 3, 1]
-                         + P[i, 5] * E[j - 3, 2] + dt * P[i, 6 + j])
-        for j in range(6, i + 1):
-            out[i, j] = P[i, j]
+            P[i, j] = (FP[i, 3] * E[j - 3, 0] + FP[i, 4] * E[j - 3, 1]
+                       + FP[i, 5] * E[j - 3, 2] + dt * FP[i, 6 + j])
     d3, d2 = dt ** 3 / 3.0, dt ** 2 / 2.0
     for i in range(3):
-        out[i, i] += qa * d3
-        out[6 + i, i] += qa * d2
-        out[6 + i, 6 + i] += qa * dt
-        out[3 + i, 3 + i] += qw * d3
-        out[9 + i, 3 + i] += qw * d2
-        out[9 + i, 9 + i] += qw * dt
+        P[i, i] += qa * d3
+        P[6 + i, i] += qa * d2
+        P[6 + i, 6 + i] += qa * dt
+        P[3 + i, 3 + i] += qw * d3
+        P[9 + i, 3 + i] += qw * d2
+        P[9 + i, 9 + i] += qw * dt
     for i in range(12):
-        for j in range(i):
-            out[j, i] = out[i, j]
+        for j in range(min(i, 6)):
+            P[j, i] = P[i, j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -127,8 +127,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
     H = np.empty(6)
     E = np.empty((3, 3))
     FP = np.empty((6, 12))
-    Pc = P.copy()                # the covariance, swapped with Pn on each prediction
-    Pn = np.empty((12, 12))
+    Pn = np.empty((12, 12))      # the prediction at a cycle start (the lost test's)
     PH = np.empty(12)
     K = np.empty(12)
     sig2 = cfg[_SIGMA] ** 2
@@ -138,18 +137,20 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
         predicted = False
         if cycle_start[i] and (i != i0 or check_first):
             if dt > 0:
-                _predicted_cov(Pc, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
+                Pn[:, :] = P
+                _predicted_cov(Pn, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP)
                 predicted = True
                 lost = _is_lost(Pn, s[_CONSEC], s[_FRESH] > 0, cfg)
             else:
-                lost = _is_lost(Pc, s[_CONSEC], s[_FRESH] > 0, cfg)
+                lost = _is_lost(P, s[_CONSEC], s[_FRESH] > 0, cfg)
             if lost:
                 stop = i
                 break
         if dt > 0:                                   # predict
-            if not predicted:
-                _predicted_cov(Pc, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP, Pn)
-            Pc, Pn = Pn, Pc
+            if predicted:
+                P[:, :] = Pn
+            else:
+                _predicted_cov(P, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP)
             for j in range(3):
                 x[j] += x[3 + j] * dt
             _rotate_left(E, R)                       # E = exp([w dt]x) from _predicted_cov
@@ -161,7 +162,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
         for r in range(12):                          # P h^T, h = [H, 0]
             acc = 0.0
             for j in range(6):
-                acc += Pc[r, j] * H[j]
+                acc += P[r, j] * H[j]
             PH[r] = acc
         for j in range(6):
             hph += H[j] * PH[j]
@@ -186,9 +187,9 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             # = P - K PH^T - PH K^T + (hph + sigma^2) K K^T  (symmetric by construction)
             for r in range(12):
                 for c in range(r, 12):
-                    v = Pc[r, c] - K[r] * PH[c] - PH[r] * K[c] + S * K[r] * K[c]
-                    Pc[r, c] = v
-                    Pc[c, r] = v
+                    v = P[r, c] - K[r] * PH[c] - PH[r] * K[c] + S * K[r] * K[c]
+                    P[r, c] = v
+                    P[c, r] = v
             s[_NACC] += 1
             s[_CONSEC] = 0
             s[_FRESH] = 0
@@ -197,9 +198,8 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             k = sweep_of[i]
             sw_x[k] = x
             sw_R[k] = R
-            sw_P[k] = Pc
+            sw_P[k] = P
             sw_s[k] = s
-    P[:, :] = Pc
     return stop
 
 
