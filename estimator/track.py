@@ -192,12 +192,18 @@ def select_noise(model: MeasurementModel, stream, config: TrackerConfig,
                    sigma_rad=trials[best][1]), trials, runs[best]
 
 
-def _max_sigma(P: np.ndarray) -> np.ndarray:
-    """(m,) largest 1-sigma axis of a stack of 3x3 covariances (NaN stays NaN)."""
+def _max_sigma(P: np.ndarray, below: float = 0.0) -> np.ndarray:
+    """(m,) largest 1-sigma axis of a stack of 3x3 covariances (NaN stays NaN).  Where the
+    trace (which bounds the largest eigenvalue) puts it below `below`, sqrt(trace) instead:
+    a value for comparisons with `below` or more, not to be shown."""
     out = np.full(len(P), np.nan)
     good = np.isfinite(P).all(axis=(1, 2))
-    if good.any():
-        out[good] = np.sqrt(np.maximum(np.linalg.eigvalsh(P[good]).max(axis=1), 0.0))
+    tr = np.trace(P, axis1=1, axis2=2)
+    small = good & (tr < below * below * (1.0 - 1e-9))
+    out[small] = np.sqrt(np.maximum(tr[small], 0.0))
+    need = good & ~small
+    if need.any():
+        out[need] = np.sqrt(np.maximum(np.linalg.eigvalsh(P[need]).max(axis=1), 0.0))
     return out
 
 
@@ -223,47 +229,57 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.where(n_acc > 0, np.sqrt((c_nu2[ends] - c_nu2[lo]) / np.maximum(n_acc, 1)),
                        np.nan)
-    bound = chi2.ppf(1 - rules.nis_alpha, np.maximum(n_acc, 1))
-    sp = _max_sigma(run.P[:, :3, :3])
-    sa = np.degrees(_max_sigma(run.P[:, 3:6, 3:6]))
+    dof, at = np.unique(np.maximum(n_acc, 1), return_inverse=True)
+    bound = chi2.ppf(1 - rules.nis_alpha, dof)[at]
+    # sigmas only compared with (or shown beyond) the converged and lost limits
+    sp = _max_sigma(run.P[:, :3, :3], min(rules.converged_position_sigma_m,
+                                          config.lost_position_sigma_m))
+    sa = np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(min(
+        rules.converged_angle_sigma_deg, config.lost_angle_sigma_deg))))
     since_update = run.t - run.last_update_t
     since_init = run.t - run.init_t
     first = int(np.argmax(has)) if has.any() else m
-    # the rules in order: a sweep gets the first that applies (strings only for those)
+    # the rules in order: a sweep gets the first that applies (strings only for those);
+    # (applies, text, whether the text shows the sigmas)
     with np.errstate(invalid="ignore"):
         rules_in_order = (
             (~has, lambda k: ("lost: " + run.why[k] + "; no MAP re-initialisation from this "
                               "cycle" if k > first else
                               f"uninitialised: no cycle with {config.init_min_angles}+ angles "
-                              "gave a MAP pose to start from yet")),
+                              "gave a MAP pose to start from yet"), False),
             (run.map_init, lambda k: "initialising: the MAP pose of this cycle starts the "
-                                     "filter"),
+                                     "filter", False),
             ((sp > config.lost_position_sigma_m) | (sa > config.lost_angle_sigma_deg),
              lambda k: (f"lost: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg beyond "
                         f"{config.lost_position_sigma_m * 1e3:g} mm / "
-                        f"{config.lost_angle_sigma_deg:g} deg")),
+                        f"{config.lost_angle_sigma_deg:g} deg"), True),
             (since_update > config.coast_after_s,
-             lambda k: f"coasting: no accepted angle for {since_update[k]:.3f} s"),
+             lambda k: f"coasting: no accepted angle for {since_update[k]:.3f} s", False),
             (since_init < rules.settle_s,
              lambda k: (f"converging: {since_init[k]:.3f} s since the (re)initialisation, "
-                        f"need {rules.settle_s:g} s")),
+                        f"need {rules.settle_s:g} s"), False),
             ((sp > rules.converged_position_sigma_m) | (sa > rules.converged_angle_sigma_deg),
              lambda k: (f"converging: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg, need "
                         f"{rules.converged_position_sigma_m * 1e3:g} mm / "
-                        f"{rules.converged_angle_sigma_deg:g} deg")),
+                        f"{rules.converged_angle_sigma_deg:g} deg"), True),
             ((n_proc > 0) & ((n_proc - n_acc) > rules.max_gated_fraction * n_proc),
              lambda k: (f"inconsistent: {n_proc[k] - n_acc[k]} of {n_proc[k]} angles in the "
                         f"last {rules.nis_window_s:g} s gated out (angle noise "
-                        f"{run.sigma_rad:.3g} rad)")),
+                        f"{run.sigma_rad:.3g} rad)"), False),
             ((n_acc > 0) & (nis > bound),
              lambda k: (f"inconsistent: NIS {nis[k]:.1f} over {n_acc[k]} angles, expected < "
                         f"{bound[k]:.1f}; rms innovation {rms[k]:.3g} rad, angle noise "
-                        f"{run.sigma_rad:.3g} rad")))
-    open_ = np.ones(m, bool)                 # no rule applied yet
-    for applies, text in rules_in_order:
-        for k in np.flatnonzero(applies & open_):
+                        f"{run.sigma_rad:.3g} rad"), False))
+    rule = np.full(m, -1)                    # the rule each sweep gets (-1: none, ok)
+    for r, (applies, _, _) in enumerate(rules_in_order):
+        rule[applies & (rule < 0)] = r
+    shown = np.isin(rule, [r for r, x in enumerate(rules_in_order) if x[2]])
+    if shown.any():                          # their exact sigmas (not the trace's bound)
+        sp[shown] = _max_sigma(run.P[shown, :3, :3])
+        sa[shown] = np.degrees(_max_sigma(run.P[shown, 3:6, 3:6]))
+    for r, (_, text, _) in enumerate(rules_in_order):
+        for k in np.flatnonzero(rule == r):
             status[k] = text(k)
-        open_ &= ~applies
     return status, rms
 
 
