@@ -86,7 +86,8 @@ class RowConstants:
 @njit(cache=True, error_model="numpy")
 def row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                        p, R, i, k, H):
-    """Angle of photodiode i on rotor column k at pose (p[:3], R); H (6,) <- d angle / d[p, phi]."""
+    """Angle of photodiode i on rotor column k at pose (p[:3], R); H (6,) <- d angle /
+    d[p, phi]."""
     q0 = R[0, 0] * pd[i, 0] + R[0, 1] * pd[i, 1] + R[0, 2] * pd[i, 2]    # lever arm R pd
     q1 = R[1, 0] * pd[i, 0] + R[1, 1] * pd[i, 1] + R[1, 2] * pd[i, 2]
     q2 = R[2, 0] * pd[i, 0] + R[2, 1] * pd[i, 1] + R[2, 2] * pd[i, 2]

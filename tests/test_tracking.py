@@ -224,6 +224,27 @@ def test_a_run_continued_from_its_first_cycles_equals_the_whole_run(model, blind
                                   filter_stream(model, s2, cfg).nu)
 
 
+
+def test_the_sigma_shortcuts_decide_as_the_eigenvalues():
+    """The kernel's lost test and sweep_status's sigmas skip the eigenvalues where the
+    diagonal and the trace settle the comparison: the same decisions, near the limit too."""
+    from estimator.sweep_filter import _max_sigma_beyond
+    from estimator.track import _max_sigma
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(400, 3, 3)) * rng.uniform(0.2, 3.0, (400, 1, 1))
+    C = A @ np.swapaxes(A, 1, 2) * 1e-4                  # PSD, sigmas around 10 to 50 mm
+    exact = np.sqrt(np.linalg.eigvalsh(C).max(axis=1))
+    for limit in (0.005, 0.02, 0.05, float(np.median(exact))):
+        P = np.zeros((12, 12))
+        for c, e in zip(C, exact):
+            P[:3, :3] = c
+            assert _max_sigma_beyond(P, 0, limit) == (e > limit)
+        got = _max_sigma(C, limit)
+        assert np.array_equal(got > limit, exact > limit)
+        shown = got >= limit                             # exact where not settled below
+        np.testing.assert_array_equal(got[shown], _max_sigma(C)[shown])
+
+
 # ---------------------------------------------------------------- lhtwin track
 @pytest.fixture(scope="module")
 def chest_only():
