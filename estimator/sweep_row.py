@@ -24,8 +24,8 @@ from .model import MeasurementModel
 @njit(cache=True, inline="always", error_model="numpy")
 def rotor_angle(x0, x1, x2, k, A, t, cph, ctan, ccurve, cgm, cgp):
     """MeasurementModel._fused for one world point and rotor column k: the angle f and its
-    gradient in the world (gw0, gw1, gw2).  The filter's own copy (the batched LM's kernel,
-    estimator/lm_kernel.py, has its own): the filter does not depend on the LM's backend."""
+    gradient in the world (gw0, gw1, gw2).  The formula of rotor_angle in estimator/lm_core.c
+    (the batched LM's C kernel), here in numba for the filter's compiled loop."""
     d0, d1, d2 = x0 - t[k, 0], x1 - t[k, 1], x2 - t[k, 2]
     a = A[k, 0, 0] * d0 + A[k, 0, 1] * d1 + A[k, 0, 2] * d2
     b = A[k, 1, 0] * d0 + A[k, 1, 1] * d1 + A[k, 1, 2] * d2
