@@ -324,3 +324,32 @@ def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path, capsys):
 def test_compile_kernels_runs_the_filter():
     from estimator.sweep_filter import compile_kernels
     compile_kernels()          # raises if the warm-up stream was not filtered
+
+
+HMD = ROOT.parent / "shared" / "data" / "libsurvive-lh1"
+
+
+@pytest.mark.skipif(not (HMD / "hmd.rec.gz").exists(), reason="real capture not available")
+def test_on_the_real_headset_the_filter_sits_on_the_frame_by_frame_map(tmp_path):
+    """The real HTC headset (libsurvive recording, the firmware decoder's angles): the filter
+    (`lhtwin track`, noise estimated) within 1 mm / 0.5 deg (median) of the frame-by-frame MAP
+    (`lhtwin estimate`), its ok sweep poses interpolated to the MAP's ok times."""
+    from estimator.nodes import estimate_nodes
+    from estimator.track import track_angles
+    from evaluation.score import truth_at
+    from experiments.bench_estimate import headset
+    from lighthouse.geometry import quat_wxyz_to_rotation
+    rig, stations, groups, _, table = headset(tmp_path, HMD)
+    flt = track_angles(table, rig, stations).poses
+    fbf = estimate_nodes(groups, rig, stations)
+    ok = flt.status == "ok"
+    assert ok.mean() > 0.95                         # measured: 1841 of 1871
+    f_t = flt.t_s[ok]
+    m = (fbf.status == "ok") & (fbf.t_s >= f_t.min()) & (fbf.t_s <= f_t.max())
+    assert m.sum() > 400                            # measured: 460 cycles
+    p, r = truth_at((f_t, flt.position[ok], flt.quat_wxyz[ok]), fbf.t_s[m])
+    dp = np.linalg.norm(p - fbf.position[m], axis=1)
+    da = np.degrees((r * quat_wxyz_to_rotation(fbf.quat_wxyz[m]).inv()).magnitude())
+    # measured: 0.225 mm / 0.072 deg median (p90 1.45 mm / 0.74 deg)
+    print(f"{m.sum()} cycles: median {np.median(dp) * 1e3:.3f} mm / {np.median(da):.3f} deg")
+    assert np.median(dp) < 1e-3 and np.median(da) < 0.5
