@@ -13,11 +13,12 @@ velocities of the corrected poses (where they move the angles by more than RESOL
 A cycle is corrected only where it helps: its neighbours within MAX_GAP_S give a plausible
 velocity (below MAX_SPEED_MPS / MAX_RATE_RAD_S), the motion moves its photodiodes by more than
 MIN_SHIFT_M within the cycle, and the corrected angles are fitted better (rms residual) than
-the raw ones; otherwise the first estimate stands.
+the raw ones, which a cycle of exactly 6 angles cannot show (it fits any shift exactly);
+otherwise the first estimate stands.
 """
 from __future__ import annotations
 
-from dataclasses import replace
+from copy import copy
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -118,6 +119,9 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
                        initial=0.0)
     rms0 = np.array([e.rms_residual_rad for e in estimates], float)
+    # "fitted better" needs angles beyond the 6 unknowns: an exactly determined cycle fits
+    # every shift exactly, its rms is rounding, and comparing it would be a coin toss
+    redundant = (~np.isnan(angles)).reshape(n, -1).sum(axis=1) > 6
     p, R = p0.copy(), R0.copy()
     done = np.zeros(n, bool)
     vu, wu = np.zeros((n, 3)), np.zeros((n, 3))       # the velocities a corrected pose used
@@ -128,7 +132,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         # a corrected cycle whose velocity barely changed keeps its solution
         moved = dt_max * (np.linalg.norm(v - vu, axis=1)
                           + np.linalg.norm(w - wu, axis=1) * model.array_scale_m)
-        sel = np.flatnonzero(has & (shift > MIN_SHIFT_M) & (~done | (moved > RESOLVE_M)))
+        sel = np.flatnonzero(has & redundant & (shift > MIN_SHIFT_M) & (~done | (moved > RESOLVE_M)))
         if sel.size == 0:
             break
         delta = angle_shifts(model, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
@@ -165,14 +169,16 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         status = [("ok" if cons[k] else inconsistent_status(float(rms[k]), float(expected[k])))
                   if st.startswith(INCONSISTENT) else st for k, st in enumerate(status)]
     eulers = matrix_to_euler(R[idx])
+    speed = np.linalg.norm(v[idx], axis=1)
+    rate = np.degrees(np.linalg.norm(w[idx], axis=1))
     for k, i in enumerate(idx):
-        e = estimates[i]
-        out[i] = replace(e, status=status[k], position=p[i].copy(), quat_wxyz=quats[k], euler=eulers[k],
-                         nll=float(cost[k]), rms_residual_rad=float(rms[k]),
-                         # the covariance stays the frame-by-frame one: the declared errors'
-                         # (estimator.consistency), at a pose a few millimetres away
-                         note=(e.note + "; " if e.note else "") + (
-                             f"motion within the cycle corrected (v {np.linalg.norm(v[i]):.2f} "
-                             f"m/s, w {np.degrees(np.linalg.norm(w[i])):.0f} deg/s; rms "
-                             f"{e.rms_residual_rad:.3g} -> {rms[k]:.3g} rad)"))
+        e = copy(estimates[i])           # a shallow copy: every field set below is new
+        e.status, e.position, e.quat_wxyz, e.euler = status[k], p[i].copy(), quats[k], eulers[k]
+        e.nll, e.rms_residual_rad = float(cost[k]), float(rms[k])
+        # the covariance stays the frame-by-frame one: the declared errors'
+        # (estimator.consistency), at a pose a few millimetres away
+        e.note = (e.note + "; " if e.note else "") + (
+            f"motion within the cycle corrected (v {speed[k]:.2f} m/s, w {rate[k]:.0f} deg/s; "
+            f"rms {estimates[i].rms_residual_rad:.3g} -> {rms[k]:.3g} rad)")
+        out[i] = e
     return out
