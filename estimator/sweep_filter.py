@@ -8,7 +8,7 @@ innovation and, after each sweep (the angles of one cycle, station and rotor), t
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
@@ -24,15 +24,15 @@ _SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT = range(7)
 _T, _LAST, _CONSEC, _NACC, _NREJ, _FRESH = range(6)
 
 
-@njit(cache=True)
-def _exp_so3(phi, out):
-    th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+@njit(cache=True, inline="always", error_model="numpy")
+def _exp_so3(x, y, z, out):
+    """out = exp([phi]x), phi = (x, y, z) (Rodrigues)."""
+    th2 = x * x + y * y + z * z
     if th2 < 1e-16:
         a, b = 1.0, 0.5
     else:
         th = np.sqrt(th2)
         a, b = np.sin(th) / th, (1.0 - np.cos(th)) / th2
-    x, y, z = phi[0], phi[1], phi[2]
     # I + a K + b K^2, K = [phi]x, K^2 = phi phi^T - th2 I
     out[0, 0] = 1.0 + b * (x * x - th2)
     out[1, 1] = 1.0 + b * (y * y - th2)
@@ -45,47 +45,78 @@ def _exp_so3(phi, out):
     out[2, 1] = a * x + b * y * z
 
 
-@njit(cache=True)
-def _predicted_cov(P, w, dt, qa, qw, E, out):
-    """F P F^T + Q of PoseTracker._transition, written out by blocks: F = I except
-    F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x)."""
-    phi = w * dt
-    _exp_so3(phi, E)
-    FP = np.empty((12, 12))
-    for j in range(12):
-        for i in range(3):
+@njit(cache=True, inline="always", error_model="numpy")
+def _rotate_left(E, R):
+    """R <- E R (3x3, in place)."""
+    for c in range(3):
+        r0, r1, r2 = R[0, c], R[1, c], R[2, c]
+        for r in range(3):
+            R[r, c] = E[r, 0] * r0 + E[r, 1] * r1 + E[r, 2] * r2
+
+
+@njit(cache=True, error_model="numpy")
+def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP):
+    """P <- F P F^T + Q of PoseTracker._transition (P symmetric), written out by blocks: F = I
+    except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x).  FP (6, 12): the
+    rows of F P that differ from P.  The lower triangle is computed, the upper mirrored."""
+    _exp_so3(w0 * dt, w1 * dt, w2 * dt, E)
+    for i in range(3):
+        e0, e1, e2 = E[i, 0], E[i, 1], E[i, 2]
+        for j in range(12):
             FP[i, j] = P[i, j] + dt * P[6 + i, j]
-            FP[3 + i, j] = (E[i, 0] * P[3, j] + E[i, 1] * P[4, j] + E[i, 2] * P[5, j]
-                            + dt * P[9 + i, j])
-        for i in range(6, 12):
-            FP[i, j] = P[i, j]
-    for i in range(12):                      # (F P) F^T: the same on the columns
+        for j in range(12):
+            FP[3 + i, j] = e0 * P[3, j] + e1 * P[4, j] + e2 * P[5, j] + dt * P[9 + i, j]
+    # (F P) F^T, i >= j: F on the columns.  Rows 6-11 of F P are P's (changed in place:
+    # their columns 6-11 stay), rows 0-5 are FP's
+    for i in range(6, 12):
+        r3, r4, r5 = P[i, 3], P[i, 4], P[i, 5]
         for j in range(3):
-            out[i, j] = FP[i, j] + dt * FP[i, 6 + j]
-            out[i, 3 + j] = (FP[i, 3] * E[j, 0] + FP[i, 4] * E[j, 1] + FP[i, 5] * E[j, 2]
-                             + dt * FP[i, 9 + j])
-        for j in range(6, 12):
-            out[i, j] = FP[i, j]
+            P[i, j] = P[i, j] + dt * P[i, 6 + j]
+        for j in range(3):
+            P[i, 3 + j] = r3 * E[j, 0] + r4 * E[j, 1] + r5 * E[j, 2] + dt * P[i, 9 + j]
+    for i in range(6):
+        for j in range(min(i + 1, 3)):
+            P[i, j] = FP[i, j] + dt * FP[i, 6 + j]
+        for j in range(3, i + 1):
+            P[i, j] = (FP[i, 3] * E[j - 3, 0] + FP[i, 4] * E[j - 3, 1]
+                       + FP[i, 5] * E[j - 3, 2] + dt * FP[i, 6 + j])
     d3, d2 = dt ** 3 / 3.0, dt ** 2 / 2.0
-    for a, b, q in ((0, 6, qa), (3, 9, qw)):
-        for i in range(3):
-            out[a + i, a + i] += q * d3
-            out[a + i, b + i] += q * d2
-            out[b + i, a + i] += q * d2
-            out[b + i, b + i] += q * dt
+    for i in range(3):
+        P[i, i] += qa * d3
+        P[6 + i, i] += qa * d2
+        P[6 + i, 6 + i] += qa * dt
+        P[3 + i, 3 + i] += qw * d3
+        P[9 + i, 3 + i] += qw * d2
+        P[9 + i, 9 + i] += qw * dt
+    for i in range(12):
+        for j in range(min(i, 6)):
+            P[j, i] = P[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
+def _max_sigma_beyond(P, o, limit):
+    """sqrt(largest eigenvalue of the symmetric 3x3 block P[o:o+3, o:o+3]) > limit.  The
+    eigenvalue lies between the largest diagonal element and the trace (P is positive
+    semi-definite): only a block near the limit needs the eigenvalues."""
+    d0, d1, d2 = P[o, o], P[o + 1, o + 1], P[o + 2, o + 2]
+    lim2 = limit * limit
+    if max(d0, d1, d2) > lim2 * (1.0 + 1e-6):
+        return True
+    if d0 + d1 + d2 < lim2 * (1.0 - 1e-6):
+        return False
+    return np.sqrt(max(np.linalg.eigvalsh(P[o:o + 3, o:o + 3].copy()).max(), 0.0)) > limit
+
+
+@njit(cache=True, error_model="numpy")
 def _is_lost(P, consec, fresh, cfg):
     """PoseTracker.is_lost."""
     if fresh:
         return consec >= cfg[_REINIT]
-    sp = np.sqrt(max(np.linalg.eigvalsh(P[:3, :3].copy()).max(), 0.0))
-    sa = np.sqrt(max(np.linalg.eigvalsh(P[3:6, 3:6].copy()).max(), 0.0))
-    return sp > cfg[_LOST_P] or sa > cfg[_LOST_A] or consec >= cfg[_REINIT]
+    return (_max_sigma_beyond(P, 0, cfg[_LOST_P]) or _max_sigma_beyond(P, 3, cfg[_LOST_A])
+            or consec >= cfg[_REINIT])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
          t, ipd, col, angle, cycle_start, sweep_end, sweep_of,
          i0, check_first, cfg, x, R, P, s,
@@ -95,29 +126,37 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
     n = len(t)
     H = np.empty(6)
     E = np.empty((3, 3))
-    Pn = np.empty((12, 12))
+    FP = np.empty((6, 12))
+    Pn = np.empty((12, 12))      # the prediction at a cycle start (the lost test's)
     PH = np.empty(12)
     K = np.empty(12)
     sig2 = cfg[_SIGMA] ** 2
+    stop = n
     for i in range(i0, n):
         dt = t[i] - s[_T]
+        predicted = False
         if cycle_start[i] and (i != i0 or check_first):
             if dt > 0:
-                _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
+                Pn[:, :] = P
+                _predicted_cov(Pn, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP)
+                predicted = True
                 lost = _is_lost(Pn, s[_CONSEC], s[_FRESH] > 0, cfg)
             else:
                 lost = _is_lost(P, s[_CONSEC], s[_FRESH] > 0, cfg)
             if lost:
-                return i
+                stop = i
+                break
         if dt > 0:                                   # predict
-            _predicted_cov(P, x[6:9], dt, cfg[_QA], cfg[_QW], E, Pn)
-            P[:, :] = Pn
+            if predicted:
+                P[:, :] = Pn
+            else:
+                _predicted_cov(P, x[6], x[7], x[8], dt, cfg[_QA], cfg[_QW], E, FP)
             for j in range(3):
                 x[j] += x[3 + j] * dt
-            R[:, :] = E @ R                          # E = exp([w dt]x) from _predicted_cov
+            _rotate_left(E, R)                       # E = exp([w dt]x) from _predicted_cov
             s[_T] = t[i]
         h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
-                               x[0:3], R, ipd[i], col[i], H)
+                               x, R, ipd[i], col[i], H)
         nu = np.pi - np.mod(np.pi - (angle[i] - h), 2.0 * np.pi)
         hph = 0.0
         for r in range(12):                          # P h^T, h = [H, 0]
@@ -142,8 +181,8 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                 x[j] += K[j] * nu
                 x[3 + j] += K[6 + j] * nu
                 x[6 + j] += K[9 + j] * nu
-            _exp_so3(K[3:6] * nu, E)
-            R[:, :] = E @ R
+            _exp_so3(K[3] * nu, K[4] * nu, K[5] * nu, E)
+            _rotate_left(E, R)
             # Joseph form (I - K h) P (I - K h)^T + K sigma^2 K^T with P h^T = PH:
             # = P - K PH^T - PH K^T + (hph + sigma^2) K K^T  (symmetric by construction)
             for r in range(12):
@@ -161,7 +200,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             sw_R[k] = R
             sw_P[k] = P
             sw_s[k] = s
-    return n
+    return stop
 
 
 @dataclass
@@ -184,6 +223,10 @@ class StreamRun:
     why: np.ndarray          # (m,) object: why the filter was lost, for sweeps not filtered
     events: list
     sigma_rad: float
+    model: MeasurementModel = None
+    config: TrackerConfig = None
+    final: tuple = None      # the filter after the last angle: (x, R, P, s, t_init or None)
+    warm_hits: int = 0       # re-initialisations taken from the cache (warm_cache)
 
     @property
     def n_sweeps(self) -> int:
@@ -200,6 +243,47 @@ def sweeps_of(stream: AngleStream) -> tuple[np.ndarray, np.ndarray]:
     new[1:] = ((np.diff(stream.cycle) != 0) | (np.diff(stream.st) != 0)
                | (np.diff(stream.rotor) != 0))
     return np.cumsum(new) - 1, np.flatnonzero(new)
+
+
+@dataclass
+class _Layout:
+    """A stream's indexing, the kernel's arrays: the same for every run over the stream."""
+    sweep_of: np.ndarray
+    sweep_start: np.ndarray
+    sweep_end: np.ndarray    # (n,) bool: the last angle of a sweep
+    cycle_start: np.ndarray  # (n,) bool: the first angle of a cycle
+    starts: np.ndarray       # (b,) first angle of each cycle
+    stops: np.ndarray        # (b,) one past its last
+    t: np.ndarray
+    ipd: np.ndarray
+    col: np.ndarray          # rotor column 2 station + rotor
+    ang: np.ndarray
+
+
+def _layout(stream: AngleStream, cache: dict | None) -> _Layout:
+    """The stream's _Layout, kept in the runs' shared cache (keyed by the stream's length:
+    the streams sharing a cache are prefixes of one stream)."""
+    key = ("layout", len(stream))
+    if cache is not None and key in cache:
+        return cache[key]
+    n = len(stream)
+    sweep_of, sweep_start = sweeps_of(stream)
+    sweep_end = np.zeros(n, bool)
+    if n:
+        sweep_end[np.r_[sweep_start[1:] - 1, n - 1]] = True
+    blocks = stream.blocks()
+    starts = np.array([b[0] for b in blocks], np.int64)
+    stops = np.array([b[1] for b in blocks], np.int64)
+    cycle_start = np.zeros(n, bool)
+    cycle_start[starts] = True
+    lay = _Layout(sweep_of, sweep_start, sweep_end, cycle_start, starts, stops,
+                  np.ascontiguousarray(stream.t, float),
+                  np.ascontiguousarray(stream.pd, np.int64),
+                  np.ascontiguousarray(2 * stream.st + stream.rotor, np.int64),
+                  np.ascontiguousarray(stream.angle, float))
+    if cache is not None:
+        cache[key] = lay
+    return lay
 
 
 def _cfg_vector(c: TrackerConfig) -> np.ndarray:
@@ -219,50 +303,87 @@ def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
     return P
 
 
+def _rotation_of(est, cache: dict | None) -> np.ndarray:
+    """A MAP start's rotation matrix (kept in the runs' cache with the start)."""
+    key = ("rotation", id(est))
+    if cache is not None and key in cache and cache[key][0] is est:
+        return cache[key][1]
+    R = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
+    if cache is not None:
+        cache[key] = (est, R)
+    return R
+
+
+def _prefix_length(prefix: StreamRun | None, model, cfg, stream: AngleStream) -> int:
+    """How many of stream's angles `prefix` filtered exactly as this run would (0: none)."""
+    if (prefix is None or prefix.final is None or prefix.warm_hits or prefix.model is not model
+            or prefix.config != cfg):
+        return 0
+    k, n = len(prefix.stream), len(stream)
+    if k == 0 or k > n or (k < n and stream.cycle[k] == stream.cycle[k - 1]):
+        return 0
+    same = all(np.array_equal(getattr(prefix.stream, f), getattr(stream, f)[:k])
+               for f in ("t", "cycle", "pd", "st", "rotor", "angle"))
+    return k if same else 0
+
+
 def filter_stream(model: MeasurementModel, stream: AngleStream,
                   config: TrackerConfig | None = None, map_cache: dict | None = None,
-                  warm_cache: bool = False) -> StreamRun:
+                  warm_cache: bool = False, prefix: StreamRun | None = None) -> StreamRun:
     """PoseTracker's algorithm (tracking.track_node) over one node's angles, compiled.
 
-    map_cache: a dict shared by runs over the same stream at different sigma_rad (the noise
-    estimate's passes): a cold MAP start (the multi-start search, the expensive part) is
-    computed once per cycle and its covariance rescaled to the run's sigma.  warm_cache:
-    also a re-initialisation warm-started from the prediction is taken from the cache when
-    that cycle re-initialised before (whatever the prediction was: an approximation for the
-    noise estimate's passes, not for the run that gives the poses)."""
+    map_cache: a dict shared by runs over the same stream (or its first cycles) at different
+    sigma_rad (the noise estimate's passes): a cold MAP start (the multi-start search, the
+    expensive part) is computed once per cycle and its covariance rescaled to the run's
+    sigma; the stream's indexing is kept there too.  warm_cache: also a re-initialisation
+    warm-started from the prediction is taken from the cache when that cycle re-initialised
+    before (whatever the prediction was: an approximation for the noise estimate's passes,
+    not for the run that gives the poses).  prefix: a run of the same model and config over
+    this stream's first cycles (the noise estimate's on its sample): the run goes on from
+    its end instead of filtering those angles again (the same result, the filter being
+    causal); ignored if it is not such a run or took a warm start from the cache."""
     cfg = config or TrackerConfig()
     n = len(stream)
-    sweep_of, sweep_start = sweeps_of(stream)
+    lay = _layout(stream, map_cache)
+    sweep_of, sweep_start, starts, stops = lay.sweep_of, lay.sweep_start, lay.starts, lay.stops
     m = len(sweep_start)
-    sweep_end = np.zeros(n, bool)
-    if n:
-        sweep_end[np.r_[sweep_start[1:] - 1, n - 1]] = True
-    blocks = stream.blocks()
-    cycle_start = np.zeros(n, bool)
-    cycle_start[[b[0] for b in blocks]] = True
-    block_end = {b[0]: b[1] for b in blocks}
-    starts = np.array([b[0] for b in blocks], int)
-
     rc = RowConstants.of(model)
-    t = np.ascontiguousarray(stream.t, float)
-    ipd = np.ascontiguousarray(stream.pd, np.int64)
-    col = np.ascontiguousarray(2 * stream.st + stream.rotor, np.int64)
-    ang = np.ascontiguousarray(stream.angle, float)
+    t = lay.t
     cv = _cfg_vector(cfg)
     x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(6)
     d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     acc = np.full(n, -1, np.int8)
-    sw_x, sw_R = np.full((m, 9), np.nan), np.full((m, 3, 3), np.nan)
-    sw_P, sw_s = np.full((m, 12, 12), np.nan), np.full((m, 6), np.nan)
+    # per sweep; the state arrays are NaN where sw_s is (no state), set at the end
+    sw_x, sw_R, sw_P = np.empty((m, 9)), np.empty((m, 3, 3)), np.empty((m, 12, 12))
+    sw_s = np.full((m, 6), np.nan)
     init_t = np.full(m, np.nan)
     map_init = np.zeros(m, bool)
     lost_why = np.full(m, "", dtype=object)
     events = []
     initialised = False
     t_init = np.nan
+    warm_hits = 0
+    bi = 0
+
+    k = _prefix_length(prefix, model, cfg, stream)
+    if k:
+        mk = prefix.n_sweeps
+        d2[:k], nu[:k], hph[:k], acc[:k] = prefix.d2, prefix.nu, prefix.hph, prefix.accepted
+        sw_x[:mk], sw_R[:mk], sw_P[:mk] = prefix.x, prefix.R, prefix.P
+        sw_s[:mk, _T], sw_s[:mk, _LAST] = prefix.t, prefix.last_update_t
+        init_t[:mk], map_init[:mk], lost_why[:mk] = (prefix.init_t, prefix.map_init,
+                                                     prefix.why)
+        events = list(prefix.events)
+        fx, fR, fP, fs, ft = prefix.final
+        x[:], R[:], P[:], s[:] = fx, fR, fP, fs
+        initialised, t_init = ft is not None, (np.nan if ft is None else ft)
+        bi = int(np.searchsorted(starts, k))
 
     def try_map(i0, i1, why):
-        nonlocal initialised, t_init
+        nonlocal initialised, t_init, warm_hits
+        key = (i0, not initialised)
+        if not initialised and map_cache is not None and map_cache.get(key, (1,))[0] is None:
+            return False                     # a cold start known to fail (most early cycles)
         t_mid = float(np.mean(t[i0:i1]))
         x0 = None
         if initialised:                      # warm start: the prediction at t_mid
@@ -271,14 +392,14 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
             from .rotations import exp_so3
             x0 = (x[0:3] + x[3:6] * max(dt, 0.0),
                   (exp_so3(w * dt) @ R) if dt > 0 else R.copy())
-        key = (i0, x0 is None)
         if map_cache is not None and key in map_cache and (x0 is None or warm_cache):
             est, sig0 = map_cache[key]
-            if est is not None and est.covariance is not None:
-                est = replace(est, covariance=est.covariance * (cfg.sigma_rad / sig0) ** 2)
+            warm_hits += x0 is not None
+            scale = (cfg.sigma_rad / sig0) ** 2
         else:
             est = map_start(model, cfg, stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
                             int(stream.cycle[i0]), x0)
+            scale = 1.0
             if map_cache is not None and (x0 is None or warm_cache):
                 map_cache[key] = (est, cfg.sigma_rad)
         if est is None:
@@ -286,48 +407,45 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         first = not initialised
         x[:] = 0.0
         x[0:3] = est.position
-        R[:, :] = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
-        P[:, :] = _initial_P(cfg, est.covariance)
+        R[:, :] = _rotation_of(est, map_cache)
+        P[:, :] = _initial_P(cfg, None if est.covariance is None else est.covariance * scale)
         s[_T] = s[_LAST] = t_mid
         s[_CONSEC] = 0
         s[_FRESH] = 1
         initialised, t_init = True, t_mid
         ev = "initialised" if first else "reinitialised"
         events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]), "event": ev, "why": why})
-        ks = np.unique(sweep_of[i0:i1])     # the cycle's sweeps report the MAP start
+        ks = slice(sweep_of[i0], sweep_of[i1 - 1] + 1)   # the cycle's sweeps: the MAP start
         sw_x[ks], sw_R[ks], sw_P[ks], sw_s[ks] = x, R, P, s
         init_t[ks], map_init[ks] = t_mid, True
         return True
 
     def run_kernel(i0, check):
         """The compiled loop from angle i0 to where it stops; the sweeps it wrote get init_t."""
-        stop = _run(*rc.args(), t, ipd, col, ang, cycle_start, sweep_end, sweep_of,
-                    i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P, sw_s)
-        done = sweep_of[i0:stop]
-        if done.size:
-            init_t[np.unique(done)] = t_init
+        stop = _run(*rc.args(), t, lay.ipd, lay.col, lay.ang, lay.cycle_start, lay.sweep_end,
+                    sweep_of, i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P,
+                    sw_s)
+        if stop > i0:
+            init_t[sweep_of[i0]:sweep_of[stop - 1] + 1] = t_init
         return stop
 
-    bi = 0
     while bi < len(starts):
-        i0 = starts[bi]
-        i1 = block_end[i0]
-        check = True
+        i0, i1 = starts[bi], stops[bi]
         if not initialised:
             try_map(i0, i1, "first determinable cycle")
             bi += 1
             continue
-        stop = run_kernel(i0, check)
+        stop = run_kernel(i0, True)
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
-        i0, i1 = stop, block_end[stop]
+        i0, i1 = stop, stops[bi]
         why = ("innovations gated out" if s[_CONSEC] >= cfg.reinit_rejections
                else "uncertainty beyond the lost thresholds")
         if try_map(i0, i1, why):
             bi += 1
             continue
-        lost_why[np.unique(sweep_of[i0:i1])] = why
+        lost_why[sweep_of[i0]:sweep_of[i1 - 1] + 1] = why
         if not cfg.update_when_lost:
             bi += 1
             continue
@@ -335,9 +453,12 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         if stop >= n:
             break
         bi = int(np.searchsorted(starts, stop))
-    return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x[:, :9], sw_R, sw_P,
+    none = np.isnan(sw_s[:, _T])
+    sw_x[none], sw_R[none], sw_P[none] = np.nan, np.nan, np.nan
+    return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x, sw_R, sw_P,
                      sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
-                     cfg.sigma_rad)
+                     cfg.sigma_rad, model, cfg,
+                     (x, R, P, s, t_init if initialised else None), warm_hits)
 
 
 def compile_kernels() -> None:
