@@ -11,7 +11,7 @@ In one process, CPU time (time.process_time), estimation only (decode excluded):
   started as estimate_nodes(solver="nelder-mead") does) on every NM_EVERY-th gait cycle of
   each node, in the same run; speedup_vs_nelder_mead = that / gait us_per_pose;
 - track_us_per_angle: `lhtwin track`'s per-sweep filter (estimator.track.track_angles) on
-  the headset's first TRACK_SECONDS of angles.
+  the headset's first TRACK_SECONDS of angles (the least of TRACK_RUNS runs).
 realtime_factor = seconds of data / CPU seconds of estimation.
 """
 from __future__ import annotations
@@ -38,6 +38,7 @@ GAIT_SCENE = ROOT / "scenes" / "humanoid_2stations.toml"
 REAL_DIR = ROOT.parent / "shared" / "data" / "libsurvive-lh1"
 NM_EVERY = 40
 TRACK_SECONDS = 3.0
+TRACK_RUNS = 3
 HMD_DEVICE = "HMD"
 
 
@@ -107,14 +108,16 @@ def _run(groups, rig, stations, seconds, noise):
 
 def _track_us_per_angle(rig, stations, table) -> float | None:
     """`lhtwin track`'s CPU time per angle (estimator.track.track_angles, the compiled
-    per-sweep filter, its kernels loaded first) on the headset's first TRACK_SECONDS."""
+    per-sweep filter, its kernels loaded first) on the headset's first TRACK_SECONDS, the
+    least of TRACK_RUNS runs."""
     from dataclasses import replace
 
     sel = table.t_s < table.t_s.min() + TRACK_SECONDS
     part = replace(table, **{f: getattr(table, f)[sel] for f in
                              ("cycle", "t_s", "station", "rotor", "photodiode", "angle")})
     compile_kernels()
-    _, dt = _cpu(lambda: track_angles(part, rig, stations))
+    # the least of TRACK_RUNS runs: one run is ~25 ms, which another job's burst can double
+    dt = min(_cpu(lambda: track_angles(part, rig, stations))[1] for _ in range(TRACK_RUNS))
     return dt / max(int(sel.sum()), 1) * 1e6
 
 
