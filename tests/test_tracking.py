@@ -192,6 +192,59 @@ def test_compiled_filter_equals_the_reference(model, blind, stations):
     assert int((run.accepted == 0).sum()) == ref.stats["rejected"]
 
 
+
+@pytest.mark.parametrize("blind,update_when_lost", [(None, False), ([(0.8, 2.0)], False),
+                                                    ([(0.8, 2.0)], True)])
+def test_a_run_continued_from_its_first_cycles_equals_the_whole_run(model, blind,
+                                                                    update_when_lost):
+    from dataclasses import replace as _r
+    from estimator.sweep_filter import _prefix_length, filter_stream
+    cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0, update_when_lost=update_when_lost)
+    s = synthetic_stream(model, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4), blind)
+    whole = filter_stream(model, s, cfg)
+    for t_cut in (0.5, 1.2, 2.3):            # before, in and after the blind interval
+        k = int(np.searchsorted(s.cycle, s.cycle[np.searchsorted(s.t, t_cut)]))
+        head = AngleStream(s.node, s.t[:k], s.cycle[:k], s.pd[:k], s.st[:k], s.rotor[:k],
+                           s.angle[:k])
+        head_run = filter_stream(model, head, cfg)
+        assert _prefix_length(head_run, model, cfg, s) == k       # it is continued from
+        cont = filter_stream(model, s, cfg, prefix=head_run)
+        for f in ("d2", "nu", "hph", "accepted", "x", "R", "P", "t", "last_update_t",
+                  "init_t", "map_init", "why"):
+            np.testing.assert_array_equal(getattr(cont, f), getattr(whole, f), err_msg=f)
+        assert cont.events == whole.events
+    if blind:
+        assert any(e["event"] == "reinitialised" for e in whole.events)
+    # a prefix that is not this run's beginning is not used: another config, other angles
+    other = _r(cfg, sigma_rad=2 * cfg.sigma_rad)
+    np.testing.assert_array_equal(filter_stream(model, s, other, prefix=head_run).nu,
+                                  filter_stream(model, s, other).nu)
+    s2 = AngleStream(s.node, s.t, s.cycle, s.pd, s.st, s.rotor, s.angle + 1e-5)
+    np.testing.assert_array_equal(filter_stream(model, s2, cfg, prefix=head_run).nu,
+                                  filter_stream(model, s2, cfg).nu)
+
+
+
+def test_the_sigma_shortcuts_decide_as_the_eigenvalues():
+    """The kernel's lost test and sweep_status's sigmas skip the eigenvalues where the
+    diagonal and the trace settle the comparison: the same decisions, near the limit too."""
+    from estimator.sweep_filter import _max_sigma_beyond
+    from estimator.track import _max_sigma
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(400, 3, 3)) * rng.uniform(0.2, 3.0, (400, 1, 1))
+    C = A @ np.swapaxes(A, 1, 2) * 1e-4                  # PSD, sigmas around 10 to 50 mm
+    exact = np.sqrt(np.linalg.eigvalsh(C).max(axis=1))
+    for limit in (0.005, 0.02, 0.05, float(np.median(exact))):
+        P = np.zeros((12, 12))
+        for c, e in zip(C, exact):
+            P[:3, :3] = c
+            assert _max_sigma_beyond(P, 0, limit) == (e > limit)
+        got = _max_sigma(C, limit)
+        assert np.array_equal(got > limit, exact > limit)
+        shown = got >= limit                             # exact where not settled below
+        np.testing.assert_array_equal(got[shown], _max_sigma(C)[shown])
+
+
 # ---------------------------------------------------------------- lhtwin track
 @pytest.fixture(scope="module")
 def chest_only():
@@ -271,3 +324,32 @@ def test_track_command_writes_sweep_rate_poses(chest_only, tmp_path, capsys):
 def test_compile_kernels_runs_the_filter():
     from estimator.sweep_filter import compile_kernels
     compile_kernels()          # raises if the warm-up stream was not filtered
+
+
+HMD = ROOT.parent / "shared" / "data" / "libsurvive-lh1"
+
+
+@pytest.mark.skipif(not (HMD / "hmd.rec.gz").exists(), reason="real capture not available")
+def test_on_the_real_headset_the_filter_sits_on_the_frame_by_frame_map(tmp_path):
+    """The real HTC headset (libsurvive recording, the firmware decoder's angles): the filter
+    (`lhtwin track`, noise estimated) within 1 mm / 0.5 deg (median) of the frame-by-frame MAP
+    (`lhtwin estimate`), its ok sweep poses interpolated to the MAP's ok times."""
+    from estimator.nodes import estimate_nodes
+    from estimator.track import track_angles
+    from evaluation.score import truth_at
+    from experiments.bench_estimate import headset
+    from lighthouse.geometry import quat_wxyz_to_rotation
+    rig, stations, groups, _, table = headset(tmp_path, HMD)
+    flt = track_angles(table, rig, stations).poses
+    fbf = estimate_nodes(groups, rig, stations)
+    ok = flt.status == "ok"
+    assert ok.mean() > 0.95                         # measured: 1841 of 1871
+    f_t = flt.t_s[ok]
+    m = (fbf.status == "ok") & (fbf.t_s >= f_t.min()) & (fbf.t_s <= f_t.max())
+    assert m.sum() > 400                            # measured: 460 cycles
+    p, r = truth_at((f_t, flt.position[ok], flt.quat_wxyz[ok]), fbf.t_s[m])
+    dp = np.linalg.norm(p - fbf.position[m], axis=1)
+    da = np.degrees((r * quat_wxyz_to_rotation(fbf.quat_wxyz[m]).inv()).magnitude())
+    # measured: 0.225 mm / 0.072 deg median (p90 1.45 mm / 0.74 deg)
+    print(f"{m.sum()} cycles: median {np.median(dp) * 1e3:.3f} mm / {np.median(da):.3f} deg")
+    assert np.median(dp) < 1e-3 and np.median(da) < 0.5
