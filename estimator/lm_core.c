@@ -554,41 +554,41 @@ static void pinv_sym6(const double A[36], double Ai[36])
     }
 }
 
-/* out = X Y for 6x6 X, Y */
+/* out = X Y for 6x6 X, Y (each element summed over k in order; the loop over c innermost,
+ * where the compiler can use vector registers without reordering a sum) */
 static void mul6(const double X[36], const double Y[36], double out[36])
 {
-    for (int r = 0; r < 6; r++)
-        for (int c = 0; c < 6; c++) {
-            double s = 0.0;
-            for (int k = 0; k < 6; k++)
-                s += X[6 * r + k] * Y[6 * k + c];
-            out[6 * r + c] = s;
-        }
+    for (int r = 0; r < 6; r++) {
+        double o[6] = {0};
+        for (int k = 0; k < 6; k++)
+            for (int c = 0; c < 6; c++)
+                o[c] += X[6 * r + k] * Y[6 * k + c];
+        memcpy(out + 6 * r, o, sizeof o);
+    }
 }
 
-/* One error source's block B = J^T E_b (6 x m, row-major) into the sums of consistency_numpy:
- * X_b = A^-1 B / sa2, XX += X_b X_b^T (upper triangle), tr_xb += tr(X_b^T B) (and
- * tr(X^T G X) = tr(G XX) after the last).  A block is used as X (the square-root form), never
- * as B B^T: A^-1 B B^T A^-1 would lose to cancellation what A^-1 B keeps (1e-9 against 1e-12
- * at condition 4e3, measured against a 40-digit evaluation). */
-static void add_source(const double *B, int m, const double Ai[36], double sa2, double XX[36],
-                       double *tr_xb)
+/* The error sources' columns J^T e (6 each, contiguous) into the sums of consistency_numpy:
+ * per column x = A^-1 J^T e / sa2, XX += x x^T (upper triangle), tr_xb += x . J^T e (and
+ * tr(X^T G X) = tr(G XX) after the last).  A column enters as x (the square-root form), never
+ * as (J^T e)(J^T e)^T: A^-1 B B^T A^-1 would lose to cancellation what A^-1 B keeps (1e-9
+ * against 1e-12 at condition 4e3, measured against a 40-digit evaluation). */
+static void add_sources(const double *cols, int64_t n_cols, const double Ai[36], double sa2,
+                        double XX[36], double *tr_xb)
 {
-    for (int c = 0; c < m; c++) {
-        int zero = 1;
-        for (int a = 0; a < 6; a++)
-            zero &= B[m * a + c] == 0.0;
-        if (zero)                   /* an unseen photodiode's, a rotor without offset's */
-            continue;
-        double x[6];
+    double As[36];                  /* A^-1 / sa2 (symmetric: its row k is its column k) */
+    for (int a = 0; a < 36; a++)
+        As[a] = Ai[a] / sa2;
+    for (int64_t q = 0; q < n_cols; q++) {
+        const double *e = cols + 6 * q;
+        if (e[0] == 0.0 && e[1] == 0.0 && e[2] == 0.0 && e[3] == 0.0 && e[4] == 0.0
+            && e[5] == 0.0)
+            continue;               /* an unseen photodiode's, a rotor without offset's */
+        double x[6] = {0};
+        for (int k = 0; k < 6; k++)
+            for (int a = 0; a < 6; a++)
+                x[a] += As[6 * k + a] * e[k];
         for (int a = 0; a < 6; a++) {
-            double s = 0.0;
-            for (int k = 0; k < 6; k++)
-                s += Ai[6 * a + k] * B[m * k + c];
-            x[a] = s / sa2;
-        }
-        for (int a = 0; a < 6; a++) {
-            *tr_xb += x[a] * B[m * a + c];
+            *tr_xb += x[a] * e[a];
             for (int b = a; b < 6; b++)
                 XX[6 * a + b] += x[a] * x[b];
         }
@@ -613,10 +613,11 @@ static double rotation_sd(const double cov[36])
 }
 
 /* Per fit, in one pass over its angles: the data Jacobian row j (the same angle_row as the
- * LM), G = sum j j^T / sa2, |E|^2 and each error source's column block J^T E (E: its columns
- * at unit variance) -- a station's pose (6, its own angles), a photodiode's position (3, its
- * own angles), a rotor's offset (1); then A = G + prior, its pseudo-inverse, and the sums of
- * consistency_numpy source by source (add_source).  Work space: the blocks of one fit. */
+ * LM), G = sum j j^T / sa2, |E|^2 and each error source's columns J^T e (e: the angles' error
+ * from one source at unit variance): a station's pose (6, its own angles), a photodiode's
+ * position (3, its own angles), a rotor's offset (1); then A = G + prior, its pseudo-inverse,
+ * and the sums of consistency_numpy column by column (add_sources).  Work space: the columns
+ * of one fit. */
 int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
                          const double *p, const double *R, const uint8_t *mask,
                          const double *prior_hessian, double *expected, double *cov,
@@ -628,21 +629,20 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
     const int64_t P = md->n_pd, K = md->n_col, S = K / 2, M = P * K;
     const double sa2 = er->angle_var, spd = er->pd_pos_sd;
     const double *off = er->rotor_offset_sd;
-    /* per station its 6x6 block J^T E_s, per rotor its column J^T e_k (6 x 1), per
-     * photodiode its J^T E_b (6 x 3) */
-    const size_t n_work = (size_t)(36 * S + 6 * K + 18 * P);
-    double *bs = malloc(n_work * sizeof *bs);
-    if (!bs)
+    /* the columns: station s's 6 at 6 s, photodiode i's 3 at 6 S + 3 i, rotor k's at
+     * 6 S + 3 P + k; those of sources not declared are left out */
+    const int64_t at_pd = 6 * S, at_rotor = at_pd + (spd > 0.0 ? 3 * P : 0);
+    const int64_t n_cols = at_rotor + (off ? K : 0);
+    double *cols = malloc((size_t)(6 * n_cols) * sizeof *cols);
+    if (!cols)
         return LM_ENOMEM;
-    double *br = bs + 36 * S, *bp = br + 6 * K;
     for (int64_t f = 0; f < n; f++) {
         const double *pf = p + 3 * f, *Rf = R + 9 * f;
         const uint8_t *mk = mask + f * M;
         double G[36] = {0}, e2 = 0.0;
         int64_t n_present = 0;
-        memset(bs, 0, n_work * sizeof *bs);
+        memset(cols, 0, (size_t)(6 * n_cols) * sizeof *cols);
         for (int64_t i = 0; i < P; i++) {
-            double *Bp = bp + 18 * i;
             for (int64_t k = 0; k < K; k++) {
                 if (!mk[i * K + k])
                     continue;
@@ -661,26 +661,29 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
                 es[3] = so * (g[1] * v2 - g[2] * v1);
                 es[4] = so * (g[2] * v0 - g[0] * v2);
                 es[5] = so * (g[0] * v1 - g[1] * v0);
-                double *B = bs + 36 * s;
-                for (int a = 0; a < 6; a++) {
+                for (int a = 0; a < 6; a++)
                     for (int b = a; b < 6; b++)
                         G[6 * a + b] += j[a] * j[b];
-                    for (int b = 0; b < 6; b++)
-                        B[6 * a + b] += j[a] * es[b];
-                    e2 += es[a] * es[a];
+                for (int b = 0; b < 6; b++) {
+                    double *col = cols + 6 * (6 * s + b);
+                    for (int a = 0; a < 6; a++)
+                        col[a] += j[a] * es[b];
+                    e2 += es[b] * es[b];
                 }
                 if (spd > 0.0) {            /* the photodiode moved in the node frame */
                     for (int c = 0; c < 3; c++) {
                         const double eb = spd * (g[0] * Rf[c] + g[1] * Rf[3 + c]
                                                  + g[2] * Rf[6 + c]);
+                        double *col = cols + 6 * (at_pd + 3 * i + c);
                         for (int a = 0; a < 6; a++)
-                            Bp[3 * a + c] += j[a] * eb;
+                            col[a] += j[a] * eb;
                         e2 += eb * eb;
                     }
                 }
                 if (off) {
+                    double *col = cols + 6 * (at_rotor + k);
                     for (int a = 0; a < 6; a++)
-                        br[6 * k + a] += j[a] * off[k];
+                        col[a] += j[a] * off[k];
                     e2 += off[k] * off[k];
                 }
             }
@@ -695,14 +698,7 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
             A[a] = G[a] + (prior_hessian ? prior_hessian[36 * f + a] : 0.0);
         pinv_sym6(A, Ai);
         double tr_xb = 0.0, tr_xgx = 0.0;
-        for (int64_t s = 0; s < S; s++)
-            add_source(bs + 36 * s, 6, Ai, sa2, XX, &tr_xb);
-        if (spd > 0.0)
-            for (int64_t i = 0; i < P; i++)
-                add_source(bp + 18 * i, 3, Ai, sa2, XX, &tr_xb);
-        if (off)
-            for (int64_t k = 0; k < K; k++)
-                add_source(br + 6 * k, 1, Ai, sa2, XX, &tr_xb);
+        add_sources(cols, n_cols, Ai, sa2, XX, &tr_xb);
         for (int a = 0; a < 6; a++)
             for (int b = a; b < 6; b++)
                 tr_xgx += (a == b ? 1.0 : 2.0) * G[6 * a + b] * XX[6 * a + b];
@@ -729,6 +725,6 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
         if (rot_sd)
             rot_sd[f] = rotation_sd(cf);
     }
-    free(bs);
+    free(cols);
     return LM_OK;
 }
