@@ -15,9 +15,7 @@ from __future__ import annotations
 from typing import Iterable
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .initial import multi_starts, triangulation_start
 from .lm import solve_lm
 from .measurement import Measurement, PoseEstimate
@@ -25,7 +23,7 @@ from .model import MeasurementModel
 from .nelder_mead import solve_nelder_mead
 from .objective import Objective
 from .prior import Prior
-from .rotations import euler_to_matrix, log_so3, matrix_to_euler
+from .rotations import euler_to_matrix, log_so3, matrix_to_euler, matrix_to_quat, quat_to_matrix
 from .uncertainty import to_euler_covariance
 
 SIGMA_PAPER = np.radians(2.5)      # the paper's likelihood width (eq. 4)
@@ -56,10 +54,10 @@ EXPLORE_MAX_ITER = 60              # LM iterations per exploration start
 def _pose_from_x0(x0):
     if isinstance(x0, PoseEstimate):
         return (np.asarray(x0.position, float),
-                quat_wxyz_to_rotation(x0.quat_wxyz).as_matrix())
+                quat_to_matrix(x0.quat_wxyz))
     if isinstance(x0, tuple) and len(x0) == 2:
         p, r = x0
-        r = r.as_matrix() if isinstance(r, Rotation) else np.asarray(r, float).reshape(3, 3)
+        r = r.as_matrix() if hasattr(r, "as_matrix") else np.asarray(r, float).reshape(3, 3)
         return np.asarray(p, float), r
     x = np.asarray(x0, float).reshape(-1)
     if x.size != 6:
@@ -186,7 +184,7 @@ def scaled_singular_values(model: MeasurementModel, obj: Objective, p, R) -> np.
 
 def _fill(est: PoseEstimate, obj: Objective, res, model: MeasurementModel):
     est.position = np.asarray(res.position, float)
-    est.quat_wxyz = rotation_to_quat_wxyz(Rotation.from_matrix(res.rotation))
+    est.quat_wxyz = matrix_to_quat(res.rotation)
     est.euler = matrix_to_euler(res.rotation)
     est.nll = obj.nll(res.position, res.rotation)
     est.iterations, est.fevals = res.iterations, res.fevals
@@ -255,9 +253,8 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
             elif st:
                 est.status = st
             est.alternatives = [
-                {"position": c["result"].position, "quat_wxyz": rotation_to_quat_wxyz(
-                    Rotation.from_matrix(c["result"].rotation)), "rms_residual_rad": c["rms"],
-                 "prior_nll": c["prior_nll"]}
+                {"position": c["result"].position, "quat_wxyz": matrix_to_quat(c["result"].rotation),
+                 "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]}
                 for c in cands[1:] if c["rms"] ** 2 - cands[0]["rms"] ** 2 < AMBIGUITY_RMS_RAD ** 2]
             res = _run(obj, solver, best.position, best.rotation)
     _fill(est, obj, res, model)

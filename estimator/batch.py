@@ -19,9 +19,7 @@ solver's tolerance whenever it is accepted (same test).
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from lighthouse.geometry import rotation_to_quat_wxyz
 from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, EXPLORE_MAX_ITER, IMPLAUSIBLE, MAX_RANGE_M,
                   PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, ambiguity_status, prior_status,
@@ -33,7 +31,7 @@ from .lm import BatchObjective, _exp_so3_batch, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
-from .rotations import matrix_to_euler
+from .rotations import matrix_to_euler, matrix_to_quat
 from .uncertainty import to_euler_covariance
 
 # The fastest a tracked body point moves (a running foot or a swung hand, ~5 m/s at peak) with
@@ -262,8 +260,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             listed += [(i, c) for c in cands[1:]
                        if c["rms"] ** 2 - cands[0]["rms"] ** 2 < AMBIGUITY_RMS_RAD ** 2]
         if listed:
-            q = rotation_to_quat_wxyz(Rotation.from_matrix(np.array([c["rotation"]
-                                                                     for _, c in listed])))
+            q = matrix_to_quat(np.array([c["rotation"] for _, c in listed]))
             for (i, c), qi in zip(listed, q.reshape(-1, 4)):
                 alts[i].append({"position": c["position"], "quat_wxyz": qi,
                                 "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]})
@@ -337,7 +334,7 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         _, consf, _ = consistency(model, errors, pf, rf, present[ii], rmsf)
         blamed[ask] = consf & (_prior_nll(prior, pf, rf) > PRIOR_ACTIVE_NATS)
     phys = plausible_batch(model, angles[sel], P[sel], Rm[sel])
-    quats = rotation_to_quat_wxyz(Rotation.from_matrix(Rm[sel]))
+    quats = matrix_to_quat(Rm[sel])
     eulers = matrix_to_euler(Rm[sel])
     rot_sd = rotation_sd_deg(cov)
     rep = np.linalg.pinv(jac.transpose(0, 2, 1) @ jac) if laplace else cov

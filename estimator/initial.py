@@ -6,7 +6,7 @@ elevation phi (atan2(z, x) = phi) on the plane with normal (-sin phi, 0, cos phi
 on 3 or more independent planes is triangulated by linear least squares.  The planes use the
 ideal model; the calibration (a few mrad) is then undone once by re-triangulating with the
 angles corrected by (ideal - measured) at the first points.  With 3 or more non-collinear
-triangulated photodiodes, a Kabsch fit (Rotation.align_vectors) gives the rig's pose, which is
+triangulated photodiodes, a Kabsch fit (rotations.align_vectors) gives the rig's pose, which is
 unique.  Otherwise `multi_starts` lays out starts for the solver to explore.
 """
 from __future__ import annotations
@@ -14,10 +14,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from lighthouse.geometry import ideal_angles
 from .model import MeasurementModel
+from .rotations import align_vectors, exp_so3, octahedral_group
 
 # A photodiode counts as triangulated when its planes' normals span 3D with the smallest
 # singular value at least this fraction of the largest (~1 degree of independence).
@@ -77,8 +77,7 @@ def triangulate_calibrated(model: MeasurementModel, angles: np.ndarray) -> np.nd
 def rigid_fit(body: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(position, R) with world ~ position + R body (Kabsch via align_vectors)."""
     cb, cw = body.mean(axis=0), world.mean(axis=0)
-    rot, _ = Rotation.align_vectors(world - cw, body - cb)
-    R = rot.as_matrix()
+    R = align_vectors(world - cw, body - cb)
     return cw - R @ cb, R
 
 
@@ -99,9 +98,7 @@ def triangulation_start(model: MeasurementModel, angles: np.ndarray) -> Start | 
 def _rotation_grid() -> list[np.ndarray]:
     """24 orientations: 6 directions of the node z axis x 4 turns about it (the cube group),
     rotated by a fixed oblique offset so that no start sits on a symmetry of the scene."""
-    base = Rotation.create_group("O")
-    offset = Rotation.from_rotvec([0.3, -0.2, 0.25])
-    return list((offset * base).as_matrix())
+    return list(exp_so3(np.array([0.3, -0.2, 0.25])) @ octahedral_group())
 
 
 def _centre_guess(model: MeasurementModel, angles: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
@@ -137,11 +134,11 @@ def _axis_starts(model: MeasurementModel, pts: np.ndarray, ok: np.ndarray) -> li
     i, j = np.flatnonzero(ok)[:2]
     b = model.pd[j] - model.pd[i]
     w = pts[j] - pts[i]
-    base, _ = Rotation.align_vectors(w[None], b[None])
+    base = align_vectors(w[None], b[None])
     axis = w / np.linalg.norm(w)
     out = []
     for k in range(12):
-        R = (Rotation.from_rotvec(axis * (k * np.pi / 6)) * base).as_matrix()
+        R = exp_so3(axis * (k * np.pi / 6)) @ base
         out.append(pts[i] - R @ model.pd[i])
         out[-1] = (out[-1], R)
     return out

@@ -21,16 +21,14 @@ from __future__ import annotations
 from copy import copy
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .consistency import DeclaredErrors, consistency, inconsistent_status
 from .batch import plausible_batch
 from .lm import BatchObjective, predict_rows, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
-from .rotations import matrix_to_euler
+from .rotations import exp_so3, log_so3, matrix_to_euler, matrix_to_quat, quat_to_matrix
 
 INCONSISTENT = "inconsistent"   # the status prefix of estimator.consistency.inconsistent_status
 
@@ -61,7 +59,7 @@ def neighbour_velocities(t: np.ndarray, p: np.ndarray, R: np.ndarray, ok: np.nda
     i, a, b = idx[two], a[two], b[two]
     dt = (t[b] - t[a])[:, None]
     v[i] = (p[b] - p[a]) / dt
-    w[i] = (Rotation.from_matrix(R[b]) * Rotation.from_matrix(R[a]).inv()).as_rotvec() / dt
+    w[i] = log_so3(R[b] @ np.swapaxes(R[a], -1, -2)) / dt
     has[i] = ((np.linalg.norm(v[i], axis=1) < MAX_SPEED_MPS)
               & (np.linalg.norm(w[i], axis=1) < MAX_RATE_RAD_S))
     return v, w, has
@@ -81,7 +79,7 @@ def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray
     for a in range(0, len(c), chunk):
         k = slice(a, a + chunk)
         pos_t = p[c[k]] + v[c[k]] * dt[k, None]
-        rot_t = Rotation.from_rotvec(w[c[k]] * dt[k, None]).as_matrix() @ R[c[k]]
+        rot_t = exp_so3(w[c[k]] * dt[k, None]) @ R[c[k]]
         out[k] = predict_rows(model, pos_t, rot_t, i_pd[k], i_st[k], i_rot[k]) - at_ref[k]
     delta = np.full(angle_t.shape, np.nan)
     delta[present] = out
@@ -115,7 +113,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     R0 = np.tile(np.eye(3), (n, 1, 1))
     k = np.flatnonzero(ok)
     p0[k] = [estimates[i].position for i in k]
-    R0[k] = quat_wxyz_to_rotation(np.array([estimates[i].quat_wxyz for i in k])).as_matrix()
+    R0[k] = quat_to_matrix(np.array([estimates[i].quat_wxyz for i in k]))
     dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
                        initial=0.0)
     rms0 = np.array([e.rms_residual_rad for e in estimates], float)
@@ -156,7 +154,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     r, _ = bobj.residuals_and_jacobian(p[idx], R[idx])
     cost = 0.5 * np.einsum("nr,nr->n", r, r)
     rms = _rms(bobj, p[idx], R[idx])
-    quats = rotation_to_quat_wxyz(Rotation.from_matrix(R[idx]))
+    quats = matrix_to_quat(R[idx])
     status = [estimates[i].status for i in idx]
     if errors is not None:
         expected, cons, _ = consistency(model, errors, p[idx], R[idx], ~np.isnan(angles[idx]), rms)

@@ -8,7 +8,6 @@ world-frame rotation increment, R' = exp([phi]x) R.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from lighthouse.config import Node, Station
 from lighthouse.geometry import (CURVE_SIGN, Calibration, ideal_angles, measured_angles,
@@ -16,7 +15,8 @@ from lighthouse.geometry import (CURVE_SIGN, Calibration, ideal_angles, measured
 
 
 def _as_matrix(rotation) -> np.ndarray:
-    if isinstance(rotation, Rotation):
+    """A 3x3 array, or a scipy Rotation's matrix (duck-typed: scipy is not imported here)."""
+    if hasattr(rotation, "as_matrix"):
         return rotation.as_matrix()
     return np.asarray(rotation, dtype=float)
 
@@ -44,7 +44,7 @@ class MeasurementModel:
         self.pd = np.asarray(node.positions, float)                  # (P, 3) node frame
         self.n_pd, self.n_st = len(self.pd), len(self.stations)
         self.st_pos = np.array([s.pose.position for s in self.stations], float)   # (S, 3)
-        self.st_rot = np.array([s.pose.rotation.as_matrix() for s in self.stations])  # (S,3,3)
+        self.st_rot = np.array([s.pose.matrix for s in self.stations])            # (S,3,3)
         self.cal = stacked_calibration(self.stations) if calibrated else None
         self._rotor_cal = rotor_calibration(self.cal) if self.cal is not None else None
         self._st_rot_t = np.ascontiguousarray(self.st_rot.transpose(0, 2, 1))

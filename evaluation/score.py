@@ -38,9 +38,8 @@ from scipy.spatial.transform import Rotation, Slerp
 from estimator import MeasurementModel
 from estimator.uncertainty import euler_jacobian, fisher_information, pose_error
 from lighthouse import config
-from lighthouse.config import stations_to_dict
 from lighthouse.errors import InputError
-from lighthouse.formats import PoseTable, TruthTrack, read_angles, sidecar, write_json
+from lighthouse.formats import PoseTable, TruthTrack, poses_meta_path, read_angles, write_json
 from lighthouse.geometry import (
     quat_wxyz_to_rotation, rotation_to_euler, rotation_to_quat_wxyz, wrap_angle
 )
@@ -448,33 +447,6 @@ def score(poses: PoseTable, truth: TruthTrack, uncertainty: Uncertainty | None =
                              "source": unc.source, **unc.details,
                              **({} if unc.available else {"reason": unc.why_not()})}
     return result
-
-
-# ---------------------------------------------------------------- the poses' sidecar
-def poses_meta_path(poses_path) -> Path:
-    """out/run.poses.csv -> out/run.poses.meta.json"""
-    return sidecar(poses_path, ".meta.json")
-
-
-def write_poses_meta(poses_path, *, rig, stations, angles_path=None, angle_noise_sigma_rad=None,
-                     likelihood_sigma_rad=None, solver=None, calibrated=True,
-                     calibration_source=None, prior=None, extra=None) -> None:
-    """What `lhtwin score` needs for the CRLB, beside the poses: the rig and the stations the
-    estimator used (with the calibration it used), the angles file (which angles each
-    measurement had), the true angle noise when known (the twin's), the likelihood sigma of
-    the covariance columns."""
-    import os
-    path = poses_meta_path(poses_path)
-    ang = None
-    if angles_path is not None:
-        ang = os.path.relpath(os.path.abspath(angles_path), os.path.abspath(path.parent))
-    write_json(path, {"format": "lhtwin-poses-meta", "rig": rig.to_dict(),
-                      **stations_to_dict(stations), "angles": ang,
-                      "angle_noise_sigma_rad": angle_noise_sigma_rad,
-                      "likelihood_sigma_rad": likelihood_sigma_rad, "solver": solver,
-                      "calibration_correction": bool(calibrated),
-                      "calibration_source": calibration_source or {},
-                      "prior": prior, **(extra or {})})
 
 
 def load_uncertainty(poses_path, truth_path, *, rig_path=None, stations_path=None,

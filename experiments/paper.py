@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from lighthouse import config
-from lighthouse.formats import read_truth, write_json, write_poses
+from lighthouse.formats import read_truth, write_json, write_poses, write_poses_meta
 from lighthouse.pipeline import group_measurements
-from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors, write_poses_meta
+from evaluation.score import DOFS, Uncertainty, crlb_stats, dof_stats, pose_errors
 
 from estimator.api import DEFAULT_PRIOR
 from estimator.nodes import (DEFAULT_SOLVER, describe_calibration, estimate_nodes, masks_of,

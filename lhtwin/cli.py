@@ -22,7 +22,23 @@ DEFAULT_SCENE = Path(__file__).resolve().parent.parent / "scenes" / "jig.toml"
 EXIT_BAD_INPUT, EXIT_ENVIRONMENT, EXIT_TRUNCATED, EXIT_BUG = 2, 1, 3, 4
 
 
+class _NoBar:
+    """The progress bar where none is shown: stderr not a terminal (tqdm's own rule with
+    disable=None), so tqdm is not even imported (start-up time)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    def update(self, n=1) -> None:
+        pass
+
+
 def _progress(total, desc, unit="it"):
+    if not sys.stderr.isatty():
+        return _NoBar()
     from tqdm import tqdm
     return tqdm(total=total, desc=desc, unit=unit, disable=None, leave=False, file=sys.stderr)
 
@@ -340,8 +356,7 @@ class _AngleRun:
     def write(self, poses, *, solver: str, likelihood_sigma_rad, extra: dict | None = None):
         """The poses (in the --frame asked for) and, beside a regular file, their sidecar."""
         from estimator.nodes import node_prior
-        from evaluation.score import write_poses_meta
-        from lighthouse.formats import write_poses
+        from lighthouse.formats import write_poses, write_poses_meta
 
         a = self.a
         if a.frame:

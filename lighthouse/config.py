@@ -17,8 +17,8 @@ import numpy as np
 
 from . import limits
 from .errors import InputError
-from .geometry import (CURVE_SIGN, Calibration, StationPose, look_at_rotation,
-                       quat_wxyz_to_rotation)
+from .geometry import CURVE_SIGN, Calibration, StationPose, look_at_rotation
+from .rotations import quat_to_matrix
 
 
 # ---------------------------------------------------------------- reading and field checks
@@ -390,7 +390,7 @@ def _parse_station(sf: Fields, default_index: int) -> Station:
         q = sf.vector("quat_wxyz", 4)
         if abs(np.linalg.norm(q) - 1.0) > 1e-3:
             raise sf.error("quat_wxyz", f"not a unit quaternion (norm {np.linalg.norm(q):.4f})")
-        rotation = quat_wxyz_to_rotation(q / np.linalg.norm(q))
+        rotation = quat_to_matrix(q)
     elif sf.has("look_at"):
         try:
             rotation = look_at_rotation(position, sf.vector("look_at", 3))

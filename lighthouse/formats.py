@@ -8,12 +8,14 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from . import limits
+from .config import stations_to_dict
 from .errors import InputError
 from .files import atomic_write
 
@@ -67,45 +69,96 @@ class PoseTable:
         return len(self.cycle)
 
 
-def _rows(path, required: list[str]):
-    """(physical line number, row dict) of a CSV file; '#' lines are comments (skipped, but
-    counted, so that line numbers are the ones an editor shows).
+def _read_csv(path, required: list[str]):
+    """Every record of a CSV file at once: (header, [(physical line number, cells)], late).
+    '#' lines are comments (skipped, but counted, so that line numbers are the ones an editor
+    shows); blank records are skipped.  late: the InputError met part-way (bytes that are not
+    UTF-8, a cell too long for the csv module, an unreadable file) after the records before it,
+    else None: the caller raises it once those records are checked, as a line-by-line reader
+    would.
 
-    Raises InputError for a missing file, bytes that are not UTF-8, a missing header or
-    column, a cell too long for the csv module, or a row with more cells than the header."""
+    Raises InputError for a missing file, a missing header or column, or any error before
+    the header."""
     path = Path(path)
     if not path.is_file():
         raise InputError(path, None, "file not found")
+    try:
+        with path.open(newline="", encoding="utf-8") as f:
+            text = f.readlines()
+    except (UnicodeDecodeError, OSError):   # read again line by line, to say where it stops
+        text = None
+    if text is not None:
+        where = [i for i, t in enumerate(text, 1) if not t.startswith("#")]
+        if len(where) == len(text):
+            reader = csv.reader(text)
+            return _csv_records(path, required, reader, lambda: reader.line_num)
+        reader = csv.reader([text[i - 1] for i in where])
+        return _csv_records(path, required, reader,
+                            lambda: where[reader.line_num - 1] if reader.line_num else 0)
     line = [0]
 
     def lines(f):
-        for text in f:
+        for t in f:
             line[0] += 1
-            if not text.startswith("#"):
-                yield text
+            if not t.startswith("#"):
+                yield t
 
     try:
         with path.open(newline="", encoding="utf-8") as f:
-            reader = csv.DictReader(lines(f))
-            if reader.fieldnames is None:
-                raise InputError(path, None, "empty file: expected a CSV header")
-            missing = [c for c in required if c not in reader.fieldnames]
-            if missing:
-                raise InputError(path, f"line {line[0]} (header)", f"missing column(s) "
-                                 f"{', '.join(missing)} (expected {','.join(required)})")
-            n_cols = len(reader.fieldnames)
-            for row in reader:
-                if None in row:
-                    raise InputError(path, f"line {line[0]}", f"{n_cols + len(row[None])} "
-                                     f"cells, the header has {n_cols}")
-                yield line[0], row
-    except UnicodeDecodeError as e:
-        raise InputError(path, f"line {line[0] + 1}", f"not UTF-8 text (byte 0x{e.object[e.start]:02x})"
-                         ": a CSV file of this project is UTF-8") from None
-    except csv.Error as e:
-        raise InputError(path, f"line {line[0]}", f"not CSV: {e}") from None
+            return _csv_records(path, required, csv.reader(lines(f)), lambda: line[0])
     except OSError as e:
         raise InputError(path, None, f"cannot read: {e.strerror or e}") from None
+
+
+def _csv_records(path, required, reader, line):
+    """_read_csv's work on a csv reader; line() the physical line it has read to."""
+    header, rows, late = None, [], None
+    try:
+        header = next(reader, None)
+        if header is None:
+            raise InputError(path, None, "empty file: expected a CSV header")
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise InputError(path, f"line {line()} (header)", f"missing column(s) "
+                             f"{', '.join(missing)} (expected {','.join(required)})")
+        for cells in reader:
+            if cells:
+                rows.append((line(), cells))
+    except UnicodeDecodeError as e:
+        late = InputError(path, f"line {line() + 1}", f"not UTF-8 text (byte 0x{e.object[e.start]:02x})"
+                          ": a CSV file of this project is UTF-8")
+    except csv.Error as e:
+        late = InputError(path, f"line {line()}", f"not CSV: {e}")
+    except OSError as e:
+        late = InputError(path, None, f"cannot read: {e.strerror or e}")
+    if late is not None and header is None:
+        raise late
+    return header, rows, late
+
+
+def _dict_rows(path, header: list[str], rows):
+    """(line, {column: cell}) of _read_csv's records, as csv.DictReader makes them (a short
+    record's missing cells None); raises InputError for a record with more cells than the
+    header."""
+    n_cols = len(header)
+    for line, cells in rows:
+        if len(cells) > n_cols:
+            raise InputError(path, f"line {line}", f"{len(cells)} cells, the header has {n_cols}")
+        row = dict(zip(header, cells))
+        for k in header[len(cells):]:
+            row[k] = None
+        yield line, row
+
+
+def _rows(path, required: list[str]):
+    """(physical line number, row dict) of a CSV file (_read_csv, _dict_rows).
+
+    Raises InputError for a missing file, bytes that are not UTF-8, a missing header or
+    column, a cell too long for the csv module, or a row with more cells than the header."""
+    header, rows, late = _read_csv(path, required)
+    yield from _dict_rows(path, header, rows)
+    if late is not None:
+        raise late
 
 
 def _cell(path, line, row, col, kind, lo=None, hi=None):
@@ -153,11 +206,24 @@ def write_angles(path, table: AngleTable) -> None:
 
 def read_angles(path) -> AngleTable:
     """The angles file; raises InputError naming the line and column of a bad cell, or two
-    rows that give one angle (cycle, station, rotor, photodiode) twice."""
+    rows that give one angle (cycle, station, rotor, photodiode) twice.
+
+    Parsed a column at a time (_angle_columns: start-up time of `lhtwin estimate`); a file
+    any of whose cells fails those checks is read again cell by cell (_read_angles_rows, the
+    reference: the same table, and the first bad cell's own message)."""
+    header, rows, late = _read_csv(path, ANGLE_COLUMNS)
+    table = None if late is not None else _angle_columns(header, rows)
+    if table is None:
+        table = _read_angles_rows(path, header, rows, late)
+    _no_repeated_angle(path, table, np.array([line for line, _ in rows]))
+    return table
+
+
+def _read_angles_rows(path, header, rows, late=None) -> AngleTable:
+    """read_angles one cell at a time (_cell, _text): raises InputError for the first bad
+    cell, row by row, then for `late` (_read_csv)."""
     cols = {k: [] for k in ANGLE_COLUMNS}
-    lines = []
-    for line, row in _rows(path, ANGLE_COLUMNS):
-        lines.append(line)
+    for line, row in _dict_rows(path, header, rows):
         cols["cycle"].append(_cell(path, line, row, "cycle", int, 0, CYCLE_MAX))
         cols["t_s"].append(_cell(path, line, row, "t_s", float, *T_RANGE))
         cols["station"].append(_text(path, line, row, "station"))
@@ -169,26 +235,60 @@ def read_angles(path) -> AngleTable:
         cols["photodiode"].append(pd)
         cols["angle_rad"].append(_cell(path, line, row, "angle_rad", float,
                                        -limits.ANGLE_MAX_RAD, limits.ANGLE_MAX_RAD))
-    table = AngleTable(np.array(cols["cycle"], dtype=np.int64), np.array(cols["t_s"], dtype=float),
-                       np.array(cols["station"], dtype=object), np.array(cols["rotor"], dtype=int),
-                       np.array(cols["photodiode"], dtype=object),
-                       np.array(cols["angle_rad"], dtype=float))
-    _no_repeated_angle(path, table, np.array(lines))
-    return table
+    if late is not None:
+        raise late
+    return AngleTable(np.array(cols["cycle"], dtype=np.int64), np.array(cols["t_s"], dtype=float),
+                      np.array(cols["station"], dtype=object), np.array(cols["rotor"], dtype=int),
+                      np.array(cols["photodiode"], dtype=object),
+                      np.array(cols["angle_rad"], dtype=float))
+
+
+def _angle_columns(header, rows) -> AngleTable | None:
+    """The angle table from whole columns (the same int() and float() as _cell, ranges
+    compared in numpy), or None when any cell may be bad: at least as strict as
+    _read_angles_rows, which then finds the cell and says what is wrong with it."""
+    n_cols = len(header)
+    if any(len(cells) != n_cols for _, cells in rows):
+        return None
+    col = {name: i for i, name in enumerate(header)}          # the last of a repeated name
+    cells = list(zip(*(c for _, c in rows))) or [()] * n_cols
+    get = {k: cells[col[k]] for k in ANGLE_COLUMNS}
+    if any(len(v) and max(map(len, v)) > 64 for k, v in get.items()
+           if k not in ("station", "photodiode")):
+        return None                                           # _cell: "N characters"
+    if "" in get["station"] or not all("/" in p for p in get["photodiode"]):
+        return None
+    try:
+        cycle = list(map(int, get["cycle"]))
+        rotor = list(map(int, get["rotor"]))
+        t_s = np.array(list(map(float, get["t_s"])), dtype=float)
+        angle = np.array(list(map(float, get["angle_rad"])), dtype=float)
+    except ValueError:                                        # "" included
+        return None
+    if cycle and (min(cycle) < 0 or max(cycle) > CYCLE_MAX or min(rotor) < 0 or max(rotor) > 1):
+        return None
+    a_max = limits.ANGLE_MAX_RAD
+    if not (np.isfinite(t_s).all() and np.isfinite(angle).all()
+            and np.all((t_s >= T_RANGE[0]) & (t_s <= T_RANGE[1]))
+            and np.all((angle >= -a_max) & (angle <= a_max))):
+        return None
+    return AngleTable(np.array(cycle, dtype=np.int64), t_s,
+                      np.array(get["station"], dtype=object), np.array(rotor, dtype=int),
+                      np.array(get["photodiode"], dtype=object), angle)
 
 
 def _no_repeated_angle(path, table: AngleTable, lines: np.ndarray) -> None:
-    if len(table) < 2:
+    """Raises InputError for the first row that gives an angle (cycle, station, rotor,
+    photodiode) an earlier row gave."""
+    keys = list(zip(table.cycle.tolist(), table.station.tolist(), table.rotor.tolist(),
+                    table.photodiode.tolist()))
+    if len(set(keys)) == len(keys):
         return
-    key = np.char.add(np.char.add(table.cycle.astype(str), "|"),
-                      np.char.add(np.char.add(table.station.astype(str), "|"),
-                                  np.char.add(table.rotor.astype(str),
-                                              np.char.add("|", table.photodiode.astype(str)))))
-    _, first, counts = np.unique(key, return_index=True, return_counts=True)
-    if (counts == 1).all():
-        return
-    dup = key == key[first[np.argmax(counts > 1)]]
-    a, b = np.flatnonzero(dup)[:2]
+    seen = {}
+    for b, k in enumerate(keys):
+        a = seen.setdefault(k, b)
+        if a != b:
+            break
     same = table.angle[a] == table.angle[b]
     raise InputError(path, f"line {lines[b]}", f"repeats the angle of line {lines[a]} (cycle "
                      f"{table.cycle[a]}, {table.station[a]}, rotor {table.rotor[a]}, "
@@ -323,6 +423,32 @@ def read_truth(path) -> TruthTrack:
         a = a[keep]
         nodes[name] = (a[:, 0], a[:, 1:4], a[:, 4:8])
     return TruthTrack(nodes)
+
+
+# ---------------------------------------------------------------- the poses' sidecar
+def poses_meta_path(poses_path) -> Path:
+    """out/run.poses.csv -> out/run.poses.meta.json"""
+    return sidecar(poses_path, ".meta.json")
+
+
+def write_poses_meta(poses_path, *, rig, stations, angles_path=None, angle_noise_sigma_rad=None,
+                     likelihood_sigma_rad=None, solver=None, calibrated=True,
+                     calibration_source=None, prior=None, extra=None) -> None:
+    """The poses' sidecar: what `lhtwin score` needs for the CRLB, beside the poses: the rig and the stations the
+    estimator used (with the calibration it used), the angles file (which angles each
+    measurement had), the true angle noise when known (the twin's), the likelihood sigma of
+    the covariance columns."""
+    path = poses_meta_path(poses_path)
+    ang = None
+    if angles_path is not None:
+        ang = os.path.relpath(os.path.abspath(angles_path), os.path.abspath(path.parent))
+    write_json(path, {"format": "lhtwin-poses-meta", "rig": rig.to_dict(),
+                      **stations_to_dict(stations), "angles": ang,
+                      "angle_noise_sigma_rad": angle_noise_sigma_rad,
+                      "likelihood_sigma_rad": likelihood_sigma_rad, "solver": solver,
+                      "calibration_correction": bool(calibrated),
+                      "calibration_source": calibration_source or {},
+                      "prior": prior, **(extra or {})})
 
 
 def write_json(path, obj) -> None:

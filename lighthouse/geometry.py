@@ -2,15 +2,18 @@
 
 Conventions (docs/design.md): world z up; quaternions w-first in files, MuJoCo and USD;
 station frame x forward, y left, z up; rotor 0 (horizontal) measures atan2(y, x), rotor 1
-(vertical) atan2(z, x).  The conversions between w-first and scipy's x-first quaternions
-live here and nowhere else.
+(vertical) atan2(z, x).  Rotations are 3x3 arrays here (lighthouse/rotations.py converts
+them); the scipy Rotation objects other floors compose with are built here, importing scipy
+only then (it is a third of a second of start-up: lighthouse/rotations.py), and the
+conversions between w-first and scipy's x-first quaternions live here and nowhere else.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+from .rotations import matrix_to_quat, quat_to_matrix, wrap_angle  # noqa: F401  (wrap_angle: here too)
 
 # One rotor turn takes 1/60 s; each slot is half a turn (lighthouse-v1.md, "Timing").
 ROTOR_HZ = 60.0
@@ -26,26 +29,24 @@ def quat_wxyz_to_xyzw(q) -> np.ndarray:
     return np.asarray(q, dtype=float)[..., [1, 2, 3, 0]]
 
 
-def wrap_angle(a):
-    """Wrap to (-pi, pi]."""
-    return np.pi - np.mod(np.pi - np.asarray(a), 2.0 * np.pi)
-
-
-def quat_wxyz_to_rotation(q) -> Rotation:
+def quat_wxyz_to_rotation(q) -> "Rotation":
+    """w-first quaternion(s) -> a scipy Rotation (for the floors that compose with it)."""
+    from scipy.spatial.transform import Rotation
     return Rotation.from_quat(quat_wxyz_to_xyzw(q))
 
 
-def rotation_to_quat_wxyz(r: Rotation) -> np.ndarray:
+def rotation_to_quat_wxyz(r: "Rotation") -> np.ndarray:
     """w-first, with w >= 0 so that equal rotations compare equal."""
     q = r.as_quat()[..., [3, 0, 1, 2]]
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def euler_to_rotation(alpha, beta, gamma) -> Rotation:
+def euler_to_rotation(alpha, beta, gamma) -> "Rotation":
+    from scipy.spatial.transform import Rotation
     return Rotation.from_euler(EULER_ORDER, np.stack([alpha, beta, gamma], axis=-1))
 
 
-def rotation_to_euler(r: Rotation) -> np.ndarray:
+def rotation_to_euler(r: "Rotation") -> np.ndarray:
     """(alpha, beta, gamma) in radians, the paper's orientation.
 
     At beta = +-90 deg (a board standing upright, as on the body) alpha and gamma are not
@@ -58,8 +59,9 @@ def rotation_to_euler(r: Rotation) -> np.ndarray:
         return r.as_euler(EULER_ORDER)
 
 
-def look_at_rotation(position, target, up=(0.0, 0.0, 1.0)) -> Rotation:
-    """Station orientation whose x axis (boresight) points at target, z as close to up."""
+def look_at_rotation(position, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """Station orientation (3x3 world_from_station) whose x axis (boresight) points at target,
+    z as close to up."""
     x = np.asarray(target, float) - np.asarray(position, float)
     x /= np.linalg.norm(x)
     y = np.cross(np.asarray(up, float), x)
@@ -67,7 +69,7 @@ def look_at_rotation(position, target, up=(0.0, 0.0, 1.0)) -> Rotation:
         raise ValueError("look_at: boresight is parallel to up")
     y /= np.linalg.norm(y)
     z = np.cross(x, y)
-    return Rotation.from_matrix(np.stack([x, y, z], axis=1))
+    return np.stack([x, y, z], axis=1)
 
 
 @dataclass
@@ -148,17 +150,32 @@ def measured_angles(p_station: np.ndarray, cal: Calibration | None) -> np.ndarra
 
 @dataclass
 class StationPose:
+    """A station's pose: position (3,) in the world and matrix (3, 3) world_from_station (a
+    scipy Rotation given for it is converted); `rotation` is the same as a scipy Rotation."""
     position: np.ndarray  # (3,) world
-    rotation: Rotation    # world_from_station
+    matrix: np.ndarray    # (3, 3) world_from_station
+
+    def __post_init__(self):
+        m = self.matrix
+        self.matrix = np.array(m.as_matrix() if hasattr(m, "as_matrix") else m,
+                               float).reshape(3, 3)
+
+    @property
+    def rotation(self) -> "Rotation":
+        from scipy.spatial.transform import Rotation
+        return Rotation.from_matrix(self.matrix)
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        return matrix_to_quat(self.matrix)
 
     def to_station(self, p_world: np.ndarray) -> np.ndarray:
         """(..., 3) world points -> station frame."""
-        m = self.rotation.as_matrix()
-        return (np.asarray(p_world) - self.position) @ m
+        return (np.asarray(p_world) - self.position) @ self.matrix
 
     def to_dict(self) -> dict:
         return {"position": [float(v) for v in self.position],
-                "quat_wxyz": [float(v) for v in rotation_to_quat_wxyz(self.rotation)]}
+                "quat_wxyz": [float(v) for v in self.quat_wxyz]}
 
 
 # ---------------------------------------------------------------- derivatives of the angle model
@@ -241,10 +258,10 @@ def pose_in_frame(position, quat_wxyz, frame: dict, inverse: bool = False):
     {"position", "quat_wxyz"}, the frame in the node frame), or back with inverse=True.
     position (n, 3), quat_wxyz (n, 4) w-first -> the same shapes (w >= 0)."""
     p = np.asarray(position, float).reshape(-1, 3)
-    r = quat_wxyz_to_rotation(np.asarray(quat_wxyz, float).reshape(-1, 4))
+    r = quat_to_matrix(np.asarray(quat_wxyz, float).reshape(-1, 4))
     t = np.asarray(frame["position"], float)
-    rf = quat_wxyz_to_rotation(frame["quat_wxyz"])
+    rf = quat_to_matrix(frame["quat_wxyz"])
     if not inverse:   # world_from_frame = world_from_node * node_from_frame
-        return p + r.apply(t), rotation_to_quat_wxyz(r * rf)
-    r_node = r * rf.inv()   # world_from_node = world_from_frame * frame_from_node
-    return p - r_node.apply(t), rotation_to_quat_wxyz(r_node)
+        return p + r @ t, matrix_to_quat(r @ rf)
+    r_node = r @ rf.T   # world_from_node = world_from_frame * frame_from_node
+    return p - r_node @ t, matrix_to_quat(r_node)

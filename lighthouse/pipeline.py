@@ -6,16 +6,20 @@ call the same ones, so a test of a stage is a test of what users run.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import firmware as fw
 from . import limits
-from .capture import Capture
 from .config import Rig, Station
 from .errors import InputError
 from .formats import AngleTable, PoseTable
-from .geometry import pose_in_frame, quat_wxyz_to_rotation
+from .geometry import pose_in_frame
+from .rotations import quat_to_matrix, skew
+
+if TYPE_CHECKING:   # decode_capture's argument; a module `lhtwin estimate` does without
+    from .capture import Capture
 
 
 @dataclass
@@ -158,12 +162,10 @@ def poses_in_frame(poses, rig: Rig, frame: str, source="--frame"):
         p, q = pose_in_frame(poses.position[rows], poses.quat_wxyz[rows], nd.frames[frame])
         out.position[rows], out.quat_wxyz[rows] = p, q
         if out.cov is not None:
-            lever = quat_wxyz_to_rotation(poses.quat_wxyz[rows]).apply(nd.frames[frame]["position"])
+            lever = quat_to_matrix(poses.quat_wxyz[rows]) @ np.asarray(nd.frames[frame]["position"],
+                                                                        float)
             j = np.tile(np.eye(6), (len(rows), 1, 1))
-            skew = np.zeros((len(rows), 3, 3))
-            skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -lever[:, 2], lever[:, 1], -lever[:, 0]
-            skew = skew - skew.transpose(0, 2, 1)
-            j[:, :3, 3:] = -skew
+            j[:, :3, 3:] = -skew(lever)
             out.cov[rows] = j @ poses.cov[rows] @ j.transpose(0, 2, 1)
     assert isinstance(out, PoseTable)
     return out

@@ -1,6 +1,8 @@
 """The open text formats round-trip, and a bad row names the file, line and column."""
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from lighthouse.errors import InputError
 from lighthouse.formats import (AngleTable, PoseTable, read_angles, read_poses, read_truth,
@@ -91,3 +93,48 @@ def test_unwrap_ticks_across_counter_wrap():
     ticks = np.array([2**32 - 100, 2**32 - 10, 5, 1000], dtype=np.uint64) % 2**32
     rel = unwrap_ticks(ticks, 2**32 - 200, bits)
     assert list(rel) == [100, 190, 205, 1200]
+
+
+# ---- read_angles column by column equals its cell-by-cell reference on any file
+_NASTY = ["", " 3", "3 ", "1_0", "+1", "-0", "-1", "2", "1.5", "nan", "inf", "-inf", "1e999",
+          "1e-400", "7" * 70, "0x10", "\u0663", "A", "x/y", "/", "n/p/q", "\"1,2\"", "9" * 20,
+          "3.2", "-3.2", "1e5", "abc"]
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.sampled_from(_NASTY)), max_size=3),
+       st.integers(1, 6), st.sampled_from(["", "extra", "short", "comment", "blank", "dup"]))
+def test_read_angles_is_its_reference(tmp_path_factory, edits, n_rows, shape):
+    from lighthouse.formats import (ANGLE_COLUMNS, _no_repeated_angle, _read_angles_rows,
+                                    _read_csv)
+    rows = [[str(i), f"0.{i}1", "A", str(i % 2), f"n/pd{i}", "0.5"] for i in range(n_rows)]
+    for col, v in edits:
+        rows[(col * 7) % n_rows][col] = v
+    lines = [",".join(r) for r in rows]
+    if shape == "extra":
+        lines[-1] += ",9"
+    elif shape == "short":
+        lines[0] = lines[0].rsplit(",", 1)[0]
+    elif shape == "comment":
+        lines.insert(1, "# a comment, with commas")
+    elif shape == "blank":
+        lines.insert(0, "")
+    elif shape == "dup":
+        lines.append(lines[0])
+    p = tmp_path_factory.mktemp("ang") / "a.angles.csv"
+    p.write_text(",".join(ANGLE_COLUMNS) + "\n" + "\n".join(lines) + "\n")
+
+    def outcome(read):
+        try:
+            t = read()
+        except InputError as e:
+            return str(e)
+        return [np.asarray(getattr(t, k)).tolist() for k in vars(t)]
+
+    def reference():
+        header, recs, late = _read_csv(p, ANGLE_COLUMNS)
+        t = _read_angles_rows(p, header, recs, late)
+        _no_repeated_angle(p, t, np.array([line for line, _ in recs]))
+        return t
+
+    assert outcome(lambda: read_angles(p)) == outcome(reference)
