@@ -27,11 +27,11 @@ from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANG
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
                           rotation_sd_deg, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
-from .lm import BatchObjective, _exp_so3_batch, solve_lm_batch
+from .lm import BatchObjective, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
-from .rotations import matrix_to_euler, matrix_to_quat
+from .rotations import exp_so3, matrix_to_euler, matrix_to_quat
 from .uncertainty import to_euler_covariance
 
 # The fastest a tracked body point moves (a running foot or a swung hand, ~5 m/s at peak) with
@@ -116,7 +116,7 @@ def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, pri
     sin = np.linalg.norm(axis, axis=1)
     turn = 2.0 * np.arctan2(sin, np.einsum("ni,ni->n", nw, v))
     phi = axis / np.where(sin > 1e-12, sin, 1.0)[:, None] * turn[:, None]
-    Rf = _exp_so3_batch(phi) @ R[one]
+    Rf = exp_so3(phi) @ R[one]
     pf = c - (Rf @ c_body[..., None])[..., 0]
     pm, rm, _, _, cv, rms_m = _solve(model, angles[one], pf, Rf, sigma, Prior.none(),
                                      EXPLORE_MAX_ITER)

@@ -7,7 +7,6 @@ data residuals and the prior's residuals (objective.Objective), J analytic (mode
 """
 from __future__ import annotations
 
-import math
 import sys
 from contextlib import contextmanager
 
@@ -16,7 +15,7 @@ import numpy as np
 from .nelder_mead import SolveResult
 from .objective import Objective
 from .prior import Prior
-from .rotations import wrap_angle  # noqa: F401  (exp_so3: the reference of _exp_so3_fast)
+from .rotations import exp_so3, wrap_angle
 
 STEP_TOL = 1e-11      # |dp| in m and |phi| in rad below which it has converged
 # A step this small that fails to lower the cost while lambda is small: the cost is at its
@@ -34,21 +33,6 @@ COST_RTOL = 1e-6
 
 
 _DIAG = (np.arange(6), np.arange(6))
-
-
-def _exp_so3_fast(phi: np.ndarray) -> np.ndarray:
-    """rotations.exp_so3 with scalar math (the LM's inner loop; same Rodrigues formula)."""
-    x, y, z = float(phi[0]), float(phi[1]), float(phi[2])
-    th2 = x * x + y * y + z * z
-    if th2 < 1e-16:
-        a, b = 1.0, 0.5
-    else:
-        th = math.sqrt(th2)
-        a, b = math.sin(th) / th, (1.0 - math.cos(th)) / th2
-    xx, yy, zz, xy, xz, yz = b * x * x, b * y * y, b * z * z, b * x * y, b * x * z, b * y * z
-    return np.array([[1.0 - yy - zz, xy - a * z, xz + a * y],
-                     [xy + a * z, 1.0 - xx - zz, yz - a * x],
-                     [xz - a * y, yz + a * x, 1.0 - xx - yy]])
 
 
 def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
@@ -76,7 +60,7 @@ def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
             converged, message = True, "predicted decrease below rounding"
             break
         p_new = p + d[:3]
-        R_new = _exp_so3_fast(d[3:]) @ R
+        R_new = exp_so3(d[3:]) @ R
         r_new, J_new = obj.residuals_and_jacobian(p_new, R_new)
         fevals += 1
         cost_new = 0.5 * float(r_new @ r_new)
@@ -102,18 +86,6 @@ def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
 
 
 # ---------------------------------------------------------------------------- many at once
-def _exp_so3_batch(phi: np.ndarray) -> np.ndarray:
-    th2 = np.einsum("ni,ni->n", phi, phi)
-    th = np.sqrt(th2)
-    small = th2 < 1e-16
-    a = np.where(small, 1.0 - th2 / 6.0, np.sin(th) / np.where(small, 1.0, th))
-    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(th)) / np.where(small, 1.0, th2))
-    k = np.zeros(phi.shape[:1] + (3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -phi[:, 2], phi[:, 1], -phi[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = phi[:, 2], -phi[:, 1], phi[:, 0]
-    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)
-
-
 class BatchObjective:
     """The posterior of N measurements of one node, evaluated together.  Missing angles get a
     zero residual row (and zero Jacobian row), which leaves every cost and step unchanged."""
@@ -267,7 +239,7 @@ def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: n
             if idx.size == 0:
                 break
         p_new = p[idx] + d[:, :3]
-        R_new = _exp_so3_batch(d[:, 3:]) @ R[idx]
+        R_new = exp_so3(d[:, 3:]) @ R[idx]
         r_new, J_new = bobj_sub(bobj, idx).residuals_and_jacobian(p_new, R_new)
         cost_new = 0.5 * np.einsum("nr,nr->n", r_new, r_new)
         iters[idx] += 1

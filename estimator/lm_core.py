@@ -18,13 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
+
 _VERSION = 1            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
-
-
-class LibraryMissing(ImportError):
-    pass
 
 
 class _Model(ct.Structure):
@@ -45,15 +43,7 @@ class _Options(ct.Structure):
 
 
 def _find_library() -> Path:
-    here = Path(__file__).resolve().parent
-    cands = [p for pat in ("_lmcore*.so", "_lmcore*.pyd", "_lmcore*.dylib")
-             for p in here.glob(pat)]
-    if not cands:
-        raise LibraryMissing(
-            f"the batched LM library estimator/_lmcore*.so is missing in {here}: build it with "
-            "`pip install -e . --no-build-isolation` (or `python setup.py build_ext --inplace`) "
-            "at the repository root")
-    return max(cands, key=lambda p: p.stat().st_mtime)
+    return find_library(Path(__file__).parent, "_lmcore", "the batched LM library")
 
 
 _LIB = None

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .native import LibraryMissing, find_library
+
 __all__ = [
     "PULSE_DTYPE", "PULSE_F_WIDTH_SATURATED", "FRAME_PULSES", "FRAME_ANGLES", "FRAME_STATUS",
     "FRAME_OOTX", "FRAME_META", "FRAME_TYPES", "STATS_FIELDS", "READER_STATS_FIELDS",
@@ -68,10 +70,6 @@ _C_TICK_HZ, _C_COUNTER_BITS, _C_MAX_CHANNELS, _C_WIRE_VERSION, _C_MAX_PAYLOAD, \
     _C_MAX_ENCODED, _C_FRAME_QUEUE, _C_OOTX_MAX, _C_UART_BAUD = range(10, 19)
 
 
-class LibraryMissing(ImportError):
-    pass
-
-
 class _Pulse(ct.Structure):
     _fields_ = [("rise", ct.c_uint32), ("width", ct.c_uint16), ("channel", ct.c_uint8),
                 ("flags", ct.c_uint8)]
@@ -91,15 +89,7 @@ class _ReaderStats(ct.Structure):
 
 
 def _find_library() -> Path:
-    here = Path(__file__).resolve().parent
-    cands = sorted(here.glob("_lhcore*.so")) + sorted(here.glob("_lhcore*.pyd")) + \
-        sorted(here.glob("_lhcore*.dylib"))
-    if not cands:
-        raise LibraryMissing(
-            f"the firmware core library lighthouse/_lhcore*.so is missing in {here}: build it with "
-            "`pip install -e . --no-build-isolation` (or `python setup.py build_ext --inplace`) "
-            "at the repository root")
-    return max(cands, key=lambda p: p.stat().st_mtime)
+    return find_library(Path(__file__).parent, "_lhcore", "the firmware core library")
 
 
 def _load():

@@ -16,7 +16,8 @@ sys.path.insert(0, str(ROOT))
 
 from estimator import lm, lm_core  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
-from estimator.lm import BatchObjective, _exp_so3_batch, solve_lm_batch  # noqa: E402
+from estimator.lm import BatchObjective, solve_lm_batch  # noqa: E402
+from estimator.rotations import exp_so3  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
 from estimator.nodes import estimate_nodes, stations_with_ootx  # noqa: E402
 from estimator.prior import Prior  # noqa: E402
@@ -42,7 +43,7 @@ def _problem(model, poses, rng, n=120, tilt_deg=0.0, missing=0.1):
         a[rng.random(a.shape) < missing] = np.nan
         ang.append(a)
         p0.append(p + rng.normal(0, 0.01, 3))
-        r0.append(_exp_so3_batch(rng.normal(0, 0.05, (1, 3)))[0] @ R)
+        r0.append(exp_so3(rng.normal(0, 0.05, 3)) @ R)
     return np.array(ang), np.array(p0), np.array(r0)
 
 
