@@ -27,7 +27,7 @@ def read_document(path: str | Path) -> dict:
     if not path.is_file():
         raise InputError(path, None, "file not found")
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")    # an editor's BOM is no key
     except (OSError, UnicodeDecodeError) as e:
         raise InputError(path, None, f"cannot read: {e}") from None
     try:

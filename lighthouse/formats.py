@@ -83,7 +83,7 @@ def _read_csv(path, required: list[str]):
     if not path.is_file():
         raise InputError(path, None, "file not found")
     try:
-        with path.open(newline="", encoding="utf-8") as f:
+        with path.open(newline="", encoding="utf-8-sig") as f:   # a spreadsheet's BOM is no column
             text = f.readlines()
     except (UnicodeDecodeError, OSError):   # read again line by line, to say where it stops
         text = None
@@ -104,7 +104,7 @@ def _read_csv(path, required: list[str]):
                 yield t
 
     try:
-        with path.open(newline="", encoding="utf-8") as f:
+        with path.open(newline="", encoding="utf-8-sig") as f:   # a spreadsheet's BOM is no column
             return _csv_records(path, required, csv.reader(lines(f)), lambda: line[0])
     except OSError as e:
         raise InputError(path, None, f"cannot read: {e.strerror or e}") from None

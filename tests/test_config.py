@@ -172,3 +172,13 @@ def test_curve_sign_convention_of_a_station_file(tmp_path):
     with pytest.raises(InputError, match="curve_sign"):
         config.load_stations(p)
     assert CURVE_SIGN == 1.0
+
+
+def test_a_byte_order_mark_before_a_document_is_ignored(tmp_path):
+    """Editors on Windows save UTF-8 with a BOM; TOML and JSON alike read as without it."""
+    from lighthouse.config import read_document
+
+    (tmp_path / "a.json").write_bytes(b"\xef\xbb\xbf" + b'{"x": 1}')
+    (tmp_path / "a.toml").write_bytes(b"\xef\xbb\xbfx = 1\n")
+    assert read_document(tmp_path / "a.json") == {"x": 1}
+    assert read_document(tmp_path / "a.toml") == {"x": 1}

@@ -22,6 +22,19 @@ def test_angles_round_trip(tmp_path):
     assert np.allclose(r.angle, t.angle, rtol=0, atol=1e-9)  # 10 significant digits
 
 
+def test_a_spreadsheets_byte_order_mark_is_not_part_of_the_header(tmp_path):
+    """A CSV saved by a spreadsheet starts with a UTF-8 BOM: read as without it."""
+    t = AngleTable(np.array([0, 0]), np.array([0.01, 0.02]), np.array(["A", "B"], dtype=object),
+                   np.array([0, 1]), np.array(["node/pd1", "node/pd2"], dtype=object),
+                   np.array([0.1, -0.2]))
+    p = tmp_path / "a.csv"
+    write_angles(p, t)
+    p.write_bytes(b"\xef\xbb\xbf" + p.read_bytes())
+    r = read_angles(p)
+    assert list(r.cycle) == [0, 0] and list(r.station) == ["A", "B"]
+    assert np.allclose(r.angle, t.angle, rtol=0, atol=1e-9)
+
+
 @pytest.mark.parametrize("row, where", [
     ("0,0.1,A,2,node/pd1,0.1", "column rotor"),
     ("0,0.1,A,0,pd1,0.1", "column photodiode"),
