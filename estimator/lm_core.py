@@ -4,9 +4,9 @@ The compiled path of estimator/lm.py: solve_batch, predict_with_jacobian_batch a
 predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch; and of
 estimator/consistency.py: consistency_batch.  The numpy paths (lm.solve_lm_batch_numpy,
 MeasurementModel.predict_with_jacobian, consistency.consistency_numpy) are the references
-they are tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py).  Loading costs a dlopen (~1 ms), nothing to
-compile.  The struct mirrors are checked against the C sizeof at load, so a layout change in
-lm_core.h not mirrored here fails loudly.
+they are tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py).  Loading
+costs a dlopen (~1 ms), nothing to compile.  The struct mirrors are checked against the C
+sizeof at load, so a layout change in lm_core.h not mirrored here fails loudly.
 
 load() raises LibraryMissing (an ImportError) when the library is not built.
 """
@@ -19,13 +19,11 @@ from pathlib import Path
 
 import numpy as np
 
+from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
+
 _VERSION = 2            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
-
-
-class LibraryMissing(ImportError):
-    pass
 
 
 class _Model(ct.Structure):
@@ -52,15 +50,7 @@ class _Errors(ct.Structure):
 
 
 def _find_library() -> Path:
-    here = Path(__file__).resolve().parent
-    cands = [p for pat in ("_lmcore*.so", "_lmcore*.pyd", "_lmcore*.dylib")
-             for p in here.glob(pat)]
-    if not cands:
-        raise LibraryMissing(
-            f"the batched LM library estimator/_lmcore*.so is missing in {here}: build it with "
-            "`pip install -e . --no-build-isolation` (or `python setup.py build_ext --inplace`) "
-            "at the repository root")
-    return max(cands, key=lambda p: p.stat().st_mtime)
+    return find_library(Path(__file__).parent, "_lmcore", "the batched LM library")
 
 
 _LIB = None

@@ -20,7 +20,7 @@ from estimator import lm, lm_core  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
 from estimator.consistency import (DeclaredErrors, consistency, consistency_numpy,  # noqa: E402
                                    rotation_sd_deg)
-from estimator.lm import _exp_so3_batch  # noqa: E402
+from estimator.rotations import exp_so3  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
 from estimator.nodes import estimate_nodes, stations_with_ootx  # noqa: E402
 from lighthouse import config  # noqa: E402
@@ -55,7 +55,7 @@ def _model(n_pd, n_st, calibrated=True, at_one_point=None):
 
 def _poses(model, n, rng):
     p = np.array([0.0, 0.0, 1.0]) + rng.normal(0, 0.3, (n, 3))
-    R = _exp_so3_batch(rng.normal(0, 0.6, (n, 3)))
+    R = exp_so3(rng.normal(0, 0.6, (n, 3)))
     return p, R
 
 
