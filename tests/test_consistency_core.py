@@ -162,6 +162,17 @@ def test_singular_information_as_numpy_pinv():
     assert np.abs(c_ref[:, 3:, :]).max() < 1e-12 * np.abs(c_ref).max()
     np.testing.assert_allclose(c[:, :3, :3], c_ref[:, :3, :3], rtol=1e-9)
     np.testing.assert_allclose(e, e_ref, rtol=1e-9)
+    # and a prior 1e-11 as strong as the data in three mixed directions: condition ~1e11,
+    # past the Cholesky path; pinv inverts those directions (above its 1e-15 cut) and so must
+    # the eigen-decomposition (agreement eps * condition)
+    G = _information(model, p, R, mask, errors)
+    q, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    weak = q[:, 3:] @ q[:, 3:].T * 1e-11 * np.linalg.eigvalsh(G)[:, -1:, None]
+    e_ref, c_ref = consistency_numpy(model, errors, p, R, mask, weak, backend="numpy")
+    e, _, c = consistency(model, errors, p, R, mask, np.zeros(20), weak, backend="compiled")
+    cond = np.linalg.cond(G + weak)
+    assert (cond > 1e10).all() and (cond < 1e13).all(), cond
+    np.testing.assert_allclose(c, c_ref, rtol=1e-3, atol=1e-4 * np.abs(c_ref).max())
     # at one point off the origin: rank 3 to rounding, the rest below pinv's cut in both
     model = _model(4, 2, at_one_point=(0.03, -0.02, 0.01))
     e_ref, c_ref = consistency_numpy(model, errors, p, R, mask, backend="numpy")
