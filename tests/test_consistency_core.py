@@ -266,3 +266,21 @@ def test_real_headset_estimates_equal_with_the_numpy_consistency(monkeypatch, tm
     rig, stations, groups, _, _ = headset(tmp_path, REAL.parent)
     _same_estimates(monkeypatch, groups, rig, stations, None)
 
+
+
+def test_without_the_library_the_numpy_reference_runs(monkeypatch):
+    model = _model(6, 2)
+    rng = np.random.default_rng(4)
+    p, R = _poses(model, 10, rng)
+    mask = np.ones((10,) + model.shape, bool)
+    errors = _errors(model)
+
+    def missing(*a, **k):
+        raise AssertionError("the compiled consistency ran without its library")
+
+    monkeypatch.setattr(lm, "compiled_available", lambda: False)
+    monkeypatch.setattr(lm_core, "consistency_batch", missing)
+    e, ok, c = consistency(model, errors, p, R, mask, np.full(10, 1e-4))
+    e_ref, c_ref = consistency_numpy(model, errors, p, R, mask)
+    np.testing.assert_array_equal(c, c_ref)
+    np.testing.assert_array_equal(e, e_ref)
