@@ -72,11 +72,12 @@ def load():
              "lm_errors_t": (lib.lm_sizeof(4), ct.sizeof(_Errors))}
     for name, (c_size, mirror) in sizes.items():
         if c_size != mirror:
-            raise ImportError(f"{path}: {name} is {c_size} bytes in C, {mirror} in the binding: "
-                              "rebuild with `pip install -e .` or update estimator/lm_core.py")
+            raise LibraryMissing(f"{path}: {name} is {c_size} bytes in C, {mirror} in the binding "
+                                 "(a stale build): "
+                                 "rebuild with `pip install -e .` or update estimator/lm_core.py")
     if lib.lm_sizeof(3) != _VERSION:
-        raise ImportError(f"{path}: LM_CORE_VERSION {lib.lm_sizeof(3)}, binding {_VERSION}: "
-                          "rebuild with `pip install -e .`")
+        raise LibraryMissing(f"{path}: LM_CORE_VERSION {lib.lm_sizeof(3)}, binding {_VERSION} "
+                             "(a stale build): rebuild with `pip install -e .`")
     vp, i64 = ct.c_void_p, ct.c_int64
     sigs = {
         "lm_solve_batch": [ct.POINTER(_Model), ct.POINTER(_Prior), ct.POINTER(_Options), i64,

@@ -232,6 +232,17 @@ def test_missing_library_falls_back_to_numpy_with_one_warning(monkeypatch, capsy
     assert out[4].all()
 
 
+def test_a_stale_library_falls_back_to_numpy_and_says_rebuild(monkeypatch, capsys):
+    """A library built before the binding changed (a pull without a rebuild): the numpy path
+    with one warning naming the cause, not a traceback."""
+    monkeypatch.setattr(lm_core, "_VERSION", lm_core._VERSION + 1)
+    monkeypatch.setattr(lm_core, "_LIB", None)
+    monkeypatch.setattr(lm, "_KERNEL", None)
+    assert not lm.compiled_available()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "stale build" in err and "pip install -e ." in err, err
+
+
 def test_model_still_pickles_after_a_compiled_call():
     # models travel to Dask workers: the kernel's view of one (a struct of pointers) must not
     # ride along
