@@ -24,6 +24,7 @@ import numpy as np
 
 from .consistency import DeclaredErrors, consistency, inconsistent_status
 from .batch import plausible_batch
+from . import lm, lm_core
 from .lm import BatchObjective, predict_rows, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
@@ -66,11 +67,28 @@ def neighbour_velocities(t: np.ndarray, p: np.ndarray, R: np.ndarray, ok: np.nda
 
 
 def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray, p, R, v, w,
-                 chunk: int = 4096):
+                 backend: str | None = None):
     """delta (N, P, S, 2): each present angle's change from the pose at t_ref to the
-    constant-velocity pose at its own time (NaN where missing).  The model is evaluated at
-    one pose per angle (lm.predict_rows: the angle's own row, compiled, or
-    MeasurementModel.predict with the row taken)."""
+    constant-velocity pose at its own time (NaN where missing).  Compiled (estimator/lm_core.c
+    lm_angle_shifts: one call for every angle) unless the backend (default lm.BATCH_BACKEND) is
+    "numpy", angle_shifts_numpy, the reference it is tested equal to
+    (tests/test_intracycle.py)."""
+    backend = backend or lm.BATCH_BACKEND
+    if backend != "compiled" or not lm.compiled_available():
+        return angle_shifts_numpy(model, angle_t, t_ref, p, R, v, w)
+    present = ~np.isnan(angle_t)
+    c, i_pd, i_st, i_rot = np.nonzero(present)
+    delta = np.full(angle_t.shape, np.nan)
+    if c.size:
+        delta[present] = lm_core.angle_shifts(model, p, R, v, w, c, angle_t[present] - t_ref[c],
+                                              i_pd, 2 * i_st + i_rot)
+    return delta
+
+
+def angle_shifts_numpy(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray, p, R,
+                       v, w, chunk: int = 4096):
+    """angle_shifts in numpy: the model evaluated at one pose per angle
+    (MeasurementModel.predict with the angle's row taken)."""
     present = ~np.isnan(angle_t)
     c, i_pd, i_st, i_rot = np.nonzero(present)
     dt = angle_t[present] - t_ref[c]
@@ -80,7 +98,8 @@ def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray
         k = slice(a, a + chunk)
         pos_t = p[c[k]] + v[c[k]] * dt[k, None]
         rot_t = exp_so3(w[c[k]] * dt[k, None]) @ R[c[k]]
-        out[k] = predict_rows(model, pos_t, rot_t, i_pd[k], i_st[k], i_rot[k]) - at_ref[k]
+        out[k] = predict_rows(model, pos_t, rot_t, i_pd[k], i_st[k], i_rot[k],
+                              backend="numpy") - at_ref[k]
     delta = np.full(angle_t.shape, np.nan)
     delta[present] = out
     return delta

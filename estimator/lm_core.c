@@ -434,6 +434,30 @@ int lm_predict_rows(const lm_model_t *md, int64_t n, const double *p, const doub
     return LM_OK;
 }
 
+int lm_angle_shifts(const lm_model_t *md, int64_t n_cycles, const double *p, const double *R,
+                    const double *v, const double *w, int64_t n, const int64_t *cycle,
+                    const double *dt, const int64_t *pd_index, const int64_t *col, double *out)
+{
+    if (!model_ok(md) || n_cycles < 0 || n < 0)
+        return LM_EARG;
+    for (int64_t s = 0; s < n; s++) {
+        const int64_t c = cycle[s], i = pd_index[s], k = col[s];
+        if (c < 0 || c >= n_cycles || i < 0 || i >= md->n_pd || k < 0 || k >= md->n_col)
+            return LM_EINDEX;
+        const double *pc = p + 3 * c, *vc = v + 3 * c, *wc = w + 3 * c, t = dt[s];
+        /* the constant-velocity pose at the angle's own time */
+        const double pt[3] = {pc[0] + vc[0] * t, pc[1] + vc[1] * t, pc[2] + vc[2] * t};
+        const double phi[3] = {wc[0] * t, wc[1] * t, wc[2] * t};
+        double Rt[9], q[3], x[3];
+        exp_times(phi, R + 9 * c, Rt);
+        world_point(md, pt, Rt, i, q, x);
+        const double at_t = rotor_angle(md, x, k, NULL);
+        world_point(md, pc, R + 9 * c, i, q, x);
+        out[s] = at_t - rotor_angle(md, x, k, NULL);
+    }
+    return LM_OK;
+}
+
 /* ---- the consistency test's error propagation (estimator/consistency.py) ---- */
 
 /* Eigen-decomposition of the symmetric n x n a (row-major; destroyed, its diagonal ends as

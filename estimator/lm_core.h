@@ -17,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define LM_CORE_VERSION 2
+#define LM_CORE_VERSION 3
 
 /* Return codes */
 #define LM_OK 0
@@ -89,6 +89,15 @@ int lm_predict_with_jacobian_batch(const lm_model_t *model, int64_t n, const dou
  * col[i].  Returns LM_EINDEX (nothing written past the bad row) on an index out of range. */
 int lm_predict_rows(const lm_model_t *model, int64_t n, const double *p, const double *R,
                     const int64_t *pd_index, const int64_t *col, double *out);
+
+/* estimator/intracycle.py angle_shifts for n angles of n_cycles cycles: out[s] = C at the
+ * constant-velocity pose (p_c + v_c dt[s], exp([w_c dt[s]]x) R_c) minus C at (p_c, R_c), c =
+ * cycle[s], both at photodiode pd_index[s], rotor column col[s].  p, v, w (n_cycles, 3), R
+ * (n_cycles, 3, 3).  Returns LM_EINDEX (nothing written past the bad row) on an index out of
+ * range. */
+int lm_angle_shifts(const lm_model_t *model, int64_t n_cycles, const double *p, const double *R,
+                    const double *v, const double *w, int64_t n, const int64_t *cycle,
+                    const double *dt, const int64_t *pd_index, const int64_t *col, double *out);
 
 /* consistency.consistency_numpy for N fits at (p, R) with the angles where mask (N, M) is
  * nonzero: the expected rms residual (N,) and the pose covariance cov (N, 6, 6) the declared

@@ -2,9 +2,11 @@
 
 The compiled path of estimator/lm.py: solve_batch, predict_with_jacobian_batch and
 predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch; and of
-estimator/consistency.py: consistency_batch.  The numpy paths (lm.solve_lm_batch_numpy,
-MeasurementModel.predict_with_jacobian, consistency.consistency_numpy) are the references
-they are tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py).  Loading
+estimator/consistency.py: consistency_batch; and of estimator/intracycle.py: angle_shifts.
+The numpy paths (lm.solve_lm_batch_numpy, MeasurementModel.predict_with_jacobian,
+consistency.consistency_numpy, intracycle.angle_shifts_numpy) are the references they are
+tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py,
+tests/test_intracycle.py).  Loading
 costs a dlopen (~1 ms), nothing to compile.  The struct mirrors are checked against the C
 sizeof at load, so a layout change in lm_core.h not mirrored here fails loudly.
 
@@ -21,7 +23,7 @@ import numpy as np
 
 from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
 
-_VERSION = 2            # LM_CORE_VERSION of lm_core.h
+_VERSION = 3            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
 
@@ -84,6 +86,7 @@ def load():
                            vp, vp, vp, vp, vp, vp, vp, vp],
         "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
+        "lm_angle_shifts": [ct.POINTER(_Model), i64, vp, vp, vp, vp, i64, vp, vp, vp, vp, vp],
         "lm_consistency_batch": [ct.POINTER(_Model), ct.POINTER(_Errors), i64, vp, vp, vp, vp,
                                  vp, vp, vp],
     }
@@ -192,6 +195,30 @@ def predict_rows(model, position, rotation, i_pd, column):
     _check(lib.lm_predict_rows(model_args(model), n, p.ctypes.data, R.ctypes.data,
                                i.ctypes.data, k.ctypes.data, out.ctypes.data),
            "lm_predict_rows")
+    return out
+
+
+def angle_shifts(model, position, rotation, velocity, rate, cycle, dt, i_pd, column):
+    """intracycle.angle_shifts's model change for M angles of N cycles (M,): C at the
+    constant-velocity pose (position[c] + velocity[c] dt, exp([rate[c] dt]x) rotation[c]) minus
+    C at (position[c], rotation[c]), c = cycle[m], at photodiode i_pd[m], rotor column
+    column[m] = 2 station + rotor.  IndexError on an index out of range."""
+    lib = load()
+    n = len(position)
+    p = _f64(position, (n, 3))
+    R = _f64(rotation, (n, 3, 3))
+    v = _f64(velocity, (n, 3))
+    w = _f64(rate, (n, 3))
+    c = np.ascontiguousarray(cycle, np.int64).ravel()
+    m = len(c)
+    t = _f64(dt, (m,))
+    i = np.ascontiguousarray(i_pd, np.int64).reshape(m)
+    k = np.ascontiguousarray(column, np.int64).reshape(m)
+    out = np.empty(m)
+    _check(lib.lm_angle_shifts(model_args(model), n, p.ctypes.data, R.ctypes.data,
+                               v.ctypes.data, w.ctypes.data, m, c.ctypes.data, t.ctypes.data,
+                               i.ctypes.data, k.ctypes.data, out.ctypes.data),
+           "lm_angle_shifts")
     return out
 
 

@@ -109,3 +109,71 @@ def test_an_exactly_determined_cycle_is_left_as_it_was():
     assert ok.sum() > 20
     np.testing.assert_allclose(runs["numpy"][0].position[ok], runs["compiled"][0].position[ok],
                                atol=1e-8)
+
+
+def _shift_problem(model, rng, n=60, missing=0.3):
+    """n cycles about P0 / R0 with random velocities (rows 0-4 still, 5-9 spinning at
+    100-400 rad/s, one cycle with no angle) and angle times within +-20 ms of t_ref."""
+    shape = (n, model.n_pd, model.n_st, 2)
+    p = P0 + rng.normal(0, 0.3, (n, 3))
+    R = exp_so3(rng.normal(0, 1.0, (n, 3))) @ R0
+    v = rng.normal(0, 2.0, (n, 3))
+    w = rng.normal(0, 10.0, (n, 3))
+    v[:5], w[:5] = 0.0, 0.0
+    w[5:10] *= 10.0 + 30.0 * rng.random((5, 1))
+    t_ref = np.arange(n) / 30.0
+    angle_t = t_ref[:, None, None, None] + rng.uniform(-0.02, 0.02, shape)
+    angle_t[rng.random(shape) < missing] = np.nan
+    angle_t[11] = np.nan
+    return angle_t, t_ref, p, R, v, w
+
+
+@pytest.mark.parametrize("stations", ["room_2stations", "room_4stations", "one"])
+def test_compiled_angle_shifts_equal_the_numpy_reference(stations):
+    from estimator import lm
+    from estimator.intracycle import angle_shifts, angle_shifts_numpy
+
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    name = "room_2stations" if stations == "one" else stations
+    sts = config.load_stations(ROOT / "scenes" / "stations" / f"{name}.toml")
+    model = MeasurementModel(rig.node("chest"), sts[:1] if stations == "one" else sts)
+    problem = _shift_problem(model, np.random.default_rng(len(model.stations)))
+    assert lm.compiled_available()
+    c = angle_shifts(model, *problem)
+    ref = angle_shifts_numpy(model, *problem)
+    with lm.using("numpy"):
+        np.testing.assert_array_equal(angle_shifts(model, *problem), ref)
+    np.testing.assert_array_equal(np.isnan(c), np.isnan(problem[0]))
+    assert np.isnan(c[11]).all()
+    present = ~np.isnan(c)
+    # a spinning cycle's photodiodes swing through whole turns (shifts up to the chest
+    # node's angular size, ~0.05 rad at 2-3 m), a still one's shifts are exactly 0
+    assert np.abs(c[5:10][present[5:10]]).max() > 5e-3
+    assert (c[:5][present[:5]] == 0.0).all() and (ref[:5][present[:5]] == 0.0).all()
+    np.testing.assert_allclose(c[present], ref[present], rtol=0, atol=1e-12)
+
+
+def test_angle_shifts_out_of_range_are_refused():
+    from estimator import lm_core
+    rig = config.load_rig(ROOT / "scenes" / "rigs" / "humanoid_5nodes.toml")
+    sts = config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml")
+    model = MeasurementModel(rig.node("chest"), sts)
+    p, R, z = P0[None], R0[None], np.zeros((1, 3))
+    for cycle, pd, col in ((1, 0, 0), (-1, 0, 0), (0, model.n_pd, 0), (0, 0, 4)):
+        with pytest.raises(IndexError):
+            lm_core.angle_shifts(model, p, R, z, z, [cycle], [0.01], [pd], [col])
+
+
+def test_moving_node_estimates_equal_with_the_numpy_shifts(setup, monkeypatch):
+    """End to end on the node crossing the room: the compiled shifts change no status and
+    no position beyond rounding."""
+    from estimator import intracycle
+    rig, stations, groups = setup
+    c = estimate_nodes(groups, rig, stations, sigma_rad=1e-3)
+    monkeypatch.setattr(intracycle, "angle_shifts", intracycle.angle_shifts_numpy)
+    ref = estimate_nodes(groups, rig, stations, sigma_rad=1e-3)
+    assert len(c) == len(ref) > 10
+    np.testing.assert_array_equal(c.status, ref.status)
+    ok = c.status == "ok"
+    assert ok.all()
+    assert np.abs(c.position - ref.position).max() < 1e-9
