@@ -22,6 +22,9 @@ from .rotations import align_vectors, exp_so3, octahedral_group
 # A photodiode counts as triangulated when its planes' normals span 3D with the smallest
 # singular value at least this fraction of the largest (~1 degree of independence).
 PLANE_RANK_RTOL = 0.02
+# Triangulated photodiodes are collinear (the rotation about their line undetermined) when the
+# body points' second singular value is below this fraction of the largest.
+COLLINEAR_RTOL = 1e-3
 
 
 @dataclass
@@ -89,7 +92,7 @@ def triangulation_start(model: MeasurementModel, angles: np.ndarray) -> Start | 
         return None
     body = model.pd[ok]
     s = np.linalg.svd(body - body.mean(axis=0), compute_uv=False)
-    if s[1] <= 1e-3 * s[0]:  # collinear (or coincident) photodiodes: rotation undetermined
+    if s[1] <= COLLINEAR_RTOL * s[0]:  # collinear (or coincident): rotation undetermined
         return None
     p, R = rigid_fit(body, pts[ok])
     return Start(p, R, "triangulation", pts, n)
@@ -193,11 +196,25 @@ def _planes_batch(model: MeasurementModel, angles: np.ndarray):
     return n_w, d
 
 
-def triangulation_starts(model: MeasurementModel, angles: np.ndarray):
+def triangulation_starts(model: MeasurementModel, angles: np.ndarray, backend: str | None = None):
     """triangulation_start() for (N, P, S, 2) angles at once.  Returns (ok (N,), position
     (N, 3), rotation (N, 3, 3)); ok False where fewer than 3 non-collinear photodiodes were
-    triangulated (the caller falls back to the single-measurement path and its multi-start).
-    Starts agree with triangulation_start to rounding (the solver then removes any difference)."""
+    triangulated (the caller falls back to the single-measurement path and its multi-start;
+    the pose there is no start).  Starts agree with triangulation_start to rounding (the
+    solver then removes any difference).  Compiled (estimator/lm_core.c
+    lm_triangulation_starts, one call) unless the backend (default lm.BATCH_BACKEND) is
+    "numpy", triangulation_starts_numpy, the reference it is tested equal to
+    (tests/test_triangulation_core.py)."""
+    from . import lm
+    backend = backend or lm.BATCH_BACKEND
+    if backend == "compiled" and lm.compiled_available() and len(angles):
+        from . import lm_core
+        return lm_core.triangulation_starts(model, angles, PLANE_RANK_RTOL, COLLINEAR_RTOL)
+    return triangulation_starts_numpy(model, angles)
+
+
+def triangulation_starts_numpy(model: MeasurementModel, angles: np.ndarray):
+    """triangulation_starts in numpy (Kabsch by SVD with the det sign correction)."""
     angles = np.asarray(angles, float)
     pts = _triangulate_batch(model, angles)
     if model.cal is not None:
@@ -216,7 +233,7 @@ def triangulation_starts(model: MeasurementModel, angles: np.ndarray):
     bc = (body - cb[:, None]) * wgt[..., None]
     wc = (np.nan_to_num(pts) - cw[:, None]) * wgt[..., None]
     sb = np.linalg.svd(bc, compute_uv=False)                      # collinearity of the body
-    ok = (cnt >= 3) & (sb[:, 1] > 1e-3 * sb[:, 0])
+    ok = (cnt >= 3) & (sb[:, 1] > COLLINEAR_RTOL * sb[:, 0])
     h = np.swapaxes(bc, 1, 2) @ wc                                # sum b w^T
     u, _, vt = np.linalg.svd(h)
     det = np.sign(np.linalg.det(np.swapaxes(vt, 1, 2) @ np.swapaxes(u, 1, 2)))

@@ -49,15 +49,25 @@ static double wrap_angle(double a)
     return PI - (x >= 0.0 && x < 2.0 * PI ? x : mod_floor(x, 2.0 * PI));
 }
 
+/* The world point x in rotor column k's (a, b, c) frame: A_k (x - centre_k).  atan2(b, a) is
+ * the ideal angle (lighthouse.geometry.ideal_angles: azimuth for rotor 0, elevation for 1). */
+static void rotor_frame(const lm_model_t *md, const double x[3], int64_t k, double abc[3])
+{
+    const double *A = md->A + 9 * k, *t = md->centre + 3 * k;
+    const double d0 = x[0] - t[0], d1 = x[1] - t[1], d2 = x[2] - t[2];
+    abc[0] = A[0] * d0 + A[1] * d1 + A[2] * d2;
+    abc[1] = A[3] * d0 + A[4] * d1 + A[5] * d2;
+    abc[2] = A[6] * d0 + A[7] * d1 + A[8] * d2;
+}
+
 /* MeasurementModel._fused for the world point x and rotor column k: the angle, and its
  * gradient in the world gw (3,) unless gw is NULL. */
 static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, double gw[3])
 {
-    const double *A = md->A + 9 * k, *t = md->centre + 3 * k;
-    const double d0 = x[0] - t[0], d1 = x[1] - t[1], d2 = x[2] - t[2];
-    const double a = A[0] * d0 + A[1] * d1 + A[2] * d2;
-    const double b = A[3] * d0 + A[4] * d1 + A[5] * d2;
-    const double c = A[6] * d0 + A[7] * d1 + A[8] * d2;
+    const double *A = md->A + 9 * k;
+    double abc[3];
+    rotor_frame(md, x, k, abc);
+    const double a = abc[0], b = abc[1], c = abc[2];
     const double ax = atan2(b, a), ay = atan2(c, a);
     const double iab = 1.0 / (a * a + b * b), iac = 1.0 / (a * a + c * c);
     const double inv_r = sqrt(iab);
@@ -750,5 +760,179 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
             rot_sd[f] = rotation_sd(cf);
     }
     free(cols);
+    return LM_OK;
+}
+
+/* ---- the triangulation start (estimator/initial.py triangulation_starts) ---- */
+
+/* Photodiode point x from its angles ang (K,) (NaN: missing), each plus corr[k] unless corr is
+ * NULL: the least-squares point on the ideal sweep planes n . x = n . centre, n = -sin(theta)
+ * A_k[0] + cos(theta) A_k[1] (the plane through the rotor centre containing the rotor's axis
+ * c and the direction at theta), by the 3x3 normal equations solved in their eigenvectors.
+ * 0 (x untouched) unless at least 3 planes whose normals span 3D (smallest eigenvalue of
+ * N^T N at least rank_rtol^2 of the largest: the singular values' ratio, squared). */
+static int triangulate_photodiode(const lm_model_t *md, const double *ang, const double *corr,
+                                  double rank_rtol, double x[3])
+{
+    double ata[9] = {0}, atd[3] = {0};
+    int64_t count = 0;
+    for (int64_t k = 0; k < md->n_col; k++) {
+        if (isnan(ang[k]))
+            continue;
+        const double th = corr ? ang[k] + corr[k] : ang[k];
+        const double *A = md->A + 9 * k, *t = md->centre + 3 * k;
+        const double sn = sin(th), cs = cos(th);
+        const double nv[3] = {-sn * A[0] + cs * A[3], -sn * A[1] + cs * A[4],
+                              -sn * A[2] + cs * A[5]};
+        const double d = nv[0] * t[0] + nv[1] * t[1] + nv[2] * t[2];
+        for (int a = 0; a < 3; a++) {
+            atd[a] += nv[a] * d;
+            for (int b = 0; b < 3; b++)
+                ata[3 * a + b] += nv[a] * nv[b];
+        }
+        count++;
+    }
+    if (count < 3)
+        return 0;
+    double V[9];
+    jacobi_eigen(3, ata, V);
+    const double l0 = ata[0], l1 = ata[4], l2 = ata[8];
+    const double lmin = fmin(l0, fmin(l1, l2)), lmax = fmax(l0, fmax(l1, l2));
+    if (!(lmax > 0.0) || !(lmin >= rank_rtol * rank_rtol * lmax))
+        return 0;
+    double y[3] = {0.0, 0.0, 0.0};
+    for (int j = 0; j < 3; j++) {
+        const double cj = (V[j] * atd[0] + V[3 + j] * atd[1] + V[6 + j] * atd[2]) / ata[4 * j];
+        for (int a = 0; a < 3; a++)
+            y[a] += V[3 * a + j] * cj;
+    }
+    memcpy(x, y, sizeof y);
+    return 1;
+}
+
+/* The rotation R minimising sum |R b_i - w_i|^2 given h = sum b_i w_i^T (centred points):
+ * Horn's closed form (J. Opt. Soc. Am. A 4, 629, 1987), the unit quaternion of the largest
+ * eigenvalue of a symmetric 4x4 built from h, a proper rotation by construction (Kabsch's SVD
+ * with the det sign correction finds the same optimum). */
+static void horn_rotation(const double h[9], double R[9])
+{
+    const double xx = h[0], xy = h[1], xz = h[2], yx = h[3], yy = h[4], yz = h[5],
+                 zx = h[6], zy = h[7], zz = h[8];
+    double N[16] = {xx + yy + zz, yz - zy, zx - xz, xy - yx,
+                    yz - zy, xx - yy - zz, xy + yx, zx + xz,
+                    zx - xz, xy + yx, -xx + yy - zz, yz + zy,
+                    xy - yx, zx + xz, yz + zy, -xx - yy + zz};
+    double V[16];
+    jacobi_eigen(4, N, V);
+    int best = 0;
+    for (int j = 1; j < 4; j++)
+        if (N[5 * j] > N[5 * best])
+            best = j;
+    double q0 = V[best], q1 = V[4 + best], q2 = V[8 + best], q3 = V[12 + best];
+    const double inv = 1.0 / sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3);
+    q0 *= inv;
+    q1 *= inv;
+    q2 *= inv;
+    q3 *= inv;
+    R[0] = q0 * q0 + q1 * q1 - q2 * q2 - q3 * q3;
+    R[1] = 2.0 * (q1 * q2 - q0 * q3);
+    R[2] = 2.0 * (q1 * q3 + q0 * q2);
+    R[3] = 2.0 * (q1 * q2 + q0 * q3);
+    R[4] = q0 * q0 - q1 * q1 + q2 * q2 - q3 * q3;
+    R[5] = 2.0 * (q2 * q3 - q0 * q1);
+    R[6] = 2.0 * (q1 * q3 - q0 * q2);
+    R[7] = 2.0 * (q2 * q3 + q0 * q1);
+    R[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3;
+}
+
+int lm_triangulation_starts(const lm_model_t *md, int64_t n, const double *angles,
+                            int calibrated, double rank_rtol, double collinear_rtol,
+                            uint8_t *ok, double *p, double *R)
+{
+    if (!model_ok(md) || n < 0)
+        return LM_EARG;
+    const int64_t P = md->n_pd, K = md->n_col;
+    double *pts = malloc((size_t)(P * 3) * sizeof(double));
+    double *corr = malloc((size_t)K * sizeof(double));
+    uint8_t *have = malloc((size_t)P);
+    if (!pts || !corr || !have) {
+        free(pts);
+        free(corr);
+        free(have);
+        return LM_ENOMEM;
+    }
+    for (int64_t s = 0; s < n; s++) {
+        const double *ang = angles + s * P * K;
+        double *ps = p + 3 * s, *Rs = R + 9 * s;
+        int64_t cnt = 0;
+        for (int64_t i = 0; i < P; i++) {
+            double *x = pts + 3 * i;
+            have[i] = (uint8_t)triangulate_photodiode(md, ang + i * K, NULL, rank_rtol, x);
+            if (have[i] && calibrated) {
+                /* the calibration undone once: the angles moved by (ideal - calibrated model)
+                 * at the first point, triangulated again (kept only if that succeeds) */
+                for (int64_t k = 0; k < K; k++) {
+                    if (isnan(ang[i * K + k]))
+                        continue;
+                    double abc[3];
+                    rotor_frame(md, x, k, abc);
+                    corr[k] = atan2(abc[1], abc[0]) - rotor_angle(md, x, k, NULL);
+                }
+                triangulate_photodiode(md, ang + i * K, corr, rank_rtol, x);
+            }
+            cnt += have[i];
+        }
+        /* the rigid fit: centroids, the body's spread (collinear: rotation undetermined) */
+        double cb[3] = {0}, cw[3] = {0};
+        for (int64_t i = 0; i < P; i++)
+            if (have[i])
+                for (int a = 0; a < 3; a++) {
+                    cb[a] += md->pd[3 * i + a];
+                    cw[a] += pts[3 * i + a];
+                }
+        const double inv = 1.0 / (double)(cnt > 0 ? cnt : 1);
+        for (int a = 0; a < 3; a++) {
+            cb[a] *= inv;
+            cw[a] *= inv;
+        }
+        double bb[9] = {0}, h[9] = {0};
+        for (int64_t i = 0; i < P; i++) {
+            if (!have[i])
+                continue;
+            double b[3], w[3];
+            for (int a = 0; a < 3; a++) {
+                b[a] = md->pd[3 * i + a] - cb[a];
+                w[a] = pts[3 * i + a] - cw[a];
+            }
+            for (int a = 0; a < 3; a++)
+                for (int c = 0; c < 3; c++) {
+                    bb[3 * a + c] += b[a] * b[c];
+                    h[3 * a + c] += b[a] * w[c];
+                }
+        }
+        double V[9];
+        jacobi_eigen(3, bb, V);
+        double sv[3] = {sqrt(fmax(bb[0], 0.0)), sqrt(fmax(bb[4], 0.0)), sqrt(fmax(bb[8], 0.0))};
+        for (int a = 0; a < 2; a++)              /* descending */
+            for (int c = a + 1; c < 3; c++)
+                if (sv[c] > sv[a]) {
+                    const double tmp = sv[a];
+                    sv[a] = sv[c];
+                    sv[c] = tmp;
+                }
+        ok[s] = (uint8_t)(cnt >= 3 && sv[1] > collinear_rtol * sv[0]);
+        if (!ok[s]) {
+            memset(ps, 0, 3 * sizeof(double));
+            for (int a = 0; a < 9; a++)
+                Rs[a] = a % 4 == 0 ? 1.0 : 0.0;
+            continue;
+        }
+        horn_rotation(h, Rs);
+        for (int a = 0; a < 3; a++)
+            ps[a] = cw[a] - (Rs[3 * a] * cb[0] + Rs[3 * a + 1] * cb[1] + Rs[3 * a + 2] * cb[2]);
+    }
+    free(pts);
+    free(corr);
+    free(have);
     return LM_OK;
 }

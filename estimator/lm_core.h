@@ -110,4 +110,15 @@ int lm_consistency_batch(const lm_model_t *model, const lm_errors_t *errors, int
                          const double *prior_hessian, double *expected, double *cov,
                          double *rot_sd);
 
+/* initial.triangulation_starts_numpy for N measurements of angles (N, M) (NaN: missing; row
+ * i K + k as lm_solve_batch's m): each photodiode on its ideal sweep planes by least squares
+ * where at least 3 planes' normals span 3D (their singular values' ratio at least rank_rtol),
+ * with calibrated, once more with the angles corrected by (ideal - calibrated model) at the
+ * first point; then, where at least 3 photodiodes are triangulated and the body points'
+ * second singular value exceeds collinear_rtol of the first, ok[s] = 1 and the rigid fit p
+ * (N, 3), R (N, 3, 3) with world ~ p + R body; elsewhere ok[s] = 0, p = 0, R = I. */
+int lm_triangulation_starts(const lm_model_t *model, int64_t n, const double *angles,
+                            int calibrated, double rank_rtol, double collinear_rtol,
+                            uint8_t *ok, double *p, double *R);
+
 #endif

@@ -2,11 +2,12 @@
 
 The compiled path of estimator/lm.py: solve_batch, predict_with_jacobian_batch and
 predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch; and of
-estimator/consistency.py: consistency_batch; and of estimator/intracycle.py: angle_shifts.
-The numpy paths (lm.solve_lm_batch_numpy, MeasurementModel.predict_with_jacobian,
-consistency.consistency_numpy, intracycle.angle_shifts_numpy) are the references they are
+estimator/consistency.py: consistency_batch; of estimator/intracycle.py: angle_shifts; of
+estimator/initial.py: triangulation_starts.  The numpy paths (lm.solve_lm_batch_numpy,
+MeasurementModel.predict_with_jacobian, consistency.consistency_numpy,
+intracycle.angle_shifts_numpy, initial.triangulation_starts_numpy) are the references they are
 tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py,
-tests/test_intracycle.py).  Loading
+tests/test_intracycle.py, tests/test_triangulation_core.py).  Loading
 costs a dlopen (~1 ms), nothing to compile.  The struct mirrors are checked against the C
 sizeof at load, so a layout change in lm_core.h not mirrored here fails loudly.
 
@@ -87,6 +88,8 @@ def load():
         "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_angle_shifts": [ct.POINTER(_Model), i64, vp, vp, vp, vp, i64, vp, vp, vp, vp, vp],
+        "lm_triangulation_starts": [ct.POINTER(_Model), i64, vp, ct.c_int, ct.c_double,
+                                    ct.c_double, vp, vp, vp],
         "lm_consistency_batch": [ct.POINTER(_Model), ct.POINTER(_Errors), i64, vp, vp, vp, vp,
                                  vp, vp, vp],
     }
@@ -220,6 +223,22 @@ def angle_shifts(model, position, rotation, velocity, rate, cycle, dt, i_pd, col
                                i.ctypes.data, k.ctypes.data, out.ctypes.data),
            "lm_angle_shifts")
     return out
+
+
+def triangulation_starts(model, angles, rank_rtol, collinear_rtol):
+    """initial.triangulation_starts for (N, P, S, 2) angles (NaN: missing): (ok (N,), position
+    (N, 3), rotation (N, 3, 3)); position 0 and rotation I where not ok."""
+    lib = load()
+    n = len(angles)
+    a = _f64(angles, (n, model.n_pd * 2 * model.n_st))
+    ok = np.empty(n, np.uint8)
+    p = np.empty((n, 3))
+    R = np.empty((n, 3, 3))
+    _check(lib.lm_triangulation_starts(model_args(model), n, a.ctypes.data,
+                                       int(model.cal is not None), float(rank_rtol),
+                                       float(collinear_rtol), ok.ctypes.data, p.ctypes.data,
+                                       R.ctypes.data), "lm_triangulation_starts")
+    return ok.view(bool), p, R
 
 
 def consistency_batch(model, errors, position, rotation, mask, prior_hessian=None,
