@@ -631,12 +631,17 @@ def built_body(rig: Rig, source="rig") -> tuple[Node, np.ndarray, list]:
     posterior's mean (an iterated Kalman update: the distance is not linear in them), the
     covariance its covariance: along each measured line the tolerance shrinks to the
     measurement's, elsewhere it stays.  Without measurements: the nominal positions and the
-    declared tolerance.  Raises InputError as rigid_body does."""
+    declared tolerance.  A distance declared without its reading (planned, not taken) changes
+    nothing and is reported as not measured.  Raises InputError as rigid_body does."""
     node = rigid_body(rig, source)
     cov = construction_covariance(rig, node)
-    dists = (rig.construction or {}).get("distances") or []
+    declared = (rig.construction or {}).get("distances") or []
+    dists = [d for d in declared if d["distance_m"] is not None]
+    planned = [{"between": d["between"], "distance_m": None, "sigma_m": d["sigma_m"],
+                "note": "not measured: the scale rests on the construction tolerance"}
+               for d in declared if d["distance_m"] is None]
     if not dists:
-        return node, cov, []
+        return node, cov, planned
     at = {p.name: i for i, p in enumerate(node.photodiodes)}
     pairs = np.array([[at[d["between"][0]], at[d["between"][1]]] for d in dists])
     z = np.array([d["distance_m"] for d in dists])
@@ -668,7 +673,7 @@ def built_body(rig: Rig, source="rig") -> tuple[Node, np.ndarray, list]:
                "prior_sigma_m": float(np.sqrt(max(jac[i] @ cov @ jac[i], 0.0))),
                "posterior_sigma_m": float(np.sqrt(max(jac[i] @ post @ jac[i], 0.0)))}
               for i, (d, (a, b)) in enumerate(zip(dists, pairs))]
-    return built, 0.5 * (post + post.T), report
+    return built, 0.5 * (post + post.T), report + planned
 
 
 def _gauge_jacobian(sol, fixed: int, others: list, S: int):

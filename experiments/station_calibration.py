@@ -101,6 +101,11 @@ def summary(report: dict) -> str:
                      f"{s['orientation_error_deg']:.3f} deg")
         lines.append(line)
     for m in report.get("rig_measurements", []):
+        if m["distance_m"] is None:
+            lines.append(f"  rig as built: {m['between'][0]}-{m['between'][1]} not measured "
+                         "(no distance_m in the rig file): the scale of every station rests on "
+                         "the construction tolerance; measure it and enter the reading")
+            continue
         lines.append(f"  rig as built: {m['between'][0]}-{m['between'][1]} read "
                      f"{m['distance_m']:.5f} m (+- {m['sigma_m'] * 1e3:.2f} mm; design "
                      f"{m['nominal_m']:.5f} m): +- {m['prior_sigma_m'] * 1e3:.2f} -> "

@@ -312,7 +312,9 @@ def _parse_distances(cf: Fields, nodes: list[Node]) -> list[dict]:
     """[[construction.distances]]: distances between two photodiodes ("node/photodiode") of
     the built rig, measured after assembly, with the measurement's 1 sigma (what the station
     calibration takes its scale from; docs/station-calibration.md).  Both photodiodes in one
-    frame: the same node, or nodes on the same body."""
+    frame: the same node, or nodes on the same body.  Without `distance_m` the reading is
+    planned, not taken: the twin takes it off the rig it built, the calibration of a real
+    capture goes without it and says so (distance_m None)."""
     where = {f"{n.name}/{p.name}": n for n in nodes for p in n.photodiodes}
     out = []
     for df in cf.tables("distances"):
@@ -329,8 +331,8 @@ def _parse_distances(cf: Fields, nodes: list[Node]) -> list[dict]:
         pa, pb = (next(p.position for p in n.photodiodes if f"{n.name}/{p.name}" == x)
                   for n, x in ((a, pair[0]), (b, pair[1])))
         design = float(np.linalg.norm(pb - pa))
-        reading = df.number("distance_m", min=1e-6)
-        if abs(reading - design) > 0.05 * design:   # a reading, not a redesign (or mm for m)
+        reading = df.number("distance_m", min=1e-6) if df.has("distance_m") else None
+        if reading is not None and abs(reading - design) > 0.05 * design:   # mm given as m
             raise df.error("distance_m", f"{reading:g} m is more than 5% off the design's "
                            f"{design:.6g} m between {pair[0]} and {pair[1]} (metres)")
         out.append({"between": list(pair), "distance_m": reading,

@@ -293,6 +293,13 @@ def test_measured_spacing_sets_the_bar_as_built_within_its_posterior_sigma():
         k: v for k, v in rig.construction.items() if k != "distances"}))
     assert rep == [] and np.array_equal(built.positions, node.positions)
     assert np.array_equal(cov, prior)
+    # the shipped bar plans its readings without taking them: the same, and each one is
+    # reported as not measured (never the design passed off as a reading)
+    assert all(d["distance_m"] is None for d in dists)
+    built, cov, rep = built_body(rig)
+    assert np.array_equal(built.positions, node.positions) and np.array_equal(cov, prior)
+    assert [r["between"] for r in rep] == [d["between"] for d in dists]
+    assert all(r["distance_m"] is None and "not measured" in r["note"] for r in rep)
 
 
 def test_rig_distances_are_checked_and_the_twin_reads_them_off_the_built_bar(capture,
@@ -307,6 +314,7 @@ def test_rig_distances_are_checked_and_the_twin_reads_them_off_the_built_bar(cap
         with pytest.raises(InputError, match=word):
             config.parse_rig(bad, "bar.toml")
     mm = json.loads(json.dumps(doc))
+    assert "distance_m" not in mm["construction"]["distances"][1]    # planned, not taken
     mm["construction"]["distances"][1]["distance_m"] = 1000.3
     with pytest.raises(InputError, match="5% off the design"):
         config.parse_rig(mm, "bar.toml")
