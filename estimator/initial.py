@@ -250,7 +250,9 @@ P3P_GRID = 400     # depth samples of the first photodiode per measurement
 
 def _pick_three(body: np.ndarray, full: np.ndarray) -> np.ndarray:
     """(N, 3) photodiode indices among the full ones spanning the largest body triangle
-    (first full one, the one farthest from it, then the largest area); -1 if fewer than 3."""
+    (first full one, the one farthest from it, then the largest area); -1 if fewer than 3, or
+    if that triangle's area |e01 x e02| is at most COLLINEAR_RTOL |e01|^2 (collinear or
+    coincident photodiodes: the rotation about their line undetermined)."""
     N, P = full.shape
     out = np.full((N, 3), -1)
     big = 1e9
@@ -262,18 +264,39 @@ def _pick_three(body: np.ndarray, full: np.ndarray) -> np.ndarray:
     area = np.where(full, area, -big)
     area[np.arange(N), i0] = area[np.arange(N), i1] = -big
     i2 = np.argmax(area, axis=1)
-    ok = full.sum(axis=1) >= 3
+    rows = np.arange(N)
+    ok = (full.sum(axis=1) >= 3) & (area[rows, i2] > COLLINEAR_RTOL * d1[rows, i1] ** 2)
     out[ok] = np.stack([i0, i1, i2], axis=1)[ok]
     return out
 
 
-def p3p_starts(model: MeasurementModel, angles: np.ndarray):
+def p3p_starts(model: MeasurementModel, angles: np.ndarray, backend: str | None = None):
     """Starts from one station alone for (N, P, S, 2) angles: the station seeing most
     photodiodes with both angles gives 3 rays; the poses that put 3 photodiodes on them at
     their body distances (the P3P problem, up to 4 solutions) are found by scanning the first
     photodiode's depth (the other two follow from a quadratic each, 4 branches) for sign
     changes of the third distance's error.  Returns (owner (M,), position (M, 3), rotation
-    (M, 3, 3)): every solution of every measurement that has 3 such photodiodes."""
+    (M, 3, 3)): every solution of every measurement that has 3 such photodiodes (not
+    collinear), owner ascending, each measurement's by branch, then depth.  Compiled
+    (estimator/lm_core.c lm_p3p_starts, one call) unless the backend (default
+    lm.BATCH_BACKEND) is "numpy", p3p_starts_numpy, the reference it is tested equal to
+    (tests/test_p3p_core.py)."""
+    from . import lm
+    backend = backend or lm.BATCH_BACKEND
+    if backend == "compiled" and lm.compiled_available() and len(angles):
+        from . import lm_core
+        return lm_core.p3p_starts(model, angles, _p3p_grid(), COLLINEAR_RTOL)
+    return p3p_starts_numpy(model, angles)
+
+
+def _p3p_grid() -> np.ndarray:
+    """The first photodiode's depth samples as fractions of its largest possible depth."""
+    return np.linspace(1e-4, 1.0, P3P_GRID)
+
+
+def p3p_starts_numpy(model: MeasurementModel, angles: np.ndarray):
+    """p3p_starts in numpy (the 3 depths of every grid sample and branch as arrays, Kabsch by
+    SVD with the det sign correction)."""
     angles = np.asarray(angles, float)
     N = len(angles)
     full = (~np.isnan(angles)).all(axis=3)                    # (N, P, S)
@@ -301,7 +324,7 @@ def p3p_starts(model: MeasurementModel, angles: np.ndarray):
     sin12 = np.sqrt(np.maximum(1 - c12 ** 2, 1e-30))
     sin13 = np.sqrt(np.maximum(1 - c13 ** 2, 1e-30))
     s_max = np.minimum(np.minimum(d12 / sin12, d13 / sin13), 100.0)
-    t = np.linspace(1e-4, 1.0, P3P_GRID)
+    t = _p3p_grid()
     s1 = s_max[:, None] * t[None]                               # (F, G)
     disc2 = d12[:, None] ** 2 - (s1 * sin12[:, None]) ** 2
     disc3 = d13[:, None] ** 2 - (s1 * sin13[:, None]) ** 2

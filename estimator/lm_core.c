@@ -845,6 +845,59 @@ static void horn_rotation(const double h[9], double R[9])
     R[8] = q0 * q0 - q1 * q1 - q2 * q2 + q3 * q3;
 }
 
+/* The centroids cb, cw of the n body and world points (n, 3) where use[i] (all when use is
+ * NULL), and the sums over the centred points b, w: bb = sum b b^T (unless NULL) and
+ * h = sum b w^T, horn_rotation's input.  Returns the count. */
+static int64_t centred_sums(int64_t n, const double *body, const double *world,
+                            const uint8_t *use, double cb[3], double cw[3], double bb[9],
+                            double h[9])
+{
+    int64_t cnt = 0;
+    for (int a = 0; a < 3; a++)
+        cb[a] = cw[a] = 0.0;
+    for (int64_t i = 0; i < n; i++)
+        if (!use || use[i]) {
+            for (int a = 0; a < 3; a++) {
+                cb[a] += body[3 * i + a];
+                cw[a] += world[3 * i + a];
+            }
+            cnt++;
+        }
+    const double inv = 1.0 / (double)(cnt > 0 ? cnt : 1);
+    for (int a = 0; a < 3; a++) {
+        cb[a] *= inv;
+        cw[a] *= inv;
+    }
+    memset(h, 0, 9 * sizeof(double));
+    if (bb)
+        memset(bb, 0, 9 * sizeof(double));
+    for (int64_t i = 0; i < n; i++) {
+        if (use && !use[i])
+            continue;
+        double b[3], w[3];
+        for (int a = 0; a < 3; a++) {
+            b[a] = body[3 * i + a] - cb[a];
+            w[a] = world[3 * i + a] - cw[a];
+        }
+        for (int a = 0; a < 3; a++)
+            for (int c = 0; c < 3; c++) {
+                if (bb)
+                    bb[3 * a + c] += b[a] * b[c];
+                h[3 * a + c] += b[a] * w[c];
+            }
+    }
+    return cnt;
+}
+
+/* The rigid fit world ~ p + R body from centred_sums: R by horn_rotation, p = cw - R cb. */
+static void rigid_pose(const double cb[3], const double cw[3], const double h[9], double p[3],
+                       double R[9])
+{
+    horn_rotation(h, R);
+    for (int a = 0; a < 3; a++)
+        p[a] = cw[a] - (R[3 * a] * cb[0] + R[3 * a + 1] * cb[1] + R[3 * a + 2] * cb[2]);
+}
+
 int lm_triangulation_starts(const lm_model_t *md, int64_t n, const double *angles,
                             int calibrated, double rank_rtol, double collinear_rtol,
                             uint8_t *ok, double *p, double *R)
@@ -883,33 +936,8 @@ int lm_triangulation_starts(const lm_model_t *md, int64_t n, const double *angle
             cnt += have[i];
         }
         /* the rigid fit: centroids, the body's spread (collinear: rotation undetermined) */
-        double cb[3] = {0}, cw[3] = {0};
-        for (int64_t i = 0; i < P; i++)
-            if (have[i])
-                for (int a = 0; a < 3; a++) {
-                    cb[a] += md->pd[3 * i + a];
-                    cw[a] += pts[3 * i + a];
-                }
-        const double inv = 1.0 / (double)(cnt > 0 ? cnt : 1);
-        for (int a = 0; a < 3; a++) {
-            cb[a] *= inv;
-            cw[a] *= inv;
-        }
-        double bb[9] = {0}, h[9] = {0};
-        for (int64_t i = 0; i < P; i++) {
-            if (!have[i])
-                continue;
-            double b[3], w[3];
-            for (int a = 0; a < 3; a++) {
-                b[a] = md->pd[3 * i + a] - cb[a];
-                w[a] = pts[3 * i + a] - cw[a];
-            }
-            for (int a = 0; a < 3; a++)
-                for (int c = 0; c < 3; c++) {
-                    bb[3 * a + c] += b[a] * b[c];
-                    h[3 * a + c] += b[a] * w[c];
-                }
-        }
+        double cb[3], cw[3], bb[9], h[9];
+        centred_sums(P, md->pd, pts, have, cb, cw, bb, h);
         double V[9];
         jacobi_eigen(3, bb, V);
         double sv[3] = {sqrt(fmax(bb[0], 0.0)), sqrt(fmax(bb[4], 0.0)), sqrt(fmax(bb[8], 0.0))};
@@ -927,12 +955,201 @@ int lm_triangulation_starts(const lm_model_t *md, int64_t n, const double *angle
                 Rs[a] = a % 4 == 0 ? 1.0 : 0.0;
             continue;
         }
-        horn_rotation(h, Rs);
-        for (int a = 0; a < 3; a++)
-            ps[a] = cw[a] - (Rs[3 * a] * cb[0] + Rs[3 * a + 1] * cb[1] + Rs[3 * a + 2] * cb[2]);
+        rigid_pose(cb, cw, h, ps, Rs);
     }
     free(pts);
     free(corr);
     free(have);
+    return LM_OK;
+}
+
+/* ---- the one-station start (estimator/initial.py p3p_starts) ---- */
+
+/* numpy.minimum / maximum: a NaN in either operand is the result (fmin/fmax drop it). */
+static double min_nan(double a, double b)
+{
+    return isnan(a) || isnan(b) ? a + b : (b < a ? b : a);
+}
+
+static double max_nan(double a, double b)
+{
+    return isnan(a) || isnan(b) ? a + b : (b > a ? b : a);
+}
+
+/* numpy.sign(a) != numpy.sign(b): a NaN differs from everything. */
+static int sign_differs(double a, double b)
+{
+    if (isnan(a) || isnan(b))
+        return 1;
+    return (a > 0.0) - (a < 0.0) != (b > 0.0) - (b < 0.0);
+}
+
+static double dist3(const double *a, const double *b)
+{
+    const double d0 = a[0] - b[0], d1 = a[1] - b[1], d2 = a[2] - b[2];
+    return sqrt(d0 * d0 + d1 * d1 + d2 * d2);
+}
+
+/* |(x - o) x (x - q)|, numpy.cross's product order. */
+static double cross_norm(const double *x, const double *o, const double *q)
+{
+    const double a0 = x[0] - o[0], a1 = x[1] - o[1], a2 = x[2] - o[2];
+    const double b0 = x[0] - q[0], b1 = x[1] - q[1], b2 = x[2] - q[2];
+    const double c0 = a1 * b2 - a2 * b1, c1 = a2 * b0 - a0 * b2, c2 = a0 * b1 - a1 * b0;
+    return sqrt(c0 * c0 + c1 * c1 + c2 * c2);
+}
+
+/* initial._pick_three for one measurement: idx the first full photodiode, the full one
+ * farthest from it, the full one spanning the largest triangle with those (each the first of
+ * equals, as numpy.argmax); 0 with fewer than 3 full photodiodes or a triangle whose area
+ * |e01 x e02| is at most collinear_rtol |e01|^2 (collinear or coincident: the rotation about
+ * their line undetermined). */
+static int pick_three(const double *pd, int64_t P, const uint8_t *full, double collinear_rtol,
+                      int64_t idx[3])
+{
+    int64_t count = 0, i0 = -1, i1 = -1, i2 = -1;
+    for (int64_t i = 0; i < P; i++)
+        if (full[i]) {
+            count++;
+            if (i0 < 0)
+                i0 = i;
+        }
+    if (count < 3)
+        return 0;
+    double d01 = 0.0, area = 0.0;
+    for (int64_t i = 0; i < P; i++)
+        if (full[i]) {
+            const double d = dist3(pd + 3 * i, pd + 3 * i0);
+            if (i1 < 0 || d > d01) {
+                d01 = d;
+                i1 = i;
+            }
+        }
+    for (int64_t i = 0; i < P; i++)
+        if (full[i] && i != i0 && i != i1) {
+            const double a = cross_norm(pd + 3 * i, pd + 3 * i0, pd + 3 * i1);
+            if (i2 < 0 || a > area) {
+                area = a;
+                i2 = i;
+            }
+        }
+    if (!(area > collinear_rtol * d01 * d01))
+        return 0;
+    idx[0] = i0;
+    idx[1] = i1;
+    idx[2] = i2;
+    return 1;
+}
+
+/* Station st's world ray through the photodiode seen at azimuth az, elevation el, ideal
+ * model: the station-frame direction (1, tan az, tan el) normalised, rotated to the world by
+ * the station's rotation (A_2st^T: rotor 0's frame is the station frame). */
+static void station_ray(const lm_model_t *md, int64_t st, double az, double el, double u[3])
+{
+    const double *A = md->A + 9 * (2 * st);
+    double v[3] = {1.0, tan(az), tan(el)};
+    const double nrm = sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    for (int a = 0; a < 3; a++)
+        v[a] /= nrm;
+    for (int a = 0; a < 3; a++)
+        u[a] = A[a] * v[0] + A[3 + a] * v[1] + A[6 + a] * v[2];
+}
+
+int lm_p3p_starts(const lm_model_t *md, int64_t n, const double *angles, int64_t n_grid,
+                  const double *grid, double collinear_rtol, int64_t capacity, int64_t *n_out,
+                  int64_t *owner, double *p, double *R)
+{
+    if (!model_ok(md) || n < 0 || md->n_col % 2 != 0 || n_grid < 2 || !grid || capacity < 0
+        || !n_out)
+        return LM_EARG;
+    const int64_t P = md->n_pd, K = md->n_col, S = K / 2, G = n_grid;
+    /* per grid sample: s1, the two quadratics' roots r2, r3 and where both are real */
+    double *work = malloc((size_t)(3 * G) * sizeof(double));
+    uint8_t *full = malloc((size_t)(P + G));
+    if (!work || !full) {
+        free(work);
+        free(full);
+        return LM_ENOMEM;
+    }
+    double *s1 = work, *r2 = s1 + G, *r3 = r2 + G;
+    uint8_t *valid = full + P;
+    int64_t m = 0;
+    for (int64_t f = 0; f < n; f++) {
+        const double *ang = angles + f * P * K;
+        /* the station seeing the most photodiodes with both angles (the first of equals) */
+        int64_t st = 0, most = -1;
+        for (int64_t s = 0; s < S; s++) {
+            int64_t c = 0;
+            for (int64_t i = 0; i < P; i++)
+                c += !isnan(ang[i * K + 2 * s]) && !isnan(ang[i * K + 2 * s + 1]);
+            if (c > most) {
+                most = c;
+                st = s;
+            }
+        }
+        for (int64_t i = 0; i < P; i++)
+            full[i] = (uint8_t)(!isnan(ang[i * K + 2 * st]) && !isnan(ang[i * K + 2 * st + 1]));
+        int64_t idx[3];
+        if (!pick_three(md->pd, P, full, collinear_rtol, idx))
+            continue;
+        double u[3][3], b[9];
+        for (int j = 0; j < 3; j++) {
+            const double *aj = ang + idx[j] * K + 2 * st;
+            station_ray(md, st, aj[0], aj[1], u[j]);
+            memcpy(b + 3 * j, md->pd + 3 * idx[j], 3 * sizeof(double));
+        }
+        const double d12 = dist3(b, b + 3), d13 = dist3(b, b + 6), d23 = dist3(b + 3, b + 6);
+        const double c12 = u[0][0] * u[1][0] + u[0][1] * u[1][1] + u[0][2] * u[1][2];
+        const double c13 = u[0][0] * u[2][0] + u[0][1] * u[2][1] + u[0][2] * u[2][2];
+        const double c23 = u[1][0] * u[2][0] + u[1][1] * u[2][1] + u[1][2] * u[2][2];
+        const double sin12 = sqrt(max_nan(1.0 - c12 * c12, 1e-30));
+        const double sin13 = sqrt(max_nan(1.0 - c13 * c13, 1e-30));
+        const double s_max = min_nan(min_nan(d12 / sin12, d13 / sin13), 100.0);
+        /* the first photodiode at depth s1 on its ray: the second and third at their body
+         * distances on theirs where the law of cosines has real roots s1 c +- r */
+        for (int64_t g = 0; g < G; g++) {
+            s1[g] = s_max * grid[g];
+            const double e2 = s1[g] * sin12, e3 = s1[g] * sin13;
+            const double disc2 = d12 * d12 - e2 * e2, disc3 = d13 * d13 - e3 * e3;
+            r2[g] = sqrt(max_nan(disc2, 0.0));
+            r3[g] = sqrt(max_nan(disc3, 0.0));
+            valid[g] = (uint8_t)(disc2 >= 0.0 && disc3 >= 0.0);
+        }
+        const double *t = md->centre + 3 * (2 * st);
+        for (int br = 0; br < 4; br++) {      /* (+, +), (+, -), (-, +), (-, -) as numpy */
+            const double sg2 = br < 2 ? 1.0 : -1.0, sg3 = br % 2 == 0 ? 1.0 : -1.0;
+            double s2p = 0.0, s3p = 0.0, fp = 0.0;
+            int okp = 0;
+            for (int64_t g = 0; g < G; g++) {
+                const double s2 = s1[g] * c12 + sg2 * r2[g], s3 = s1[g] * c13 + sg3 * r3[g];
+                /* |s2 u2 - s3 u3| - d23 (unit rays: the law of cosines) */
+                const double fg = sqrt(max_nan(s2 * s2 + s3 * s3 - 2.0 * s2 * s3 * c23, 0.0))
+                    - d23;
+                const int ok = valid[g] && s2 > 0.0 && s3 > 0.0;
+                if (okp && ok && sign_differs(fp, fg)) {
+                    if (m < capacity) {  /* the root by linear interpolation, then the fit */
+                        const double w = fp / (fp - fg);
+                        const double depth[3] = {s1[g - 1] + w * (s1[g] - s1[g - 1]),
+                                                 s2p + w * (s2 - s2p), s3p + w * (s3 - s3p)};
+                        double world[9], cb[3], cw[3], h[9];
+                        for (int j = 0; j < 3; j++)
+                            for (int a = 0; a < 3; a++)
+                                world[3 * j + a] = t[a] + depth[j] * u[j][a];
+                        centred_sums(3, b, world, NULL, cb, cw, NULL, h);
+                        rigid_pose(cb, cw, h, p + 3 * m, R + 9 * m);
+                        owner[m] = f;
+                    }
+                    m++;
+                }
+                s2p = s2;
+                s3p = s3;
+                fp = fg;
+                okp = ok;
+            }
+        }
+    }
+    *n_out = m;
+    free(work);
+    free(full);
     return LM_OK;
 }

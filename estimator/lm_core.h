@@ -17,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define LM_CORE_VERSION 3
+#define LM_CORE_VERSION 4
 
 /* Return codes */
 #define LM_OK 0
@@ -120,5 +120,18 @@ int lm_consistency_batch(const lm_model_t *model, const lm_errors_t *errors, int
 int lm_triangulation_starts(const lm_model_t *model, int64_t n, const double *angles,
                             int calibrated, double rank_rtol, double collinear_rtol,
                             uint8_t *ok, double *p, double *R);
+
+/* initial.p3p_starts_numpy for N measurements of angles (N, M) as lm_triangulation_starts's:
+ * for each, the station seeing the most photodiodes with both angles, 3 of them spanning the
+ * largest body triangle (none if fewer than 3, or collinear within collinear_rtol), their
+ * ideal-model rays, the first one's depth scanned over s_max grid[g] (grid (n_grid,) in
+ * (0, 1], ascending) for sign changes of the third distance's error on each of the 4 branches
+ * of the other two depths, each root by linear interpolation and its rigid fit.  Writes the
+ * first `capacity` solutions in numpy's order (measurement, then branch, then depth): owner
+ * (capacity,), p (capacity, 3), R (capacity, 3, 3); *n_out the number found (more than
+ * capacity: call again with that capacity). */
+int lm_p3p_starts(const lm_model_t *model, int64_t n, const double *angles, int64_t n_grid,
+                  const double *grid, double collinear_rtol, int64_t capacity, int64_t *n_out,
+                  int64_t *owner, double *p, double *R);
 
 #endif

@@ -3,11 +3,12 @@
 The compiled path of estimator/lm.py: solve_batch, predict_with_jacobian_batch and
 predict_rows take a MeasurementModel and numpy arrays and cross into C once per batch; and of
 estimator/consistency.py: consistency_batch; of estimator/intracycle.py: angle_shifts; of
-estimator/initial.py: triangulation_starts.  The numpy paths (lm.solve_lm_batch_numpy,
+estimator/initial.py: triangulation_starts and p3p_starts.  The numpy paths (lm.solve_lm_batch_numpy,
 MeasurementModel.predict_with_jacobian, consistency.consistency_numpy,
-intracycle.angle_shifts_numpy, initial.triangulation_starts_numpy) are the references they are
+intracycle.angle_shifts_numpy, initial.triangulation_starts_numpy,
+initial.p3p_starts_numpy) are the references they are
 tested equal to (tests/test_lm_core.py, tests/test_consistency_core.py,
-tests/test_intracycle.py, tests/test_triangulation_core.py).  Loading
+tests/test_intracycle.py, tests/test_triangulation_core.py, tests/test_p3p_core.py).  Loading
 costs a dlopen (~1 ms), nothing to compile.  The struct mirrors are checked against the C
 sizeof at load, so a layout change in lm_core.h not mirrored here fails loudly.
 
@@ -24,7 +25,7 @@ import numpy as np
 
 from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
 
-_VERSION = 3            # LM_CORE_VERSION of lm_core.h
+_VERSION = 4            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
 
@@ -90,6 +91,8 @@ def load():
         "lm_angle_shifts": [ct.POINTER(_Model), i64, vp, vp, vp, vp, i64, vp, vp, vp, vp, vp],
         "lm_triangulation_starts": [ct.POINTER(_Model), i64, vp, ct.c_int, ct.c_double,
                                     ct.c_double, vp, vp, vp],
+        "lm_p3p_starts": [ct.POINTER(_Model), i64, vp, i64, vp, ct.c_double, i64, vp, vp, vp,
+                          vp],
         "lm_consistency_batch": [ct.POINTER(_Model), ct.POINTER(_Errors), i64, vp, vp, vp, vp,
                                  vp, vp, vp],
     }
@@ -239,6 +242,30 @@ def triangulation_starts(model, angles, rank_rtol, collinear_rtol):
                                        float(collinear_rtol), ok.ctypes.data, p.ctypes.data,
                                        R.ctypes.data), "lm_triangulation_starts")
     return ok.view(bool), p, R
+
+
+def p3p_starts(model, angles, grid, collinear_rtol):
+    """initial.p3p_starts for (N, P, S, 2) angles (NaN: missing) with the depth samples grid
+    (G,) of each ray's range: (owner (M,), position (M, 3), rotation (M, 3, 3)), owner
+    ascending, each measurement's solutions in numpy's order."""
+    lib = load()
+    n = len(angles)
+    a = _f64(angles, (n, model.n_pd * 2 * model.n_st))
+    g = _f64(grid).ravel()
+    cap = 4 * n + 16                      # at most 4 solutions are usual; more: called again
+    count = np.zeros(1, np.int64)
+    while True:
+        owner = np.empty(cap, np.int64)
+        p = np.empty((cap, 3))
+        R = np.empty((cap, 3, 3))
+        _check(lib.lm_p3p_starts(model_args(model), n, a.ctypes.data, len(g), g.ctypes.data,
+                                 float(collinear_rtol), cap, count.ctypes.data,
+                                 owner.ctypes.data, p.ctypes.data, R.ctypes.data),
+               "lm_p3p_starts")
+        m = int(count[0])
+        if m <= cap:
+            return owner[:m], p[:m], R[:m]
+        cap = m
 
 
 def consistency_batch(model, errors, position, rotation, mask, prior_hessian=None,
