@@ -246,6 +246,11 @@ def triangulation_starts_numpy(model: MeasurementModel, angles: np.ndarray):
 
 # ---------------------------------------------------------------------------- one station
 P3P_GRID = 400     # depth samples of the first photodiode per measurement
+# The last sample sits on the boundary s_max = d / sin where a discriminant is 0 by
+# construction: a discriminant within P3P_DISC_RTOL d^2 of 0 (its rounding) is 0, real with
+# root 0, so that rounding neither decides whether the root where two branches meet is found
+# nor moves it by the square root of a rounding error (~1e-8 d).
+P3P_DISC_RTOL = 1e-12
 
 
 def _pick_three(body: np.ndarray, full: np.ndarray) -> np.ndarray:
@@ -285,7 +290,7 @@ def p3p_starts(model: MeasurementModel, angles: np.ndarray, backend: str | None 
     backend = backend or lm.BATCH_BACKEND
     if backend == "compiled" and lm.compiled_available() and len(angles):
         from . import lm_core
-        return lm_core.p3p_starts(model, angles, _p3p_grid(), COLLINEAR_RTOL)
+        return lm_core.p3p_starts(model, angles, _p3p_grid(), COLLINEAR_RTOL, P3P_DISC_RTOL)
     return p3p_starts_numpy(model, angles)
 
 
@@ -320,7 +325,10 @@ def p3p_starts_numpy(model: MeasurementModel, angles: np.ndarray):
     d12, d13, d23 = d(0, 1), d(0, 2), d(1, 2)
     c12 = np.einsum("fi,fi->f", u[:, 0], u[:, 1])
     c13 = np.einsum("fi,fi->f", u[:, 0], u[:, 2])
-    c23 = np.einsum("fi,fi->f", u[:, 1], u[:, 2])[:, None]
+    # 1 - cos of the angle between rays 2 and 3 as |u2 - u3|^2 / 2: 1 - u2.u3 would lose to
+    # cancellation the digits the near-tangent roots of the scan depend on
+    e23 = u[:, 1] - u[:, 2]
+    q23 = 0.5 * (e23[:, 0] * e23[:, 0] + e23[:, 1] * e23[:, 1] + e23[:, 2] * e23[:, 2])[:, None]
     sin12 = np.sqrt(np.maximum(1 - c12 ** 2, 1e-30))
     sin13 = np.sqrt(np.maximum(1 - c13 ** 2, 1e-30))
     s_max = np.minimum(np.minimum(d12 / sin12, d13 / sin13), 100.0)
@@ -328,15 +336,18 @@ def p3p_starts_numpy(model: MeasurementModel, angles: np.ndarray):
     s1 = s_max[:, None] * t[None]                               # (F, G)
     disc2 = d12[:, None] ** 2 - (s1 * sin12[:, None]) ** 2
     disc3 = d13[:, None] ** 2 - (s1 * sin13[:, None]) ** 2
-    r2, r3 = np.sqrt(np.maximum(disc2, 0)), np.sqrt(np.maximum(disc3, 0))
-    valid = (disc2 >= 0) & (disc3 >= 0)
+    tol2, tol3 = P3P_DISC_RTOL * d12[:, None] ** 2, P3P_DISC_RTOL * d13[:, None] ** 2
+    r2 = np.sqrt(np.where(disc2 > tol2, disc2, 0.0))
+    r3 = np.sqrt(np.where(disc3 > tol3, disc3, 0.0))
+    valid = (disc2 >= -tol2) & (disc3 >= -tol3)
     owners, ps, rs = [], [], []
     for sg2 in (1.0, -1.0):
         for sg3 in (1.0, -1.0):
             s2 = s1 * c12[:, None] + sg2 * r2
             s3 = s1 * c13[:, None] + sg3 * r3
             # |s2 u2 - s3 u3| - d23 (unit rays: the law of cosines)
-            f = np.sqrt(np.maximum(s2 * s2 + s3 * s3 - 2.0 * s2 * s3 * c23, 0.0)) - d23[:, None]
+            ds = s2 - s3
+            f = np.sqrt(np.maximum(ds * ds + 2.0 * s2 * s3 * q23, 0.0)) - d23[:, None]
             ok = valid & (s2 > 0) & (s3 > 0)
             cross = ok[:, :-1] & ok[:, 1:] & (np.sign(f[:, :-1]) != np.sign(f[:, 1:]))
             fi, gi = np.nonzero(cross)

@@ -1056,7 +1056,8 @@ static void station_ray(const lm_model_t *md, int64_t st, double az, double el, 
 }
 
 int lm_p3p_starts(const lm_model_t *md, int64_t n, const double *angles, int64_t n_grid,
-                  const double *grid, double collinear_rtol, int64_t capacity, int64_t *n_out,
+                  const double *grid, double collinear_rtol, double disc_rtol,
+                  int64_t capacity, int64_t *n_out,
                   int64_t *owner, double *p, double *R)
 {
     if (!model_ok(md) || n < 0 || md->n_col % 2 != 0 || n_grid < 2 || !grid || capacity < 0
@@ -1101,7 +1102,10 @@ int lm_p3p_starts(const lm_model_t *md, int64_t n, const double *angles, int64_t
         const double d12 = dist3(b, b + 3), d13 = dist3(b, b + 6), d23 = dist3(b + 3, b + 6);
         const double c12 = u[0][0] * u[1][0] + u[0][1] * u[1][1] + u[0][2] * u[1][2];
         const double c13 = u[0][0] * u[2][0] + u[0][1] * u[2][1] + u[0][2] * u[2][2];
-        const double c23 = u[1][0] * u[2][0] + u[1][1] * u[2][1] + u[1][2] * u[2][2];
+        /* 1 - cos(u2, u3) as |u2 - u3|^2 / 2 (1 - u2.u3 would cancel the digits the
+         * near-tangent roots depend on) */
+        const double e0 = u[1][0] - u[2][0], e1 = u[1][1] - u[2][1], e2 = u[1][2] - u[2][2];
+        const double q23 = 0.5 * (e0 * e0 + e1 * e1 + e2 * e2);
         const double sin12 = sqrt(max_nan(1.0 - c12 * c12, 1e-30));
         const double sin13 = sqrt(max_nan(1.0 - c13 * c13, 1e-30));
         const double s_max = min_nan(min_nan(d12 / sin12, d13 / sin13), 100.0);
@@ -1111,9 +1115,11 @@ int lm_p3p_starts(const lm_model_t *md, int64_t n, const double *angles, int64_t
             s1[g] = s_max * grid[g];
             const double e2 = s1[g] * sin12, e3 = s1[g] * sin13;
             const double disc2 = d12 * d12 - e2 * e2, disc3 = d13 * d13 - e3 * e3;
-            r2[g] = sqrt(max_nan(disc2, 0.0));
-            r3[g] = sqrt(max_nan(disc3, 0.0));
-            valid[g] = (uint8_t)(disc2 >= 0.0 && disc3 >= 0.0);
+            /* within rounding of 0 (the last sample, by construction): 0, real */
+            const double tol2 = disc_rtol * (d12 * d12), tol3 = disc_rtol * (d13 * d13);
+            r2[g] = disc2 > tol2 ? sqrt(disc2) : 0.0;
+            r3[g] = disc3 > tol3 ? sqrt(disc3) : 0.0;
+            valid[g] = (uint8_t)(disc2 >= -tol2 && disc3 >= -tol3);
         }
         const double *t = md->centre + 3 * (2 * st);
         for (int br = 0; br < 4; br++) {      /* (+, +), (+, -), (-, +), (-, -) as numpy */
@@ -1123,8 +1129,8 @@ int lm_p3p_starts(const lm_model_t *md, int64_t n, const double *angles, int64_t
             for (int64_t g = 0; g < G; g++) {
                 const double s2 = s1[g] * c12 + sg2 * r2[g], s3 = s1[g] * c13 + sg3 * r3[g];
                 /* |s2 u2 - s3 u3| - d23 (unit rays: the law of cosines) */
-                const double fg = sqrt(max_nan(s2 * s2 + s3 * s3 - 2.0 * s2 * s3 * c23, 0.0))
-                    - d23;
+                const double ds = s2 - s3;
+                const double fg = sqrt(max_nan(ds * ds + 2.0 * s2 * s3 * q23, 0.0)) - d23;
                 const int ok = valid[g] && s2 > 0.0 && s3 > 0.0;
                 if (okp && ok && sign_differs(fp, fg)) {
                     if (m < capacity) {  /* the root by linear interpolation, then the fit */

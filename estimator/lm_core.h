@@ -126,12 +126,13 @@ int lm_triangulation_starts(const lm_model_t *model, int64_t n, const double *an
  * largest body triangle (none if fewer than 3, or collinear within collinear_rtol), their
  * ideal-model rays, the first one's depth scanned over s_max grid[g] (grid (n_grid,) in
  * (0, 1], ascending) for sign changes of the third distance's error on each of the 4 branches
- * of the other two depths, each root by linear interpolation and its rigid fit.  Writes the
+ * of the other two depths (a discriminant within disc_rtol d^2 of 0 is 0), each root by linear interpolation and its rigid fit.  Writes the
  * first `capacity` solutions in numpy's order (measurement, then branch, then depth): owner
  * (capacity,), p (capacity, 3), R (capacity, 3, 3); *n_out the number found (more than
  * capacity: call again with that capacity). */
 int lm_p3p_starts(const lm_model_t *model, int64_t n, const double *angles, int64_t n_grid,
-                  const double *grid, double collinear_rtol, int64_t capacity, int64_t *n_out,
+                  const double *grid, double collinear_rtol, double disc_rtol,
+                  int64_t capacity, int64_t *n_out,
                   int64_t *owner, double *p, double *R);
 
 #endif

@@ -91,8 +91,8 @@ def load():
         "lm_angle_shifts": [ct.POINTER(_Model), i64, vp, vp, vp, vp, i64, vp, vp, vp, vp, vp],
         "lm_triangulation_starts": [ct.POINTER(_Model), i64, vp, ct.c_int, ct.c_double,
                                     ct.c_double, vp, vp, vp],
-        "lm_p3p_starts": [ct.POINTER(_Model), i64, vp, i64, vp, ct.c_double, i64, vp, vp, vp,
-                          vp],
+        "lm_p3p_starts": [ct.POINTER(_Model), i64, vp, i64, vp, ct.c_double, ct.c_double, i64,
+                          vp, vp, vp, vp],
         "lm_consistency_batch": [ct.POINTER(_Model), ct.POINTER(_Errors), i64, vp, vp, vp, vp,
                                  vp, vp, vp],
     }
@@ -244,22 +244,25 @@ def triangulation_starts(model, angles, rank_rtol, collinear_rtol):
     return ok.view(bool), p, R
 
 
-def p3p_starts(model, angles, grid, collinear_rtol):
+def p3p_starts(model, angles, grid, collinear_rtol, disc_rtol, capacity=None):
     """initial.p3p_starts for (N, P, S, 2) angles (NaN: missing) with the depth samples grid
     (G,) of each ray's range: (owner (M,), position (M, 3), rotation (M, 3, 3)), owner
-    ascending, each measurement's solutions in numpy's order."""
+    ascending, each measurement's solutions in numpy's order.  capacity: the solutions the
+    first call has room for (default 4 N + 16); more found, the call is repeated with room
+    for all."""
     lib = load()
     n = len(angles)
     a = _f64(angles, (n, model.n_pd * 2 * model.n_st))
     g = _f64(grid).ravel()
-    cap = 4 * n + 16                      # at most 4 solutions are usual; more: called again
+    cap = 4 * n + 16 if capacity is None else int(capacity)
     count = np.zeros(1, np.int64)
     while True:
         owner = np.empty(cap, np.int64)
         p = np.empty((cap, 3))
         R = np.empty((cap, 3, 3))
         _check(lib.lm_p3p_starts(model_args(model), n, a.ctypes.data, len(g), g.ctypes.data,
-                                 float(collinear_rtol), cap, count.ctypes.data,
+                                 float(collinear_rtol), float(disc_rtol), cap,
+                                 count.ctypes.data,
                                  owner.ctypes.data, p.ctypes.data, R.ctypes.data),
                "lm_p3p_starts")
         m = int(count[0])
