@@ -181,3 +181,17 @@ def test_real_headset_estimates_equal_with_the_numpy_p3p(monkeypatch, tmp_path):
     rig, stations, groups, _, _ = headset(tmp_path, REAL.parent)
     # measured: 3.1e-9 m on one pose (the solver's tolerance), 0 on most
     _same_estimates(monkeypatch, groups, rig, stations, None, tol=1e-8)
+
+
+def test_angles_not_finite_or_at_the_ray_limit():
+    """An infinite or huge angle, or an azimuth of 90 degrees (the ray (1, tan, tan) at
+    infinity): the same in both paths (no solution from the measurement that uses it)."""
+    model = MeasurementModel(_node("board"), _stations())
+    a, _, _ = _angles(model, np.random.default_rng(2), n=20, missing=0.0)
+    a[0, 0, 0, 0] = np.inf
+    a[1, 2, 1, 1] = -np.inf
+    a[2, 1, 0, 0] = 1e300
+    a[3, :, 0, 0] = np.pi / 2
+    with np.errstate(all="ignore"):
+        owner, _, _ = _compare(model, a)
+    assert 0 not in owner and 3 not in owner and len(np.unique(owner)) > 10
