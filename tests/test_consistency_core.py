@@ -7,7 +7,6 @@ to end through estimate_nodes on a simulated gait and the real headset (same sta
 pose, covariances within 1e-8 relative: numpy's rounding at condition 1e8)."""
 import dataclasses
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -22,15 +21,13 @@ from estimator.consistency import (DeclaredErrors, consistency, consistency_nump
                                    rotation_sd_deg)
 from estimator.rotations import exp_so3  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
-from estimator.nodes import estimate_nodes, stations_with_ootx  # noqa: E402
-from lighthouse import config  # noqa: E402
+from estimator.nodes import estimate_nodes  # noqa: E402
 from lighthouse.config import Node, Photodiode, Station  # noqa: E402
 from lighthouse.geometry import Calibration, StationPose, look_at_rotation  # noqa: E402
 
 lm_core.load()      # built by `pip install -e .`: a missing library is a broken install
 
 REAL = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
-GAIT = ROOT / "scenes" / "humanoid_2stations.toml"
 EPS = np.finfo(float).eps
 
 
@@ -248,16 +245,9 @@ def _same_estimates(monkeypatch, groups, rig, stations, noise):
     return rel
 
 
-def test_gait_estimates_equal_with_the_numpy_consistency(monkeypatch):
-    from experiments.common import capture_and_decode
-    from experiments.multinode import with_motion
-    from lighthouse.pipeline import group_measurements
-    scene = with_motion(config.load_scene(GAIT), GAIT.parent / "motions" / "gait_in_place.toml")
-    with tempfile.TemporaryDirectory() as d:
-        cap, dec, _, _, _ = capture_and_decode(scene, 2.0, 0, d, "gait")
-    stations, _ = stations_with_ootx(cap.stations, dec.ootx)
-    groups = group_measurements(dec.angles, cap.rig, stations)
-    _same_estimates(monkeypatch, groups, cap.rig, stations, scene.noise.sweep_angle_sigma_rad)
+def test_gait_estimates_equal_with_the_numpy_consistency(monkeypatch, gait_2s):
+    groups, rig, stations, noise = gait_2s
+    _same_estimates(monkeypatch, groups, rig, stations, noise)
 
 
 @pytest.mark.skipif(not REAL.exists(), reason="real capture not available")

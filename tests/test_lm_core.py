@@ -5,7 +5,6 @@ with each prior term active, on one-station fits, on a 32-photodiode node seen b
 near the rotor axes, and end to end on a simulated gait and the real headset (same status on
 every pose, positions within 1e-8 m).  A missing library falls back to numpy with a warning."""
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +18,8 @@ from estimator.bench import jig_truth  # noqa: E402
 from estimator.lm import BatchObjective, solve_lm_batch  # noqa: E402
 from estimator.rotations import exp_so3  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
-from estimator.nodes import estimate_nodes, stations_with_ootx  # noqa: E402
+from estimator.nodes import estimate_nodes  # noqa: E402
 from estimator.prior import Prior  # noqa: E402
-from lighthouse import config  # noqa: E402
 from lighthouse.config import Node, Photodiode, Station  # noqa: E402
 from lighthouse.geometry import (Calibration, StationPose, euler_to_rotation,  # noqa: E402
                                  look_at_rotation)
@@ -30,7 +28,6 @@ from lighthouse.geometry import (Calibration, StationPose, euler_to_rotation,  #
 lm_core.load()
 
 REAL = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
-GAIT = ROOT / "scenes" / "humanoid_2stations.toml"
 
 
 def _problem(model, poses, rng, n=120, tilt_deg=0.0, missing=0.1):
@@ -194,16 +191,9 @@ def _same_poses(groups, rig, stations, noise):
     return c
 
 
-def test_gait_estimates_equal_the_numpy_reference():
-    from experiments.common import capture_and_decode
-    from experiments.multinode import with_motion
-    from lighthouse.pipeline import group_measurements
-    scene = with_motion(config.load_scene(GAIT), GAIT.parent / "motions" / "gait_in_place.toml")
-    with tempfile.TemporaryDirectory() as d:
-        cap, dec, _, _, _ = capture_and_decode(scene, 2.0, 0, d, "gait")
-    stations, _ = stations_with_ootx(cap.stations, dec.ootx)
-    groups = group_measurements(dec.angles, cap.rig, stations)
-    _same_poses(groups, cap.rig, stations, scene.noise.sweep_angle_sigma_rad)
+def test_gait_estimates_equal_the_numpy_reference(gait_2s):
+    groups, rig, stations, noise = gait_2s
+    _same_poses(groups, rig, stations, noise)
 
 
 @pytest.mark.skipif(not REAL.exists(), reason="real capture not available")

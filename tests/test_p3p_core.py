@@ -7,7 +7,6 @@ calibration, angles and stations missing; no solution in either with fewer than 
 photodiodes or collinear ones; and end to end through estimate_nodes on a two-station gait
 and the real headset (every cycle one station's P3P)."""
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,13 +19,12 @@ from estimator import batch, initial, lm, lm_core  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
 from estimator.initial import p3p_starts, p3p_starts_numpy  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
-from estimator.nodes import estimate_nodes, stations_with_ootx  # noqa: E402
+from estimator.nodes import estimate_nodes  # noqa: E402
 from estimator.rotations import exp_so3  # noqa: E402
 from lighthouse import config  # noqa: E402
 from lighthouse.config import Node, Photodiode  # noqa: E402
 
 lm_core.load()      # built by `pip install -e .`: a missing library is a broken install
-GAIT = ROOT / "scenes" / "humanoid_2stations.toml"
 REAL = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 
 
@@ -163,16 +161,9 @@ def _same_estimates(monkeypatch, groups, rig, stations, noise, tol=1e-9):
     assert np.abs(c.position[sure] - ref.position[sure]).max() < tol
 
 
-def test_gait_estimates_equal_with_the_numpy_p3p(monkeypatch):
-    from experiments.common import capture_and_decode
-    from experiments.multinode import with_motion
-    from lighthouse.pipeline import group_measurements
-    scene = with_motion(config.load_scene(GAIT), GAIT.parent / "motions" / "gait_in_place.toml")
-    with tempfile.TemporaryDirectory() as d:
-        cap, dec, _, _, _ = capture_and_decode(scene, 2.0, 0, d, "gait")
-    stations, _ = stations_with_ootx(cap.stations, dec.ootx)
-    groups = group_measurements(dec.angles, cap.rig, stations)
-    _same_estimates(monkeypatch, groups, cap.rig, stations, scene.noise.sweep_angle_sigma_rad)
+def test_gait_estimates_equal_with_the_numpy_p3p(monkeypatch, gait_2s):
+    groups, rig, stations, noise = gait_2s
+    _same_estimates(monkeypatch, groups, rig, stations, noise)
 
 
 @pytest.mark.skipif(not REAL.exists(), reason="real capture not available")
