@@ -73,12 +73,17 @@ def _prior_nll(prior: Prior, p, R) -> np.ndarray:
     return 0.5 * (rp * rp).sum(axis=1)
 
 
-def _distinct_matrix(p, R) -> np.ndarray:
-    """(k, k) True where minima i and j are distinct (api._distinct)."""
-    dp = np.linalg.norm(p[:, None] - p[None], axis=2)
-    tr = np.einsum("aij,bij->ab", R, R)                              # trace(R_a R_b^T)
+def _distinct(pa, Ra, pb, Rb) -> np.ndarray:
+    """True where poses a and b (broadcast) are distinct minima (api._distinct)."""
+    dp = np.linalg.norm(pa - pb, axis=-1)
+    tr = np.einsum("...ij,...ij->...", Ra, Rb)                       # trace(R_a R_b^T)
     ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
     return (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)
+
+
+def _distinct_matrix(p, R) -> np.ndarray:
+    """(k, k) True where minima i and j are distinct."""
+    return _distinct(p[:, None], R[:, None], p[None], R[None])
 
 
 def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, prior: Prior,
@@ -120,10 +125,7 @@ def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, pri
     pf = c - (Rf @ c_body[..., None])[..., 0]
     pm, rm, _, _, cv, rms_m = _solve(model, angles[one], pf, Rf, sigma, Prior.none(),
                                      EXPLORE_MAX_ITER)
-    dp = np.linalg.norm(pm - p[one], axis=1)
-    tr = np.einsum("nij,nij->n", rm, R[one])
-    dang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-    distinct = (dp > DISTINCT_POSITION_M) | (dang > DISTINCT_ANGLE_RAD)
+    distinct = _distinct(pm, rm, p[one], R[one])
     fits = rms_m ** 2 - np.asarray(rms, float)[one] ** 2 < AMBIGUITY_RMS_RAD ** 2
     out[one] = ok & cv & distinct & fits & plausible_batch(model, angles[one], pm, rm) & \
         (_prior_nll(prior, pm, rm) < AMBIGUITY_NATS)

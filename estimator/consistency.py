@@ -101,9 +101,8 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
     in C (estimator/lm_core.c, one pass per fit) unless the backend (default
     lm.BATCH_BACKEND) is "numpy" or the kernel is not built; numpy is the reference it is
     tested equal to (tests/test_consistency_core.py)."""
-    backend = backend or lm.BATCH_BACKEND
     rot_sd = None
-    if backend == "compiled" and lm.compiled_available():
+    if lm.runs_compiled(backend):
         from . import lm_core
         out = lm_core.consistency_batch(model, errors, position, rotation, mask, prior_hessian,
                                         rotation_sd=with_rotation_sd)

@@ -206,8 +206,7 @@ def triangulation_starts(model: MeasurementModel, angles: np.ndarray, backend: s
     "numpy", triangulation_starts_numpy, the reference it is tested equal to
     (tests/test_triangulation_core.py)."""
     from . import lm
-    backend = backend or lm.BATCH_BACKEND
-    if backend == "compiled" and lm.compiled_available() and len(angles):
+    if lm.runs_compiled(backend) and len(angles):
         from . import lm_core
         return lm_core.triangulation_starts(model, angles, PLANE_RANK_RTOL, COLLINEAR_RTOL)
     return triangulation_starts_numpy(model, angles)
@@ -287,8 +286,7 @@ def p3p_starts(model: MeasurementModel, angles: np.ndarray, backend: str | None 
     lm.BATCH_BACKEND) is "numpy", p3p_starts_numpy, the reference it is tested equal to
     (tests/test_p3p_core.py)."""
     from . import lm
-    backend = backend or lm.BATCH_BACKEND
-    if backend == "compiled" and lm.compiled_available() and len(angles):
+    if lm.runs_compiled(backend) and len(angles):
         from . import lm_core
         return lm_core.p3p_starts(model, angles, _p3p_grid(), COLLINEAR_RTOL, P3P_DISC_RTOL)
     return p3p_starts_numpy(model, angles)

@@ -73,8 +73,7 @@ def angle_shifts(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.ndarray
     lm_angle_shifts: one call for every angle) unless the backend (default lm.BATCH_BACKEND) is
     "numpy", angle_shifts_numpy, the reference it is tested equal to
     (tests/test_intracycle.py)."""
-    backend = backend or lm.BATCH_BACKEND
-    if backend != "compiled" or not lm.compiled_available():
+    if not lm.runs_compiled(backend):
         return angle_shifts_numpy(model, angle_t, t_ref, p, R, v, w)
     present = ~np.isnan(angle_t)
     c, i_pd, i_st, i_rot = np.nonzero(present)

@@ -115,8 +115,7 @@ def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | 
     """model.predict_with_jacobian for N poses ((N, 3), (N, 3, 3)), compiled unless the
     backend (default BATCH_BACKEND) is "numpy"; the compiled one evaluates only the angles
     present (mask (N, P, S, 2) or (N, P S 2)) and leaves 0 elsewhere."""
-    backend = backend or BATCH_BACKEND
-    if backend == "compiled" and compiled_available() and len(position):
+    if runs_compiled(backend) and len(position):
         return _KERNEL.predict_with_jacobian_batch(model, position, rotation, mask)
     return model.predict_with_jacobian(position, rotation)
 
@@ -124,11 +123,16 @@ def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | 
 def predict_rows(model, position, rotation, i_pd, i_st, i_rot, backend: str | None = None):
     """One angle per pose: model.predict(position[m], rotation[m])[i_pd[m], i_st[m], i_rot[m]]
     for M poses (M,), compiled unless the backend (default BATCH_BACKEND) is "numpy"."""
-    backend = backend or BATCH_BACKEND
-    if backend == "compiled" and compiled_available() and len(position):
+    if runs_compiled(backend) and len(position):
         return _KERNEL.predict_rows(model, position, rotation, i_pd,
                                     2 * np.asarray(i_st, np.int64) + np.asarray(i_rot, np.int64))
     return model.predict(position, rotation)[np.arange(len(position)), i_pd, i_st, i_rot]
+
+
+def runs_compiled(backend: str | None = None) -> bool:
+    """Whether a kernel call with this backend (default BATCH_BACKEND) runs in C: "compiled"
+    asked for and the library built; else it runs the numpy reference."""
+    return (backend or BATCH_BACKEND) == "compiled" and compiled_available()
 
 
 def compiled_available() -> bool:
@@ -156,9 +160,7 @@ def choose_backend() -> str:
     """The backend the estimator runs: BATCH_BACKEND, "numpy" where the C kernel is not
     built.  The C kernel loads in ~1 ms and is faster than numpy at every job size
     (lhtwin bench estimate), so no job is too small for it."""
-    if BATCH_BACKEND == "compiled" and not compiled_available():
-        return "numpy"
-    return BATCH_BACKEND
+    return "compiled" if runs_compiled() else "numpy"
 
 
 @contextmanager
@@ -186,8 +188,7 @@ def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndar
     cost (N,), iterations (N,), converged (N,)), and the data rms residual (N,) with_rms.
     backend: "compiled" (default BATCH_BACKEND) or "numpy", the reference it is tested equal
     to (tests/test_lm_core.py)."""
-    backend = backend or BATCH_BACKEND
-    if backend == "compiled" and compiled_available():
+    if runs_compiled(backend):
         n = len(position)
         if n == 0:
             e = np.zeros(0)
