@@ -182,6 +182,27 @@ def scaled_singular_values(model: MeasurementModel, obj: Objective, p, R) -> np.
     return np.linalg.svd(j, compute_uv=False)
 
 
+# Singular values from the normal matrix are good to ~sqrt(eps) of the largest: a ratio below
+# this is recomputed from the Jacobian itself (100x the rank test's threshold, far above it).
+RANK_EXACT_BELOW = 1e-4
+
+
+def scaled_singular_values_batch(model: MeasurementModel, H: np.ndarray, sigma: float,
+                                 exact=None) -> np.ndarray:
+    """scaled_singular_values for N poses from their whitened data normal matrices H (N, 6, 6)
+    (lm.data_normal_batch at likelihood width sigma): the square roots of the eigenvalues of
+    D J^T J D (D: position columns times model.array_scale_m), descending.  Where the smallest
+    is within RANK_EXACT_BELOW of the largest, exact(idx) -> (k, 6) gives them from the
+    Jacobian (the rank test's ratio then to rounding, not to sqrt(eps))."""
+    d = np.r_[np.full(3, model.array_scale_m), np.ones(3)] * sigma
+    lam = np.linalg.eigvalsh(H * d[:, None] * d[None, :])
+    sv = np.sqrt(np.clip(lam[:, ::-1], 0.0, None))
+    near = np.flatnonzero(~(sv[:, -1] > RANK_EXACT_BELOW * sv[:, 0]))
+    if near.size and exact is not None:
+        sv[near] = exact(near)
+    return sv
+
+
 def _fill(est: PoseEstimate, obj: Objective, res, model: MeasurementModel):
     est.position = np.asarray(res.position, float)
     est.quat_wxyz = matrix_to_quat(res.rotation)

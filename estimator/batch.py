@@ -23,11 +23,11 @@ import numpy as np
 from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, EXPLORE_MAX_ITER, IMPLAUSIBLE, MAX_RANGE_M,
                   PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, ambiguity_status, prior_status,
-                  rank_status, rig_degeneracy)
+                  rank_status, rig_degeneracy, scaled_singular_values_batch)
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
                           rotation_sd_deg, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
-from .lm import BatchObjective, solve_lm_batch
+from .lm import BatchObjective, data_normal_batch, predict_with_jacobian_batch, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
@@ -53,8 +53,18 @@ def _solve(model, angles, p0, r0, sigma, prior, max_iter=None):
     return solve_lm_batch(bobj, p0, r0, with_rms=True, **kw)
 
 
-def plausible_batch(model: MeasurementModel, angles, p, R) -> np.ndarray:
-    """api.plausible for N poses at once."""
+def plausible_batch(model: MeasurementModel, angles, p, R, backend: str | None = None):
+    """api.plausible for N poses at once: (N,) bool.  Compiled (estimator/lm_core.c
+    lm_plausible_batch) unless the backend (default lm.BATCH_BACKEND) is "numpy",
+    plausible_batch_numpy, the reference it is tested equal to (tests/test_lm_core.py)."""
+    from . import lm, lm_core
+    if lm.runs_compiled(backend) and len(p):
+        return lm_core.plausible_batch(model, p, R, (~np.isnan(angles)).any(axis=3), MAX_RANGE_M)
+    return plausible_batch_numpy(model, angles, p, R)
+
+
+def plausible_batch_numpy(model: MeasurementModel, angles, p, R) -> np.ndarray:
+    """plausible_batch in numpy."""
     pw = model.world_points(p, R)                                   # (N, P, 3)
     ps = model.station_points(pw)                                   # (N, P, S, 3)
     seen = (~np.isnan(angles)).any(axis=3)                          # (N, P, S)
@@ -81,9 +91,25 @@ def _distinct(pa, Ra, pb, Rb) -> np.ndarray:
     return (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)
 
 
-def _distinct_matrix(p, R) -> np.ndarray:
-    """(k, k) True where minima i and j are distinct."""
-    return _distinct(p[:, None], R[:, None], p[None], R[None])
+def _ranked_minima(owner, bounds, cost, p, R):
+    """Each measurement's exploration results by cost (ties in start order), and which of
+    them are distinct minima: ([indices (k,)], [(k, k) bool]) per measurement, owner sorted
+    and bounds its searchsorted bounds.  Measurements with the same number of starts are
+    compared in one broadcast."""
+    count = np.diff(bounds)
+    order = np.lexsort((cost, owner))                     # by owner, then cost (stable)
+    ranked = np.split(order, bounds[1:-1])
+    dists = [None] * len(count)
+    for k in np.unique(count):
+        who = np.flatnonzero(count == k)
+        if k == 0:
+            continue
+        ix = np.stack([ranked[i] for i in who])           # (m, k)
+        pk, rk = p[ix], R[ix]
+        d = _distinct(pk[:, :, None], rk[:, :, None], pk[:, None], rk[:, None])
+        for j, i in enumerate(who):
+            dists[i] = d[j]
+    return ranked, dists
 
 
 def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, prior: Prior,
@@ -154,10 +180,9 @@ def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sig
     pnll = _prior_nll(prior, p, R)
     out = []
     bounds = np.searchsorted(owner, np.arange(len(starts) + 1))
+    ranked, dists = _ranked_minima(owner, bounds, cost, p, R)
     for i in range(len(starts)):
-        sl = np.arange(bounds[i], bounds[i + 1])
-        order = sl[np.argsort(cost[sl], kind="stable")]
-        dist = _distinct_matrix(p[order], R[order])
+        order, dist = ranked[i], dists[i]
         keep = []
         for a in range(len(order)):
             if all(dist[a, b] for b in keep):
@@ -311,20 +336,23 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
 
     # 4. rank, consistency, covariance
     sel = np.flatnonzero(have)
+    ps, rs = P[sel], Rm[sel]
     bobj = BatchObjective(model, angles[sel], sigma, prior)
-    r, jac = bobj.residuals_and_jacobian(P[sel], Rm[sel])
-    m_data = bobj.mask.shape[1]
-    rd = r[:, :m_data] * sigma
-    rms = np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
-    cost = 0.5 * (r * r).sum(axis=1)
-    jd = jac[:, :m_data] * (-sigma)
-    jd[..., :3] *= model.array_scale_m
-    sv = np.linalg.svd(jd, compute_uv=False)
-    jp = jac[:, m_data:]
+    cost, rms, H = data_normal_batch(bobj, ps, rs)
+    rp, jp = prior.residuals_batch(ps, rs)
+    pnll = 0.5 * (rp * rp).sum(axis=1)
+    cost = cost + pnll
     hp = jp.transpose(0, 2, 1) @ jp                                  # whitened prior
-    expected, cons, cov = consistency(model, errors, P[sel], Rm[sel], present[sel], rms,
+
+    def exact(k):                              # the scaled data Jacobian itself (api)
+        _, j = predict_with_jacobian_batch(model, ps[k], rs[k], bobj.mask[k])
+        j = j.reshape(len(k), -1, 6) * bobj.mask[k][..., None]
+        j[..., :3] *= model.array_scale_m
+        return np.linalg.svd(j, compute_uv=False)
+
+    sv = scaled_singular_values_batch(model, H, sigma, exact)
+    expected, cons, cov = consistency(model, errors, ps, rs, present[sel], rms,
                                       prior_hessian=hp if jp.shape[1] else None)
-    pnll = _prior_nll(prior, P[sel], Rm[sel])
     # an inconsistent fit that the data alone would fit well: the prior rejected the pose
     blamed = np.zeros(len(sel), bool)
     ask = np.flatnonzero(~cons) if prior.active else np.zeros(0, int)
@@ -339,12 +367,14 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     quats = matrix_to_quat(Rm[sel])
     eulers = matrix_to_euler(Rm[sel])
     rot_sd = rotation_sd_deg(cov)
-    rep = np.linalg.pinv(jac.transpose(0, 2, 1) @ jac) if laplace else cov
+    rep = np.linalg.pinv(H + hp) if laplace else cov
     ecov = to_euler_covariance(rep, Rm[sel]) if covariance else None
     out: list[PoseEstimate | None] = [None] * n
+    rank_bad = ~(sv[:, -1] > RANK_RTOL * sv[:, 0])     # rank_status's test, all at once
+    unsure = ~(rot_sd <= MAX_ROTATION_SD_DEG)           # uncertain_status's
     for k, i in enumerate(sel):
         st = status[i]
-        if st == "ok" or st.startswith("ambiguous"):      # as api.estimate
+        if rank_bad[k] and (st == "ok" or st.startswith("ambiguous")):   # as api.estimate
             st = rank_status(sv[k], int(n_angles[i])) or st
         if st == "ok" and checks and not cons[k]:
             st = (prior_status(prior, Rm[i]) if pnll[k] > PRIOR_ACTIVE_NATS or blamed[k] else
@@ -353,20 +383,16 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             st = IMPLAUSIBLE
         if st == "ok" and not conv[i]:
             st = "not converged"
-        if st == "ok" and checks:
+        if st == "ok" and checks and unsure[k]:
             st = uncertain_status(rot_sd[k]) or st
-        e = PoseEstimate(node, int(cycles[i]), float(times[i]), st, n_angles=int(n_angles[i]),
-                         solver="lm", note=notes[i] or "batched")
-        e.position, e.quat_wxyz, e.euler = P[i].copy(), quats[k], eulers[k]
-        e.nll = float(cost[k])
-        e.iterations, e.fevals = int(iters[i]), int(iters[i]) + 1
-        e.rms_residual_rad = float(rms[k])
-        e.expected_rms_rad = float(expected[k])
-        e.singular_values = sv[k]
-        e.alternatives = alts[i]
-        if covariance:
-            e.covariance, e.euler_covariance = rep[k], ecov[k]
-        out[i] = e
+        # every field given: the dataclass's default factories cost more than the rest here
+        out[i] = PoseEstimate(
+            node, int(cycles[i]), float(times[i]), st, P[i].copy(), quats[k], eulers[k],
+            nll=float(cost[k]), n_angles=int(n_angles[i]), iterations=int(iters[i]),
+            fevals=int(iters[i]) + 1, covariance=rep[k] if covariance else None,
+            euler_covariance=ecov[k] if covariance else None, solver="lm",
+            note=notes[i] or "batched", rms_residual_rad=float(rms[k]),
+            expected_rms_rad=float(expected[k]), singular_values=sv[k], alternatives=alts[i])
     for i in range(n):
         if out[i] is None:
             out[i] = PoseEstimate(node, int(cycles[i]), float(times[i]), status[i],

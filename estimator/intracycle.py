@@ -25,7 +25,7 @@ import numpy as np
 from .consistency import DeclaredErrors, consistency, inconsistent_status
 from .batch import plausible_batch
 from . import lm, lm_core
-from .lm import BatchObjective, predict_rows, solve_lm_batch
+from .lm import BatchObjective, data_normal_batch, predict_rows, solve_lm_batch
 from .measurement import PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
@@ -104,12 +104,6 @@ def angle_shifts_numpy(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.n
     return delta
 
 
-def _rms(bobj: BatchObjective, p, R) -> np.ndarray:
-    r, _ = bobj.residuals_and_jacobian(p, R)
-    rd = r[:, :bobj.mask.shape[1]] * bobj.sigma
-    return np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
-
-
 def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndarray,
                    t_ref: np.ndarray, estimates: list[PoseEstimate], sigma: float,
                    prior: Prior | None, errors: DeclaredErrors | None = None) -> list[PoseEstimate]:
@@ -154,8 +148,8 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         delta = angle_shifts(model, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
         corrected = angles[sel] - delta
         bobj = BatchObjective(model, corrected, sigma, prior)
-        pb, rb, _, _, conv = solve_lm_batch(bobj, p[sel], R[sel])
-        better = conv & (_rms(bobj, pb, rb) < rms0[sel])
+        pb, rb, _, _, conv, rms_b = solve_lm_batch(bobj, p[sel], R[sel], with_rms=True)
+        better = conv & (rms_b < rms0[sel])
         keep = sel[better]
         p[keep], R[keep], vu[keep], wu[keep] = pb[better], rb[better], v[keep], w[keep]
         done[keep] = True
@@ -169,9 +163,9 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         return out
     delta = angle_shifts(model, angle_t[idx], t_ref[idx], p[idx], R[idx], v[idx], w[idx])
     bobj = BatchObjective(model, angles[idx] - delta, sigma, prior)
-    r, _ = bobj.residuals_and_jacobian(p[idx], R[idx])
-    cost = 0.5 * np.einsum("nr,nr->n", r, r)
-    rms = _rms(bobj, p[idx], R[idx])
+    cost, rms, _ = data_normal_batch(bobj, p[idx], R[idx])
+    rp, _ = bobj.prior.residuals_batch(p[idx], R[idx])
+    cost = cost + 0.5 * (rp * rp).sum(axis=1)
     quats = matrix_to_quat(R[idx])
     status = [estimates[i].status for i in idx]
     if errors is not None:

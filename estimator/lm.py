@@ -120,6 +120,23 @@ def predict_with_jacobian_batch(model, position, rotation, mask, backend: str | 
     return model.predict_with_jacobian(position, rotation)
 
 
+def data_normal_batch(bobj: BatchObjective, position, rotation, backend: str | None = None):
+    """The data rows of bobj's posterior at N poses, the prior left out: (cost (N,) 0.5 |r|^2
+    of the whitened rows, rms (N,) their residual in rad, H (N, 6, 6) = J^T J of the whitened
+    rows).  What the final checks read, without the (N, M, 6) Jacobian: compiled
+    (lm_data_normal_batch) unless the backend (default BATCH_BACKEND) is "numpy", which takes
+    the data rows of residuals_and_jacobian, the reference (tests/test_lm_core.py)."""
+    if runs_compiled(backend) and len(position):
+        return _KERNEL.data_normal_batch(bobj.model, bobj.m, bobj.w, position, rotation)
+    n = len(position)
+    c, j = predict_with_jacobian_batch(bobj.model, position, rotation, bobj.mask, backend="numpy")
+    r = np.where(bobj.mask, wrap_angle(bobj.m - c.reshape(n, -1)), 0.0) * bobj.w
+    jac = j.reshape(n, -1, 6) * bobj.w[..., None]
+    e = r * bobj.sigma
+    rms = np.sqrt((e * e).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
+    return 0.5 * (r * r).sum(axis=1), rms, jac.transpose(0, 2, 1) @ jac
+
+
 def predict_rows(model, position, rotation, i_pd, i_st, i_rot, backend: str | None = None):
     """One angle per pose: model.predict(position[m], rotation[m])[i_pd[m], i_st[m], i_rot[m]]
     for M poses (M,), compiled unless the backend (default BATCH_BACKEND) is "numpy"."""

@@ -410,6 +410,77 @@ int lm_solve_batch(const lm_model_t *md, const lm_prior_t *pr, const lm_options_
     return LM_OK;
 }
 
+int lm_data_normal_batch(const lm_model_t *md, int64_t n, const double *m, const double *w,
+                         const double *p, const double *R, double *cost_out, double *rms_out,
+                         double *H_out)
+{
+    if (!model_ok(md) || n < 0)
+        return LM_EARG;
+    const int64_t K = md->n_col, M = md->n_pd * K;
+    for (int64_t s = 0; s < n; s++) {
+        const double *ms = m + s * M, *ws = w + s * M;
+        double *H = H_out + 36 * s;
+        double cost = 0.0, s2 = 0.0;
+        int64_t nr = 0;
+        memset(H, 0, 36 * sizeof *H);
+        for (int64_t j = 0; j < M; j++) {
+            if (ws[j] == 0.0)
+                continue;
+            double jr[6], x[3];
+            const double f = angle_row(md, p + 3 * s, R + 9 * s, j / K, j % K, jr, x);
+            const double e = wrap_angle(ms[j] - f), r = e * ws[j];
+            cost += 0.5 * r * r;
+            s2 += e * e;
+            nr++;
+            for (int a = 0; a < 6; a++) {
+                const double ja = jr[a] * ws[j];
+                for (int b = a; b < 6; b++)
+                    H[6 * a + b] += ja * jr[b] * ws[j];
+            }
+        }
+        for (int a = 0; a < 6; a++)
+            for (int b = 0; b < a; b++)
+                H[6 * a + b] = H[6 * b + a];
+        cost_out[s] = cost;
+        rms_out[s] = sqrt(s2 / (double)(nr > 0 ? nr : 1));
+    }
+    return LM_OK;
+}
+
+int lm_plausible_batch(const lm_model_t *md, int64_t n, const double *p, const double *R,
+                       const uint8_t *seen, const double *normals, double max_range,
+                       uint8_t *out)
+{
+    if (!model_ok(md) || n < 0)
+        return LM_EARG;
+    const int64_t P = md->n_pd, S = md->n_col / 2;
+    for (int64_t s = 0; s < n; s++) {
+        const double *Rs = R + 9 * s;
+        const uint8_t *sn = seen + s * P * S;
+        int ok = 1;
+        for (int64_t i = 0; i < P && ok; i++) {
+            double q[3], x[3], nw[3];
+            world_point(md, p + 3 * s, Rs, i, q, x);
+            const double *nb = normals + 3 * i;
+            for (int a = 0; a < 3; a++)
+                nw[a] = Rs[3 * a] * nb[0] + Rs[3 * a + 1] * nb[1] + Rs[3 * a + 2] * nb[2];
+            for (int64_t st = 0; st < S && ok; st++) {
+                if (!sn[i * S + st])
+                    continue;
+                double abc[3];
+                rotor_frame(md, x, 2 * st, abc);          /* column 2 st: the station frame */
+                const double *t = md->centre + 6 * st;
+                const double d0 = t[0] - x[0], d1 = t[1] - x[1], d2 = t[2] - x[2];
+                const double dist = sqrt(d0 * d0 + d1 * d1 + d2 * d2);
+                const double facing = nw[0] * d0 + nw[1] * d1 + nw[2] * d2;
+                ok = abc[0] > 0.0 && dist < max_range && facing > 0.0;
+            }
+        }
+        out[s] = (uint8_t)ok;
+    }
+    return LM_OK;
+}
+
 int lm_predict_with_jacobian_batch(const lm_model_t *md, int64_t n, const double *p,
                                    const double *R, const uint8_t *mask, double *C, double *J)
 {

@@ -17,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define LM_CORE_VERSION 4
+#define LM_CORE_VERSION 5
 
 /* Return codes */
 #define LM_OK 0
@@ -79,6 +79,21 @@ size_t lm_sizeof(unsigned which);
 int lm_solve_batch(const lm_model_t *model, const lm_prior_t *prior, const lm_options_t *opt,
                    int64_t n, const double *m, const double *w, double *p, double *R,
                    double *cost, int64_t *iters, uint8_t *converged, double *rms);
+
+/* The data part of the posterior at N poses (no prior), m, w as lm_solve_batch: cost (N,)
+ * 0.5 |r|^2 of the whitened data rows, rms (N,) their rms residual in units of 1/w, and
+ * H (N, 6, 6) = J^T J of those rows (the Gauss-Newton normal matrix: what the rank test and
+ * the Laplace width read). */
+int lm_data_normal_batch(const lm_model_t *model, int64_t n, const double *m, const double *w,
+                         const double *p, const double *R, double *cost, double *rms,
+                         double *H);
+
+/* estimator/batch.py plausible_batch for N poses: out[s] = 1 where every photodiode seen by
+ * a station (seen (N, P, S) nonzero) is in front of it (station-frame x > 0), nearer than
+ * max_range and facing it (its world normal R normals[i] towards the station), else 0. */
+int lm_plausible_batch(const lm_model_t *model, int64_t n, const double *p, const double *R,
+                       const uint8_t *seen, const double *normals, double max_range,
+                       uint8_t *out);
 
 /* MeasurementModel.predict_with_jacobian for N poses where mask (N, M) is nonzero:
  * C (N, M) angles and J (N, M, 6) d angle / d[position, phi_world]; 0 elsewhere. */

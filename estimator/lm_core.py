@@ -25,7 +25,7 @@ import numpy as np
 
 from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
 
-_VERSION = 4            # LM_CORE_VERSION of lm_core.h
+_VERSION = 5            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
 
@@ -86,6 +86,8 @@ def load():
     sigs = {
         "lm_solve_batch": [ct.POINTER(_Model), ct.POINTER(_Prior), ct.POINTER(_Options), i64,
                            vp, vp, vp, vp, vp, vp, vp, vp],
+        "lm_data_normal_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp, vp, vp],
+        "lm_plausible_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, ct.c_double, vp],
         "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_angle_shifts": [ct.POINTER(_Model), i64, vp, vp, vp, vp, i64, vp, vp, vp, vp, vp],
@@ -169,6 +171,35 @@ def solve_batch(model, prior, m, w, p0, R0, max_iter, step_tol, lam0, pred_rtol,
                               iters.ctypes.data, conv.ctypes.data, rms.ctypes.data),
            "lm_solve_batch")
     return p, R, cost, iters, conv.view(bool), rms
+
+
+def data_normal_batch(model, m, w, position, rotation):
+    """lm.data_normal_batch at N poses: m, w (N, M) as solve_batch.  Returns (cost (N,), rms
+    (N,), H (N, 6, 6)) of the whitened data rows."""
+    lib = load()
+    n = len(position)
+    M = model.n_pd * 2 * model.n_st
+    m, w = _f64(m, (n, M)), _f64(w, (n, M))
+    p, R = _f64(position, (n, 3)), _f64(rotation, (n, 3, 3))
+    cost, rms, H = np.empty(n), np.empty(n), np.empty((n, 6, 6))
+    _check(lib.lm_data_normal_batch(model_args(model), n, m.ctypes.data, w.ctypes.data,
+                                    p.ctypes.data, R.ctypes.data, cost.ctypes.data,
+                                    rms.ctypes.data, H.ctypes.data), "lm_data_normal_batch")
+    return cost, rms, H
+
+
+def plausible_batch(model, position, rotation, seen, max_range):
+    """batch.plausible_batch for N poses: seen (N, P, S) bool.  Returns (N,) bool."""
+    lib = load()
+    n = len(position)
+    p, R = _f64(position, (n, 3)), _f64(rotation, (n, 3, 3))
+    sn = np.ascontiguousarray(seen, np.uint8).reshape(n, model.n_pd, model.n_st)
+    normals = _f64(model.node.normals, (model.n_pd, 3))
+    out = np.empty(n, np.uint8)
+    _check(lib.lm_plausible_batch(model_args(model), n, p.ctypes.data, R.ctypes.data,
+                                  sn.ctypes.data, normals.ctypes.data, float(max_range),
+                                  out.ctypes.data), "lm_plausible_batch")
+    return out.view(bool)
 
 
 def predict_with_jacobian_batch(model, position, rotation, mask):

@@ -138,6 +138,81 @@ def test_compiled_model_rows_and_jacobian_equal_the_fused_model():
     np.testing.assert_allclose(rows, cr[mask], atol=1e-13)
 
 
+def test_data_normal_matrices_equal_the_numpy_reference():
+    # 32 photodiodes x 4 stations, half the angles missing, a prior that must be left out
+    model = _big_model()
+    rng = np.random.default_rng(11)
+    poses = [("p", np.array([0.1 * k, 0.05, 1.0]),
+              euler_to_rotation(*np.radians([15.0 * k, 80.0, 0.0])).as_matrix()) for k in range(4)]
+    ang, p0, r0 = _problem(model, poses, rng, n=30, missing=0.5)
+    b = BatchObjective(model, ang, 65e-6, Prior.upright(10.0))
+    cost, rms, H = lm.data_normal_batch(b, p0, r0, backend="compiled")
+    ref = lm.data_normal_batch(b, p0, r0, backend="numpy")
+    np.testing.assert_allclose(cost, ref[0], rtol=1e-9)
+    np.testing.assert_allclose(rms, ref[1], rtol=1e-9)
+    np.testing.assert_allclose(H, ref[2], rtol=1e-9, atol=1e-9 * np.abs(ref[2]).max())
+    # the data rows of the full residuals: what the final checks read before
+    r, jac = b.residuals_and_jacobian(p0, r0)
+    md = b.mask.shape[1]
+    np.testing.assert_allclose(cost, 0.5 * (r[:, :md] ** 2).sum(axis=1), rtol=1e-9)
+    np.testing.assert_allclose(H, jac[:, :md].transpose(0, 2, 1) @ jac[:, :md], rtol=1e-9,
+                               atol=1e-9 * np.abs(H).max())
+    assert (jac.shape[1] > md) and (r[:, md:] ** 2).sum() > 0     # the prior was active
+
+
+def test_singular_values_from_normal_matrices_equal_the_svd():
+    from estimator.api import RANK_RTOL, rank_status, scaled_singular_values_batch
+    model, poses, _ = jig_truth()
+    rng = np.random.default_rng(12)
+    ang, p, R = _problem(model, poses, rng, n=40, missing=0.3)
+    # two measurements with one photodiode seen alone: rank-deficient, and one whose rank the
+    # normal matrix alone could not tell
+    ang[0, 1:] = np.nan
+    ang[1, 1:, 1] = np.nan
+    ang[1, 2:] = np.nan
+    sigma = 65e-6
+    b = BatchObjective(model, ang, sigma, Prior.none())
+    _, _, H = lm.data_normal_batch(b, p, R)
+
+    def exact(k):
+        _, j = lm.predict_with_jacobian_batch(model, p[k], R[k], b.mask[k])
+        j = j.reshape(len(k), -1, 6) * b.mask[k][..., None]
+        j[..., :3] *= model.array_scale_m
+        return np.linalg.svd(j, compute_uv=False)
+
+    sv = scaled_singular_values_batch(model, H, sigma, exact)
+    ref = exact(np.arange(len(p)))
+    assert (np.abs(sv - ref) <= 1e-6 * ref + 1e-7 * ref[:, :1]).all()
+    for k in range(len(p)):
+        assert rank_status(sv[k], 0) == rank_status(ref[k], 0)
+    assert rank_status(sv[0], 3) and sv[0, -1] <= RANK_RTOL * sv[0, 0]
+    assert not rank_status(sv[5], 30)
+
+
+def test_compiled_plausibility_equals_numpy():
+    # poses in front of and behind the stations, near and beyond range, turned so that some
+    # photodiodes face away: each rule decides some poses, and both paths decide them alike
+    from estimator.batch import MAX_RANGE_M, plausible_batch, plausible_batch_numpy
+    model = _big_model(n_pd=8, n_st=3)
+    rng = np.random.default_rng(13)
+    n = 600
+    st = rng.integers(0, model.n_st, n)                   # each pose seen by one station
+    depth = rng.uniform(-2.0, 1.5 * MAX_RANGE_M, n)
+    p = model.st_pos[st] + model.st_rot[st][:, :, 0] * depth[:, None] + rng.normal(0, 0.3, (n, 3))
+    R = exp_so3(rng.normal(0, 2.0, (n, 3)))
+    ang = np.full((n,) + model.shape, np.nan)
+    for k in range(n):
+        ang[k, rng.choice(model.n_pd, 2, replace=False), st[k], 0] = 0.1
+    p[:5] = np.nan                                       # a failed fit: never plausible
+    got = plausible_batch(model, ang, p, R, backend="compiled")
+    ref = plausible_batch_numpy(model, ang, p, R)
+    assert (got == ref).all()
+    assert 0.05 < ref.mean() < 0.95 and not ref[:5].any()
+    pw = model.world_points(p, R)
+    dist = np.linalg.norm(model.st_pos[None, None] - pw[:, :, None], axis=3)
+    assert (dist > MAX_RANGE_M).any()
+
+
 def test_rows_out_of_range_are_refused():
     model, poses, _ = jig_truth()
     p, R = poses[0][1][None], np.asarray(poses[0][2])[None]
