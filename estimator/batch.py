@@ -25,7 +25,7 @@ from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANG
                   PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, ambiguity_status, prior_status,
                   rank_status, rig_degeneracy, scaled_singular_values_batch)
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
-                          rotation_sd_deg, uncertain_status)
+                          uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
 from .lm import BatchObjective, data_normal_batch, predict_with_jacobian_batch, solve_lm_batch
 from .measurement import PoseEstimate
@@ -105,8 +105,11 @@ def _ranked_minima(owner, bounds, cost, p, R):
         if k == 0:
             continue
         ix = np.stack([ranked[i] for i in who])           # (m, k)
-        pk, rk = p[ix], R[ix]
-        d = _distinct(pk[:, :, None], rk[:, :, None], pk[:, None], rk[:, None])
+        pk, rk = p[ix], R[ix].reshape(len(who), k, 9)
+        dp = np.linalg.norm(pk[:, :, None] - pk[:, None], axis=-1)
+        tr = rk @ np.swapaxes(rk, 1, 2)                   # trace(R_a R_b^T), all pairs
+        ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
+        d = (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)   # as _distinct
         for j, i in enumerate(who):
             dists[i] = d[j]
     return ranked, dists
@@ -312,10 +315,11 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                 continue
             use, src = todo[src >= 0], src[src >= 0]
             p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
-            _, cons, cv6 = consistency(model, errors, p, R, present[use], rms)
+            _, cons, _, rot_sd = consistency(model, errors, p, R, present[use], rms,
+                                             with_rotation_sd=True)
             acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
                 (_prior_nll(prior, p, R) < AMBIGUITY_NATS) & \
-                (rotation_sd_deg(cv6) <= MAX_ROTATION_SD_DEG)
+                (rot_sd <= MAX_ROTATION_SD_DEG)
             # a one-station fit with a mirror minimum: explored, where the ambiguity is counted
             mirror = np.zeros(len(use), bool)
             mirror[acc] = mirror_ambiguous(model, angles[use[acc]], p[acc], R[acc], rms[acc],
@@ -351,8 +355,9 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         return np.linalg.svd(j, compute_uv=False)
 
     sv = scaled_singular_values_batch(model, H, sigma, exact)
-    expected, cons, cov = consistency(model, errors, ps, rs, present[sel], rms,
-                                      prior_hessian=hp if jp.shape[1] else None)
+    expected, cons, cov, rot_sd = consistency(model, errors, ps, rs, present[sel], rms,
+                                              prior_hessian=hp if jp.shape[1] else None,
+                                              with_rotation_sd=True)
     # an inconsistent fit that the data alone would fit well: the prior rejected the pose
     blamed = np.zeros(len(sel), bool)
     ask = np.flatnonzero(~cons) if prior.active else np.zeros(0, int)
@@ -366,7 +371,6 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     phys = plausible_batch(model, angles[sel], P[sel], Rm[sel])
     quats = matrix_to_quat(Rm[sel])
     eulers = matrix_to_euler(Rm[sel])
-    rot_sd = rotation_sd_deg(cov)
     rep = np.linalg.pinv(H + hp) if laplace else cov
     ecov = to_euler_covariance(rep, Rm[sel]) if covariance else None
     out: list[PoseEstimate | None] = [None] * n

@@ -12,6 +12,7 @@ unique.  Otherwise `multi_starts` lays out starts for the solver to explore.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -98,10 +99,14 @@ def triangulation_start(model: MeasurementModel, angles: np.ndarray) -> Start | 
     return Start(p, R, "triangulation", pts, n)
 
 
-def _rotation_grid() -> list[np.ndarray]:
-    """24 orientations: 6 directions of the node z axis x 4 turns about it (the cube group),
-    rotated by a fixed oblique offset so that no start sits on a symmetry of the scene."""
-    return list(exp_so3(np.array([0.3, -0.2, 0.25])) @ octahedral_group())
+@lru_cache(maxsize=1)
+def _rotation_grid() -> np.ndarray:
+    """(24, 3, 3) orientations: 6 directions of the node z axis x 4 turns about it (the cube
+    group), rotated by a fixed oblique offset so that no start sits on a symmetry of the
+    scene.  Computed once (read-only)."""
+    grid = exp_so3(np.array([0.3, -0.2, 0.25])) @ octahedral_group()
+    grid.setflags(write=False)
+    return grid
 
 
 def _centre_guess(model: MeasurementModel, angles: np.ndarray, pts: np.ndarray) -> list[np.ndarray]:
@@ -160,12 +165,10 @@ def multi_starts(model: MeasurementModel, angles: np.ndarray, p3p: bool = True) 
     n = int(ok.sum())
     if n == 2:
         return [Start(p, R, "multi-start", pts, n) for p, R in _axis_starts(model, pts, ok)]
-    centroid_body = model.pd.mean(axis=0)
-    starts = []
-    for c in _centre_guess(model, angles, pts):
-        for R in _rotation_grid():
-            starts.append(Start(c - R @ centroid_body, R, "multi-start", pts, n))
-    return starts
+    grid = _rotation_grid()
+    offsets = grid @ model.pd.mean(axis=0)                      # (24, 3) R centroid
+    return [Start(c - o, R, "multi-start", pts, n)
+            for c in _centre_guess(model, angles, pts) for o, R in zip(offsets, grid)]
 
 
 # ---------------------------------------------------------------------------- many at once

@@ -18,8 +18,6 @@ otherwise the first estimate stands.
 """
 from __future__ import annotations
 
-from copy import copy
-
 import numpy as np
 
 from .consistency import DeclaredErrors, consistency, inconsistent_status
@@ -182,7 +180,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     speed = np.linalg.norm(v[idx], axis=1)
     rate = np.degrees(np.linalg.norm(w[idx], axis=1))
     for k, i in enumerate(idx):
-        e = copy(estimates[i])           # a shallow copy: every field set below is new
+        e = estimates[i].copy()          # shallow: every field set below is new
         e.status, e.position, e.quat_wxyz, e.euler = status[k], p[i].copy(), quats[k], eulers[k]
         e.nll, e.rms_residual_rad = float(cost[k]), float(rms[k])
         # the covariance stays the frame-by-frame one: the declared errors'

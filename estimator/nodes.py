@@ -168,8 +168,8 @@ def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated,
             rows[first:] = [(*r[:3], e) for r, e in zip(rows[first:], ests)]
         if solver == "lm" and batch and stream and checks:   # after the motion correction
             flag_jumps([r[3] for r in rows[first:]])
-        for i, r in enumerate(rows[first:]):       # the station file contradicts the data
-            r[3].status = conflict(g.angles[i]) or r[3].status
+        for i, r in enumerate(rows[first:] if bad_cols else ()):   # the station file
+            r[3].status = conflict(g.angles[i]) or r[3].status        # contradicts the data
     n = len(rows)
     cov = np.full((n, 6, 6), np.nan)
     for i, r in enumerate(rows):
