@@ -5,6 +5,8 @@ filter_stream() runs one node's filter over its angles: the compiled loop predic
 angle by angle and stops only where PoseTracker's loop needs Python, at a cycle that starts
 with the filter lost (a MAP re-initialisation, estimator.estimate); it records every angle's
 innovation and, after each sweep (the angles of one cycle, station and rotor), the state.
+The state is PoseTracker's: the 12 motion states and 6 per station with declared survey errors
+(tracking.FilterErrors; none: the 12-state filter, the same operations as without them).
 """
 from __future__ import annotations
 
@@ -16,10 +18,10 @@ from numba import njit
 from lighthouse.geometry import quat_wxyz_to_rotation
 from .model import MeasurementModel
 from .sweep_row import RowConstants, row_angle_jacobian
-from .tracking import AngleStream, TrackerConfig, map_start
+from .tracking import AngleStream, FilterErrors, TrackerConfig, initial_covariance, map_start
 
 # config vector layout (the kernel takes plain arrays)
-_SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT = range(7)
+_SIGMA, _QA, _QW, _GATE, _LOST_P, _LOST_A, _REINIT, _PD_VAR = range(8)
 # scalar state layout
 _T, _LAST, _CONSEC, _NACC, _NREJ, _FRESH = range(6)
 
@@ -57,14 +59,17 @@ def _rotate_left(E, R):
 @njit(cache=True, error_model="numpy")
 def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP):
     """P <- F P F^T + Q of PoseTracker._transition (P symmetric), written out by blocks: F = I
-    except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x).  FP (6, 12): the
-    rows of F P that differ from P.  The lower triangle is computed, the upper mirrored."""
+    except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x) (the station error
+    states, from 12 on, are constant: their block stays, their columns get F on the left
+    only).  FP (6, n): the rows of F P that differ from P.  Within the motion block the lower
+    triangle is computed, the upper mirrored."""
+    n = P.shape[0]
     _exp_so3(w0 * dt, w1 * dt, w2 * dt, E)
     for i in range(3):
         e0, e1, e2 = E[i, 0], E[i, 1], E[i, 2]
-        for j in range(12):
+        for j in range(n):
             FP[i, j] = P[i, j] + dt * P[6 + i, j]
-        for j in range(12):
+        for j in range(n):
             FP[3 + i, j] = e0 * P[3, j] + e1 * P[4, j] + e2 * P[5, j] + dt * P[9 + i, j]
     # (F P) F^T, i >= j: F on the columns.  Rows 6-11 of F P are P's (changed in place:
     # their columns 6-11 stay), rows 0-5 are FP's
@@ -91,6 +96,10 @@ def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP):
     for i in range(12):
         for j in range(min(i, 6)):
             P[j, i] = P[i, j]
+    for j in range(12, n):                   # pose x station errors: F P (rows 6-11 stay)
+        for i in range(6):
+            P[i, j] = FP[i, j]
+            P[j, i] = FP[i, j]
 
 
 @njit(cache=True, error_model="numpy")
@@ -117,19 +126,75 @@ def _is_lost(P, consec, fresh, cfg):
 
 
 @njit(cache=True, error_model="numpy")
+def _pose_given_stations(P, C):
+    """C (6, 6) <- P_pp - P_pb P_bb^-1 P_bp: the pose's uncertainty were the station errors
+    known, the filter's own (what its angles leave; the stations' survey part is the same for
+    any estimator and stays in P_pp)."""
+    G = np.linalg.solve(P[12:, 12:].copy(), P[12:, :6].copy())      # (6 nb, 6)
+    nb6 = G.shape[0]
+    for r in range(6):
+        for c in range(6):
+            acc = P[r, c]
+            for j in range(nb6):
+                acc -= P[r, 12 + j] * G[j, c]
+            C[r, c] = acc
+
+
+@njit(cache=True, error_model="numpy")
+def _station_row(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase, x, R, i, k,
+                 e, Rb, H, Hb, pq, Rq):
+    """PoseTracker.measurement_row for a station with error states (nominal correction e,
+    Rb): the row at the pose the surveyed station sees, H (6,) <- d angle / d[p, phi],
+    Hb (6,) <- d angle / d[station position, rotation].  pq (3,), Rq (3, 3): scratch."""
+    c0, c1, c2 = centre[k, 0], centre[k, 1], centre[k, 2]
+    d0, d1, d2 = x[0] - c0 - e[0], x[1] - c1 - e[1], x[2] - c2 - e[2]
+    pq[0] = c0 + Rb[0, 0] * d0 + Rb[1, 0] * d1 + Rb[2, 0] * d2     # s + Rb^T (p - s - e)
+    pq[1] = c1 + Rb[0, 1] * d0 + Rb[1, 1] * d1 + Rb[2, 1] * d2
+    pq[2] = c2 + Rb[0, 2] * d0 + Rb[1, 2] * d1 + Rb[2, 2] * d2
+    for r in range(3):                                             # Rb^T R
+        for c in range(3):
+            Rq[r, c] = Rb[0, r] * R[0, c] + Rb[1, r] * R[1, c] + Rb[2, r] * R[2, c]
+    f = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
+                           pq, Rq, i, k, H)
+    for o in (0, 3):                                               # back to the world: Rb H
+        h0, h1, h2 = H[o], H[o + 1], H[o + 2]
+        for r in range(3):
+            H[o + r] = Rb[r, 0] * h0 + Rb[r, 1] * h1 + Rb[r, 2] * h2
+    v0, v1, v2 = d0, d1, d2                                        # lever x - s - e, world
+    for c in range(3):
+        v0 += R[0, c] * pd[i, c]
+        v1 += R[1, c] * pd[i, c]
+        v2 += R[2, c] * pd[i, c]
+    Hb[0], Hb[1], Hb[2] = -H[0], -H[1], -H[2]
+    Hb[3] = H[1] * v2 - H[2] * v1                                  # g x v
+    Hb[4] = H[2] * v0 - H[0] * v2
+    Hb[5] = H[0] * v1 - H[1] * v0
+    return f
+
+
+@njit(cache=True, error_model="numpy")
 def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
          t, ipd, col, angle, cycle_start, sweep_end, sweep_of,
-         i0, check_first, cfg, x, R, P, s,
-         d2_out, nu_out, hph_out, acc_out, sw_x, sw_R, sw_P, sw_s):
+         i0, check_first, cfg, slot, rotor_var, x, R, P, s, eb, Rb,
+         d2_out, nu_out, hph_out, acc_out, sw_x, sw_R, sw_P, sw_s, sw_C):
     """Predict + one-row update per angle from i0 on; returns the index of the first cycle
-    start (not i0 unless check_first) where the filter is lost, or len(t)."""
+    start (not i0 unless check_first) where the filter is lost, or len(t).  slot (S,): each
+    station's error-state block or -1; eb (nb, 3), Rb (nb, 3, 3): their nominal corrections;
+    rotor_var (2 S,) and cfg[_PD_VAR]: the white model variance (tracking.FilterErrors).
+    sw_C (m, 6, 6) when nb > 0: after each sweep, the pose covariance given the station
+    errors (_pose_given_stations)."""
     n = len(t)
+    ns = P.shape[0]
+    nb = (ns - 12) // 6
     H = np.empty(6)
+    Hb = np.empty(6)
+    pq = np.empty(3)
+    Rq = np.empty((3, 3))
     E = np.empty((3, 3))
-    FP = np.empty((6, 12))
-    Pn = np.empty((12, 12))      # the prediction at a cycle start (the lost test's)
-    PH = np.empty(12)
-    K = np.empty(12)
+    FP = np.empty((6, ns))
+    Pn = np.empty((ns, ns))      # the prediction at a cycle start (the lost test's)
+    PH = np.empty(ns)
+    K = np.empty(ns)
     sig2 = cfg[_SIGMA] ** 2
     stop = n
     for i in range(i0, n):
@@ -155,17 +220,32 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                 x[j] += x[3 + j] * dt
             _rotate_left(E, R)                       # E = exp([w dt]x) from _predicted_cov
             s[_T] = t[i]
-        h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
-                               x, R, ipd[i], col[i], H)
+        kc = col[i]
+        b = slot[kc // 2]
+        if b < 0:
+            h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
+                                   x, R, ipd[i], kc, H)
+        else:
+            h = _station_row(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
+                             x, R, ipd[i], kc, eb[b], Rb[b], H, Hb, pq, Rq)
         nu = np.pi - np.mod(np.pi - (angle[i] - h), 2.0 * np.pi)
         hph = 0.0
-        for r in range(12):                          # P h^T, h = [H, 0]
+        o = 12 + 6 * b
+        for r in range(ns):                          # P h^T, h = [H, 0, (Hb at o)]
             acc = 0.0
             for j in range(6):
                 acc += P[r, j] * H[j]
+            if b >= 0:
+                for j in range(6):
+                    acc += P[r, o + j] * Hb[j]
             PH[r] = acc
         for j in range(6):
             hph += H[j] * PH[j]
+        if b >= 0:
+            for j in range(6):
+                hph += Hb[j] * PH[o + j]
+        # the white model variance (photodiode placement, rotor offsets), counted in hph
+        hph += cfg[_PD_VAR] * (H[0] * H[0] + H[1] * H[1] + H[2] * H[2]) + rotor_var[kc]
         S = hph + sig2
         d2 = nu * nu / S
         d2_out[i], nu_out[i], hph_out[i] = d2, nu, hph
@@ -175,7 +255,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             s[_CONSEC] += 1
         else:
             acc_out[i] = 1
-            for r in range(12):
+            for r in range(ns):
                 K[r] = PH[r] / S
             for j in range(3):
                 x[j] += K[j] * nu
@@ -183,10 +263,16 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                 x[6 + j] += K[9 + j] * nu
             _exp_so3(K[3] * nu, K[4] * nu, K[5] * nu, E)
             _rotate_left(E, R)
-            # Joseph form (I - K h) P (I - K h)^T + K sigma^2 K^T with P h^T = PH:
-            # = P - K PH^T - PH K^T + (hph + sigma^2) K K^T  (symmetric by construction)
-            for r in range(12):
-                for c in range(r, 12):
+            for q in range(nb):                      # every station's correction
+                o = 12 + 6 * q
+                for j in range(3):
+                    eb[q, j] += K[o + j] * nu
+                _exp_so3(K[o + 3] * nu, K[o + 4] * nu, K[o + 5] * nu, E)
+                _rotate_left(E, Rb[q])
+            # Joseph form (I - K h) P (I - K h)^T + K r K^T with P h^T = PH, S = hph + r:
+            # = P - K PH^T - PH K^T + S K K^T  (symmetric by construction)
+            for r in range(ns):
+                for c in range(r, ns):
                     v = P[r, c] - K[r] * PH[c] - PH[r] * K[c] + S * K[r] * K[c]
                     P[r, c] = v
                     P[c, r] = v
@@ -198,8 +284,10 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             k = sweep_of[i]
             sw_x[k] = x
             sw_R[k] = R
-            sw_P[k] = P
+            sw_P[k] = P[:12, :12]
             sw_s[k] = s
+            if nb > 0:
+                _pose_given_stations(P, sw_C[k])
     return stop
 
 
@@ -215,7 +303,10 @@ class StreamRun:
     accepted: np.ndarray     # (n,) 1 accepted, 0 gated out, -1 not processed
     x: np.ndarray            # (m, 9) [p, v, w] after the sweep (NaN: no state)
     R: np.ndarray            # (m, 3, 3)
-    P: np.ndarray            # (m, 12, 12)
+    P: np.ndarray            # (m, 12, 12) the motion block (the pose's includes what the
+                             # station errors do to it)
+    P_own: np.ndarray | None  # (m, 6, 6) the pose's given the station errors (None: the
+                              # filter has no station error states, it is P[:, :6, :6])
     t: np.ndarray            # (m,) the state's time
     last_update_t: np.ndarray
     init_t: np.ndarray       # (m,) time of the (re)initialisation the state descends from
@@ -225,7 +316,8 @@ class StreamRun:
     sigma_rad: float
     model: MeasurementModel = None
     config: TrackerConfig = None
-    final: tuple = None      # the filter after the last angle: (x, R, P, s, t_init or None)
+    final: tuple = None      # the filter after the last angle: (x, R, P, s, t_init or None,
+                             # eb, Rb): P over every state, eb, Rb the station corrections
     warm_hits: int = 0       # re-initialisations taken from the cache (warm_cache)
 
     @property
@@ -286,21 +378,10 @@ def _layout(stream: AngleStream, cache: dict | None) -> _Layout:
     return lay
 
 
-def _cfg_vector(c: TrackerConfig) -> np.ndarray:
+def _cfg_vector(c: TrackerConfig, errors: FilterErrors) -> np.ndarray:
     return np.array([c.sigma_rad, c.accel_psd, c.angular_accel_psd, c.gate_chi2,
                      c.lost_position_sigma_m, np.radians(c.lost_angle_sigma_deg),
-                     c.reinit_rejections], float)
-
-
-def _initial_P(c: TrackerConfig, pose_cov) -> np.ndarray:
-    """PoseTracker.initialise's covariance."""
-    P = np.zeros((12, 12))
-    P[:6, :6] = np.diag([c.init_position_floor_m ** 2] * 3
-                        + [np.radians(c.init_angle_floor_deg) ** 2] * 3) + (
-        np.asarray(pose_cov, float) if pose_cov is not None else 0.0)
-    P[6:9, 6:9] = np.eye(3) * c.init_velocity_sigma ** 2
-    P[9:, 9:] = np.eye(3) * c.init_omega_sigma ** 2
-    return P
+                     c.reinit_rejections, errors.photodiode_var], float)
 
 
 def _rotation_of(est, cache: dict | None) -> np.ndarray:
@@ -312,6 +393,20 @@ def _rotation_of(est, cache: dict | None) -> np.ndarray:
     if cache is not None:
         cache[key] = (est, R)
     return R
+
+
+def _gain_of(est, model, errors: FilterErrors, angles, R, cache: dict | None):
+    """A MAP start's FilterErrors.start_gain (kept in the runs' cache with the start), None
+    without station error states."""
+    if not errors.n_blocks:
+        return None
+    key = ("gain", id(est))
+    if cache is not None and key in cache and cache[key][0] is est:
+        return cache[key][1]
+    X = errors.start_gain(model, est.position, R, angles)
+    if cache is not None:
+        cache[key] = (est, X)
+    return X
 
 
 def _prefix_length(prefix: StreamRun | None, model, cfg, stream: AngleStream) -> int:
@@ -349,13 +444,17 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     m = len(sweep_start)
     rc = RowConstants.of(model)
     t = lay.t
-    cv = _cfg_vector(cfg)
-    x, R, P, s = np.zeros(9), np.eye(3), np.eye(12), np.zeros(6)
+    errs = FilterErrors.of(model, cfg)
+    cv = _cfg_vector(cfg, errs)
+    slot, rotor_var = errs.slot, np.ascontiguousarray(errs.rotor_var, float)
+    x, R, P, s = np.zeros(9), np.eye(3), np.eye(errs.n_states), np.zeros(6)
+    eb, Rb = np.zeros((errs.n_blocks, 3)), np.tile(np.eye(3), (errs.n_blocks, 1, 1))
     d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     acc = np.full(n, -1, np.int8)
     # per sweep; the state arrays are NaN where sw_s is (no state), set at the end
     sw_x, sw_R, sw_P = np.empty((m, 9)), np.empty((m, 3, 3)), np.empty((m, 12, 12))
     sw_s = np.full((m, 6), np.nan)
+    sw_C = np.empty((m if errs.n_blocks else 0, 6, 6))
     init_t = np.full(m, np.nan)
     map_init = np.zeros(m, bool)
     lost_why = np.full(m, "", dtype=object)
@@ -370,12 +469,14 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         mk = prefix.n_sweeps
         d2[:k], nu[:k], hph[:k], acc[:k] = prefix.d2, prefix.nu, prefix.hph, prefix.accepted
         sw_x[:mk], sw_R[:mk], sw_P[:mk] = prefix.x, prefix.R, prefix.P
+        if errs.n_blocks:
+            sw_C[:mk] = prefix.P_own
         sw_s[:mk, _T], sw_s[:mk, _LAST] = prefix.t, prefix.last_update_t
         init_t[:mk], map_init[:mk], lost_why[:mk] = (prefix.init_t, prefix.map_init,
                                                      prefix.why)
         events = list(prefix.events)
-        fx, fR, fP, fs, ft = prefix.final
-        x[:], R[:], P[:], s[:] = fx, fR, fP, fs
+        fx, fR, fP, fs, ft, feb, fRb = prefix.final
+        x[:], R[:], P[:], s[:], eb[:], Rb[:] = fx, fR, fP, fs, feb, fRb
         initialised, t_init = ft is not None, (np.nan if ft is None else ft)
         bi = int(np.searchsorted(starts, k))
 
@@ -408,7 +509,11 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         x[:] = 0.0
         x[0:3] = est.position
         R[:, :] = _rotation_of(est, map_cache)
-        P[:, :] = _initial_P(cfg, None if est.covariance is None else est.covariance * scale)
+        eb[:], Rb[:] = 0.0, np.eye(3)          # the station errors restart at their prior
+        P[:, :] = initial_covariance(
+            cfg, errs, None if est.covariance is None else est.covariance * scale,
+            _gain_of(est, model, errs, stream.matrix(i0, i1, model.n_pd, model.n_st), R,
+                     map_cache))
         s[_T] = s[_LAST] = t_mid
         s[_CONSEC] = 0
         s[_FRESH] = 1
@@ -416,15 +521,18 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         ev = "initialised" if first else "reinitialised"
         events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]), "event": ev, "why": why})
         ks = slice(sweep_of[i0], sweep_of[i1 - 1] + 1)   # the cycle's sweeps: the MAP start
-        sw_x[ks], sw_R[ks], sw_P[ks], sw_s[ks] = x, R, P, s
+        sw_x[ks], sw_R[ks], sw_P[ks], sw_s[ks] = x, R, P[:12, :12], s
+        if errs.n_blocks:
+            _pose_given_stations(P, sw_C[sweep_of[i0]])
+            sw_C[ks] = sw_C[sweep_of[i0]]
         init_t[ks], map_init[ks] = t_mid, True
         return True
 
     def run_kernel(i0, check):
         """The compiled loop from angle i0 to where it stops; the sweeps it wrote get init_t."""
         stop = _run(*rc.args(), t, lay.ipd, lay.col, lay.ang, lay.cycle_start, lay.sweep_end,
-                    sweep_of, i0, check, cv, x, R, P, s, d2, nu, hph, acc, sw_x, sw_R, sw_P,
-                    sw_s)
+                    sweep_of, i0, check, cv, slot, rotor_var, x, R, P, s, eb, Rb, d2, nu, hph,
+                    acc, sw_x, sw_R, sw_P, sw_s, sw_C)
         if stop > i0:
             init_t[sweep_of[i0]:sweep_of[stop - 1] + 1] = t_init
         return stop
@@ -455,10 +563,13 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         bi = int(np.searchsorted(starts, stop))
     none = np.isnan(sw_s[:, _T])
     sw_x[none], sw_R[none], sw_P[none] = np.nan, np.nan, np.nan
+    if errs.n_blocks:
+        sw_C[none] = np.nan
     return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x, sw_R, sw_P,
+                     sw_C if errs.n_blocks else None,
                      sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
                      cfg.sigma_rad, model, cfg,
-                     (x, R, P, s, t_init if initialised else None), warm_hits)
+                     (x, R, P, s, t_init if initialised else None, eb, Rb), warm_hits)
 
 
 def compile_kernels() -> None:

@@ -19,6 +19,7 @@ from lighthouse.errors import InputError
 from lighthouse.formats import AngleTable, PoseTable
 from lighthouse.geometry import rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR
+from .consistency import MAX_ROTATION_SD_DEG, uncertain_status
 from .model import MeasurementModel
 from .prior import Prior
 from .sweep_filter import StreamRun, filter_stream
@@ -231,11 +232,25 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
                        np.nan)
     dof, at = np.unique(np.maximum(n_acc, 1), return_inverse=True)
     bound = chi2.ppf(1 - rules.nis_alpha, dof)[at]
-    # sigmas only compared with (or shown beyond) the converged and lost limits
+    # sigmas only compared with (or shown beyond) the converged and lost limits.  The lost
+    # test (the kernel's) reads the pose's covariance; the converged test the filter's own
+    # part of it, the station survey's set aside (run.P_own; without station error states
+    # the two are one)
+    own = run.P_own is not None
+    C_own = run.P_own if own else run.P[:, :6, :6]
     sp = _max_sigma(run.P[:, :3, :3], min(rules.converged_position_sigma_m,
                                           config.lost_position_sigma_m))
     sa = np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(min(
         rules.converged_angle_sigma_deg, config.lost_angle_sigma_deg))))
+    if own:
+        sp_c = _max_sigma(C_own[:, :3, :3], rules.converged_position_sigma_m)
+        sa_c = np.degrees(_max_sigma(C_own[:, 3:6, 3:6],
+                                     np.radians(rules.converged_angle_sigma_deg)))
+    else:
+        sp_c, sa_c = sp, sa
+    # the orientation the declared errors leave known (the frame-by-frame estimate's test)
+    sa_u = np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(MAX_ROTATION_SD_DEG)))
+    survey = " (the station survey's part set aside)" if own else ""
     since_update = run.t - run.last_update_t
     since_init = run.t - run.init_t
     first = int(np.argmax(has)) if has.any() else m
@@ -258,9 +273,10 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
             (since_init < rules.settle_s,
              lambda k: (f"converging: {since_init[k]:.3f} s since the (re)initialisation, "
                         f"need {rules.settle_s:g} s"), False),
-            ((sp > rules.converged_position_sigma_m) | (sa > rules.converged_angle_sigma_deg),
-             lambda k: (f"converging: 1-sigma {sp[k] * 1e3:.1f} mm / {sa[k]:.1f} deg, need "
-                        f"{rules.converged_position_sigma_m * 1e3:g} mm / "
+            ((sp_c > rules.converged_position_sigma_m)
+             | (sa_c > rules.converged_angle_sigma_deg),
+             lambda k: (f"converging: 1-sigma {sp_c[k] * 1e3:.1f} mm / {sa_c[k]:.1f} deg"
+                        f"{survey}, need {rules.converged_position_sigma_m * 1e3:g} mm / "
                         f"{rules.converged_angle_sigma_deg:g} deg"), True),
             ((n_proc > 0) & ((n_proc - n_acc) > rules.max_gated_fraction * n_proc),
              lambda k: (f"inconsistent: {n_proc[k] - n_acc[k]} of {n_proc[k]} angles in the "
@@ -269,7 +285,8 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
             ((n_acc > 0) & (nis > bound),
              lambda k: (f"inconsistent: NIS {nis[k]:.1f} over {n_acc[k]} angles, expected < "
                         f"{bound[k]:.1f}; rms innovation {rms[k]:.3g} rad, angle noise "
-                        f"{run.sigma_rad:.3g} rad"), False))
+                        f"{run.sigma_rad:.3g} rad"), False),
+            (sa_u > MAX_ROTATION_SD_DEG, lambda k: uncertain_status(sa_u[k]), False))
     rule = np.full(m, -1)                    # the rule each sweep gets (-1: none, ok)
     for r, (applies, _, _) in enumerate(rules_in_order):
         rule[applies & (rule < 0)] = r
@@ -277,6 +294,12 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
     if shown.any():                          # their exact sigmas (not the trace's bound)
         sp[shown] = _max_sigma(run.P[shown, :3, :3])
         sa[shown] = np.degrees(_max_sigma(run.P[shown, 3:6, 3:6]))
+        if own:
+            sp_c[shown] = _max_sigma(C_own[shown, :3, :3])
+            sa_c[shown] = np.degrees(_max_sigma(C_own[shown, 3:6, 3:6]))
+    if (rule == len(rules_in_order) - 1).any():
+        u = rule == len(rules_in_order) - 1
+        sa_u[u] = np.degrees(_max_sigma(run.P[u, 3:6, 3:6]))
     for r, (_, text, _) in enumerate(rules_in_order):
         for k in np.flatnonzero(rule == r):
             status[k] = text(k)

@@ -5,6 +5,18 @@ world-frame angular velocity w.  Error state (12): dx = [dp, dphi, dv, dw], dphi
 rotation vector with R_true = exp([dphi]x) R (the estimator's convention, so the first 6x6
 block of the covariance is directly comparable with PoseEstimate.covariance).
 
+Station error states (docs/tracking.md): each station whose file declares a survey uncertainty
+(position_sigma_m, orientation_sigma_deg) adds 6 constant states b = [e, dtheta], its pose error
+in the world frame (true station position s + e, rotation exp([dtheta]x) R_s; the
+parametrisation of estimator.consistency.error_jacobians), zero mean with that prior, no process
+noise.  The nominal station correction (e, R_b) is applied to the model: an angle of that
+station is the surveyed model's angle of the node seen at p' = s + R_b^T (p - s - e),
+R' = R_b^T R.  A (re)initialisation restarts them at their prior, with the MAP pose's linearised
+cross-covariance (pose error = -J+ J_s b).  Stations without a declared uncertainty get none:
+the filter is then the 12-state one.  The rig's photodiode placement tolerance and (without the
+calibration) the rotor offsets enter each angle as white variance |g|^2 sd^2 and sd^2 (an
+approximation: they are constant per photodiode and rotor).
+
 Process model: constant velocity and constant angular velocity, driven by white acceleration
 noise (PSD accel_psd, m^2/s^3) and white angular acceleration noise (angular_accel_psd,
 rad^2/s^3): p' = p + v dt, R' = exp([w dt]x) R.
@@ -41,6 +53,7 @@ from scipy.spatial.transform import Rotation
 from lighthouse.formats import AngleTable
 from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR, estimate
+from .consistency import DeclaredErrors, error_jacobians
 from .measurement import Measurement
 from .model import MeasurementModel
 from .rotations import exp_so3, wrap_angle
@@ -69,6 +82,93 @@ class TrackerConfig:
                                          # ambiguities that the MAP may resolve wrongly
     update_when_lost: bool = False       # scalar updates while lost (else only a MAP re-init)
     map_prior: object = field(default_factory=lambda: DEFAULT_PRIOR)
+    station_error_states: bool = True    # the declared station survey errors as states (else
+                                         # ignored: the angle noise must cover them)
+
+
+@dataclass(frozen=True)
+class FilterErrors:
+    """What the station and rig files declare, as the filter uses it (the module docstring)."""
+    slot: np.ndarray          # (S,) the station's error-state block 0, 1, ... or -1 (none)
+    prior_sd: np.ndarray      # (nb, 6) 1 sigma of each block [position m x3, orientation rad x3]
+    photodiode_var: float     # m^2 per axis: the placement tolerance, white per angle
+    rotor_var: np.ndarray     # (2 S,) rad^2 per rotor column: the offsets left out, white
+
+    @property
+    def n_blocks(self) -> int:
+        return len(self.prior_sd)
+
+    @property
+    def n_states(self) -> int:
+        return 12 + 6 * self.n_blocks
+
+    @staticmethod
+    def of(model: MeasurementModel, config: "TrackerConfig") -> "FilterErrors":
+        d = DeclaredErrors.of(model)
+        sp = np.asarray(d.station_position_sigma_m, float)
+        so = np.asarray(d.station_orientation_sigma_rad, float)
+        has = ((sp > 0) | (so > 0)) & bool(config.station_error_states)
+        slot = np.where(has, np.cumsum(has) - 1, -1).astype(np.int64)
+        prior = np.column_stack([np.repeat(sp[has, None], 3, 1), np.repeat(so[has, None], 3, 1)])
+        rotor = (np.asarray(d.rotor_offset_rad, float) ** 2 if d.rotor_offset_rad
+                 else np.zeros(2 * model.n_st))
+        return FilterErrors(slot, prior.reshape(-1, 6), float(d.photodiode_position_sigma_m) ** 2,
+                            rotor)
+
+    def white_variance(self, g, column: int) -> float:
+        """The angle's white model variance: |g|^2 photodiode_var + rotor_var[column], g the
+        angle's gradient in the world (d angle / d position)."""
+        return self.photodiode_var * float(g @ g) + float(self.rotor_var[column])
+
+    def map_errors(self, model: MeasurementModel) -> DeclaredErrors | None:
+        """The DeclaredErrors of a MAP start's covariance: the model's, without the stations
+        that have states (their part is the start's cross-covariance); None: the model's."""
+        if not self.n_blocks:
+            return None
+        from dataclasses import replace as _replace
+        d = DeclaredErrors.of(model)
+        keep = self.slot < 0
+        return _replace(d, station_position_sigma_m=tuple(
+            np.where(keep, d.station_position_sigma_m, 0.0).tolist()),
+            station_orientation_sigma_rad=tuple(
+            np.where(keep, d.station_orientation_sigma_rad, 0.0).tolist()))
+
+    def start_gain(self, model: MeasurementModel, position, rotation, angles) -> np.ndarray:
+        """(6, 6 nb) d(pose error) / d(station errors) of a fit to `angles` (P, S, 2) at its
+        pose, linearised (the least-squares fit's, the prior left out): -J+ J_s."""
+        mask = np.isfinite(np.asarray(angles, float))[None]
+        j, js, _, _ = error_jacobians(model, np.asarray(position, float)[None],
+                                      np.asarray(rotation, float)[None], mask)
+        J = j[0].reshape(-1, 6)
+        Js = np.zeros((len(J), 6 * self.n_blocks))
+        for k in np.flatnonzero(self.slot >= 0):
+            b = np.zeros_like(js[0])
+            b[:, k] = js[0, :, k]
+            Js[:, 6 * self.slot[k]:6 * self.slot[k] + 6] = b.reshape(-1, 6)
+        return -np.linalg.pinv(J) @ Js
+
+
+def initial_covariance(config: "TrackerConfig", errors: FilterErrors, pose_cov=None,
+                       gain=None) -> np.ndarray:
+    """A (re)initialisation's covariance over [p, phi, v, w, station errors]: the pose's the
+    MAP's (pose_cov) plus the floors, the velocities broad; the station errors at their prior
+    Sigma_b and, with the start's gain X (FilterErrors.start_gain), the pose's part from them:
+    P_pp += X Sigma_b X^T, P_pb = X Sigma_b."""
+    c = config
+    P = np.zeros((errors.n_states, errors.n_states))
+    P[:6, :6] = np.diag([c.init_position_floor_m ** 2] * 3
+                        + [np.radians(c.init_angle_floor_deg) ** 2] * 3) + (
+        np.asarray(pose_cov, float) if pose_cov is not None else 0.0)
+    P[6:9, 6:9] = np.eye(3) * c.init_velocity_sigma ** 2
+    P[9:12, 9:12] = np.eye(3) * c.init_omega_sigma ** 2
+    if errors.n_blocks:
+        sb = np.diag(errors.prior_sd.reshape(-1) ** 2)
+        P[12:, 12:] = sb
+        if gain is not None:
+            P[:6, :6] += gain @ sb @ gain.T
+            P[:6, 12:] = gain @ sb
+            P[12:, :6] = P[:6, 12:].T
+    return P
 
 
 @dataclass
@@ -141,13 +241,17 @@ class PoseTracker:
     def __init__(self, model: MeasurementModel, config: TrackerConfig | None = None):
         self.model = model
         self.cfg = config or TrackerConfig()
+        self.errors = FilterErrors.of(model, self.cfg)
+        nb = self.errors.n_blocks
         self.initialised = False
         self.t = np.nan
         self.p = np.zeros(3)
         self.R = np.eye(3)
         self.v = np.zeros(3)
         self.w = np.zeros(3)
-        self.P = np.eye(12)
+        self.e = np.zeros((nb, 3))              # each station's nominal position correction
+        self.Rb = np.tile(np.eye(3), (nb, 1, 1))  # ... and rotation correction
+        self.P = np.eye(self.errors.n_states)
         self.last_update_t = -np.inf
         self.consecutive_rejections = 0
         self.fresh = False
@@ -158,20 +262,17 @@ class PoseTracker:
 
     # ------------------------------------------------------------------ state
     def initialise(self, t: float, position, rotation, pose_cov=None, velocity=None,
-                   omega=None) -> None:
-        c = self.cfg
+                   omega=None, station_gain=None) -> None:
+        """Start at a pose (initial_covariance: pose_cov the MAP's, station_gain its
+        FilterErrors.start_gain); the station errors restart at their prior."""
         self.t = float(t)
         self.p = np.asarray(position, float).copy()
         self.R = np.asarray(rotation, float).copy()
         self.v = np.zeros(3) if velocity is None else np.asarray(velocity, float).copy()
         self.w = np.zeros(3) if omega is None else np.asarray(omega, float).copy()
-        P = np.zeros((12, 12))
-        floor = np.diag([c.init_position_floor_m ** 2] * 3
-                        + [np.radians(c.init_angle_floor_deg) ** 2] * 3)
-        P[:6, :6] = floor + (np.asarray(pose_cov, float) if pose_cov is not None else 0.0)
-        P[6:9, 6:9] = np.eye(3) * c.init_velocity_sigma ** 2
-        P[9:, 9:] = np.eye(3) * c.init_omega_sigma ** 2
-        self.P = P
+        self.e[:] = 0.0
+        self.Rb[:] = np.eye(3)
+        self.P = initial_covariance(self.cfg, self.errors, pose_cov, station_gain)
         self.initialised = True
         self.last_update_t = self.t
         self.consecutive_rejections = 0
@@ -179,11 +280,12 @@ class PoseTracker:
 
     def _transition(self, dt: float):
         c = self.cfg
-        F = np.eye(12)
+        n = self.errors.n_states              # the station errors: constant (F = I, Q = 0)
+        F = np.eye(n)
         F[0:3, 6:9] = np.eye(3) * dt
         F[3:6, 3:6] = exp_so3(self.w * dt)
         F[3:6, 9:12] = np.eye(3) * dt
-        Q = np.zeros((12, 12))
+        Q = np.zeros((n, n))
         for a, b, q in ((0, 6, c.accel_psd), (3, 9, c.angular_accel_psd)):
             i3 = np.eye(3) * q
             Q[a:a + 3, a:a + 3] = i3 * dt ** 3 / 3.0
@@ -226,15 +328,33 @@ class PoseTracker:
                 or self.consecutive_rejections >= self.cfg.reinit_rejections)
 
     # ------------------------------------------------------------------ update
+    def measurement_row(self, pd: int, st: int, rotor: int) -> tuple[float, np.ndarray]:
+        """(predicted angle, H (n_states,)) of one photodiode, station and rotor: the full
+        model at the pose, or, for a station with error states, at the pose the surveyed
+        station sees under the nominal correction (the module docstring)."""
+        H = np.zeros(self.errors.n_states)
+        b = self.errors.slot[st]
+        if b < 0:
+            c, j = self.model.predict_with_jacobian(self.p, self.R)
+            H[:6] = j[pd, st, rotor]                         # d angle / d [p, phi]
+            return float(c[pd, st, rotor]), H
+        s, Rb, e = self.model.st_pos[st], self.Rb[b], self.e[b]
+        c, j = self.model.predict_with_jacobian(s + Rb.T @ (self.p - s - e), Rb.T @ self.R)
+        g = Rb @ j[pd, st, rotor, :3]                        # d angle / d world point
+        H[:3], H[3:6] = g, Rb @ j[pd, st, rotor, 3:]
+        v = self.p + self.R @ self.model.pd[pd] - s - e      # the station's lever, world
+        H[12 + 6 * b:15 + 6 * b] = -g                        # d / d station position
+        H[15 + 6 * b:18 + 6 * b] = np.cross(g, v)            # d / d station rotation
+        return float(c[pd, st, rotor]), H
+
     def update_angle(self, t: float, pd: int, st: int, rotor: int, angle: float):
         """Predict to t, then one scalar update.  Returns (accepted, d2 = nu^2 / S)."""
         self.predict(t)
-        c, j = self.model.predict_with_jacobian(self.p, self.R)
-        h = c[pd, st, rotor]
-        H = j[pd, st, rotor]                                 # (6,) d angle / d [p, phi]
+        h, H = self.measurement_row(pd, st, rotor)
         nu = float(wrap_angle(angle - h))
-        PH = self.P[:, :6] @ H                               # (12,)
-        S = float(H @ PH[:6]) + self.cfg.sigma_rad ** 2
+        PH = self.P @ H
+        r = self.cfg.sigma_rad ** 2 + self.errors.white_variance(H[:3], 2 * st + rotor)
+        S = float(H @ PH) + r
         d2 = nu * nu / S
         if not np.isfinite(d2) or d2 > self.cfg.gate_chi2:
             self.n_rejected += 1
@@ -246,10 +366,12 @@ class PoseTracker:
         self.R = exp_so3(dx[3:6]) @ self.R
         self.v = self.v + dx[6:9]
         self.w = self.w + dx[9:12]
-        # Joseph form: (I - K H) P (I - K H)^T + K sigma^2 K^T, H = [H, 0]
-        A = np.eye(12)
-        A[:, :6] -= np.outer(K, H)
-        self.P = A @ self.P @ A.T + np.outer(K, K) * self.cfg.sigma_rad ** 2
+        for b in range(self.errors.n_blocks):
+            self.e[b] += dx[12 + 6 * b:15 + 6 * b]
+            self.Rb[b] = exp_so3(dx[15 + 6 * b:18 + 6 * b]) @ self.Rb[b]
+        # Joseph form: (I - K H) P (I - K H)^T + K r K^T
+        A = np.eye(len(H)) - np.outer(K, H)
+        self.P = A @ self.P @ A.T + np.outer(K, K) * r
         self.P = 0.5 * (self.P + self.P.T)
         self.n_accepted += 1
         self.consecutive_rejections = 0
@@ -277,8 +399,9 @@ def map_start(model: MeasurementModel, cfg: TrackerConfig, angles: np.ndarray, t
     # the bare fit: a start's own test is map_max_rms_rad (the declared-error test of
     # estimator.consistency would reject a cycle smeared by the motion, 67 ms at 4 stations;
     # the filter's NIS test judges what follows)
+    # (its covariance leaves out the stations with error states: initial_covariance adds them)
     est = estimate(m, model, solver=cfg.map_solver, sigma=cfg.sigma_rad, prior=cfg.map_prior,
-                   x0=x0, checks=False)
+                   x0=x0, checks=False, errors=FilterErrors.of(model, cfg).map_errors(model))
     if not est.ok or not (est.rms_residual_rad < cfg.map_max_rms_rad):
         return None
     return est
@@ -293,7 +416,8 @@ class TrackResult:
     quat_wxyz: np.ndarray         # (m, 4)
     velocity: np.ndarray          # (m, 3)
     omega: np.ndarray             # (m, 3)
-    covariance: np.ndarray        # (m, 12, 12) over [p, phi, v, w]
+    covariance: np.ndarray        # (m, 12, 12) over [p, phi, v, w] (the station errors'
+                                  # part of the pose's included)
     stats: dict
     events: list
 
@@ -336,7 +460,7 @@ def track_node(model: MeasurementModel, stream: AngleStream, output_times,
         while k < m and out_t[k] < t_limit:
             if trk.initialised and out_t[k] >= trk.t:
                 p, R, v, w, P = trk.predicted(out_t[k])
-                pos[k], vel[k], omg[k], cov[k] = p, v, w, P
+                pos[k], vel[k], omg[k], cov[k] = p, v, w, P[:12, :12]
                 quat[k] = rotation_to_quat_wxyz(Rotation.from_matrix(R))
                 if fresh["flag"]:
                     status[k] = fresh["flag"]
@@ -353,13 +477,15 @@ def track_node(model: MeasurementModel, stream: AngleStream, output_times,
 
     def try_map(i0, i1, why):
         t_mid = float(np.mean(stream.t[i0:i1]))
-        est = trk.map_estimate(stream.matrix(i0, i1, model.n_pd, model.n_st), t_mid,
-                               int(stream.cycle[i0]))
+        angles = stream.matrix(i0, i1, model.n_pd, model.n_st)
+        est = trk.map_estimate(angles, t_mid, int(stream.cycle[i0]))
         if est is None:
             return False
         first = not trk.initialised
         R = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
-        trk.initialise(t_mid, est.position, R, est.covariance)
+        gain = (trk.errors.start_gain(model, est.position, R, angles) if trk.errors.n_blocks
+                else None)
+        trk.initialise(t_mid, est.position, R, est.covariance, station_gain=gain)
         if not first:
             trk.n_reinit += 1
         fresh["flag"] = "initialised" if first else "reinitialised"
@@ -423,5 +549,5 @@ def synthetic_stream(model: MeasurementModel, pose_at, t0: float, t1: float,
                        r[:, 3].astype(int), r[:, 4].astype(int), r[:, 5])
 
 
-__all__ = ["TrackerConfig", "AngleStream", "node_streams", "PoseTracker", "TrackResult",
+__all__ = ["TrackerConfig", "FilterErrors", "initial_covariance", "AngleStream", "node_streams", "PoseTracker", "TrackResult",
            "track_node", "synthetic_stream", "stream_table", "map_start", "USABLE"]
