@@ -127,16 +127,30 @@ def _is_lost(P, consec, fresh, cfg):
 
 @njit(cache=True, error_model="numpy")
 def _pose_given_stations(P, C):
-    """C (6, 6) <- P_pp - P_pb P_bb^-1 P_bp: the pose's uncertainty were the station errors
-    known, the filter's own (what its angles leave; the stations' survey part is the same for
-    any estimator and stays in P_pp)."""
-    G = np.linalg.solve(P[12:, 12:].copy(), P[12:, :6].copy())      # (6 nb, 6)
-    nb6 = G.shape[0]
+    """C (6, 6) <- P_pp - P_pe P_ee^-1 P_ep: the pose's uncertainty were the error states
+    known, the filter's own (what its angles leave; the station survey's and the rig's part
+    is the same for any estimator and stays in P_pp).  Error states of zero variance (a
+    station declaring only a position or only an orientation sigma) are left out."""
+    ns = P.shape[0]
+    idx = np.empty(ns - 12, np.int64)
+    q = 0
+    for j in range(12, ns):
+        if P[j, j] > 0.0:
+            idx[q] = j
+            q += 1
+    Pee = np.empty((q, q))
+    Pep = np.empty((q, 6))
+    for a in range(q):
+        for b in range(q):
+            Pee[a, b] = P[idx[a], idx[b]]
+        for c in range(6):
+            Pep[a, c] = P[idx[a], c]
+    G = np.linalg.solve(Pee, Pep) if q else Pep                   # (q, 6)
     for r in range(6):
         for c in range(6):
             acc = P[r, c]
-            for j in range(nb6):
-                acc -= P[r, 12 + j] * G[j, c]
+            for a in range(q):
+                acc -= Pep[a, r] * G[a, c]
             C[r, c] = acc
 
 
@@ -175,19 +189,25 @@ def _station_row(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase, x, R, 
 @njit(cache=True, error_model="numpy")
 def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
          t, ipd, col, angle, cycle_start, sweep_end, sweep_of,
-         i0, check_first, cfg, slot, rotor_var, x, R, P, s, eb, Rb,
+         i0, check_first, cfg, slot, rotor_var, gauge, x, R, P, s, eb, Rb, dpd,
          d2_out, nu_out, hph_out, acc_out, sw_x, sw_R, sw_P, sw_s, sw_C):
     """Predict + one-row update per angle from i0 on; returns the index of the first cycle
-    start (not i0 unless check_first) where the filter is lost, or len(t).  slot (S,): each
-    station's error-state block or -1; eb (nb, 3), Rb (nb, 3, 3): their nominal corrections;
-    rotor_var (2 S,) and cfg[_PD_VAR]: the white model variance (tracking.FilterErrors).
-    sw_C (m, 6, 6) when nb > 0: after each sweep, the pose covariance given the station
-    errors (_pose_given_stations)."""
+    start (not i0 unless check_first) where the filter is lost, or len(t).  The error states
+    (tracking.FilterErrors) after the 12 motion states: slot (S,) each station's block or -1,
+    eb (nb, 3), Rb (nb, 3, 3) their nominal corrections; dpd (P or 0, 3) the photodiodes'
+    (node frame), their blocks last; gauge (n_e, n_e): the projector their gain goes through
+    (FilterErrors.gauge); rotor_var (2 S,) and cfg[_PD_VAR]: the white model variance.  sw_C
+    (m, 6, 6) with error states: after each sweep, the pose covariance given them
+    (_pose_given_stations)."""
     n = len(t)
     ns = P.shape[0]
-    nb = (ns - 12) // 6
+    nb = len(eb)
+    npd = len(dpd)
+    od0 = 12 + 6 * nb                # the first photodiode state
     H = np.empty(6)
     Hb = np.empty(6)
+    Hd = np.empty(3)
+    pe = np.empty(3)                 # the pose's position the model sees: p + R dpd
     pq = np.empty(3)
     Rq = np.empty((3, 3))
     E = np.empty((3, 3))
@@ -222,28 +242,48 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             s[_T] = t[i]
         kc = col[i]
         b = slot[kc // 2]
+        ip = ipd[i]
+        xp = x
+        if npd:                                      # the photodiode's correction
+            for j in range(3):
+                pe[j] = x[j] + R[j, 0] * dpd[ip, 0] + R[j, 1] * dpd[ip, 1] + R[j, 2] * dpd[ip, 2]
+            xp = pe
         if b < 0:
             h = row_angle_jacobian(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
-                                   x, R, ipd[i], kc, H)
+                                   xp, R, ip, kc, H)
         else:
             h = _station_row(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
-                             x, R, ipd[i], kc, eb[b], Rb[b], H, Hb, pq, Rq)
+                             xp, R, ip, kc, eb[b], Rb[b], H, Hb, pq, Rq)
+        od = od0 + 3 * ip
+        if npd:
+            r0, r1, r2 = pe[0] - x[0], pe[1] - x[1], pe[2] - x[2]     # R dpd: the lever's part
+            H[3] += r1 * H[2] - r2 * H[1]
+            H[4] += r2 * H[0] - r0 * H[2]
+            H[5] += r0 * H[1] - r1 * H[0]
+            for j in range(3):                                         # R^T g
+                Hd[j] = R[0, j] * H[0] + R[1, j] * H[1] + R[2, j] * H[2]
         nu = np.pi - np.mod(np.pi - (angle[i] - h), 2.0 * np.pi)
         hph = 0.0
         o = 12 + 6 * b
-        for r in range(ns):                          # P h^T, h = [H, 0, (Hb at o)]
+        for r in range(ns):                  # P h^T, h = [H, 0, (Hb at o), (Hd at od)]
             acc = 0.0
             for j in range(6):
                 acc += P[r, j] * H[j]
             if b >= 0:
                 for j in range(6):
                     acc += P[r, o + j] * Hb[j]
+            if npd:
+                for j in range(3):
+                    acc += P[r, od + j] * Hd[j]
             PH[r] = acc
         for j in range(6):
             hph += H[j] * PH[j]
         if b >= 0:
             for j in range(6):
                 hph += Hb[j] * PH[o + j]
+        if npd:
+            for j in range(3):
+                hph += Hd[j] * PH[od + j]
         # the white model variance (photodiode placement, rotor offsets), counted in hph
         hph += cfg[_PD_VAR] * (H[0] * H[0] + H[1] * H[1] + H[2] * H[2]) + rotor_var[kc]
         S = hph + sig2
@@ -257,6 +297,12 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             acc_out[i] = 1
             for r in range(ns):
                 K[r] = PH[r] / S
+            if ns > 12:                  # the error states' gain without its gauge part
+                for r in range(ns - 12):
+                    acc = 0.0
+                    for j in range(ns - 12):
+                        acc += gauge[r, j] * PH[12 + j]
+                    K[12 + r] = acc / S
             for j in range(3):
                 x[j] += K[j] * nu
                 x[3 + j] += K[6 + j] * nu
@@ -269,6 +315,9 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
                     eb[q, j] += K[o + j] * nu
                 _exp_so3(K[o + 3] * nu, K[o + 4] * nu, K[o + 5] * nu, E)
                 _rotate_left(E, Rb[q])
+            for q in range(npd):                     # every photodiode's
+                for j in range(3):
+                    dpd[q, j] += K[od0 + 3 * q + j] * nu
             # Joseph form (I - K h) P (I - K h)^T + K r K^T with P h^T = PH, S = hph + r:
             # = P - K PH^T - PH K^T + S K K^T  (symmetric by construction)
             for r in range(ns):
@@ -286,7 +335,7 @@ def _run(pd, A, centre, tan_tilt, phase, curve, gibmag, gibphase,
             sw_R[k] = R
             sw_P[k] = P[:12, :12]
             sw_s[k] = s
-            if nb > 0:
+            if ns > 12:
                 _pose_given_stations(P, sw_C[k])
     return stop
 
@@ -305,8 +354,8 @@ class StreamRun:
     R: np.ndarray            # (m, 3, 3)
     P: np.ndarray            # (m, 12, 12) the motion block (the pose's includes what the
                              # station errors do to it)
-    P_own: np.ndarray | None  # (m, 6, 6) the pose's given the station errors (None: the
-                              # filter has no station error states, it is P[:, :6, :6])
+    P_own: np.ndarray | None  # (m, 6, 6) the pose's given the error states (None: the
+                              # filter has none, it is P[:, :6, :6])
     t: np.ndarray            # (m,) the state's time
     last_update_t: np.ndarray
     init_t: np.ndarray       # (m,) time of the (re)initialisation the state descends from
@@ -317,7 +366,7 @@ class StreamRun:
     model: MeasurementModel = None
     config: TrackerConfig = None
     final: tuple = None      # the filter after the last angle: (x, R, P, s, t_init or None,
-                             # eb, Rb): P over every state, eb, Rb the station corrections
+                             # eb, Rb, dpd): P over every state, the nominal corrections
     warm_hits: int = 0       # re-initialisations taken from the cache (warm_cache)
 
     @property
@@ -381,7 +430,7 @@ def _layout(stream: AngleStream, cache: dict | None) -> _Layout:
 def _cfg_vector(c: TrackerConfig, errors: FilterErrors) -> np.ndarray:
     return np.array([c.sigma_rad, c.accel_psd, c.angular_accel_psd, c.gate_chi2,
                      c.lost_position_sigma_m, np.radians(c.lost_angle_sigma_deg),
-                     c.reinit_rejections, errors.photodiode_var], float)
+                     c.reinit_rejections, errors.photodiode_white_var], float)
 
 
 def _rotation_of(est, cache: dict | None) -> np.ndarray:
@@ -397,8 +446,8 @@ def _rotation_of(est, cache: dict | None) -> np.ndarray:
 
 def _gain_of(est, model, errors: FilterErrors, angles, R, cache: dict | None):
     """A MAP start's FilterErrors.start_gain (kept in the runs' cache with the start), None
-    without station error states."""
-    if not errors.n_blocks:
+    without error states."""
+    if errors.n_states == 12:
         return None
     key = ("gain", id(est))
     if cache is not None and key in cache and cache[key][0] is est:
@@ -447,14 +496,17 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     errs = FilterErrors.of(model, cfg)
     cv = _cfg_vector(cfg, errs)
     slot, rotor_var = errs.slot, np.ascontiguousarray(errs.rotor_var, float)
+    gauge = np.ascontiguousarray(errs.gauge, float)
     x, R, P, s = np.zeros(9), np.eye(3), np.eye(errs.n_states), np.zeros(6)
     eb, Rb = np.zeros((errs.n_blocks, 3)), np.tile(np.eye(3), (errs.n_blocks, 1, 1))
+    dpd = np.zeros((errs.n_pd, 3))
+    err_states = errs.n_states > 12
     d2, nu, hph = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
     acc = np.full(n, -1, np.int8)
     # per sweep; the state arrays are NaN where sw_s is (no state), set at the end
     sw_x, sw_R, sw_P = np.empty((m, 9)), np.empty((m, 3, 3)), np.empty((m, 12, 12))
     sw_s = np.full((m, 6), np.nan)
-    sw_C = np.empty((m if errs.n_blocks else 0, 6, 6))
+    sw_C = np.empty((m if err_states else 0, 6, 6))
     init_t = np.full(m, np.nan)
     map_init = np.zeros(m, bool)
     lost_why = np.full(m, "", dtype=object)
@@ -469,14 +521,14 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         mk = prefix.n_sweeps
         d2[:k], nu[:k], hph[:k], acc[:k] = prefix.d2, prefix.nu, prefix.hph, prefix.accepted
         sw_x[:mk], sw_R[:mk], sw_P[:mk] = prefix.x, prefix.R, prefix.P
-        if errs.n_blocks:
+        if err_states:
             sw_C[:mk] = prefix.P_own
         sw_s[:mk, _T], sw_s[:mk, _LAST] = prefix.t, prefix.last_update_t
         init_t[:mk], map_init[:mk], lost_why[:mk] = (prefix.init_t, prefix.map_init,
                                                      prefix.why)
         events = list(prefix.events)
-        fx, fR, fP, fs, ft, feb, fRb = prefix.final
-        x[:], R[:], P[:], s[:], eb[:], Rb[:] = fx, fR, fP, fs, feb, fRb
+        fx, fR, fP, fs, ft, feb, fRb, fdpd = prefix.final
+        x[:], R[:], P[:], s[:], eb[:], Rb[:], dpd[:] = fx, fR, fP, fs, feb, fRb, fdpd
         initialised, t_init = ft is not None, (np.nan if ft is None else ft)
         bi = int(np.searchsorted(starts, k))
 
@@ -509,7 +561,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         x[:] = 0.0
         x[0:3] = est.position
         R[:, :] = _rotation_of(est, map_cache)
-        eb[:], Rb[:] = 0.0, np.eye(3)          # the station errors restart at their prior
+        eb[:], Rb[:], dpd[:] = 0.0, np.eye(3), 0.0   # the error states restart at their prior
         P[:, :] = initial_covariance(
             cfg, errs, None if est.covariance is None else est.covariance * scale,
             _gain_of(est, model, errs, stream.matrix(i0, i1, model.n_pd, model.n_st), R,
@@ -522,7 +574,7 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         events.append({"t_s": t_mid, "cycle": int(stream.cycle[i0]), "event": ev, "why": why})
         ks = slice(sweep_of[i0], sweep_of[i1 - 1] + 1)   # the cycle's sweeps: the MAP start
         sw_x[ks], sw_R[ks], sw_P[ks], sw_s[ks] = x, R, P[:12, :12], s
-        if errs.n_blocks:
+        if err_states:
             _pose_given_stations(P, sw_C[sweep_of[i0]])
             sw_C[ks] = sw_C[sweep_of[i0]]
         init_t[ks], map_init[ks] = t_mid, True
@@ -531,7 +583,8 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
     def run_kernel(i0, check):
         """The compiled loop from angle i0 to where it stops; the sweeps it wrote get init_t."""
         stop = _run(*rc.args(), t, lay.ipd, lay.col, lay.ang, lay.cycle_start, lay.sweep_end,
-                    sweep_of, i0, check, cv, slot, rotor_var, x, R, P, s, eb, Rb, d2, nu, hph,
+                    sweep_of, i0, check, cv, slot, rotor_var, gauge, x, R, P, s, eb, Rb, dpd,
+                    d2, nu, hph,
                     acc, sw_x, sw_R, sw_P, sw_s, sw_C)
         if stop > i0:
             init_t[sweep_of[i0]:sweep_of[stop - 1] + 1] = t_init
@@ -563,13 +616,13 @@ def filter_stream(model: MeasurementModel, stream: AngleStream,
         bi = int(np.searchsorted(starts, stop))
     none = np.isnan(sw_s[:, _T])
     sw_x[none], sw_R[none], sw_P[none] = np.nan, np.nan, np.nan
-    if errs.n_blocks:
+    if err_states:
         sw_C[none] = np.nan
     return StreamRun(stream, sweep_of, sweep_start, d2, nu, hph, acc, sw_x, sw_R, sw_P,
-                     sw_C if errs.n_blocks else None,
+                     sw_C if err_states else None,
                      sw_s[:, _T], sw_s[:, _LAST], init_t, map_init, lost_why, events,
                      cfg.sigma_rad, model, cfg,
-                     (x, R, P, s, t_init if initialised else None, eb, Rb), warm_hits)
+                     (x, R, P, s, t_init if initialised else None, eb, Rb, dpd), warm_hits)
 
 
 def compile_kernels() -> None:

@@ -56,7 +56,7 @@ from .api import DEFAULT_PRIOR, estimate
 from .consistency import DeclaredErrors, error_jacobians
 from .measurement import Measurement
 from .model import MeasurementModel
-from .rotations import exp_so3, wrap_angle
+from .rotations import exp_so3, skew, wrap_angle
 
 USABLE = ("tracking", "coasting", "initialised", "reinitialised")   # statuses with a pose
 
@@ -82,48 +82,73 @@ class TrackerConfig:
                                          # ambiguities that the MAP may resolve wrongly
     update_when_lost: bool = False       # scalar updates while lost (else only a MAP re-init)
     map_prior: object = field(default_factory=lambda: DEFAULT_PRIOR)
-    station_error_states: bool = True    # the declared station survey errors as states (else
-                                         # ignored: the angle noise must cover them)
+    error_states: bool = True            # the declared station survey errors as states, the
+                                         # photodiode placement as photodiode_errors says (else
+                                         # both ignored: the angle noise must cover them)
+    photodiode_errors: str = "white"     # "white": white variance per angle; "states": 3
+                                         # states per photodiode (docs/tracking.md)
 
 
 @dataclass(frozen=True)
 class FilterErrors:
-    """What the station and rig files declare, as the filter uses it (the module docstring)."""
+    """What the station and rig files declare, as the filter uses it (the module docstring):
+    the error states after the 12 motion states, [station blocks (6 each) | photodiode blocks
+    (3 each)], and the white variance of what has no state."""
     slot: np.ndarray          # (S,) the station's error-state block 0, 1, ... or -1 (none)
     prior_sd: np.ndarray      # (nb, 6) 1 sigma of each block [position m x3, orientation rad x3]
-    photodiode_var: float     # m^2 per axis: the placement tolerance, white per angle
+    photodiode_sd: float      # m per axis, each photodiode's placement (0: no such states)
+    n_pd: int                 # photodiodes with a block (all of the node's, or 0)
+    photodiode_white_var: float  # m^2 per axis: the placement as white variance (no blocks)
     rotor_var: np.ndarray     # (2 S,) rad^2 per rotor column: the offsets left out, white
+    gauge: np.ndarray         # (n_e, n_e) the projector of the error states' gain (_gauge)
 
     @property
     def n_blocks(self) -> int:
         return len(self.prior_sd)
 
     @property
-    def n_states(self) -> int:
+    def pd_offset(self) -> int:
+        """The first photodiode state."""
         return 12 + 6 * self.n_blocks
+
+    @property
+    def n_states(self) -> int:
+        return self.pd_offset + 3 * self.n_pd
 
     @staticmethod
     def of(model: MeasurementModel, config: "TrackerConfig") -> "FilterErrors":
+        if not config.error_states:
+            return FilterErrors(np.full(model.n_st, -1, np.int64), np.zeros((0, 6)), 0.0, 0,
+                                0.0, np.zeros(2 * model.n_st), np.zeros((0, 0)))
         d = DeclaredErrors.of(model)
         sp = np.asarray(d.station_position_sigma_m, float)
         so = np.asarray(d.station_orientation_sigma_rad, float)
-        has = ((sp > 0) | (so > 0)) & bool(config.station_error_states)
+        has = (sp > 0) | (so > 0)
         slot = np.where(has, np.cumsum(has) - 1, -1).astype(np.int64)
         prior = np.column_stack([np.repeat(sp[has, None], 3, 1), np.repeat(so[has, None], 3, 1)])
         rotor = (np.asarray(d.rotor_offset_rad, float) ** 2 if d.rotor_offset_rad
                  else np.zeros(2 * model.n_st))
-        return FilterErrors(slot, prior.reshape(-1, 6), float(d.photodiode_position_sigma_m) ** 2,
-                            rotor)
+        pd_sd = float(d.photodiode_position_sigma_m)
+        if config.photodiode_errors not in ("white", "states"):
+            raise ValueError(f"photodiode_errors {config.photodiode_errors!r}: white or states")
+        states = config.photodiode_errors == "states"
+        n_pd = model.n_pd if pd_sd > 0 and states else 0
+        prior = prior.reshape(-1, 6)
+        gauge = _gauge(model.st_pos[has], prior, model.pd if n_pd else np.zeros((0, 3)),
+                       pd_sd, bool(has.all()))
+        return FilterErrors(slot, prior, pd_sd, n_pd, 0.0 if states else pd_sd ** 2, rotor,
+                            gauge)
 
-    def white_variance(self, g, column: int) -> float:
-        """The angle's white model variance: |g|^2 photodiode_var + rotor_var[column], g the
-        angle's gradient in the world (d angle / d position)."""
-        return self.photodiode_var * float(g @ g) + float(self.rotor_var[column])
+    @property
+    def prior_variance(self) -> np.ndarray:
+        """(n_states - 12,) the error states' prior variances."""
+        return np.concatenate([self.prior_sd.reshape(-1) ** 2,
+                               np.full(3 * self.n_pd, self.photodiode_sd ** 2)])
 
     def map_errors(self, model: MeasurementModel) -> DeclaredErrors | None:
-        """The DeclaredErrors of a MAP start's covariance: the model's, without the stations
+        """The DeclaredErrors of a MAP start's covariance: the model's, without the sources
         that have states (their part is the start's cross-covariance); None: the model's."""
-        if not self.n_blocks:
+        if self.n_states == 12:
             return None
         from dataclasses import replace as _replace
         d = DeclaredErrors.of(model)
@@ -131,29 +156,83 @@ class FilterErrors:
         return _replace(d, station_position_sigma_m=tuple(
             np.where(keep, d.station_position_sigma_m, 0.0).tolist()),
             station_orientation_sigma_rad=tuple(
-            np.where(keep, d.station_orientation_sigma_rad, 0.0).tolist()))
+            np.where(keep, d.station_orientation_sigma_rad, 0.0).tolist()),
+            photodiode_position_sigma_m=0.0 if self.n_pd else d.photodiode_position_sigma_m)
 
     def start_gain(self, model: MeasurementModel, position, rotation, angles) -> np.ndarray:
-        """(6, 6 nb) d(pose error) / d(station errors) of a fit to `angles` (P, S, 2) at its
-        pose, linearised (the least-squares fit's, the prior left out): -J+ J_s."""
+        """(6, n_states - 12) d(pose error) / d(error states) of a fit to `angles` (P, S, 2)
+        at its pose, linearised (the least-squares fit's, the prior left out): -J+ J_e, J_e
+        the angles' sensitivity to each station's pose (its own angles) and each photodiode's
+        position (its own angles; estimator.consistency.error_jacobians)."""
         mask = np.isfinite(np.asarray(angles, float))[None]
-        j, js, _, _ = error_jacobians(model, np.asarray(position, float)[None],
-                                      np.asarray(rotation, float)[None], mask)
+        j, js, jb, _ = error_jacobians(model, np.asarray(position, float)[None],
+                                       np.asarray(rotation, float)[None], mask)
         J = j[0].reshape(-1, 6)
-        Js = np.zeros((len(J), 6 * self.n_blocks))
+        Je = np.zeros(j[0].shape[:3] + (self.n_states - 12,))        # (P, S, 2, n_e)
         for k in np.flatnonzero(self.slot >= 0):
-            b = np.zeros_like(js[0])
-            b[:, k] = js[0, :, k]
-            Js[:, 6 * self.slot[k]:6 * self.slot[k] + 6] = b.reshape(-1, 6)
-        return -np.linalg.pinv(J) @ Js
+            o = 6 * self.slot[k]
+            Je[:, k, :, o:o + 6] = js[0, :, k]
+        for i in range(self.n_pd):
+            o = self.pd_offset - 12 + 3 * i
+            Je[i, :, :, o:o + 3] = jb[0, i]
+        return -np.linalg.pinv(J) @ Je.reshape(len(J), -1)
+
+
+def _rigid_modes(points: np.ndarray) -> np.ndarray:
+    """(3 n, 6): the first-order change of n points (and their frames) under a rigid motion
+    [translation t, rotation w]: t + w x point."""
+    G = np.zeros((3 * len(points), 6))
+    for i, q in enumerate(points):
+        G[3 * i:3 * i + 3, :3] = np.eye(3)
+        G[3 * i:3 * i + 3, 3:] = -skew(q)
+    return G
+
+
+def _without(G: np.ndarray, var: np.ndarray) -> np.ndarray:
+    """I - G (G^T W G)^+ G^T W, W = diag(1 / var): the projector that removes from a change
+    its prior-weighted least-squares component along the columns of G."""
+    W = 1.0 / var
+    return np.eye(len(var)) - G @ np.linalg.pinv(G.T @ (G * W[:, None])) @ (G.T * W)
+
+
+def _gauge(st_pos, prior_sd, pd, pd_sd: float, every_station: bool) -> np.ndarray:
+    """The projector the error states' Kalman gain goes through (docs/tracking.md): what no
+    angle can tell is left at its prior (a Schmidt "consider" part), the rest estimated.
+    * Stations: moving every station and the node by one rigid motion changes no angle, so
+      when every station has states (and declares both sigmas) the gain's component along
+      the stations' common rigid motion (e_k = t + W x s_k, dtheta_k = W) is removed.
+    * Photodiodes: moving every photodiode by one rigid motion of the node frame is a change
+      of the node's pose: the gain's component along it is removed.
+    An EKF that updates those directions gains information the angles do not hold (its
+    linearisation point moves) and drifts along them, confident (measured, docs/tracking.md)."""
+    blocks = []
+    if len(prior_sd):
+        var = (prior_sd ** 2).reshape(-1)
+        if every_station and np.all(var > 0):
+            G = np.zeros((6 * len(st_pos), 6))
+            for k, s in enumerate(st_pos):
+                G[6 * k:6 * k + 3] = _rigid_modes(s[None])
+                G[6 * k + 3:6 * k + 6, 3:] = np.eye(3)
+            blocks.append(_without(G, var))
+        else:
+            blocks.append(np.eye(len(var)))
+    if len(pd):
+        blocks.append(_without(_rigid_modes(pd), np.full(3 * len(pd), pd_sd ** 2)))
+    n = sum(len(b) for b in blocks)
+    out = np.zeros((n, n))
+    o = 0
+    for b in blocks:
+        out[o:o + len(b), o:o + len(b)] = b
+        o += len(b)
+    return out
 
 
 def initial_covariance(config: "TrackerConfig", errors: FilterErrors, pose_cov=None,
                        gain=None) -> np.ndarray:
-    """A (re)initialisation's covariance over [p, phi, v, w, station errors]: the pose's the
-    MAP's (pose_cov) plus the floors, the velocities broad; the station errors at their prior
-    Sigma_b and, with the start's gain X (FilterErrors.start_gain), the pose's part from them:
-    P_pp += X Sigma_b X^T, P_pb = X Sigma_b."""
+    """A (re)initialisation's covariance over [p, phi, v, w, error states]: the pose's the
+    MAP's (pose_cov) plus the floors, the velocities broad; the error states at their prior
+    Sigma_e and, with the start's gain X (FilterErrors.start_gain), the pose's part from them:
+    P_pp += X Sigma_e X^T, P_pe = X Sigma_e."""
     c = config
     P = np.zeros((errors.n_states, errors.n_states))
     P[:6, :6] = np.diag([c.init_position_floor_m ** 2] * 3
@@ -161,12 +240,12 @@ def initial_covariance(config: "TrackerConfig", errors: FilterErrors, pose_cov=N
         np.asarray(pose_cov, float) if pose_cov is not None else 0.0)
     P[6:9, 6:9] = np.eye(3) * c.init_velocity_sigma ** 2
     P[9:12, 9:12] = np.eye(3) * c.init_omega_sigma ** 2
-    if errors.n_blocks:
-        sb = np.diag(errors.prior_sd.reshape(-1) ** 2)
-        P[12:, 12:] = sb
+    if errors.n_states > 12:
+        se = errors.prior_variance
+        P[12:, 12:] = np.diag(se)
         if gain is not None:
-            P[:6, :6] += gain @ sb @ gain.T
-            P[:6, 12:] = gain @ sb
+            P[:6, :6] += (gain * se) @ gain.T
+            P[:6, 12:] = gain * se
             P[12:, :6] = P[:6, 12:].T
     return P
 
@@ -251,6 +330,7 @@ class PoseTracker:
         self.w = np.zeros(3)
         self.e = np.zeros((nb, 3))              # each station's nominal position correction
         self.Rb = np.tile(np.eye(3), (nb, 1, 1))  # ... and rotation correction
+        self.dpd = np.zeros((self.errors.n_pd, 3))  # each photodiode's, node frame
         self.P = np.eye(self.errors.n_states)
         self.last_update_t = -np.inf
         self.consecutive_rejections = 0
@@ -272,6 +352,7 @@ class PoseTracker:
         self.w = np.zeros(3) if omega is None else np.asarray(omega, float).copy()
         self.e[:] = 0.0
         self.Rb[:] = np.eye(3)
+        self.dpd[:] = 0.0
         self.P = initial_covariance(self.cfg, self.errors, pose_cov, station_gain)
         self.initialised = True
         self.last_update_t = self.t
@@ -330,21 +411,29 @@ class PoseTracker:
     # ------------------------------------------------------------------ update
     def measurement_row(self, pd: int, st: int, rotor: int) -> tuple[float, np.ndarray]:
         """(predicted angle, H (n_states,)) of one photodiode, station and rotor: the full
-        model at the pose, or, for a station with error states, at the pose the surveyed
-        station sees under the nominal correction (the module docstring)."""
-        H = np.zeros(self.errors.n_states)
-        b = self.errors.slot[st]
+        model at the pose under the nominal corrections (the module docstring): a photodiode
+        correction d moves the pose the model sees to p + R d, a station correction (e, R_b)
+        to s + R_b^T (p - s - e), R_b^T R."""
+        er = self.errors
+        H = np.zeros(er.n_states)
+        b = er.slot[st]
+        rd = self.R @ self.dpd[pd] if er.n_pd else np.zeros(3)
+        p = self.p + rd if er.n_pd else self.p
         if b < 0:
-            c, j = self.model.predict_with_jacobian(self.p, self.R)
+            c, j = self.model.predict_with_jacobian(p, self.R)
             H[:6] = j[pd, st, rotor]                         # d angle / d [p, phi]
-            return float(c[pd, st, rotor]), H
-        s, Rb, e = self.model.st_pos[st], self.Rb[b], self.e[b]
-        c, j = self.model.predict_with_jacobian(s + Rb.T @ (self.p - s - e), Rb.T @ self.R)
-        g = Rb @ j[pd, st, rotor, :3]                        # d angle / d world point
-        H[:3], H[3:6] = g, Rb @ j[pd, st, rotor, 3:]
-        v = self.p + self.R @ self.model.pd[pd] - s - e      # the station's lever, world
-        H[12 + 6 * b:15 + 6 * b] = -g                        # d / d station position
-        H[15 + 6 * b:18 + 6 * b] = np.cross(g, v)            # d / d station rotation
+        else:
+            s, Rb, e = self.model.st_pos[st], self.Rb[b], self.e[b]
+            c, j = self.model.predict_with_jacobian(s + Rb.T @ (p - s - e), Rb.T @ self.R)
+            g = Rb @ j[pd, st, rotor, :3]                    # d angle / d world point
+            H[:3], H[3:6] = g, Rb @ j[pd, st, rotor, 3:]
+            v = p + self.R @ self.model.pd[pd] - s - e       # the station's lever, world
+            H[12 + 6 * b:15 + 6 * b] = -g                    # d / d station position
+            H[15 + 6 * b:18 + 6 * b] = np.cross(g, v)        # d / d station rotation
+        if er.n_pd:
+            H[3:6] += np.cross(rd, H[:3])                    # the lever is R (pd + d)
+            o = er.pd_offset + 3 * pd
+            H[o:o + 3] = self.R.T @ H[:3]                    # d / d photodiode position
         return float(c[pd, st, rotor]), H
 
     def update_angle(self, t: float, pd: int, st: int, rotor: int, angle: float):
@@ -353,7 +442,9 @@ class PoseTracker:
         h, H = self.measurement_row(pd, st, rotor)
         nu = float(wrap_angle(angle - h))
         PH = self.P @ H
-        r = self.cfg.sigma_rad ** 2 + self.errors.white_variance(H[:3], 2 * st + rotor)
+        er = self.errors         # the white model variance (photodiode placement, rotor offsets)
+        r = self.cfg.sigma_rad ** 2 + (er.photodiode_white_var * float(H[:3] @ H[:3])
+                                       + float(er.rotor_var[2 * st + rotor]))
         S = float(H @ PH) + r
         d2 = nu * nu / S
         if not np.isfinite(d2) or d2 > self.cfg.gate_chi2:
@@ -361,6 +452,7 @@ class PoseTracker:
             self.consecutive_rejections += 1
             return False, d2
         K = PH / S
+        K[12:] = self.errors.gauge @ K[12:]    # the error states' gain without its gauge part
         dx = K * nu
         self.p = self.p + dx[0:3]
         self.R = exp_so3(dx[3:6]) @ self.R
@@ -369,6 +461,8 @@ class PoseTracker:
         for b in range(self.errors.n_blocks):
             self.e[b] += dx[12 + 6 * b:15 + 6 * b]
             self.Rb[b] = exp_so3(dx[15 + 6 * b:18 + 6 * b]) @ self.Rb[b]
+        o = self.errors.pd_offset
+        self.dpd += dx[o:].reshape(-1, 3)
         # Joseph form: (I - K H) P (I - K H)^T + K r K^T
         A = np.eye(len(H)) - np.outer(K, H)
         self.P = A @ self.P @ A.T + np.outer(K, K) * r
@@ -483,7 +577,7 @@ def track_node(model: MeasurementModel, stream: AngleStream, output_times,
             return False
         first = not trk.initialised
         R = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
-        gain = (trk.errors.start_gain(model, est.position, R, angles) if trk.errors.n_blocks
+        gain = (trk.errors.start_gain(model, est.position, R, angles) if trk.errors.n_states > 12
                 else None)
         trk.initialise(t_mid, est.position, R, est.covariance, station_gain=gain)
         if not first:
