@@ -19,11 +19,11 @@ from lighthouse.errors import InputError
 from lighthouse.formats import AngleTable, PoseTable
 from lighthouse.geometry import rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR
-from .consistency import MAX_ROTATION_SD_DEG, uncertain_status
+from .consistency import DEFAULT_ANGLE_SIGMA_RAD, MAX_ROTATION_SD_DEG, uncertain_status
 from .model import MeasurementModel
 from .prior import Prior
 from .sweep_filter import StreamRun, filter_stream
-from .tracking import AngleStream, TrackerConfig, map_start, node_streams
+from .tracking import AngleStream, FilterErrors, TrackerConfig, map_start, node_streams
 
 NOISE_START_RAD = 1e-3          # first guess of the angle noise when none is given
 NOISE_FLOOR_RAD = 1e-6
@@ -83,7 +83,13 @@ def map_sigma(model: MeasurementModel, stream, config: TrackerConfig,
                 map_cache: dict | None = None) -> float:
     """A first angle noise: the rms residual of the first MAP start (the cycle the filter
     starts from), times sqrt(n / (n - 6)) for the 6 fitted pose parameters; NOISE_START_RAD
-    if no cycle gives one.  The MAP starts go into map_cache (filter_stream's)."""
+    if no cycle gives one.  The MAP starts go into map_cache (filter_stream's).
+    With error states (tracking.FilterErrors) the typical DEFAULT_ANGLE_SIGMA_RAD instead: a
+    MAP fit's residual is then mostly what the survey errors leave (mrad), and the matched
+    noise has a second fixed point there (at such a noise the filter learns the errors too
+    slowly to whiten its innovations; measured, tests/test_tracking.py)."""
+    if FilterErrors.of(model, config).n_states > 12:
+        return DEFAULT_ANGLE_SIGMA_RAD
     cache = {} if map_cache is None else map_cache
     cfg = replace(config, sigma_rad=NOISE_START_RAD)
     for i0, i1 in stream.blocks():
@@ -234,7 +240,7 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
     bound = chi2.ppf(1 - rules.nis_alpha, dof)[at]
     # sigmas only compared with (or shown beyond) the converged and lost limits.  The lost
     # test (the kernel's) reads the pose's covariance; the converged test the filter's own
-    # part of it, the station survey's set aside (run.P_own; without station error states
+    # part of it, the declared errors' set aside (run.P_own; without error states
     # the two are one)
     own = run.P_own is not None
     C_own = run.P_own if own else run.P[:, :6, :6]
@@ -250,7 +256,7 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
         sp_c, sa_c = sp, sa
     # the orientation the declared errors leave known (the frame-by-frame estimate's test)
     sa_u = np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(MAX_ROTATION_SD_DEG)))
-    survey = " (the station survey's part set aside)" if own else ""
+    survey = " (the declared station and rig errors' part set aside)" if own else ""
     since_update = run.t - run.last_update_t
     since_init = run.t - run.init_t
     first = int(np.argmax(has)) if has.any() else m

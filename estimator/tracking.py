@@ -145,13 +145,15 @@ class FilterErrors:
         return np.concatenate([self.prior_sd.reshape(-1) ** 2,
                                np.full(3 * self.n_pd, self.photodiode_sd ** 2)])
 
-    def map_errors(self, model: MeasurementModel) -> DeclaredErrors | None:
-        """The DeclaredErrors of a MAP start's covariance: the model's, without the sources
-        that have states (their part is the start's cross-covariance); None: the model's."""
+    def map_errors(self, model: MeasurementModel, sigma_rad: float) -> DeclaredErrors | None:
+        """The DeclaredErrors of a MAP start's covariance: the model's at the filter's angle
+        noise (so that it scales as sigma_rad^2, as a cached start's is rescaled), without the
+        sources that have states (their part is the start's cross-covariance); None: the
+        model's (the 12-state filter's start, as it always was)."""
         if self.n_states == 12:
             return None
         from dataclasses import replace as _replace
-        d = DeclaredErrors.of(model)
+        d = DeclaredErrors.of(model, sigma_rad)
         keep = self.slot < 0
         return _replace(d, station_position_sigma_m=tuple(
             np.where(keep, d.station_position_sigma_m, 0.0).tolist()),
@@ -495,7 +497,8 @@ def map_start(model: MeasurementModel, cfg: TrackerConfig, angles: np.ndarray, t
     # the filter's NIS test judges what follows)
     # (its covariance leaves out the stations with error states: initial_covariance adds them)
     est = estimate(m, model, solver=cfg.map_solver, sigma=cfg.sigma_rad, prior=cfg.map_prior,
-                   x0=x0, checks=False, errors=FilterErrors.of(model, cfg).map_errors(model))
+                   x0=x0, checks=False,
+                   errors=FilterErrors.of(model, cfg).map_errors(model, cfg.sigma_rad))
     if not est.ok or not (est.rms_residual_rad < cfg.map_max_rms_rad):
         return None
     return est

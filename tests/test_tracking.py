@@ -193,6 +193,77 @@ def test_compiled_filter_equals_the_reference(model, blind, stations):
 
 
 
+def _surveyed_and_true(model, pd_sigma=0.0, seed=7):
+    """The model's stations declaring a 1 cm / 0.5 deg survey (and the rig pd_sigma), and a
+    model of the true stations: each moved by a draw of those errors."""
+    from dataclasses import replace as _r
+    from lighthouse.geometry import StationPose
+    rng = np.random.default_rng(seed)
+    surveyed = [_r(s, position_sigma_m=0.01, orientation_sigma_deg=0.5) for s in model.stations]
+    true = [_r(s, pose=StationPose(s.pose.position + rng.normal(0, 0.01, 3),
+                                   exp_so3(rng.normal(0, np.radians(0.5), 3)) @ s.pose.matrix))
+            for s in model.stations]
+    node = _r(model.node, photodiode_position_sigma_m=pd_sigma)
+    return MeasurementModel(node, surveyed), MeasurementModel(model.node, true)
+
+
+@pytest.mark.parametrize("pd_errors", ["white", "states"])
+def test_compiled_filter_equals_the_reference_with_station_error_states(model, pd_errors):
+    """Angles from biased stations, the filter told the surveyed ones and their declared
+    errors (estimator/tracking.py FilterErrors): 12 + 12 states (+ 3 per photodiode), a
+    reinitialisation after a blind interval."""
+    from estimator.sweep_filter import filter_stream
+    filt, true = _surveyed_and_true(model, pd_sigma=2e-4)
+    cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0, photodiode_errors=pd_errors)
+    s = synthetic_stream(true, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4),
+                         [(0.8, 2.0)])
+    ref = _reference_at_sweep_ends(filt, s, cfg)
+    run = filter_stream(filt, s, cfg)
+    n_e = 12 + (3 * filt.n_pd if pd_errors == "states" else 0)
+    assert run.final[2].shape == (12 + n_e, 12 + n_e)
+    has = (~np.isnan(run.x[:, 0]) & ~run.map_init
+           & np.isin(ref.status, ["tracking", "coasting"]))
+    assert has.sum() > 0.6 * (~np.isnan(run.x[:, 0])).sum()
+    np.testing.assert_allclose(run.x[has, :3], ref.position[has], atol=1e-7)
+    np.testing.assert_allclose(run.x[has, 3:6], ref.velocity[has], atol=1e-5)
+    np.testing.assert_allclose(run.P[has][:, :6, :6], ref.pose_covariance[has],
+                               rtol=1e-5, atol=1e-10)
+    assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
+    assert "reinitialised" in [e["event"] for e in run.events]
+    assert int((run.accepted == 1).sum()) == ref.stats["accepted"]
+    # the pose given the error states is the filter's own part: below the pose's
+    own = run.P_own[has]
+    assert np.all(np.linalg.eigvalsh(run.P[has][:, :6, :6] - own) > -1e-12)
+
+
+def test_station_error_states_absorb_the_survey_errors(model):
+    """Without the states the biased stations' angles are gated out by the hundred; with
+    them none is, the innovations are white at the angle noise again (the noise estimated
+    from them near the true 65 urad), the station errors' estimate is within 3 sd of the
+    truth and the pose error within chi2(6) 99.9 % of its covariance."""
+    from dataclasses import replace as _r
+    from lighthouse.rotations import log_so3
+    from estimator.sweep_filter import filter_stream
+    from estimator.track import estimate_angle_noise
+    filt, true = _surveyed_and_true(model)
+    s = synthetic_stream(true, pose_at, 0.0, 3.0, SIGMA, np.random.default_rng(5))
+    cfg = TrackerConfig(accel_psd=0.1, angular_accel_psd=1.0)
+    bare = filter_stream(filt, s, _r(cfg, error_states=False))
+    run = filter_stream(filt, s, cfg)
+    assert (bare.accepted == 0).sum() > 100 and (run.accepted == 0).sum() == 0
+    sigma, _, _ = estimate_angle_noise(filt, s, cfg)
+    assert 0.8 * SIGMA < sigma < 1.25 * SIGMA, sigma
+    x, R, P, _, _, eb, Rb, _ = run.final
+    p, R_true = pose_at(run.t[-1])
+    e = np.concatenate([x[:3] - p, log_so3(R @ R_true.T)])
+    assert e @ np.linalg.solve(P[:6, :6], e) < 22.46            # chi2(6) 99.9 %
+    sd = np.sqrt(np.diag(P)[12:]).reshape(2, 6)
+    for k, (st_f, st_t) in enumerate(zip(filt.stations, true.stations)):
+        d = np.r_[st_t.pose.position - st_f.pose.position - eb[k],
+                  log_so3(st_t.pose.matrix @ (Rb[k] @ st_f.pose.matrix).T)]
+        assert np.all(np.abs(d) < 3 * sd[k]), (d, sd[k])
+
+
 @pytest.mark.parametrize("blind,update_when_lost", [(None, False), ([(0.8, 2.0)], False),
                                                     ([(0.8, 2.0)], True)])
 def test_a_run_continued_from_its_first_cycles_equals_the_whole_run(model, blind,
