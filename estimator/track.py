@@ -18,7 +18,7 @@ from lighthouse.config import Rig, Station
 from lighthouse.errors import InputError
 from lighthouse.formats import AngleTable, PoseTable
 from lighthouse.geometry import rotation_to_quat_wxyz
-from .api import DEFAULT_PRIOR
+from .api import DEFAULT_PRIOR, IMPLAUSIBLE
 from .consistency import DEFAULT_ANGLE_SIGMA_RAD, MAX_ROTATION_SD_DEG, uncertain_status
 from .model import MeasurementModel
 from .prior import Prior
@@ -214,6 +214,28 @@ def _max_sigma(P: np.ndarray, below: float = 0.0) -> np.ndarray:
     return out
 
 
+def _plausible(run: StreamRun, has: np.ndarray) -> np.ndarray:
+    """Per sweep: its pose is physically possible for the angles it accepted (the frame-by-
+    frame estimate's test, estimator.batch.plausible_batch: each photodiode in front of the
+    station, in range, facing it).  A filter that locked onto a wrong pose (a mislabelled
+    photodiode) fits the angles it keeps and gates the others out; facing away, it cannot
+    have received them.  True where there is no state."""
+    from .batch import plausible_batch
+    out = np.ones(run.n_sweeps, bool)
+    acc = run.accepted == 1
+    if not has.any() or not acc.any():
+        return out
+    model, s = run.model, run.stream
+    k = np.flatnonzero(has)
+    at = np.full(run.n_sweeps, -1)
+    at[k] = np.arange(len(k))
+    mask = np.full((len(k), model.n_pd, model.n_st, 2), np.nan)
+    a = acc & (at[run.sweep_of] >= 0)
+    mask[at[run.sweep_of[a]], s.pd[a], s.st[a], s.rotor[a]] = 1.0
+    out[k] = plausible_batch(model, mask, run.x[k, :3], run.R[k])
+    return out
+
+
 def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
     """Per sweep: (status, rms of the window's accepted innovations)."""
     m = run.n_sweeps
@@ -257,6 +279,7 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
     # the orientation the declared errors leave known (the frame-by-frame estimate's test)
     sa_u = np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(MAX_ROTATION_SD_DEG)))
     survey = " (the declared station and rig errors' part set aside)" if own else ""
+    plausible = _plausible(run, has)
     since_update = run.t - run.last_update_t
     since_init = run.t - run.init_t
     first = int(np.argmax(has)) if has.any() else m
@@ -292,6 +315,7 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
              lambda k: (f"inconsistent: NIS {nis[k]:.1f} over {n_acc[k]} angles, expected < "
                         f"{bound[k]:.1f}; rms innovation {rms[k]:.3g} rad, angle noise "
                         f"{run.sigma_rad:.3g} rad"), False),
+            (~plausible, lambda k: IMPLAUSIBLE, False),
             (sa_u > MAX_ROTATION_SD_DEG, lambda k: uncertain_status(sa_u[k]), False))
     rule = np.full(m, -1)                    # the rule each sweep gets (-1: none, ok)
     for r, (applies, _, _) in enumerate(rules_in_order):

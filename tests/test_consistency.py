@@ -33,12 +33,13 @@ def capture(tmp_path_factory):
     return d
 
 
-def _statuses(capture, angles, *extra, refused=None):
-    """The statuses of the poses `lhtwin estimate` writes; Counter({"refused": 1}) where the
-    input is refused at the door (exit 2; allowed only when `refused` names the mistake)."""
+def _statuses(capture, angles, *extra, refused=None, command="estimate"):
+    """The statuses of the poses `lhtwin estimate` (or `track`) writes; Counter({"refused":
+    1}) where the input is refused at the door (exit 2; allowed only when `refused` names the
+    mistake)."""
     out = capture / "out.poses.csv"
     out.unlink(missing_ok=True)
-    rc = lhtwin(["estimate", str(angles), "-o", str(out), *extra])
+    rc = lhtwin([command, str(angles), "-o", str(out), *extra])
     if refused and rc == 2:
         return Counter({"refused": 1, "ok": 0})
     assert rc == 0
@@ -123,6 +124,33 @@ def test_rig_file_mistakes_give_no_ok_pose(capture, mistake, edit):
     assert c["ok"] == 0, c
 
 
+_ANGLE_EDITS = {"station labels swapped": _swap("station", "A", "B"),
+                "rotor labels swapped": _swap("rotor", "0", "1"),
+                "angles in degrees": lambda r: {**r, "angle_rad":
+                                                "%.9e" % np.degrees(float(r["angle_rad"]))}}
+
+
+@pytest.mark.parametrize("mistake", ["station labels swapped", "rotor labels swapped",
+                                     "angles in degrees", "rig in millimetres",
+                                     "photodiode channels permuted"])
+def test_track_on_the_setup_mistakes_gives_no_ok_pose(capture, mistake):
+    """The per-sweep filter's station and photodiode error states (1 cm / 0.5 deg, 0.2 mm
+    declared) cannot absorb a setup mistake (metres, tens of degrees): no ok pose, where the
+    correct setup gives many."""
+    right = _statuses(capture, capture / "s.angles.csv", command="track")
+    assert right["ok"] > 0.2 * sum(right.values()), right
+    if mistake in _ANGLE_EDITS:
+        angles, extra = _angles_variant(capture, "t_" + mistake.replace(" ", "_"),
+                                        _ANGLE_EDITS[mistake]), ()
+    else:
+        edit = _mm if mistake == "rig in millimetres" else _two_channels_swapped
+        angles = capture / "s.angles.csv"
+        extra = ("--rig", str(_rig_variant(capture, "t_" + mistake.replace(" ", "_"), edit)))
+    c = _statuses(capture, angles, *extra, command="track",
+                  refused=mistake in ("angles in degrees", "rig in millimetres"))
+    assert c["ok"] == 0, c
+
+
 def test_a_rig_with_its_photodiodes_at_one_point_is_rank_deficient(capture):
     """Past the loader (a rig built in code): every fitted pose is rank-deficient, none ok."""
     from dataclasses import replace
@@ -154,15 +182,15 @@ def jig_capture(tmp_path_factory):
     return d
 
 
-def _jig_estimate(d, name, edit=None):
+def _jig_estimate(d, name, edit=None, command="estimate"):
     meta = json.loads((d / "j.angles.meta.json").read_text())
     st = meta["stations"]
     if edit:
         edit(st)
     path = d / f"{name}.stations.json"
     path.write_text(json.dumps({"stations": st}))
-    out = d / f"{name}.poses.csv"
-    assert lhtwin(["estimate", str(d / "j.angles.csv"), "-o", str(out),
+    out = d / f"{name}.{command}.poses.csv"
+    assert lhtwin([command, str(d / "j.angles.csv"), "-o", str(out),
                    "--stations", str(path)]) == 0
     return read_poses(out)
 
@@ -190,6 +218,16 @@ def test_stations_swapped_in_the_station_file_gives_no_ok_pose(jig_capture, how,
                   "inconsistent: station B's OOTX id 0xf77e21f3 is station A's in the station "
                   "file (stations swapped?)") for s in poses.status]
     assert fitted.sum() > 0 and np.all(np.array(said)[fitted]), Counter(poses.status)
+
+
+def test_track_with_stations_swapped_in_the_station_file_gives_no_ok_pose(jig_capture):
+    right = _jig_estimate(jig_capture, "right", command="track")
+    assert (right.status == "ok").mean() > 0.5
+    poses = _jig_estimate(jig_capture, "contents", _swap_keys(
+        ("index", "position", "quat_wxyz", "calibration", "ootx", "fov_phase_deg")),
+        command="track")
+    assert (poses.status == "ok").sum() == 0
+    assert all("stations swapped?" in s for s in poses.status)
 
 
 def test_station_indices_swapped_bind_by_name(jig_capture):

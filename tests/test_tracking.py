@@ -324,7 +324,9 @@ def chest_only():
             config.load_stations(ROOT / "scenes" / "stations" / "room_2stations.toml"))
 
 
-def _table(rig, stations, sigma, t1=3.0, seed=1):
+def _table(rig, stations, sigma, t1=2.4, seed=1):
+    # (the synthetic angles are the model's, seen or not: from 2.5 s on the turning board
+    # faces away from station A, a pose track's plausibility test rejects)
     from estimator.tracking import stream_table
     node = rig.node("chest")
     s = synthetic_stream(MeasurementModel(node, stations), pose_at, 0.0, t1, sigma,
@@ -338,7 +340,7 @@ def test_track_estimates_the_angle_noise_and_is_ok_when_consistent(chest_only, s
     rig, stations = chest_only
     out = track_angles(_table(rig, stations, sigma), rig, stations)
     assert out.sigma_source.startswith("estimated")
-    # measured: 63.8 urad for 65, 262 urad for 300
+    # measured: 63.5 urad for 65, 259 urad for 300
     assert 0.8 * sigma < out.sigma_rad["chest"] < 1.2 * sigma
     p = out.poses
     ok = p.status == "ok"
