@@ -276,8 +276,10 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
                                      np.radians(rules.converged_angle_sigma_deg)))
     else:
         sp_c, sa_c = sp, sa
-    # the orientation the declared errors leave known (the frame-by-frame estimate's test)
-    sa_u = np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(MAX_ROTATION_SD_DEG)))
+    # with error states: the orientation the declared errors leave known (the frame-by-frame
+    # estimate's test; without them the converged test bounds it)
+    sa_u = (np.degrees(_max_sigma(run.P[:, 3:6, 3:6], np.radians(MAX_ROTATION_SD_DEG)))
+            if own else np.zeros(m))
     survey = " (the declared station and rig errors' part set aside)" if own else ""
     plausible = _plausible(run, has)
     since_update = run.t - run.last_update_t
@@ -327,7 +329,7 @@ def sweep_status(run: StreamRun, rules: StatusRules, config: TrackerConfig):
         if own:
             sp_c[shown] = _max_sigma(C_own[shown, :3, :3])
             sa_c[shown] = np.degrees(_max_sigma(C_own[shown, 3:6, 3:6]))
-    if (rule == len(rules_in_order) - 1).any():
+    if own and (rule == len(rules_in_order) - 1).any():
         u = rule == len(rules_in_order) - 1
         sa_u[u] = np.degrees(_max_sigma(run.P[u, 3:6, 3:6]))
     for r, (_, text, _) in enumerate(rules_in_order):

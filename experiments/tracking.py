@@ -48,12 +48,14 @@ def tracker_config(noise_mode: str, node: str = "", **kw) -> TrackerConfig:
     are off by ~1 cm / 0.5 deg, so the angles of one cycle are inconsistent with any single
     pose by ~4 mrad rms (measured: MAP rms residuals 3.4-4.6 mrad on gait); an EKF told 65 urad
     gates a quarter of the angles out and its NEES is ~400, so there the sigma is inflated to
-    2 mrad and the lost thresholds widened (a bias is not white noise: see docs/tracking.md)."""
+    2 mrad and the lost thresholds widened (a bias is not white noise: see docs/tracking.md),
+    and the declared errors are not given states (error_states=False: the inflated noise is
+    this experiment's treatment of them; `lhtwin track` gives them states)."""
     qa, qw = SEGMENT_PROCESS_NOISE.get(node.split("_")[0], (10.0, 100.0))
     base = dict(map_prior=BODY_PRIOR, accel_psd=qa, angular_accel_psd=qw)
     if noise_mode == "default":
         base.update(sigma_rad=2e-3, gate_chi2=25.0, lost_angle_sigma_deg=30.0,
-                    lost_position_sigma_m=0.1)
+                    lost_position_sigma_m=0.1, error_states=False)
     base.update(kw)
     return TrackerConfig(**base)
 

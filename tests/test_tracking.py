@@ -348,9 +348,7 @@ def test_track_estimates_the_angle_noise_and_is_ok_when_consistent(chest_only, s
     e = np.array([np.linalg.norm(p.position[i] - pose_at(p.t_s[i])[0]) for i in np.flatnonzero(ok)])
     assert np.median(e) < 4e-3 * sigma / 65e-6 and e.max() < 12e-3 * sigma / 65e-6
     not_ok = set(s.split(":")[0] for s in p.status[~ok])
-    # (at 300 urad some sweeps of the 4 cm board leave its orientation sd above
-    # consistency.MAX_ROTATION_SD_DEG: "uncertain", as the frame-by-frame estimate says)
-    assert not_ok <= {"initialising", "converging", "uncertain"}, not_ok
+    assert not_ok <= {"initialising", "converging"}, not_ok
 
 
 def test_track_with_an_understated_noise_is_not_ok(chest_only):
