@@ -28,7 +28,7 @@ from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inco
                           uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
 from .lm import BatchObjective, data_normal_batch, predict_with_jacobian_batch, solve_lm_batch
-from .measurement import PoseEstimate
+from .measurement import PoseBatch, PoseEstimate
 from .model import MeasurementModel
 from .prior import Prior
 from .rotations import exp_so3, matrix_to_euler, matrix_to_quat
@@ -216,13 +216,14 @@ def _nearest_seed(t, seeds_t, seeds_i):
     return np.where(gap <= WARM_MAX_GAP_S, seeds_i[order[pick]], -1)
 
 
-def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
+def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
                    cycles=None, times=None, sigma: float = SIGMA_PAPER,
                    prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
                    errors: DeclaredErrors | None = None, stream: bool = False,
                    laplace: bool = False, checks: bool = True,
-                   progress=None) -> list[PoseEstimate]:
-    """estimate(..., solver="lm") for N measurements of one node: (N, P, S, 2) angles.
+                   progress=None) -> PoseBatch:
+    """estimate(..., solver="lm") for N measurements of one node, (N, P, S, 2) angles, as
+    columns (measurement.PoseBatch; estimate_batch gives them as PoseEstimate objects).
 
     errors: the declared errors for the consistency test and the covariance (default: the
     model's station and rig files with the typical angle noise, DeclaredErrors.of).  The
@@ -254,12 +255,10 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     enough = n_angles >= 6
     for i in np.flatnonzero(~enough):
         status[i] = f"underdetermined: {int(n_angles[i])} angles, need 6"
-    if n == 0:
-        return []
-    degenerate = rig_degeneracy(model)
-    if degenerate:
-        return [PoseEstimate(node, int(cycles[i]), float(times[i]), degenerate,
-                             n_angles=int(n_angles[i]), solver="lm") for i in range(n)]
+    degenerate = rig_degeneracy(model) if n else ""
+    if n == 0 or degenerate:
+        status[:] = degenerate
+        return _columns(node, cycles, times, status, n_angles, have, P, Rm, iters, notes, alts)
 
     # 1. triangulation starts, where 3 photodiodes have 3 planes or more
     ok_start, p0, r0 = np.zeros(n, bool), np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
@@ -373,7 +372,6 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     eulers = matrix_to_euler(Rm[sel])
     rep = np.linalg.pinv(H + hp) if laplace else cov
     ecov = to_euler_covariance(rep, Rm[sel]) if covariance else None
-    out: list[PoseEstimate | None] = [None] * n
     rank_bad = ~(sv[:, -1] > RANK_RTOL * sv[:, 0])     # rank_status's test, all at once
     unsure = ~(rot_sd <= MAX_ROTATION_SD_DEG)           # uncertain_status's
     for k, i in enumerate(sel):
@@ -389,35 +387,67 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             st = "not converged"
         if st == "ok" and checks and unsure[k]:
             st = uncertain_status(rot_sd[k]) or st
-        # every field given: the dataclass's default factories cost more than the rest here
-        out[i] = PoseEstimate(
-            node, int(cycles[i]), float(times[i]), st, P[i].copy(), quats[k], eulers[k],
-            nll=float(cost[k]), n_angles=int(n_angles[i]), iterations=int(iters[i]),
-            fevals=int(iters[i]) + 1, covariance=rep[k] if covariance else None,
-            euler_covariance=ecov[k] if covariance else None, solver="lm",
-            note=notes[i] or "batched", rms_residual_rad=float(rms[k]),
-            expected_rms_rad=float(expected[k]), singular_values=sv[k], alternatives=alts[i])
-    for i in range(n):
-        if out[i] is None:
-            out[i] = PoseEstimate(node, int(cycles[i]), float(times[i]), status[i],
-                                  n_angles=int(n_angles[i]), solver="lm")
+        status[i] = st
+        notes[i] = notes[i] or "batched"
+    out = _columns(node, cycles, times, status, n_angles, have, P, Rm, iters, notes, alts)
+    out.quat_wxyz[sel], out.euler[sel] = quats, eulers
+    out.nll[sel], out.rms_residual_rad[sel], out.expected_rms_rad[sel] = cost, rms, expected
+    out.singular_values[sel] = sv
+    if covariance:
+        out.covariance[sel], out.euler_covariance[sel] = rep, ecov
     if progress is not None:
         progress(n)
     return out
 
 
+def _columns(node, cycles, times, status, n_angles, have, P, Rm, iters, notes, alts):
+    """A PoseBatch of the solved rows' poses (have), everything else NaN."""
+    n = len(status)
+    nan = lambda *shape: np.full((n,) + shape, np.nan)   # noqa: E731
+    pos, rot = nan(3), nan(3, 3)
+    pos[have], rot[have] = P[have], Rm[have]
+    return PoseBatch(node, np.asarray(cycles, np.int64), np.asarray(times, float), status, pos,
+                     rot, nan(4), nan(3), nan(), np.asarray(n_angles, int),
+                     np.where(have, iters, 0), nan(), nan(), nan(6, 6), nan(6, 6), nan(6),
+                     [x if h else "" for x, h in zip(notes, have)], alts)
+
+
+def estimate_batch(angles: np.ndarray, model: MeasurementModel, **kw) -> list[PoseEstimate]:
+    """estimate_columns as PoseEstimate objects, one per measurement (the keywords are
+    estimate_columns')."""
+    return estimate_columns(angles, model, **kw).estimates()
+
+
 def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -> int:
+    """flag_jumps_columns for a list of PoseEstimate objects (their status changed in place)."""
+    ok = np.array([e.ok for e in ests], bool)
+    cov = np.full((len(ests), 6, 6), np.nan)
+    for i in np.flatnonzero(ok):
+        if ests[i].covariance is not None:
+            cov[i] = ests[i].covariance
+    status = np.array([e.status for e in ests], dtype=object)
+    pos = np.array([e.position for e in ests], float).reshape(len(ests), 3)
+    n = _jumps(status, np.array([e.t_s for e in ests], float), pos, cov, max_speed_m_s)
+    for e, st in zip(ests, status):
+        e.status = st
+    return n
+
+
+def flag_jumps_columns(poses: PoseBatch, max_speed_m_s: float = MAX_SPEED_M_S) -> int:
     """One node's stream (time order): an ok pose farther from each of its ok neighbours
-    (previous and next within JUMP_WINDOW_S) than max_speed_m_s allows is marked `jump`.
-    A pose with no ok neighbour in the window is left alone.  Returns how many were marked."""
-    idx = np.array([i for i, e in enumerate(ests) if e.ok], int)
+    (previous and next within JUMP_WINDOW_S) than max_speed_m_s allows is marked `jump`
+    (poses.status changed in place).  A pose with no ok neighbour in the window is left
+    alone.  Returns how many were marked."""
+    return _jumps(poses.status, poses.t_s, poses.position, poses.covariance, max_speed_m_s)
+
+
+def _jumps(status, t_all, pos, cov_all, max_speed_m_s) -> int:
+    idx = np.flatnonzero(status == "ok")
     if len(idx) < 2:
         return 0
-    t = np.array([ests[i].t_s for i in idx])
-    p = np.array([ests[i].position for i in idx])
-    cov = np.array([ests[i].covariance if ests[i].covariance is not None else np.zeros((6, 6))
-                    for i in idx])
-    sd = np.sqrt(np.clip(np.einsum("nii->n", cov[:, :3, :3]), 0.0, None))
+    t, p = t_all[idx], pos[idx]
+    cov = np.nan_to_num(cov_all[idx][:, :3, :3], nan=0.0)        # none given: no slack
+    sd = np.sqrt(np.clip(np.einsum("nii->n", cov), 0.0, None))
     d = np.linalg.norm(np.diff(p, axis=0), axis=1)                  # pose k to k + 1
     dt = np.diff(t)
     far = d > max_speed_m_s * dt + JUMP_SLACK_M + 5 * (sd[:-1] + sd[1:])
@@ -432,10 +462,10 @@ def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -
         cand = [(d[k - 1], dt[k - 1])] if k > 0 and has_prev[k] else []
         cand += [(d[k], dt[k])] if k < n - 1 and has_next[k] else []
         dk, tk = min(cand)
-        ests[idx[k]].status = (f"jump: {dk:.2f} m from its neighbours {tk * 1e3:.0f} ms away "
-                               f"(more than {max_speed_m_s:g} m/s)")
+        status[idx[k]] = (f"jump: {dk:.2f} m from its neighbours {tk * 1e3:.0f} ms away "
+                          f"(more than {max_speed_m_s:g} m/s)")
     return int(bad.sum())
 
 
-__all__ = ["flag_jumps", "estimate_batch", "explore_batch", "mirror_ambiguous", "plausible_batch",
+__all__ = ["flag_jumps", "flag_jumps_columns", "estimate_batch", "estimate_columns", "explore_batch", "mirror_ambiguous", "plausible_batch",
            "RANK_RTOL"]

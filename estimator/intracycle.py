@@ -18,16 +18,18 @@ otherwise the first estimate stands.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .consistency import DeclaredErrors, consistency, inconsistent_status
 from .batch import plausible_batch
 from . import lm, lm_core
 from .lm import BatchObjective, data_normal_batch, predict_rows, solve_lm_batch
-from .measurement import PoseEstimate
+from .measurement import PoseBatch
 from .model import MeasurementModel
 from .prior import Prior
-from .rotations import exp_so3, log_so3, matrix_to_euler, matrix_to_quat, quat_to_matrix
+from .rotations import exp_so3, log_so3, matrix_to_euler, matrix_to_quat
 
 INCONSISTENT = "inconsistent"   # the status prefix of estimator.consistency.inconsistent_status
 
@@ -103,46 +105,50 @@ def angle_shifts_numpy(model: MeasurementModel, angle_t: np.ndarray, t_ref: np.n
 
 
 def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndarray,
-                   t_ref: np.ndarray, estimates: list[PoseEstimate], sigma: float,
-                   prior: Prior | None, errors: DeclaredErrors | None = None) -> list[PoseEstimate]:
-    """The cycles' estimates with the motion within each cycle taken out (module docstring).
+                   t_ref: np.ndarray, poses: PoseBatch, sigma: float,
+                   prior: Prior | None, errors: DeclaredErrors | None = None) -> PoseBatch:
+    """The cycles' poses with the motion within each cycle taken out (module docstring).
 
     angles, angle_t: (N, P, S, 2) one node's measurements and each angle's time; t_ref (N,)
-    the cycles' reference times; estimates: the frame-by-frame ones (the starting poses).
-    Returns new estimates where the correction helped (note says so), the others as given.
+    the cycles' reference times; poses: the frame-by-frame ones (the starting poses).
+    Returns the poses with new rows where the correction helped (note says so), the others
+    as given (poses itself is not changed).
     The velocities come from every fitted cycle, ok or found inconsistent: the smear itself
     makes a fast node's fits inconsistent.  errors: a corrected cycle that was inconsistent is
     tested again against them (estimator.consistency) and is ok when it now passes."""
-    n = len(estimates)
-    ok = np.array([e.ok or (e.status.startswith(INCONSISTENT) and e.position is not None
-                            and np.all(np.isfinite(e.position))) for e in estimates], bool)
+    n = len(poses)
+    status0 = poses.status.astype(str)
+    ok = (status0 == "ok") | (np.char.startswith(status0, INCONSISTENT) & poses.solved)
     if ok.sum() < 2:
-        return list(estimates)
+        return poses
     prior = prior if prior is not None else Prior.none()
     p0 = np.zeros((n, 3))
     R0 = np.tile(np.eye(3), (n, 1, 1))
-    k = np.flatnonzero(ok)
-    p0[k] = [estimates[i].position for i in k]
-    R0[k] = quat_to_matrix(np.array([estimates[i].quat_wxyz for i in k]))
+    p0[ok], R0[ok] = poses.position[ok], poses.rotation[ok]
     dt_max = np.nanmax(np.abs(angle_t - t_ref[:, None, None, None]).reshape(n, -1), axis=1,
                        initial=0.0)
-    rms0 = np.array([e.rms_residual_rad for e in estimates], float)
+    rms0 = poses.rms_residual_rad
     # "fitted better" needs angles beyond the 6 unknowns: an exactly determined cycle fits
     # every shift exactly, its rms is rounding, and comparing it would be a coin toss
     redundant = (~np.isnan(angles)).reshape(n, -1).sum(axis=1) > 6
     p, R = p0.copy(), R0.copy()
     done = np.zeros(n, bool)
     vu, wu = np.zeros((n, 3)), np.zeros((n, 3))       # the velocities a corrected pose used
+    tried = np.zeros(n, bool)
+    vt, wt = np.zeros((n, 3)), np.zeros((n, 3))       # those a cycle was last solved with
     for _ in range(ITERATIONS):
         v, w, has = neighbour_velocities(t_ref, p, R, ok)
         shift = dt_max * (np.linalg.norm(v, axis=1)
                           + np.linalg.norm(w, axis=1) * model.array_scale_m)
-        # a corrected cycle whose velocity barely changed keeps its solution
-        moved = dt_max * (np.linalg.norm(v - vu, axis=1)
-                          + np.linalg.norm(w - wu, axis=1) * model.array_scale_m)
-        sel = np.flatnonzero(has & redundant & (shift > MIN_SHIFT_M) & (~done | (moved > RESOLVE_M)))
+        # a cycle whose velocity barely changed since it was solved keeps its result,
+        # corrected or not
+        moved = dt_max * (np.linalg.norm(v - vt, axis=1)
+                          + np.linalg.norm(w - wt, axis=1) * model.array_scale_m)
+        sel = np.flatnonzero(has & redundant & (shift > MIN_SHIFT_M) &
+                             (~tried | (moved > RESOLVE_M)))
         if sel.size == 0:
             break
+        tried[sel], vt[sel], wt[sel] = True, v[sel], w[sel]
         delta = angle_shifts(model, angle_t[sel], t_ref[sel], p[sel], R[sel], v[sel], w[sel])
         corrected = angles[sel] - delta
         bobj = BatchObjective(model, corrected, sigma, prior)
@@ -155,17 +161,15 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         p[lost], R[lost], done[lost] = p0[lost], R0[lost], False
         vu[lost], wu[lost] = 0.0, 0.0
     v, w = vu, wu
-    out = list(estimates)
     idx = np.flatnonzero(done)
     if idx.size == 0:
-        return out
+        return poses
     delta = angle_shifts(model, angle_t[idx], t_ref[idx], p[idx], R[idx], v[idx], w[idx])
     bobj = BatchObjective(model, angles[idx] - delta, sigma, prior)
     cost, rms, _ = data_normal_batch(bobj, p[idx], R[idx])
     rp, _ = bobj.prior.residuals_batch(p[idx], R[idx])
     cost = cost + 0.5 * (rp * rp).sum(axis=1)
-    quats = matrix_to_quat(R[idx])
-    status = [estimates[i].status for i in idx]
+    status = poses.status[idx].copy()
     if errors is not None:
         expected, cons, _ = consistency(model, errors, p[idx], R[idx], ~np.isnan(angles[idx]), rms)
         cons &= plausible_batch(model, angles[idx], p[idx], R[idx])
@@ -174,19 +178,23 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         # velocities can lower it by chance, never account for it)
         shift_rms = np.sqrt(np.nanmean(delta.reshape(len(idx), -1) ** 2, axis=1))
         cons &= shift_rms >= EXPLAINED_FRACTION * rms0[idx]
-        status = [("ok" if cons[k] else inconsistent_status(float(rms[k]), float(expected[k])))
-                  if st.startswith(INCONSISTENT) else st for k, st in enumerate(status)]
-    eulers = matrix_to_euler(R[idx])
+        status = np.array([("ok" if cons[k] else inconsistent_status(float(rms[k]),
+                                                                      float(expected[k])))
+                           if st.startswith(INCONSISTENT) else st
+                           for k, st in enumerate(status)], dtype=object)
     speed = np.linalg.norm(v[idx], axis=1)
     rate = np.degrees(np.linalg.norm(w[idx], axis=1))
+    out = replace(poses, status=poses.status.copy(), position=poses.position.copy(),
+                  rotation=poses.rotation.copy(), quat_wxyz=poses.quat_wxyz.copy(),
+                  euler=poses.euler.copy(), nll=poses.nll.copy(),
+                  rms_residual_rad=poses.rms_residual_rad.copy(), note=list(poses.note))
+    out.status[idx], out.position[idx], out.rotation[idx] = status, p[idx], R[idx]
+    out.quat_wxyz[idx], out.euler[idx] = matrix_to_quat(R[idx]), matrix_to_euler(R[idx])
+    out.nll[idx], out.rms_residual_rad[idx] = cost, rms
+    # the covariance stays the frame-by-frame one: the declared errors'
+    # (estimator.consistency), at a pose a few millimetres away
     for k, i in enumerate(idx):
-        e = estimates[i].copy()          # shallow: every field set below is new
-        e.status, e.position, e.quat_wxyz, e.euler = status[k], p[i].copy(), quats[k], eulers[k]
-        e.nll, e.rms_residual_rad = float(cost[k]), float(rms[k])
-        # the covariance stays the frame-by-frame one: the declared errors'
-        # (estimator.consistency), at a pose a few millimetres away
-        e.note = (e.note + "; " if e.note else "") + (
+        out.note[i] = (out.note[i] + "; " if out.note[i] else "") + (
             f"motion within the cycle corrected (v {speed[k]:.2f} m/s, w {rate[k]:.0f} deg/s; "
-            f"rms {estimates[i].rms_residual_rad:.3g} -> {rms[k]:.3g} rad)")
-        out[i] = e
+            f"rms {rms0[i]:.3g} -> {rms[k]:.3g} rad)")
     return out

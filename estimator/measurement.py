@@ -85,3 +85,99 @@ class PoseEstimate:
         new = object.__new__(PoseEstimate)
         new.__dict__.update(self.__dict__)
         return new
+
+
+@dataclass
+class PoseBatch:
+    """N poses of one node as columns: what estimate_batch computes, before it is made into
+    PoseEstimate objects (estimates()).  The stream stages (the motion correction, the jump
+    test, the pose table) work on these; a row without a solution has NaN position,
+    rotation and scores, and n_angles, iterations 0 where unknown."""
+
+    node: str
+    cycle: np.ndarray                 # (N,) int
+    t_s: np.ndarray                   # (N,)
+    status: np.ndarray                # (N,) object
+    position: np.ndarray              # (N, 3)
+    rotation: np.ndarray              # (N, 3, 3) world_from_node
+    quat_wxyz: np.ndarray             # (N, 4)
+    euler: np.ndarray                 # (N, 3)
+    nll: np.ndarray                   # (N,)
+    n_angles: np.ndarray              # (N,) int
+    iterations: np.ndarray            # (N,) int
+    rms_residual_rad: np.ndarray      # (N,)
+    expected_rms_rad: np.ndarray      # (N,)
+    covariance: np.ndarray            # (N, 6, 6), NaN where none
+    euler_covariance: np.ndarray      # (N, 6, 6), NaN where none
+    singular_values: np.ndarray       # (N, 6), NaN where none
+    note: list                        # (N,) str
+    alternatives: list                # (N,) lists of dicts
+    solver: str = "lm"
+
+    def __len__(self) -> int:
+        return len(self.cycle)
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == "ok"
+
+    @property
+    def solved(self) -> np.ndarray:
+        """(N,) a pose to report (ok or not)."""
+        return np.isfinite(self.position).all(axis=1)
+
+    def estimates(self) -> list["PoseEstimate"]:
+        """The same poses as PoseEstimate objects (the single-measurement API's type)."""
+        out = []
+        solved = self.solved
+        cov_ok = np.isfinite(self.covariance).all(axis=(1, 2))
+        for i in range(len(self)):
+            if not solved[i]:
+                out.append(PoseEstimate(self.node, int(self.cycle[i]), float(self.t_s[i]),
+                                        self.status[i], n_angles=int(self.n_angles[i]),
+                                        solver=self.solver))
+                continue
+            it = int(self.iterations[i])
+            out.append(PoseEstimate(
+                self.node, int(self.cycle[i]), float(self.t_s[i]), self.status[i],
+                self.position[i].copy(), self.quat_wxyz[i].copy(), self.euler[i].copy(),
+                nll=float(self.nll[i]), n_angles=int(self.n_angles[i]), iterations=it,
+                fevals=it + 1, covariance=self.covariance[i].copy() if cov_ok[i] else None,
+                euler_covariance=self.euler_covariance[i].copy() if cov_ok[i] else None,
+                solver=self.solver, note=self.note[i],
+                rms_residual_rad=float(self.rms_residual_rad[i]),
+                expected_rms_rad=float(self.expected_rms_rad[i]),
+                singular_values=self.singular_values[i].copy(),
+                alternatives=self.alternatives[i]))
+        return out
+
+    @staticmethod
+    def of(estimates: list["PoseEstimate"], node: str, solver: str = "") -> "PoseBatch":
+        """Columns of a list of PoseEstimate objects (the single-measurement path's)."""
+        from .rotations import quat_to_matrix
+        n = len(estimates)
+
+        def col(f, shape, fill=np.nan):
+            a = np.full((n,) + shape, fill, float)
+            for i, e in enumerate(estimates):
+                v = getattr(e, f)
+                if v is not None and np.shape(v) == shape:
+                    a[i] = v
+            return a
+
+        quat = col("quat_wxyz", (4,))
+        rot = np.full((n, 3, 3), np.nan)
+        good = np.isfinite(quat).all(axis=1)
+        if good.any():
+            rot[good] = quat_to_matrix(quat[good])
+        return PoseBatch(
+            node, np.array([e.cycle for e in estimates], np.int64).reshape(n),
+            np.array([e.t_s for e in estimates], float).reshape(n),
+            np.array([e.status for e in estimates], dtype=object).reshape(n),
+            col("position", (3,)), rot, quat, col("euler", (3,)), col("nll", ()),
+            np.array([e.n_angles for e in estimates], int).reshape(n),
+            np.array([e.iterations for e in estimates], int).reshape(n),
+            col("rms_residual_rad", ()), col("expected_rms_rad", ()),
+            col("covariance", (6, 6)), col("euler_covariance", (6, 6)),
+            col("singular_values", (6,)), [e.note for e in estimates],
+            [e.alternatives for e in estimates], solver or (estimates[0].solver if n else ""))

@@ -13,10 +13,10 @@ from lighthouse.formats import PoseTable
 from lighthouse.geometry import Calibration
 from lighthouse.pipeline import NodeMeasurements
 
-from .api import DEFAULT_PRIOR, DEFAULT_SOLVER, estimate, estimate_batch
-from .batch import flag_jumps
+from .api import DEFAULT_PRIOR, DEFAULT_SOLVER, estimate
+from .batch import estimate_columns, flag_jumps_columns
 from .consistency import DeclaredErrors
-from .measurement import Measurement
+from .measurement import Measurement, PoseBatch
 from .model import MeasurementModel
 from .prior import Prior
 
@@ -127,29 +127,19 @@ def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated,
                     warm_start, batch, sigma_rad, prior_cone_deg, angle_noise_sigma_rad, stream,
                     checks, intracycle, conflicts) -> PoseTable:
     bad_cols = [k for k, st in enumerate(stations) if st.name in conflicts]
-
-    def conflict(angles_i):
-        """The status of a measurement with angles from a contradicted station, else ''."""
-        for k in bad_cols:
-            if np.isfinite(angles_i[:, k]).any():
-                return conflicts[stations[k].name]
-        return ""
-
     sigma = float(sigma_rad) if sigma_rad is not None else float(np.radians(sigma_deg))
-    rows = []
+    parts = []
     for node_name, g in groups.items():
         node = rig.node(node_name)
         model = MeasurementModel(node, stations, calibrated=calibrated)
         errors = DeclaredErrors.of(model, angle_noise_sigma_rad)
         prior = given if given is not None else node_prior(node, prior_cone_deg)
-        first = len(rows)
         if solver == "lm" and batch:
-            ests = estimate_batch(g.angles, model, node=node_name, cycles=g.cycle, times=g.t_s,
-                                  sigma=sigma, prior=prior, progress=progress, errors=errors,
-                                  stream=stream and warm_start, checks=checks)
-            rows.extend((g.cycle[i], g.t_s[i], node_name, e) for i, e in enumerate(ests))
+            poses = estimate_columns(g.angles, model, node=node_name, cycles=g.cycle,
+                                     times=g.t_s, sigma=sigma, prior=prior, progress=progress,
+                                     errors=errors, stream=stream and warm_start, checks=checks)
         else:
-            previous = None
+            previous, ests = None, []
             for i in range(len(g.cycle)):
                 m = Measurement(node=node_name, cycle=int(g.cycle[i]), t_s=float(g.t_s[i]),
                                 angles=g.angles[i])
@@ -158,33 +148,38 @@ def _estimate_nodes(groups, rig, stations, given, solver, sigma_deg, calibrated,
                                checks=checks)
                 if est.status == "ok":
                     previous = est
-                rows.append((g.cycle[i], g.t_s[i], node_name, est))
+                ests.append(est)
                 if progress is not None:
                     progress(1)
+            poses = PoseBatch.of(ests, node_name, solver)
+        # the estimator's cycles and times are the measurements' (estimate keeps them)
+        poses.cycle, poses.t_s = np.asarray(g.cycle, np.int64), np.asarray(g.t_s, float)
         if intracycle and g.angle_t is not None:   # the hook: motion within each cycle
             from .intracycle import correct_cycles
-            ests = correct_cycles(model, g.angles, g.angle_t, g.t_s, [r[3] for r in rows[first:]],
-                                  sigma, prior, errors if checks else None)
-            rows[first:] = [(*r[:3], e) for r, e in zip(rows[first:], ests)]
+            poses = correct_cycles(model, g.angles, g.angle_t, g.t_s, poses, sigma, prior,
+                                   errors if checks else None)
         if solver == "lm" and batch and stream and checks:   # after the motion correction
-            flag_jumps([r[3] for r in rows[first:]])
-        for i, r in enumerate(rows[first:] if bad_cols else ()):   # the station file
-            r[3].status = conflict(g.angles[i]) or r[3].status        # contradicts the data
-    n = len(rows)
-    cov = np.full((n, 6, 6), np.nan)
-    for i, r in enumerate(rows):
-        if r[3].covariance is not None:
-            cov[i] = r[3].covariance
+            flag_jumps_columns(poses)
+        # the station file contradicts the data: a pose with angles from such a station gets
+        # the first such station's status
+        for k in reversed(bad_cols):
+            poses.status[np.isfinite(g.angles[:, :, k]).any(axis=(1, 2))] = \
+                conflicts[stations[k].name]
+        parts.append(poses)
     return PoseTable(
-        cycle=np.array([r[0] for r in rows], dtype=np.int64),
-        t_s=np.array([r[1] for r in rows], dtype=float),
-        node=np.array([r[2] for r in rows], dtype=object),
-        status=np.array([r[3].status for r in rows], dtype=object),
-        position=np.array([r[3].position for r in rows], dtype=float).reshape(n, 3),
-        quat_wxyz=np.array([r[3].quat_wxyz for r in rows], dtype=float).reshape(n, 4),
-        n_angles=np.array([r[3].n_angles for r in rows], dtype=int),
-        cov=cov,
-        rms_residual_rad=np.array([r[3].rms_residual_rad for r in rows], dtype=float))
+        cycle=_cat([p.cycle for p in parts], (), np.int64),
+        t_s=_cat([p.t_s for p in parts], (), float),
+        node=_cat([np.full(len(p), p.node, dtype=object) for p in parts], (), object),
+        status=_cat([p.status for p in parts], (), object),
+        position=_cat([p.position for p in parts], (3,), float),
+        quat_wxyz=_cat([p.quat_wxyz for p in parts], (4,), float),
+        n_angles=_cat([p.n_angles for p in parts], (), int),
+        cov=_cat([p.covariance for p in parts], (6, 6), float),
+        rms_residual_rad=_cat([p.rms_residual_rad for p in parts], (), float))
+
+
+def _cat(arrays, shape, dtype) -> np.ndarray:
+    return np.concatenate(arrays).astype(dtype) if arrays else np.zeros((0,) + shape, dtype)
 
 
 def masks_of(groups: dict[str, NodeMeasurements]) -> dict:
