@@ -188,15 +188,22 @@ RANK_EXACT_BELOW = 1e-4
 
 
 def scaled_singular_values_batch(model: MeasurementModel, H: np.ndarray, sigma: float,
-                                 exact=None) -> np.ndarray:
+                                 exact=None, backend: str | None = None) -> np.ndarray:
     """scaled_singular_values for N poses from their whitened data normal matrices H (N, 6, 6)
     (lm.data_normal_batch at likelihood width sigma): the square roots of the eigenvalues of
     D J^T J D (D: position columns times model.array_scale_m), descending.  Where the smallest
     is within RANK_EXACT_BELOW of the largest, exact(idx) -> (k, 6) gives them from the
-    Jacobian (the rank test's ratio then to rounding, not to sqrt(eps))."""
+    Jacobian (the rank test's ratio then to rounding, not to sqrt(eps)).  The eigenvalues
+    in C (lm_scaled_singular_values, Jacobi) unless the backend (default lm.BATCH_BACKEND) is
+    "numpy" (eigvalsh), the reference it is tested equal to (tests/test_lm_core.py)."""
+    from . import lm
     d = np.r_[np.full(3, model.array_scale_m), np.ones(3)] * sigma
-    lam = np.linalg.eigvalsh(H * d[:, None] * d[None, :])
-    sv = np.sqrt(np.clip(lam[:, ::-1], 0.0, None))
+    if lm.runs_compiled(backend) and len(H):
+        from . import lm_core
+        sv = lm_core.scaled_singular_values(H, d)
+    else:
+        lam = np.linalg.eigvalsh(H * d[:, None] * d[None, :])
+        sv = np.sqrt(np.clip(lam[:, ::-1], 0.0, None))
     near = np.flatnonzero(~(sv[:, -1] > RANK_EXACT_BELOW * sv[:, 0]))
     if near.size and exact is not None:
         sv[near] = exact(near)

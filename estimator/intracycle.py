@@ -170,18 +170,19 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     rp, _ = bobj.prior.residuals_batch(p[idx], R[idx])
     cost = cost + 0.5 * (rp * rp).sum(axis=1)
     status = poses.status[idx].copy()
-    if errors is not None:
-        expected, cons, _ = consistency(model, errors, p[idx], R[idx], ~np.isnan(angles[idx]), rms)
-        cons &= plausible_batch(model, angles[idx], p[idx], R[idx])
+    retest = np.flatnonzero(np.char.startswith(status.astype(str), INCONSISTENT))
+    if errors is not None and retest.size:     # the inconsistent ones, tested again
+        j = idx[retest]
+        expected, cons, _ = consistency(model, errors, p[j], R[j], ~np.isnan(angles[j]),
+                                        rms[retest])
+        cons &= plausible_batch(model, angles[j], p[j], R[j])
         # promoted only when the motion explains the misfit: the shifts are of the size of the
         # residual they removed (a wrong setup's misfit is not a smear: neighbours' junk
         # velocities can lower it by chance, never account for it)
-        shift_rms = np.sqrt(np.nanmean(delta.reshape(len(idx), -1) ** 2, axis=1))
-        cons &= shift_rms >= EXPLAINED_FRACTION * rms0[idx]
-        status = np.array([("ok" if cons[k] else inconsistent_status(float(rms[k]),
-                                                                      float(expected[k])))
-                           if st.startswith(INCONSISTENT) else st
-                           for k, st in enumerate(status)], dtype=object)
+        shift_rms = np.sqrt(np.nanmean(delta[retest].reshape(len(j), -1) ** 2, axis=1))
+        cons &= shift_rms >= EXPLAINED_FRACTION * rms0[j]
+        status[retest] = ["ok" if c else inconsistent_status(float(r), float(e))
+                          for c, r, e in zip(cons, rms[retest], expected)]
     speed = np.linalg.norm(v[idx], axis=1)
     rate = np.degrees(np.linalg.norm(w[idx], axis=1))
     out = replace(poses, status=poses.status.copy(), position=poses.position.copy(),

@@ -587,6 +587,31 @@ static void jacobi_eigen(int n, double *a, double *v)
     }
 }
 
+int lm_scaled_singular_values(int64_t n, const double *H, const double *scale, double *sv)
+{
+    if (n < 0)
+        return LM_EARG;
+    for (int64_t s = 0; s < n; s++) {
+        double a[36], v[36], e[6];
+        const double *h = H + 36 * s;
+        for (int r = 0; r < 6; r++)
+            for (int c = 0; c < 6; c++)
+                a[6 * r + c] = scale[r] * h[6 * r + c] * scale[c];
+        jacobi_eigen(6, a, v);
+        for (int r = 0; r < 6; r++)
+            e[r] = a[7 * r];
+        for (int r = 1; r < 6; r++)             /* insertion sort, descending */
+            for (int c = r; c > 0 && e[c] > e[c - 1]; c--) {
+                const double t = e[c];
+                e[c] = e[c - 1];
+                e[c - 1] = t;
+            }
+        for (int r = 0; r < 6; r++)
+            sv[6 * s + r] = e[r] > 0.0 ? sqrt(e[r]) : 0.0;
+    }
+    return LM_OK;
+}
+
 /* The inverse of the symmetric 6x6 A (its lower triangle read) by Cholesky, A = L L^T,
  * A^-1 = L^-T L^-1; 0 unless A is positive definite with ||A||_F ||A^-1||_F at most
  * CHOL_MAX_COND, a bound on its 2-norm condition number. */

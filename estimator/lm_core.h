@@ -88,6 +88,11 @@ int lm_data_normal_batch(const lm_model_t *model, int64_t n, const double *m, co
                          const double *p, const double *R, double *cost, double *rms,
                          double *H);
 
+/* api.scaled_singular_values_batch for N normal matrices H (N, 6, 6): sv (N, 6) the square
+ * roots of the eigenvalues of D H D, D = diag(scale), descending, negative rounding as 0
+ * (Jacobi, as numpy's eigvalsh to ~eps of the largest). */
+int lm_scaled_singular_values(int64_t n, const double *H, const double *scale, double *sv);
+
 /* estimator/batch.py plausible_batch for N poses: out[s] = 1 where every photodiode seen by
  * a station (seen (N, P, S) nonzero) is in front of it (station-frame x > 0), nearer than
  * max_range and facing it (its world normal R normals[i] towards the station), else 0. */

@@ -87,6 +87,7 @@ def load():
         "lm_solve_batch": [ct.POINTER(_Model), ct.POINTER(_Prior), ct.POINTER(_Options), i64,
                            vp, vp, vp, vp, vp, vp, vp, vp],
         "lm_data_normal_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp, vp, vp],
+        "lm_scaled_singular_values": [i64, vp, vp, vp],
         "lm_plausible_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, ct.c_double, vp],
         "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
@@ -186,6 +187,18 @@ def data_normal_batch(model, m, w, position, rotation):
                                     p.ctypes.data, R.ctypes.data, cost.ctypes.data,
                                     rms.ctypes.data, H.ctypes.data), "lm_data_normal_batch")
     return cost, rms, H
+
+
+def scaled_singular_values(H, scale):
+    """api.scaled_singular_values_batch's eigenvalue step: (N, 6) descending."""
+    lib = load()
+    n = len(H)
+    h = _f64(H, (n, 6, 6))
+    d = _f64(scale, (6,))
+    sv = np.empty((n, 6))
+    _check(lib.lm_scaled_singular_values(n, h.ctypes.data, d.ctypes.data, sv.ctypes.data),
+           "lm_scaled_singular_values")
+    return sv
 
 
 def plausible_batch(model, position, rotation, seen, max_range):

@@ -182,6 +182,8 @@ def test_singular_values_from_normal_matrices_equal_the_svd():
 
     sv = scaled_singular_values_batch(model, H, sigma, exact)
     ref = exact(np.arange(len(p)))
+    numpy_sv = scaled_singular_values_batch(model, H, sigma, exact, backend="numpy")
+    assert (np.abs(sv - numpy_sv) <= 1e-9 * numpy_sv[:, :1]).all()
     assert (np.abs(sv - ref) <= 1e-6 * ref + 1e-7 * ref[:, :1]).all()
     for k in range(len(p)):
         assert rank_status(sv[k], 0) == rank_status(ref[k], 0)
