@@ -105,26 +105,57 @@ def plausible(model: MeasurementModel, obj: Objective, p, R) -> bool:
 def explore(model: MeasurementModel, angles, sigma, prior: Prior):
     """Multi-start LM on the likelihood alone; distinct, physically plausible minima.
 
-    Returns (candidates, n_like, n_post): candidates sorted best first, dicts with the
-    SolveResult, its rms residual and its prior nll; n_like = how many fit the angles nearly
-    as well as the best (extra rms < AMBIGUITY_RMS_RAD); n_post = how many of those the prior
-    also accepts (prior nll < AMBIGUITY_NATS)."""
+    Returns (candidates, n_like, n_post, complete): candidates sorted best first, dicts with
+    the SolveResult, its rms residual and its prior nll; n_like = how many fit the angles
+    nearly as well as the best (extra rms < AMBIGUITY_RMS_RAD); n_post = how many of those the
+    prior also accepts (prior nll < AMBIGUITY_NATS); complete False where the grid's second
+    stage was left out because the first proved the ambiguity (ambiguity_proven: the counts
+    are then lower bounds)."""
     like = Objective(model, angles, sigma, Prior.none())
-    minima = _cluster([solve_lm(like, s.position, s.rotation, max_iter=EXPLORE_MAX_ITER)
-                       for s in multi_starts(model, angles)])
-    def cand(m, ok):
-        return {"result": m, "position": m.position, "rotation": m.rotation, "plausible": ok,
-                "rms": like.rms_residual(m.position, m.rotation),
-                "prior_nll": prior.nll(m.position, m.rotation)}
-    cands = [cand(m, True) for m in minima if plausible(model, like, m.position, m.rotation)]
-    if not cands:  # nothing plausible: keep the raw best so that the caller can report it
-        cands = [cand(minima[0], False)]
+    starts = multi_starts(model, angles)
+    results = [solve_lm(like, s.position, s.rotation, max_iter=EXPLORE_MAX_ITER)
+               if s.stage == 1 else None for s in starts]
+
+    def candidates():
+        minima = _cluster([r for r in results if r is not None])
+
+        def cand(m, ok):
+            return {"result": m, "position": m.position, "rotation": m.rotation, "plausible": ok,
+                    "rms": like.rms_residual(m.position, m.rotation),
+                    "prior_nll": prior.nll(m.position, m.rotation)}
+        cands = [cand(m, True) for m in minima if plausible(model, like, m.position, m.rotation)]
+        return cands or [cand(minima[0], False)]  # nothing plausible: the raw best, reported
+
+    cands = candidates()
+    late = any(r is None for r in results)
+    complete = not (late and ambiguity_proven(cands))
+    if late and complete:                 # the grid's second stage, in the starts' order
+        results = [r if r is not None else solve_lm(like, s.position, s.rotation,
+                                                    max_iter=EXPLORE_MAX_ITER)
+                   for s, r in zip(starts, results)]
+        cands = candidates()
+    return rank_candidates(cands) + (complete,)
+
+
+def rank_candidates(cands):
+    """(candidates ordered: the accepted by rms, then the others by rms; n_like, n_post)."""
     best_rms = min(c["rms"] for c in cands)
     fit = [c for c in cands if c["rms"] ** 2 - best_rms ** 2 < AMBIGUITY_RMS_RAD ** 2]
     accepted = [c for c in fit if c["prior_nll"] < AMBIGUITY_NATS]
     ordered = sorted(accepted, key=lambda c: c["rms"]) + \
         sorted([c for c in cands if not any(c is a for a in accepted)], key=lambda c: c["rms"])
     return ordered, len(fit), len(accepted)
+
+
+def ambiguity_proven(cands) -> bool:
+    """Whether explore's candidates prove the measurement ambiguous whatever more starts would
+    find: two or more distinct plausible minima inside the prior, each within
+    AMBIGUITY_RMS_RAD of a perfect fit.  A better minimum found later leaves each within the
+    band of it (rms^2 - best^2 <= rms^2), so they stay accepted and the count can only grow
+    (unless a new minimum lay within DISTINCT_POSITION_M / DISTINCT_ANGLE_RAD of two of them
+    at once and merged them: minima that far apart are not seen)."""
+    return sum(1 for c in cands if c["plausible"] and c["rms"] < AMBIGUITY_RMS_RAD
+               and c["prior_nll"] < AMBIGUITY_NATS) >= 2
 
 
 IMPLAUSIBLE = ("implausible: a photodiode that saw a station is behind it, beyond "
@@ -159,11 +190,14 @@ def prior_status(prior: Prior, R) -> str:
             f"upright (--prior-cone-deg or the rig's prior_cone_deg)")
 
 
-def ambiguity_status(n_like: int, n_post: int, prior: Prior, best: dict) -> str:
-    """The status explore's counts give: '' (ok), 'note: ...' (ok, with a note) or why not."""
+def ambiguity_status(n_like: int, n_post: int, prior: Prior, best: dict,
+                     complete: bool = True) -> str:
+    """The status explore's counts give: '' (ok), 'note: ...' (ok, with a note) or why not.
+    complete False: the counts are lower bounds (explore stopped once they proved it)."""
     if n_post > 1:
-        return (f"ambiguous: {n_post} plausible minima fit the angles equally well (rms "
-                f"within {AMBIGUITY_RMS_RAD:g} rad; prior: {prior.describe()})")
+        return (f"ambiguous: {n_post}{'' if complete else ' or more'} plausible minima fit the "
+                f"angles equally well (rms within {AMBIGUITY_RMS_RAD:g} rad; prior: "
+                f"{prior.describe()})")
     if n_post == 0:
         if best.get("plausible", True) is False:
             return ("no plausible minimum: every fit puts a photodiode behind, beyond "
@@ -273,9 +307,9 @@ def estimate(measurement: Measurement, model: MeasurementModel, *, solver: str =
         if start is not None:
             res = _run(obj, solver, start.position, start.rotation)
         else:
-            cands, n_like, n_post = explore(model, angles, sigma, prior)
+            cands, n_like, n_post, complete = explore(model, angles, sigma, prior)
             best = cands[0]["result"]
-            st = ambiguity_status(n_like, n_post, prior, cands[0])
+            st = ambiguity_status(n_like, n_post, prior, cands[0], complete)
             if st.startswith("note:"):
                 est.note = st[5:].strip()
             elif st:

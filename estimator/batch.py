@@ -22,8 +22,9 @@ import numpy as np
 
 from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, EXPLORE_MAX_ITER, IMPLAUSIBLE, MAX_RANGE_M,
-                  PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, ambiguity_status, prior_status,
-                  rank_status, rig_degeneracy, scaled_singular_values_batch)
+                  PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, rank_candidates, ambiguity_proven,
+                  ambiguity_status, prior_status, rank_status, rig_degeneracy,
+                  scaled_singular_values_batch)
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
                           uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
@@ -162,30 +163,62 @@ def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, pri
 
 
 def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sigma: float):
-    """api.explore for F measurements: every start of every measurement in one batched LM.
-    Returns, per measurement, (candidates, n_like, n_post) as api.explore does, candidates
-    as dicts with position, rotation, rms and prior_nll."""
+    """api.explore for F measurements: every start of every measurement in one batched LM
+    (the grid's second stage in a second one, for the measurements whose first stage proved
+    nothing).  Returns, per measurement, (candidates, n_like, n_post, complete) as
+    api.explore does, candidates as dicts with position, rotation, rms and prior_nll."""
     # initial.multi_starts for every measurement: the P3P solutions batched, the rest one by one
     o3, p3, r3 = p3p_starts(model, angles)
-    owners, ps, rs = [o3], [p3], [r3]
+    owners, ps, rs, stages = [o3], [p3], [r3], [np.ones(len(o3), int)]
     for i in np.setdiff1d(np.arange(len(angles)), o3):
         st = multi_starts(model, angles[i], p3p=False)
         owners.append(np.full(len(st), i))
         ps.append(np.array([x.position for x in st]).reshape(-1, 3))
         rs.append(np.array([x.rotation for x in st]).reshape(-1, 3, 3))
+        stages.append(np.array([x.stage for x in st], int))
     owner = np.concatenate(owners).astype(int)
     order = np.argsort(owner, kind="stable")
     owner, p0, r0 = owner[order], np.concatenate(ps)[order], np.concatenate(rs)[order]
-    starts = range(len(angles))
-    p, R, cost, _, _, rms = _solve(model, angles[owner], p0, r0, sigma, Prior.none(),
-                                   EXPLORE_MAX_ITER)
+    stage = np.concatenate(stages)[order]
+    n_f = len(angles)
+    p, R = p0.copy(), r0.copy()
+    cost, rms = np.full(len(owner), np.nan), np.full(len(owner), np.nan)
+
+    def solve(k):
+        p[k], R[k], cost[k], _, _, rms[k] = _solve(model, angles[owner[k]], p0[k], r0[k], sigma,
+                                                   Prior.none(), EXPLORE_MAX_ITER)
+
+    solve(np.flatnonzero(stage == 1))
+    first = stage == 1
+    out = _explore_results(model, angles, prior, owner, first, p, R, cost, rms, n_f)
+    late = np.bincount(owner[~first], minlength=n_f) > 0
+    more = np.flatnonzero(late & ~np.array([ambiguity_proven(c) for c, *_ in out], bool))
+    if more.size:                               # the second stage, where it may decide
+        k = np.flatnonzero(~first & np.isin(owner, more))
+        solve(k)
+        again = np.isin(owner, more)
+        redo = _explore_results(model, angles, prior, owner, again, p, R, cost, rms, n_f)
+        for i in more:
+            out[i] = redo[i]
+    stopped = late.copy()
+    stopped[more] = False                       # the first stage proved these ambiguous
+    return [(c, n_like, n_post, not stopped[i]) for i, (c, n_like, n_post) in enumerate(out)]
+
+
+def _explore_results(model, angles, prior, owner, use, p, R, cost, rms, n_f):
+    """explore_batch's candidates per measurement from the solved starts `use` (owner
+    sorted): (ordered candidates, n_like, n_post) as api.explore's."""
+    k = np.flatnonzero(use)
+    owner, p, R, cost, rms = owner[k], p[k], R[k], cost[k], rms[k]
     ok_phys = plausible_batch(model, angles[owner], p, R)
     pnll = _prior_nll(prior, p, R)
-    out = []
-    bounds = np.searchsorted(owner, np.arange(len(starts) + 1))
+    out = [None] * n_f
+    bounds = np.searchsorted(owner, np.arange(n_f + 1))
     ranked, dists = _ranked_minima(owner, bounds, cost, p, R)
-    for i in range(len(starts)):
+    for i in range(n_f):
         order, dist = ranked[i], dists[i]
+        if order.size == 0:
+            continue
         keep = []
         for a in range(len(order)):
             if all(dist[a, b] for b in keep):
@@ -194,12 +227,7 @@ def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sig
         cands = [k for k in minima if ok_phys[k]] or [minima[0]]
         c = [{"position": p[k], "rotation": R[k], "rms": float(rms[k]),
               "prior_nll": float(pnll[k]), "plausible": bool(ok_phys[k])} for k in cands]
-        best_rms = min(x["rms"] for x in c)
-        fit = [x for x in c if x["rms"] ** 2 - best_rms ** 2 < AMBIGUITY_RMS_RAD ** 2]
-        accepted = [x for x in fit if x["prior_nll"] < AMBIGUITY_NATS]
-        ordered = sorted(accepted, key=lambda x: x["rms"]) + \
-            sorted([x for x in c if not any(x is a for a in accepted)], key=lambda x: x["rms"])
-        out.append((ordered, len(fit), len(accepted)))
+        out[i] = rank_candidates(c)
     return out
 
 
@@ -217,11 +245,11 @@ def _nearest_seed(t, seeds_t, seeds_i):
 
 
 def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
-                   cycles=None, times=None, sigma: float = SIGMA_PAPER,
-                   prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
-                   errors: DeclaredErrors | None = None, stream: bool = False,
-                   laplace: bool = False, checks: bool = True,
-                   progress=None) -> PoseBatch:
+                     cycles=None, times=None, sigma: float = SIGMA_PAPER,
+                     prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
+                     errors: DeclaredErrors | None = None, stream: bool = False,
+                     laplace: bool = False, checks: bool = True,
+                     progress=None) -> PoseBatch:
     """estimate(..., solver="lm") for N measurements of one node, (N, P, S, 2) angles, as
     columns (measurement.PoseBatch; estimate_batch gives them as PoseEstimate objects).
 
@@ -280,8 +308,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
         best_r = np.array([f[0][0]["rotation"] for f in found])
         listed = []                                      # (measurement, candidate)
         for k, i in enumerate(idx):
-            cands, n_like, n_post = found[k]
-            st = ambiguity_status(n_like, n_post, prior, cands[0])
+            cands, n_like, n_post, complete = found[k]
+            st = ambiguity_status(n_like, n_post, prior, cands[0], complete)
             if st.startswith("note:"):
                 notes[i] = st[5:].strip()
             elif st:

@@ -35,6 +35,7 @@ class Start:
     method: str                # "triangulation" | "multi-start"
     points: np.ndarray         # (P, 3) triangulated world points, NaN where not
     n_triangulated: int
+    stage: int = 1             # 2: a grid start tried only if the first stage decides nothing
 
 
 def _planes(model: MeasurementModel, angles: np.ndarray):
@@ -99,6 +100,13 @@ def triangulation_start(model: MeasurementModel, angles: np.ndarray) -> Start | 
     return Start(p, R, "triangulation", pts, n)
 
 
+# The grid is searched in two stages: its first GRID_FIRST_STAGE orientations at each centre
+# guess, then the rest unless the first stage has proved the measurement ambiguous
+# (api.ambiguity_proven: more starts could only add minima).  Measured on the 20 s gait and
+# the real headset: the first 8 find both exact solutions of every such 6-angle cycle.
+GRID_FIRST_STAGE = 8
+
+
 @lru_cache(maxsize=1)
 def _rotation_grid() -> np.ndarray:
     """(24, 3, 3) orientations: 6 directions of the node z axis x 4 turns about it (the cube
@@ -155,7 +163,8 @@ def _axis_starts(model: MeasurementModel, pts: np.ndarray, ok: np.ndarray) -> li
 def multi_starts(model: MeasurementModel, angles: np.ndarray, p3p: bool = True) -> list[Start]:
     """Starts for the exploration: the one-station P3P solutions (p3p_starts) when a station
     sees 3 photodiodes with both angles, else 12 turns about two triangulated photodiodes'
-    axis, else the 24-orientation grid at one or two centre guesses.  p3p=False: the caller
+    axis, else the 24-orientation grid at one or two centre guesses (in two stages, `stage`:
+    GRID_FIRST_STAGE).  p3p=False: the caller
     has found no P3P solution already."""
     owner, pp, rr = p3p_starts(model, angles[None]) if p3p else ((), (), ())
     if len(owner):
@@ -167,8 +176,9 @@ def multi_starts(model: MeasurementModel, angles: np.ndarray, p3p: bool = True) 
         return [Start(p, R, "multi-start", pts, n) for p, R in _axis_starts(model, pts, ok)]
     grid = _rotation_grid()
     offsets = grid @ model.pd.mean(axis=0)                      # (24, 3) R centroid
-    return [Start(c - o, R, "multi-start", pts, n)
-            for c in _centre_guess(model, angles, pts) for o, R in zip(offsets, grid)]
+    return [Start(c - o, R, "multi-start", pts, n, 1 if k < GRID_FIRST_STAGE else 2)
+            for c in _centre_guess(model, angles, pts)
+            for k, (o, R) in enumerate(zip(offsets, grid))]
 
 
 # ---------------------------------------------------------------------------- many at once
