@@ -210,3 +210,53 @@ def test_station_order_checked():
     m = Measurement("node", 0, 0.0, MODEL.predict(p, R), stations=("B", "A"))
     with pytest.raises(ValueError):
         estimate(m, MODEL)
+
+
+# ------------------------------------------------------------------------- staged grid
+def _grid_measurement():
+    """A chest node's cycle of 6 single angles (no photodiode with both angles of a station):
+    only the orientation grid starts it, and it has several exact solutions."""
+    from lighthouse import config
+    root = Path(__file__).resolve().parents[1] / "scenes"
+    rig = config.load_rig(root / "rigs" / "humanoid_5nodes.toml")
+    stations = config.load_stations(root / "stations" / "room_2stations.toml")
+    model = MeasurementModel(rig.node("chest"), stations)
+    R0 = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    a = model.measurement_from_pose(np.array([-0.3, -0.4, 1.5]), R0, 0.0,
+                                    np.random.default_rng(0))
+    sel = np.full(a.shape, np.nan)
+    for i in [(0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 0), (2, 0, 0), (2, 1, 1)]:
+        sel[i] = a[i]
+    return model, sel
+
+
+@pytest.mark.parametrize("proven", [True, False])
+def test_the_grid_second_stage_is_left_out_only_where_the_ambiguity_is_proven(
+        proven, monkeypatch):
+    # without a prior the first stage finds two exact plausible solutions: settled, 'N or
+    # more'; with the upright prior none is inside it (measured: 4.6-21 nats): nothing is
+    # proven and the whole grid is searched, as in one stage
+    from estimator import api, initial
+    from estimator.batch import explore_batch
+    model, angles = _grid_measurement()
+    sigma = np.radians(2.5)
+    prior = Prior.none() if proven else DEFAULT_PRIOR
+    staged = api.explore(model, angles, sigma, prior)
+    batched = explore_batch(model, angles[None], prior, sigma)[0]
+    monkeypatch.setattr(initial, "GRID_FIRST_STAGE", 24)          # one stage: every start
+    full = api.explore(model, angles, sigma, prior)
+    assert full[3] is True
+    assert staged[1:] == batched[1:]                               # counts and completeness
+    def near(c, cands, tol):
+        return min(np.linalg.norm(c["position"] - f["position"]) for f in cands) < tol
+    assert all(near(c, batched[0], 1e-6) for c in staged[0])     # exact ties in either order
+    status = api.ambiguity_status(*staged[1:3], prior, staged[0][0], staged[3])
+    if proven:
+        assert staged[3] is False and api.ambiguity_proven(staged[0])
+        assert " or more plausible minima" in status and 2 <= staged[2] <= full[2]
+        # every minimum the first stage kept is one the full search keeps
+        assert all(near(c, full[0], 0.01) for c in staged[0][:staged[2]])
+    else:
+        assert staged[3] is True and staged[1:3] == full[1:3]
+        assert not api.ambiguity_proven(staged[0])
+        assert len(staged[0]) == len(full[0]) and all(near(c, full[0], 1e-9) for c in staged[0])
