@@ -545,13 +545,15 @@ int lm_angle_shifts(const lm_model_t *md, int64_t n_cycles, const double *p, con
  * the eigenvalues) by cyclic Jacobi rotations, v (n x n) the eigenvectors as columns.  Each
  * rotation zeroes one off-diagonal pair (Golub & Van Loan, Matrix Computations, sym.schur2);
  * the sweeps stop when one rotates nothing, every off-diagonal below the rounding of its
- * diagonal pair, or after JACOBI_SWEEPS (a NaN never converges; a 6x6 takes ~6 sweeps). */
+ * diagonal pair, or after JACOBI_SWEEPS (a NaN never converges; a 6x6 takes ~6 sweeps).
+ * v NULL: the eigenvalues only. */
 #define JACOBI_SWEEPS 60
 static void jacobi_eigen(int n, double *a, double *v)
 {
-    for (int r = 0; r < n; r++)
-        for (int c = 0; c < n; c++)
-            v[n * r + c] = r == c ? 1.0 : 0.0;
+    if (v)
+        for (int r = 0; r < n; r++)
+            for (int c = 0; c < n; c++)
+                v[n * r + c] = r == c ? 1.0 : 0.0;
     for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
         int rotated = 0;
         for (int p = 0; p < n - 1; p++) {
@@ -576,9 +578,11 @@ static void jacobi_eigen(int n, double *a, double *v)
                         a[n * r + p] = a[n * p + r] = c * arp - s * arq;
                         a[n * r + q] = a[n * q + r] = s * arp + c * arq;
                     }
-                    const double vrp = v[n * r + p], vrq = v[n * r + q];
-                    v[n * r + p] = c * vrp - s * vrq;
-                    v[n * r + q] = s * vrp + c * vrq;
+                    if (v) {
+                        const double vrp = v[n * r + p], vrq = v[n * r + q];
+                        v[n * r + p] = c * vrp - s * vrq;
+                        v[n * r + q] = s * vrp + c * vrq;
+                    }
                 }
             }
         }
@@ -592,12 +596,12 @@ int lm_scaled_singular_values(int64_t n, const double *H, const double *scale, d
     if (n < 0)
         return LM_EARG;
     for (int64_t s = 0; s < n; s++) {
-        double a[36], v[36], e[6];
+        double a[36], e[6];
         const double *h = H + 36 * s;
         for (int r = 0; r < 6; r++)
             for (int c = 0; c < 6; c++)
                 a[6 * r + c] = scale[r] * h[6 * r + c] * scale[c];
-        jacobi_eigen(6, a, v);
+        jacobi_eigen(6, a, NULL);               /* the eigenvalues only */
         for (int r = 0; r < 6; r++)
             e[r] = a[7 * r];
         for (int r = 1; r < 6; r++)             /* insertion sort, descending */

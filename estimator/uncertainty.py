@@ -10,7 +10,7 @@ import numpy as np
 
 from .model import MeasurementModel
 from .objective import Objective
-from .rotations import euler_rate_matrix, log_so3, matrix_to_euler
+from .rotations import euler_rate_matrix_inverse, log_so3, matrix_to_euler
 
 
 def data_jacobian(model: MeasurementModel, position, rotation, mask=None) -> np.ndarray:
@@ -59,7 +59,7 @@ def euler_jacobian(rotation: np.ndarray) -> np.ndarray:
     rotation = np.asarray(rotation, float)
     t = np.zeros(rotation.shape[:-2] + (6, 6))
     t[..., :3, :3] = np.eye(3)
-    t[..., 3:, 3:] = np.linalg.inv(euler_rate_matrix(matrix_to_euler(rotation)))
+    t[..., 3:, 3:] = euler_rate_matrix_inverse(matrix_to_euler(rotation))
     return t
 
 

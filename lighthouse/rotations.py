@@ -173,6 +173,20 @@ def euler_rate_matrix(euler: np.ndarray) -> np.ndarray:
     return e
 
 
+def euler_rate_matrix_inverse(euler: np.ndarray) -> np.ndarray:
+    """E^-1 of euler_rate_matrix in closed form, d(alpha, beta, gamma) = E^-1 phi:
+    [[cg / cb, sg / cb, 0], [-sg, cg, 0], [cg tb, sg tb, 1]] (solving phi = E de row by
+    row).  Infinite at beta = +-90 degrees.  (..., 3) -> (..., 3, 3)."""
+    euler = np.asarray(euler, float)
+    b, g = euler[..., 1], euler[..., 2]
+    cg, sg, cb, tb = np.cos(g), np.sin(g), np.cos(b), np.tan(b)
+    e = np.zeros(euler.shape[:-1] + (3, 3))
+    e[..., 0, 0], e[..., 0, 1] = cg / cb, sg / cb
+    e[..., 1, 0], e[..., 1, 1] = -sg, cg
+    e[..., 2, 0], e[..., 2, 1], e[..., 2, 2] = cg * tb, sg * tb, 1.0
+    return e
+
+
 # ---------------------------------------------------------------- fits and groups
 def align_vectors(a, b) -> np.ndarray:
     """The rotation R (3, 3) that best maps the vectors b (N, 3) onto a (N, 3): a_i ~ R b_i

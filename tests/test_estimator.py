@@ -100,6 +100,11 @@ def test_rotation_helpers():
     de = np.array([1e-7, -2e-7, 3e-7])
     phi = log_so3(euler_to_matrix(*(e + de)) @ R.T)
     np.testing.assert_allclose(phi, euler_rate_matrix(e) @ de, atol=1e-13)
+    # and its closed-form inverse, over Euler angles short of gimbal lock
+    from estimator.rotations import euler_rate_matrix_inverse
+    es = np.random.default_rng(3).uniform([-np.pi, -1.5, -np.pi], [np.pi, 1.5, np.pi], (200, 3))
+    np.testing.assert_allclose(euler_rate_matrix_inverse(es),
+                               np.linalg.inv(euler_rate_matrix(es)), rtol=1e-10, atol=1e-12)
     a = wrap_angle(np.array([np.pi, -np.pi, 3 * np.pi, 0.1]))
     np.testing.assert_allclose(a, [np.pi, np.pi, np.pi, 0.1], atol=1e-12)
 
