@@ -60,15 +60,15 @@ static void rotor_frame(const lm_model_t *md, const double x[3], int64_t k, doub
     abc[2] = A[6] * d0 + A[7] * d1 + A[8] * d2;
 }
 
-/* MeasurementModel._fused for the world point x and rotor column k: the angle, and its
- * gradient in the world gw (3,) unless gw is NULL. */
-static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, double gw[3])
+/* MeasurementModel._fused for rotor column k at the point (a, b, c) in that rotor's frame,
+ * ax = atan2(b, a) and ay = atan2(c, a) given: the angle, and its gradient in the world gw
+ * (3,) unless gw is NULL.  The two rotors of a station share them: column 2 s + 1's frame is
+ * (a, c, -b) of column 2 s's (lighthouse.geometry.measured_angles), so its ax and ay are
+ * column 2 s's ay and -ax (atan2 is odd in its first argument). */
+static double rotor_angle_abc(const lm_model_t *md, int64_t k, double a, double b, double c,
+                              double ax, double ay, double gw[3])
 {
     const double *A = md->A + 9 * k;
-    double abc[3];
-    rotor_frame(md, x, k, abc);
-    const double a = abc[0], b = abc[1], c = abc[2];
-    const double ax = atan2(b, a), ay = atan2(c, a);
     const double iab = 1.0 / (a * a + b * b), iac = 1.0 / (a * a + c * c);
     const double inv_r = sqrt(iab);
     const double ctan = md->tan_tilt[k], ccurve = md->curve[k], cgm = md->gibmag[k];
@@ -96,6 +96,15 @@ static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, do
     gw[1] = g0 * A[1] + g1 * A[4] + g2 * A[7];
     gw[2] = g0 * A[2] + g1 * A[5] + g2 * A[8];
     return f;
+}
+
+/* rotor_angle_abc for the world point x. */
+static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, double gw[3])
+{
+    double abc[3];
+    rotor_frame(md, x, k, abc);
+    return rotor_angle_abc(md, k, abc[0], abc[1], abc[2], atan2(abc[1], abc[0]),
+                           atan2(abc[2], abc[0]), gw);
 }
 
 /* Photodiode i at (p, R): its lever arm q = R pd_i and world point x = p + q. */
@@ -129,6 +138,28 @@ static double angle_row(const lm_model_t *md, const double p[3], const double R[
     return f;
 }
 
+/* angle_row for both rotors of one station, columns k (even) and k + 1, from one world
+ * point and one pair of atan2 (rotor_angle_abc); f[2], jr0, jr1 (6,) out. */
+static void angle_row_pair(const lm_model_t *md, const double p[3], const double R[9],
+                           int64_t i, int64_t k, double f[2], double jr0[6], double jr1[6])
+{
+    double q[3], x[3], abc[3], gw[3];
+    world_point(md, p, R, i, q, x);
+    rotor_frame(md, x, k, abc);
+    const double ax = atan2(abc[1], abc[0]), ay = atan2(abc[2], abc[0]);
+    double *jr[2] = {jr0, jr1};
+    for (int r = 0; r < 2; r++) {
+        f[r] = r == 0 ? rotor_angle_abc(md, k, abc[0], abc[1], abc[2], ax, ay, gw)
+                      : rotor_angle_abc(md, k + 1, abc[0], abc[2], -abc[1], ay, -ax, gw);
+        jr[r][0] = gw[0];
+        jr[r][1] = gw[1];
+        jr[r][2] = gw[2];
+        jr[r][3] = q[1] * gw[2] - q[2] * gw[1];
+        jr[r][4] = q[2] * gw[0] - q[0] * gw[2];
+        jr[r][5] = q[0] * gw[1] - q[1] * gw[0];
+    }
+}
+
 /* Whitened residuals r and Jacobian J (rows x 6) at (p, R) for the n_rows present angles
  * (row[j] = i K + k, their angles mj and weights wj), then the prior's rows; returns the
  * cost 0.5 |r|^2 (summed in row order, as the reference). */
@@ -139,15 +170,25 @@ static double eval(const lm_model_t *md, const lm_prior_t *pr, const double p[3]
     const int64_t K = md->n_col;
     double cost = 0.0;
     int64_t j = 0;
-    for (; j < n_rows; j++) {
-        double *jr = J + 6 * j;
-        double x[3];
-        const double f = angle_row(md, p, R, row[j] / K, row[j] % K, jr, x);
-        const double wk = wj[j];
-        r[j] = wrap_angle(mj[j] - f) * wk;
-        cost += 0.5 * r[j] * r[j];
-        for (int c = 0; c < 6; c++)
-            jr[c] *= -wk;
+    while (j < n_rows) {
+        const int64_t i = row[j] / K, k = row[j] % K;
+        double f[2];
+        int m = 1;                             /* rows done: 2 for both rotors of a station */
+        if (k % 2 == 0 && j + 1 < n_rows && row[j + 1] == row[j] + 1) {
+            angle_row_pair(md, p, R, i, k, f, J + 6 * j, J + 6 * (j + 1));
+            m = 2;
+        } else {
+            double x[3];
+            f[0] = angle_row(md, p, R, i, k, J + 6 * j, x);
+        }
+        for (int e = 0; e < m; e++, j++) {
+            double *jr = J + 6 * j;
+            const double wk = wj[j];
+            r[j] = wrap_angle(mj[j] - f[e]) * wk;
+            cost += 0.5 * r[j] * r[j];
+            for (int c = 0; c < 6; c++)
+                jr[c] *= -wk;
+        }
     }
     if (pr->up_cone >= 0.0) {        /* Prior.residuals_batch, upright */
         double *jr = J + 6 * j;

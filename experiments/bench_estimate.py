@@ -12,7 +12,8 @@ In one process, CPU time (time.process_time), estimation only (decode excluded):
   each node, in the same run; speedup_vs_nelder_mead = that / gait us_per_pose;
 - track_us_per_angle: `lhtwin track`'s per-sweep filter (estimator.track.track_angles) on
   the headset's first TRACK_SECONDS of angles (the least of TRACK_RUNS runs).
-realtime_factor = seconds of data / CPU seconds of estimation.
+realtime_factor = seconds of data / CPU seconds of estimation; us_per_pose and it from the
+least of LM_RUNS runs of the same estimate (us_per_pose_first_run: the first run's).
 """
 from __future__ import annotations
 
@@ -39,6 +40,9 @@ REAL_DIR = ROOT.parent / "shared" / "data" / "libsurvive-lh1"
 NM_EVERY = 40
 TRACK_SECONDS = 3.0
 TRACK_RUNS = 3
+# the estimate's CPU time: the least of LM_RUNS runs (another job's burst on a shared machine
+# can add half to one run); the first run is reported beside it (us_per_pose_first_run)
+LM_RUNS = 3
 HMD_DEVICE = "HMD"
 
 
@@ -91,13 +95,16 @@ def _run(groups, rig, stations, seconds, noise):
 
     if lm.compiled_available():
         lm.warm_up()
-    poses, t = run("compiled")
+    runs = [run("compiled") for _ in range(LM_RUNS)]
+    poses, t = runs[0][0], min(r[1] for r in runs)
     ref, t_ref = run("numpy")
     n = len(poses)
     both = (poses.status == "ok") & (ref.status == "ok")
     dp = np.linalg.norm(poses.position[both] - ref.position[both], axis=1)
     return poses, {"poses": int(n), "ok_fraction": float((poses.status == "ok").mean()),
                    "us_per_pose": t / n * 1e6, "realtime_factor": seconds / t,
+                   "us_per_pose_first_run": runs[0][1] / n * 1e6,
+                   "runs": LM_RUNS,
                    "cpu_s": t, "seconds": seconds,
                    "backend": "compiled" if lm.compiled_available() else "numpy",
                    "us_per_pose_numpy": t_ref / n * 1e6,
@@ -147,8 +154,9 @@ def format_bench(r: dict) -> str:
         v = r[k]
         lines.append(f"{k:5s} {v['poses']:5d} poses, ok {v['ok_fraction'] * 100:.1f}%, "
                      f"{v['us_per_pose']:.0f} us/pose, {v['realtime_factor']:.1f}x real time "
-                     f"({v['cpu_s']:.3f} s CPU for {v['seconds']:.1f} s; {v['backend']}; "
-                     f"numpy {v['us_per_pose_numpy']:.0f} us/pose)")
+                     f"({v['cpu_s']:.3f} s CPU for {v['seconds']:.1f} s, least of "
+                     f"{v['runs']} runs, first {v['us_per_pose_first_run']:.0f} us/pose; "
+                     f"{v['backend']}; numpy {v['us_per_pose_numpy']:.0f} us/pose)")
     tr = r["track_us_per_angle"]
     lines.append(f"filter {tr:.0f} us/angle" if tr is not None else "filter: not available")
     lines.append(f"Nelder-Mead {r['nelder_mead_us_per_pose']:.0f} us/pose on "
