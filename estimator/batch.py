@@ -25,11 +25,11 @@ from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANG
                   PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, rank_candidates, ambiguity_proven,
                   ambiguity_status, prior_status, rank_status, rig_degeneracy,
                   scaled_singular_values_batch)
-from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
-                          uncertain_status)
+from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, consistent,
+                          inconsistent_status, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
 from .lm import BatchObjective, data_normal_batch, predict_with_jacobian_batch, solve_lm_batch
-from .measurement import PoseBatch, PoseEstimate
+from .measurement import PoseBatch, PoseEstimate, any_photodiode, seen
 from .model import MeasurementModel
 from .prior import Prior
 from .rotations import exp_so3, matrix_to_euler, matrix_to_quat
@@ -60,7 +60,7 @@ def plausible_batch(model: MeasurementModel, angles, p, R, backend: str | None =
     plausible_batch_numpy, the reference it is tested equal to (tests/test_lm_core.py)."""
     from . import lm, lm_core
     if lm.runs_compiled(backend) and len(p):
-        return lm_core.plausible_batch(model, p, R, (~np.isnan(angles)).any(axis=3), MAX_RANGE_M)
+        return lm_core.plausible_batch(model, p, R, seen(angles), MAX_RANGE_M)
     return plausible_batch_numpy(model, angles, p, R)
 
 
@@ -68,13 +68,13 @@ def plausible_batch_numpy(model: MeasurementModel, angles, p, R) -> np.ndarray:
     """plausible_batch in numpy."""
     pw = model.world_points(p, R)                                   # (N, P, 3)
     ps = model.station_points(pw)                                   # (N, P, S, 3)
-    seen = (~np.isnan(angles)).any(axis=3)                          # (N, P, S)
+    seen_ = seen(angles)                                            # (N, P, S)
     to_station = model.st_pos[None, None] - pw[:, :, None, :]
     dist = np.linalg.norm(to_station, axis=3)
     normals = model.node.normals @ np.swapaxes(R, 1, 2)             # (N, P, 3)
     facing = np.einsum("npi,npsi->nps", normals, to_station) > 0
     good = (ps[..., 0] > 0) & (dist < MAX_RANGE_M) & facing
-    return np.all(good | ~seen, axis=(1, 2))
+    return np.all(good | ~seen_, axis=(1, 2))
 
 
 def _prior_nll(prior: Prior, p, R) -> np.ndarray:
@@ -131,13 +131,13 @@ def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, pri
     Fits with angles from two or more stations are never mirror-ambiguous here."""
     n = len(p)
     out = np.zeros(n, bool)
-    present = ~np.isnan(angles)
-    per_station = present.any(axis=(1, 3))                           # (N, S)
+    by_pd = seen(angles)                                             # (N, P, S)
+    per_station = any_photodiode(by_pd)                              # (N, S)
     one = np.flatnonzero(per_station.sum(axis=1) == 1)
     if not one.size:
         return out
     s = per_station[one].argmax(axis=1)
-    w = present[one].any(axis=(2, 3)).astype(float)                 # (n, P) photodiodes seen
+    w = by_pd[one].any(axis=2).astype(float)                        # (n, P) photodiodes seen
     c_body = (w @ model.pd) / w.sum(axis=1, keepdims=True)
     n_body = w @ model.node.normals
     c = p[one] + (R[one] @ c_body[..., None])[..., 0]
@@ -290,7 +290,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
 
     # 1. triangulation starts, where 3 photodiodes have 3 planes or more
     ok_start, p0, r0 = np.zeros(n, bool), np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
-    can = np.flatnonzero(((present.sum(axis=(2, 3)) >= 3).sum(axis=1) >= 3) & enough)
+    planes = present.reshape(n, model.n_pd, -1).astype(float) @ np.ones(2 * model.n_st)
+    can = np.flatnonzero(((planes >= 3) @ np.ones(model.n_pd) >= 3) & enough)
     if can.size:
         ok_start[can], p0[can], r0[can] = triangulation_starts(model, angles[can])
     tri = np.flatnonzero(ok_start & enough)
@@ -326,6 +327,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
 
     # 2. warm starts on a stream: from the solved neighbours, in rounds; where a run of
     # measurements has no solved neighbour, every WARM_ANCHOR_EVERY-th is explored first
+    checked = np.zeros(n, bool)               # a warm pose's checks, done at its final pose
+    c_expected, c_rot_sd, c_cov = np.zeros(n), np.zeros(n), np.zeros((n, 6, 6))
     if stream and rest.size:
         todo = rest[n_angles[rest] >= 6 + WARM_MIN_REDUNDANCY]
         cold = np.setdiff1d(rest, todo)
@@ -342,8 +345,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
                 continue
             use, src = todo[src >= 0], src[src >= 0]
             p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
-            _, cons, _, rot_sd = consistency(model, errors, p, R, present[use], rms,
-                                             with_rotation_sd=True)
+            expected_w, cons, cov_w, rot_sd = consistency(model, errors, p, R, present[use],
+                                                          rms, with_rotation_sd=True)
             acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
                 (_prior_nll(prior, p, R) < AMBIGUITY_NATS) & \
                 (rot_sd <= MAX_ROTATION_SD_DEG)
@@ -356,6 +359,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
             todo = np.setdiff1d(todo, use[mirror])
             idx = use[acc]
             P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
+            checked[idx] = True        # the final checks' consistency and plausibility, here
+            c_expected[idx], c_cov[idx], c_rot_sd[idx] = expected_w[acc], cov_w[acc], rot_sd[acc]
             for i in idx:
                 notes[i] = "warm start"
             todo = np.setdiff1d(todo, idx)
@@ -382,9 +387,16 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
         return np.linalg.svd(j, compute_uv=False)
 
     sv = scaled_singular_values_batch(model, H, sigma, exact)
-    expected, cons, cov, rot_sd = consistency(model, errors, ps, rs, present[sel], rms,
-                                              prior_hessian=hp if jp.shape[1] else None,
-                                              with_rotation_sd=True)
+    # consistency at each pose; a warm start's was found at this same pose in its round
+    # (without the prior's information, which is none where the prior's rows are 0)
+    known = checked[sel] & ~(hp != 0).any(axis=(1, 2))
+    k = np.flatnonzero(~known)
+    expected, cov, rot_sd = c_expected[sel], c_cov[sel], c_rot_sd[sel]
+    if k.size:
+        expected[k], _, cov[k], rot_sd[k] = consistency(
+            model, errors, ps[k], rs[k], present[sel][k], rms[k],
+            prior_hessian=hp[k] if jp.shape[1] else None, with_rotation_sd=True)
+    cons = consistent(rms, expected)
     # an inconsistent fit that the data alone would fit well: the prior rejected the pose
     blamed = np.zeros(len(sel), bool)
     ask = np.flatnonzero(~cons) if prior.active else np.zeros(0, int)
@@ -395,7 +407,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
         pf, rf, _, _, _, rmsf = _solve(model, angles[ii], s0, r0s, sigma, Prior.none())
         _, consf, _ = consistency(model, errors, pf, rf, present[ii], rmsf)
         blamed[ask] = consf & (_prior_nll(prior, pf, rf) > PRIOR_ACTIVE_NATS)
-    phys = plausible_batch(model, angles[sel], P[sel], Rm[sel])
+    phys = checked[sel].copy()                   # a warm pose was plausible to be accepted
+    phys[k] = plausible_batch(model, angles[sel[k]], P[sel[k]], Rm[sel[k]])
     quats = matrix_to_quat(Rm[sel])
     eulers = matrix_to_euler(Rm[sel])
     rep = np.linalg.pinv(H + hp) if laplace else cov

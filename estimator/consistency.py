@@ -115,11 +115,17 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
     else:
         expected, cov = consistency_numpy(model, errors, position, rotation, mask,
                                           prior_hessian, backend=backend)
-    floor = TICK_ANGLE_SD_RAD   # a residual at the decoder's rounding is consistent anyhow
-    ok = np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected, floor)
+    ok = consistent(rms_residual, expected)
     if not with_rotation_sd:
         return expected, ok, cov
     return expected, ok, cov, rotation_sd_deg(cov) if rot_sd is None else rot_sd
+
+
+def consistent(rms_residual, expected) -> np.ndarray:
+    """The test itself: rms residual within CONSISTENCY_K of the expected rms (and of the
+    decoder's rounding, TICK_ANGLE_SD_RAD, below which any residual is consistent)."""
+    return np.asarray(rms_residual, float) <= CONSISTENCY_K * np.maximum(expected,
+                                                                         TICK_ANGLE_SD_RAD)
 
 
 def consistency_numpy(model: MeasurementModel, errors: DeclaredErrors, position, rotation,

@@ -96,7 +96,7 @@ class BatchObjective:
         self.prior = prior if prior is not None else Prior.none()
         n = angles.shape[0]
         self.mask = ~np.isnan(angles.reshape(n, -1))            # (N, m)
-        self.m = np.nan_to_num(angles.reshape(n, -1))
+        self.m = np.where(self.mask, angles.reshape(n, -1), 0.0)
         self.w = self.mask / self.sigma
 
     def residuals_and_jacobian(self, position, rotation):

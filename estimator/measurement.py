@@ -12,6 +12,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+def seen(angles: np.ndarray) -> np.ndarray:
+    """(..., P, S) bool from (..., P, S, 2) angles: the photodiode has an angle of that station
+    (either rotor).  Two slices, not numpy's any() over the 2-long rotor axis (~25x slower)."""
+    a = np.asarray(angles)
+    return ~(np.isnan(a[..., 0]) & np.isnan(a[..., 1]))
+
+
+def any_photodiode(mask: np.ndarray) -> np.ndarray:
+    """(N, S) from (N, P, S) bool: true where any photodiode is; reduced over a contiguous
+    last axis (numpy's any() over the middle one is ~8x slower)."""
+    return np.ascontiguousarray(np.swapaxes(mask, 1, 2)).any(axis=2)
+
+
 @dataclass
 class Measurement:
     node: str
