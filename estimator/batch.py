@@ -330,9 +330,12 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
     checked = np.zeros(n, bool)               # a warm pose's checks, done at its final pose
     c_expected, c_rot_sd, c_cov = np.zeros(n), np.zeros(n), np.zeros((n, 6, 6))
     if stream and rest.size:
-        todo = rest[n_angles[rest] >= 6 + WARM_MIN_REDUNDANCY]
-        cold = np.setdiff1d(rest, todo)
+        waiting = np.zeros(n, bool)            # to warm-start; cold: to explore
+        waiting[rest] = True
+        cold = waiting & (n_angles < 6 + WARM_MIN_REDUNDANCY)
+        waiting &= ~cold
         for _ in range(WARM_ROUNDS):
+            todo = np.flatnonzero(waiting)
             good = have & conv & (status == "ok")
             seeds = np.flatnonzero(good)
             src = _nearest_seed(times[todo], times[seeds], seeds)
@@ -341,7 +344,7 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
                     break
                 anchors = todo[::WARM_ANCHOR_EVERY]
                 explore_into(anchors)
-                todo = np.setdiff1d(todo, anchors)
+                waiting[anchors] = False
                 continue
             use, src = todo[src >= 0], src[src >= 0]
             p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
@@ -355,18 +358,17 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
             mirror[acc] = mirror_ambiguous(model, angles[use[acc]], p[acc], R[acc], rms[acc],
                                            prior, sigma)
             acc &= ~mirror
-            cold = np.union1d(cold, use[mirror])
-            todo = np.setdiff1d(todo, use[mirror])
+            cold[use[mirror]], waiting[use[mirror]] = True, False
             idx = use[acc]
             P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
             checked[idx] = True        # the final checks' consistency and plausibility, here
             c_expected[idx], c_cov[idx], c_rot_sd[idx] = expected_w[acc], cov_w[acc], rot_sd[acc]
             for i in idx:
                 notes[i] = "warm start"
-            todo = np.setdiff1d(todo, idx)
+            waiting[idx] = False
             if not acc.any():
                 break
-        rest = np.union1d(todo, cold)
+        rest = np.flatnonzero(waiting | cold)
 
     explore_into(rest)
 

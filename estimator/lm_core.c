@@ -467,17 +467,27 @@ int lm_data_normal_batch(const lm_model_t *md, int64_t n, const double *m, const
         for (int64_t j = 0; j < M; j++) {
             if (ws[j] == 0.0)
                 continue;
-            double jr[6], x[3];
-            const double f = angle_row(md, p + 3 * s, R + 9 * s, j / K, j % K, jr, x);
-            const double e = wrap_angle(ms[j] - f), r = e * ws[j];
-            cost += 0.5 * r * r;
-            s2 += e * e;
-            nr++;
-            for (int a = 0; a < 6; a++) {
-                const double ja = jr[a] * ws[j];
-                for (int b = a; b < 6; b++)
-                    H[6 * a + b] += ja * jr[b] * ws[j];
+            double jr[2][6], f[2], x[3];
+            int m = 1;                         /* both rotors of a station: one world point */
+            if ((j % K) % 2 == 0 && j + 1 < M && ws[j + 1] != 0.0) {
+                angle_row_pair(md, p + 3 * s, R + 9 * s, j / K, j % K, f, jr[0], jr[1]);
+                m = 2;
+            } else {
+                f[0] = angle_row(md, p + 3 * s, R + 9 * s, j / K, j % K, jr[0], x);
             }
+            for (int e_ = 0; e_ < m; e_++) {
+                const double wj = ws[j + e_];
+                const double e = wrap_angle(ms[j + e_] - f[e_]), r = e * wj;
+                cost += 0.5 * r * r;
+                s2 += e * e;
+                nr++;
+                for (int a = 0; a < 6; a++) {
+                    const double ja = jr[e_][a] * wj;
+                    for (int b = a; b < 6; b++)
+                        H[6 * a + b] += ja * jr[e_][b] * wj;
+                }
+            }
+            j += m - 1;
         }
         for (int a = 0; a < 6; a++)
             for (int b = 0; b < a; b++)
