@@ -797,6 +797,57 @@ static double rotation_sd(const double cov[36])
     return sqrt(top > 0.0 ? top : 0.0);
 }
 
+/* One present angle's part of lm_consistency_batch: its Jacobian row j (d angle / d[p, phi];
+ * its first 3 are d angle / d point) at world point x, added to G = sum j j^T, to each
+ * declared source's column J^T e and to |E|^2 (e2).  A station with no declared error adds
+ * nothing (its columns stay 0, as the reference's). */
+static void consistency_row(const lm_model_t *md, const lm_errors_t *er, const double *Rf,
+                            int64_t i, int64_t k, const double j[6], const double x[3],
+                            int64_t at_pd, int64_t at_rotor, double G[36], double *cols,
+                            double *e2)
+{
+    const int64_t s = k / 2;
+    const double *t = md->centre + 3 * k, *g = j;
+    const double spd = er->pd_pos_sd, *off = er->rotor_offset_sd;
+    for (int a = 0; a < 6; a++)
+        for (int b = a; b < 6; b++)
+            G[6 * a + b] += j[a] * j[b];
+    const double sp = er->station_pos_sd[s], so = er->station_rot_sd[s];
+    if (sp != 0.0 || so != 0.0) {
+        /* the station moved by e (world) moves the point by -e in its frame; rotated by
+         * dphi, the angle moves by (g x v) . dphi */
+        const double v0 = x[0] - t[0], v1 = x[1] - t[1], v2 = x[2] - t[2];
+        double es[6];
+        es[0] = -sp * g[0];
+        es[1] = -sp * g[1];
+        es[2] = -sp * g[2];
+        es[3] = so * (g[1] * v2 - g[2] * v1);
+        es[4] = so * (g[2] * v0 - g[0] * v2);
+        es[5] = so * (g[0] * v1 - g[1] * v0);
+        for (int b = 0; b < 6; b++) {
+            double *col = cols + 6 * (6 * s + b);
+            for (int a = 0; a < 6; a++)
+                col[a] += j[a] * es[b];
+            *e2 += es[b] * es[b];
+        }
+    }
+    if (spd > 0.0) {            /* the photodiode moved in the node frame */
+        for (int c = 0; c < 3; c++) {
+            const double eb = spd * (g[0] * Rf[c] + g[1] * Rf[3 + c] + g[2] * Rf[6 + c]);
+            double *col = cols + 6 * (at_pd + 3 * i + c);
+            for (int a = 0; a < 6; a++)
+                col[a] += j[a] * eb;
+            *e2 += eb * eb;
+        }
+    }
+    if (off) {
+        double *col = cols + 6 * (at_rotor + k);
+        for (int a = 0; a < 6; a++)
+            col[a] += j[a] * off[k];
+        *e2 += off[k] * off[k];
+    }
+}
+
 /* Per fit, in one pass over its angles: the data Jacobian row j (the same angle_row as the
  * LM), G = sum j j^T / sa2, |E|^2 and each error source's columns J^T e (e: the angles' error
  * from one source at unit variance): a station's pose (6, its own angles), a photodiode's
@@ -831,46 +882,21 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
             for (int64_t k = 0; k < K; k++) {
                 if (!mk[i * K + k])
                     continue;
-                double j[6], x[3], es[6];
-                angle_row(md, pf, Rf, i, k, j, x);
-                n_present++;
-                const int64_t s = k / 2;
-                const double *t = md->centre + 3 * k, *g = j;   /* g: d angle / d point */
-                const double v0 = x[0] - t[0], v1 = x[1] - t[1], v2 = x[2] - t[2];
-                /* the station moved by e (world) moves the point by -e in its frame; rotated
-                 * by dphi, the angle moves by (g x v) . dphi */
-                const double sp = er->station_pos_sd[s], so = er->station_rot_sd[s];
-                es[0] = -sp * g[0];
-                es[1] = -sp * g[1];
-                es[2] = -sp * g[2];
-                es[3] = so * (g[1] * v2 - g[2] * v1);
-                es[4] = so * (g[2] * v0 - g[0] * v2);
-                es[5] = so * (g[0] * v1 - g[1] * v0);
-                for (int a = 0; a < 6; a++)
-                    for (int b = a; b < 6; b++)
-                        G[6 * a + b] += j[a] * j[b];
-                for (int b = 0; b < 6; b++) {
-                    double *col = cols + 6 * (6 * s + b);
-                    for (int a = 0; a < 6; a++)
-                        col[a] += j[a] * es[b];
-                    e2 += es[b] * es[b];
+                double jj[2][6], f[2], x[3];
+                int m = 1;                     /* both rotors of a station: one world point */
+                if (k % 2 == 0 && mk[i * K + k + 1]) {
+                    angle_row_pair(md, pf, Rf, i, k, f, jj[0], jj[1]);
+                    double q[3];
+                    world_point(md, pf, Rf, i, q, x);
+                    m = 2;
+                } else {
+                    angle_row(md, pf, Rf, i, k, jj[0], x);
                 }
-                if (spd > 0.0) {            /* the photodiode moved in the node frame */
-                    for (int c = 0; c < 3; c++) {
-                        const double eb = spd * (g[0] * Rf[c] + g[1] * Rf[3 + c]
-                                                 + g[2] * Rf[6 + c]);
-                        double *col = cols + 6 * (at_pd + 3 * i + c);
-                        for (int a = 0; a < 6; a++)
-                            col[a] += j[a] * eb;
-                        e2 += eb * eb;
-                    }
-                }
-                if (off) {
-                    double *col = cols + 6 * (at_rotor + k);
-                    for (int a = 0; a < 6; a++)
-                        col[a] += j[a] * off[k];
-                    e2 += off[k] * off[k];
-                }
+                for (int e_ = 0; e_ < m; e_++)
+                    consistency_row(md, er, Rf, i, k + e_, jj[e_], x, at_pd, at_rotor, G,
+                                    cols, &e2);
+                n_present += m;
+                k += m - 1;
             }
         }
         for (int a = 0; a < 6; a++)
