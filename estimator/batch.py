@@ -22,13 +22,14 @@ import numpy as np
 
 from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANGLE_RAD,
                   DISTINCT_POSITION_M, EXPLORE_MAX_ITER, IMPLAUSIBLE, MAX_RANGE_M,
-                  PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, ambiguity_status, prior_status,
-                  rank_status, rig_degeneracy, scaled_singular_values_batch)
-from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, inconsistent_status,
-                          uncertain_status)
+                  PRIOR_ACTIVE_NATS, RANK_RTOL, SIGMA_PAPER, rank_candidates, ambiguity_proven,
+                  ambiguity_status, prior_status, rank_status, rig_degeneracy,
+                  scaled_singular_values_batch)
+from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, consistent,
+                          inconsistent_status, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
 from .lm import BatchObjective, data_normal_batch, predict_with_jacobian_batch, solve_lm_batch
-from .measurement import PoseEstimate
+from .measurement import PoseBatch, PoseEstimate, any_photodiode, seen
 from .model import MeasurementModel
 from .prior import Prior
 from .rotations import exp_so3, matrix_to_euler, matrix_to_quat
@@ -59,7 +60,7 @@ def plausible_batch(model: MeasurementModel, angles, p, R, backend: str | None =
     plausible_batch_numpy, the reference it is tested equal to (tests/test_lm_core.py)."""
     from . import lm, lm_core
     if lm.runs_compiled(backend) and len(p):
-        return lm_core.plausible_batch(model, p, R, (~np.isnan(angles)).any(axis=3), MAX_RANGE_M)
+        return lm_core.plausible_batch(model, p, R, seen(angles), MAX_RANGE_M)
     return plausible_batch_numpy(model, angles, p, R)
 
 
@@ -67,13 +68,13 @@ def plausible_batch_numpy(model: MeasurementModel, angles, p, R) -> np.ndarray:
     """plausible_batch in numpy."""
     pw = model.world_points(p, R)                                   # (N, P, 3)
     ps = model.station_points(pw)                                   # (N, P, S, 3)
-    seen = (~np.isnan(angles)).any(axis=3)                          # (N, P, S)
+    seen_ = seen(angles)                                            # (N, P, S)
     to_station = model.st_pos[None, None] - pw[:, :, None, :]
     dist = np.linalg.norm(to_station, axis=3)
     normals = model.node.normals @ np.swapaxes(R, 1, 2)             # (N, P, 3)
     facing = np.einsum("npi,npsi->nps", normals, to_station) > 0
     good = (ps[..., 0] > 0) & (dist < MAX_RANGE_M) & facing
-    return np.all(good | ~seen, axis=(1, 2))
+    return np.all(good | ~seen_, axis=(1, 2))
 
 
 def _prior_nll(prior: Prior, p, R) -> np.ndarray:
@@ -130,13 +131,13 @@ def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, pri
     Fits with angles from two or more stations are never mirror-ambiguous here."""
     n = len(p)
     out = np.zeros(n, bool)
-    present = ~np.isnan(angles)
-    per_station = present.any(axis=(1, 3))                           # (N, S)
+    by_pd = seen(angles)                                             # (N, P, S)
+    per_station = any_photodiode(by_pd)                              # (N, S)
     one = np.flatnonzero(per_station.sum(axis=1) == 1)
     if not one.size:
         return out
     s = per_station[one].argmax(axis=1)
-    w = present[one].any(axis=(2, 3)).astype(float)                 # (n, P) photodiodes seen
+    w = by_pd[one].any(axis=2).astype(float)                        # (n, P) photodiodes seen
     c_body = (w @ model.pd) / w.sum(axis=1, keepdims=True)
     n_body = w @ model.node.normals
     c = p[one] + (R[one] @ c_body[..., None])[..., 0]
@@ -162,30 +163,62 @@ def mirror_ambiguous(model: MeasurementModel, angles: np.ndarray, p, R, rms, pri
 
 
 def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sigma: float):
-    """api.explore for F measurements: every start of every measurement in one batched LM.
-    Returns, per measurement, (candidates, n_like, n_post) as api.explore does, candidates
-    as dicts with position, rotation, rms and prior_nll."""
+    """api.explore for F measurements: every start of every measurement in one batched LM
+    (the grid's second stage in a second one, for the measurements whose first stage proved
+    nothing).  Returns, per measurement, (candidates, n_like, n_post, complete) as
+    api.explore does, candidates as dicts with position, rotation, rms and prior_nll."""
     # initial.multi_starts for every measurement: the P3P solutions batched, the rest one by one
     o3, p3, r3 = p3p_starts(model, angles)
-    owners, ps, rs = [o3], [p3], [r3]
+    owners, ps, rs, stages = [o3], [p3], [r3], [np.ones(len(o3), int)]
     for i in np.setdiff1d(np.arange(len(angles)), o3):
         st = multi_starts(model, angles[i], p3p=False)
         owners.append(np.full(len(st), i))
         ps.append(np.array([x.position for x in st]).reshape(-1, 3))
         rs.append(np.array([x.rotation for x in st]).reshape(-1, 3, 3))
+        stages.append(np.array([x.stage for x in st], int))
     owner = np.concatenate(owners).astype(int)
     order = np.argsort(owner, kind="stable")
     owner, p0, r0 = owner[order], np.concatenate(ps)[order], np.concatenate(rs)[order]
-    starts = range(len(angles))
-    p, R, cost, _, _, rms = _solve(model, angles[owner], p0, r0, sigma, Prior.none(),
-                                   EXPLORE_MAX_ITER)
+    stage = np.concatenate(stages)[order]
+    n_f = len(angles)
+    p, R = p0.copy(), r0.copy()
+    cost, rms = np.full(len(owner), np.nan), np.full(len(owner), np.nan)
+
+    def solve(k):
+        p[k], R[k], cost[k], _, _, rms[k] = _solve(model, angles[owner[k]], p0[k], r0[k], sigma,
+                                                   Prior.none(), EXPLORE_MAX_ITER)
+
+    solve(np.flatnonzero(stage == 1))
+    first = stage == 1
+    out = _explore_results(model, angles, prior, owner, first, p, R, cost, rms, n_f)
+    late = np.bincount(owner[~first], minlength=n_f) > 0
+    more = np.flatnonzero(late & ~np.array([ambiguity_proven(c) for c, *_ in out], bool))
+    if more.size:                               # the second stage, where it may decide
+        k = np.flatnonzero(~first & np.isin(owner, more))
+        solve(k)
+        again = np.isin(owner, more)
+        redo = _explore_results(model, angles, prior, owner, again, p, R, cost, rms, n_f)
+        for i in more:
+            out[i] = redo[i]
+    stopped = late.copy()
+    stopped[more] = False                       # the first stage proved these ambiguous
+    return [(c, n_like, n_post, not stopped[i]) for i, (c, n_like, n_post) in enumerate(out)]
+
+
+def _explore_results(model, angles, prior, owner, use, p, R, cost, rms, n_f):
+    """explore_batch's candidates per measurement from the solved starts `use` (owner
+    sorted): (ordered candidates, n_like, n_post) as api.explore's."""
+    k = np.flatnonzero(use)
+    owner, p, R, cost, rms = owner[k], p[k], R[k], cost[k], rms[k]
     ok_phys = plausible_batch(model, angles[owner], p, R)
     pnll = _prior_nll(prior, p, R)
-    out = []
-    bounds = np.searchsorted(owner, np.arange(len(starts) + 1))
+    out = [None] * n_f
+    bounds = np.searchsorted(owner, np.arange(n_f + 1))
     ranked, dists = _ranked_minima(owner, bounds, cost, p, R)
-    for i in range(len(starts)):
+    for i in range(n_f):
         order, dist = ranked[i], dists[i]
+        if order.size == 0:
+            continue
         keep = []
         for a in range(len(order)):
             if all(dist[a, b] for b in keep):
@@ -194,12 +227,7 @@ def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sig
         cands = [k for k in minima if ok_phys[k]] or [minima[0]]
         c = [{"position": p[k], "rotation": R[k], "rms": float(rms[k]),
               "prior_nll": float(pnll[k]), "plausible": bool(ok_phys[k])} for k in cands]
-        best_rms = min(x["rms"] for x in c)
-        fit = [x for x in c if x["rms"] ** 2 - best_rms ** 2 < AMBIGUITY_RMS_RAD ** 2]
-        accepted = [x for x in fit if x["prior_nll"] < AMBIGUITY_NATS]
-        ordered = sorted(accepted, key=lambda x: x["rms"]) + \
-            sorted([x for x in c if not any(x is a for a in accepted)], key=lambda x: x["rms"])
-        out.append((ordered, len(fit), len(accepted)))
+        out[i] = rank_candidates(c)
     return out
 
 
@@ -216,13 +244,14 @@ def _nearest_seed(t, seeds_t, seeds_i):
     return np.where(gap <= WARM_MAX_GAP_S, seeds_i[order[pick]], -1)
 
 
-def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
-                   cycles=None, times=None, sigma: float = SIGMA_PAPER,
-                   prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
-                   errors: DeclaredErrors | None = None, stream: bool = False,
-                   laplace: bool = False, checks: bool = True,
-                   progress=None) -> list[PoseEstimate]:
-    """estimate(..., solver="lm") for N measurements of one node: (N, P, S, 2) angles.
+def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str | None = None,
+                     cycles=None, times=None, sigma: float = SIGMA_PAPER,
+                     prior: Prior | None = DEFAULT_PRIOR, covariance: bool = True,
+                     errors: DeclaredErrors | None = None, stream: bool = False,
+                     laplace: bool = False, checks: bool = True,
+                     progress=None) -> PoseBatch:
+    """estimate(..., solver="lm") for N measurements of one node, (N, P, S, 2) angles, as
+    columns (measurement.PoseBatch; estimate_batch gives them as PoseEstimate objects).
 
     errors: the declared errors for the consistency test and the covariance (default: the
     model's station and rig files with the typical angle noise, DeclaredErrors.of).  The
@@ -254,16 +283,15 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
     enough = n_angles >= 6
     for i in np.flatnonzero(~enough):
         status[i] = f"underdetermined: {int(n_angles[i])} angles, need 6"
-    if n == 0:
-        return []
-    degenerate = rig_degeneracy(model)
-    if degenerate:
-        return [PoseEstimate(node, int(cycles[i]), float(times[i]), degenerate,
-                             n_angles=int(n_angles[i]), solver="lm") for i in range(n)]
+    degenerate = rig_degeneracy(model) if n else ""
+    if n == 0 or degenerate:
+        status[:] = degenerate
+        return _columns(node, cycles, times, status, n_angles, have, P, Rm, iters, notes, alts)
 
     # 1. triangulation starts, where 3 photodiodes have 3 planes or more
     ok_start, p0, r0 = np.zeros(n, bool), np.zeros((n, 3)), np.tile(np.eye(3), (n, 1, 1))
-    can = np.flatnonzero(((present.sum(axis=(2, 3)) >= 3).sum(axis=1) >= 3) & enough)
+    planes = present.reshape(n, model.n_pd, -1).astype(float) @ np.ones(2 * model.n_st)
+    can = np.flatnonzero(((planes >= 3) @ np.ones(model.n_pd) >= 3) & enough)
     if can.size:
         ok_start[can], p0[can], r0[can] = triangulation_starts(model, angles[can])
     tri = np.flatnonzero(ok_start & enough)
@@ -281,8 +309,8 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         best_r = np.array([f[0][0]["rotation"] for f in found])
         listed = []                                      # (measurement, candidate)
         for k, i in enumerate(idx):
-            cands, n_like, n_post = found[k]
-            st = ambiguity_status(n_like, n_post, prior, cands[0])
+            cands, n_like, n_post, complete = found[k]
+            st = ambiguity_status(n_like, n_post, prior, cands[0], complete)
             if st.startswith("note:"):
                 notes[i] = st[5:].strip()
             elif st:
@@ -299,10 +327,15 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
 
     # 2. warm starts on a stream: from the solved neighbours, in rounds; where a run of
     # measurements has no solved neighbour, every WARM_ANCHOR_EVERY-th is explored first
+    checked = np.zeros(n, bool)               # a warm pose's checks, done at its final pose
+    c_expected, c_rot_sd, c_cov = np.zeros(n), np.zeros(n), np.zeros((n, 6, 6))
     if stream and rest.size:
-        todo = rest[n_angles[rest] >= 6 + WARM_MIN_REDUNDANCY]
-        cold = np.setdiff1d(rest, todo)
+        waiting = np.zeros(n, bool)            # to warm-start; cold: to explore
+        waiting[rest] = True
+        cold = waiting & (n_angles < 6 + WARM_MIN_REDUNDANCY)
+        waiting &= ~cold
         for _ in range(WARM_ROUNDS):
+            todo = np.flatnonzero(waiting)
             good = have & conv & (status == "ok")
             seeds = np.flatnonzero(good)
             src = _nearest_seed(times[todo], times[seeds], seeds)
@@ -311,12 +344,12 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
                     break
                 anchors = todo[::WARM_ANCHOR_EVERY]
                 explore_into(anchors)
-                todo = np.setdiff1d(todo, anchors)
+                waiting[anchors] = False
                 continue
             use, src = todo[src >= 0], src[src >= 0]
             p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
-            _, cons, _, rot_sd = consistency(model, errors, p, R, present[use], rms,
-                                             with_rotation_sd=True)
+            expected_w, cons, cov_w, rot_sd = consistency(model, errors, p, R, present[use],
+                                                          rms, with_rotation_sd=True)
             acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
                 (_prior_nll(prior, p, R) < AMBIGUITY_NATS) & \
                 (rot_sd <= MAX_ROTATION_SD_DEG)
@@ -325,16 +358,17 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             mirror[acc] = mirror_ambiguous(model, angles[use[acc]], p[acc], R[acc], rms[acc],
                                            prior, sigma)
             acc &= ~mirror
-            cold = np.union1d(cold, use[mirror])
-            todo = np.setdiff1d(todo, use[mirror])
+            cold[use[mirror]], waiting[use[mirror]] = True, False
             idx = use[acc]
             P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
+            checked[idx] = True        # the final checks' consistency and plausibility, here
+            c_expected[idx], c_cov[idx], c_rot_sd[idx] = expected_w[acc], cov_w[acc], rot_sd[acc]
             for i in idx:
                 notes[i] = "warm start"
-            todo = np.setdiff1d(todo, idx)
+            waiting[idx] = False
             if not acc.any():
                 break
-        rest = np.union1d(todo, cold)
+        rest = np.flatnonzero(waiting | cold)
 
     explore_into(rest)
 
@@ -355,9 +389,16 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         return np.linalg.svd(j, compute_uv=False)
 
     sv = scaled_singular_values_batch(model, H, sigma, exact)
-    expected, cons, cov, rot_sd = consistency(model, errors, ps, rs, present[sel], rms,
-                                              prior_hessian=hp if jp.shape[1] else None,
-                                              with_rotation_sd=True)
+    # consistency at each pose; a warm start's was found at this same pose in its round
+    # (without the prior's information, which is none where the prior's rows are 0)
+    known = checked[sel] & ~(hp != 0).any(axis=(1, 2))
+    k = np.flatnonzero(~known)
+    expected, cov, rot_sd = c_expected[sel], c_cov[sel], c_rot_sd[sel]
+    if k.size:
+        expected[k], _, cov[k], rot_sd[k] = consistency(
+            model, errors, ps[k], rs[k], present[sel][k], rms[k],
+            prior_hessian=hp[k] if jp.shape[1] else None, with_rotation_sd=True)
+    cons = consistent(rms, expected)
     # an inconsistent fit that the data alone would fit well: the prior rejected the pose
     blamed = np.zeros(len(sel), bool)
     ask = np.flatnonzero(~cons) if prior.active else np.zeros(0, int)
@@ -368,12 +409,12 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
         pf, rf, _, _, _, rmsf = _solve(model, angles[ii], s0, r0s, sigma, Prior.none())
         _, consf, _ = consistency(model, errors, pf, rf, present[ii], rmsf)
         blamed[ask] = consf & (_prior_nll(prior, pf, rf) > PRIOR_ACTIVE_NATS)
-    phys = plausible_batch(model, angles[sel], P[sel], Rm[sel])
+    phys = checked[sel].copy()                   # a warm pose was plausible to be accepted
+    phys[k] = plausible_batch(model, angles[sel[k]], P[sel[k]], Rm[sel[k]])
     quats = matrix_to_quat(Rm[sel])
     eulers = matrix_to_euler(Rm[sel])
     rep = np.linalg.pinv(H + hp) if laplace else cov
     ecov = to_euler_covariance(rep, Rm[sel]) if covariance else None
-    out: list[PoseEstimate | None] = [None] * n
     rank_bad = ~(sv[:, -1] > RANK_RTOL * sv[:, 0])     # rank_status's test, all at once
     unsure = ~(rot_sd <= MAX_ROTATION_SD_DEG)           # uncertain_status's
     for k, i in enumerate(sel):
@@ -389,35 +430,67 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, *, node: str | N
             st = "not converged"
         if st == "ok" and checks and unsure[k]:
             st = uncertain_status(rot_sd[k]) or st
-        # every field given: the dataclass's default factories cost more than the rest here
-        out[i] = PoseEstimate(
-            node, int(cycles[i]), float(times[i]), st, P[i].copy(), quats[k], eulers[k],
-            nll=float(cost[k]), n_angles=int(n_angles[i]), iterations=int(iters[i]),
-            fevals=int(iters[i]) + 1, covariance=rep[k] if covariance else None,
-            euler_covariance=ecov[k] if covariance else None, solver="lm",
-            note=notes[i] or "batched", rms_residual_rad=float(rms[k]),
-            expected_rms_rad=float(expected[k]), singular_values=sv[k], alternatives=alts[i])
-    for i in range(n):
-        if out[i] is None:
-            out[i] = PoseEstimate(node, int(cycles[i]), float(times[i]), status[i],
-                                  n_angles=int(n_angles[i]), solver="lm")
+        status[i] = st
+        notes[i] = notes[i] or "batched"
+    out = _columns(node, cycles, times, status, n_angles, have, P, Rm, iters, notes, alts)
+    out.quat_wxyz[sel], out.euler[sel] = quats, eulers
+    out.nll[sel], out.rms_residual_rad[sel], out.expected_rms_rad[sel] = cost, rms, expected
+    out.singular_values[sel] = sv
+    if covariance:
+        out.covariance[sel], out.euler_covariance[sel] = rep, ecov
     if progress is not None:
         progress(n)
     return out
 
 
+def _columns(node, cycles, times, status, n_angles, have, P, Rm, iters, notes, alts):
+    """A PoseBatch of the solved rows' poses (have), everything else NaN."""
+    n = len(status)
+    nan = lambda *shape: np.full((n,) + shape, np.nan)   # noqa: E731
+    pos, rot = nan(3), nan(3, 3)
+    pos[have], rot[have] = P[have], Rm[have]
+    return PoseBatch(node, np.asarray(cycles, np.int64), np.asarray(times, float), status, pos,
+                     rot, nan(4), nan(3), nan(), np.asarray(n_angles, int),
+                     np.where(have, iters, 0), nan(), nan(), nan(6, 6), nan(6, 6), nan(6),
+                     [x if h else "" for x, h in zip(notes, have)], alts)
+
+
+def estimate_batch(angles: np.ndarray, model: MeasurementModel, **kw) -> list[PoseEstimate]:
+    """estimate_columns as PoseEstimate objects, one per measurement (the keywords are
+    estimate_columns')."""
+    return estimate_columns(angles, model, **kw).estimates()
+
+
 def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -> int:
+    """flag_jumps_columns for a list of PoseEstimate objects (their status changed in place)."""
+    ok = np.array([e.ok for e in ests], bool)
+    cov = np.full((len(ests), 6, 6), np.nan)
+    for i in np.flatnonzero(ok):
+        if ests[i].covariance is not None:
+            cov[i] = ests[i].covariance
+    status = np.array([e.status for e in ests], dtype=object)
+    pos = np.array([e.position for e in ests], float).reshape(len(ests), 3)
+    n = _jumps(status, np.array([e.t_s for e in ests], float), pos, cov, max_speed_m_s)
+    for e, st in zip(ests, status):
+        e.status = st
+    return n
+
+
+def flag_jumps_columns(poses: PoseBatch, max_speed_m_s: float = MAX_SPEED_M_S) -> int:
     """One node's stream (time order): an ok pose farther from each of its ok neighbours
-    (previous and next within JUMP_WINDOW_S) than max_speed_m_s allows is marked `jump`.
-    A pose with no ok neighbour in the window is left alone.  Returns how many were marked."""
-    idx = np.array([i for i, e in enumerate(ests) if e.ok], int)
+    (previous and next within JUMP_WINDOW_S) than max_speed_m_s allows is marked `jump`
+    (poses.status changed in place).  A pose with no ok neighbour in the window is left
+    alone.  Returns how many were marked."""
+    return _jumps(poses.status, poses.t_s, poses.position, poses.covariance, max_speed_m_s)
+
+
+def _jumps(status, t_all, pos, cov_all, max_speed_m_s) -> int:
+    idx = np.flatnonzero(status == "ok")
     if len(idx) < 2:
         return 0
-    t = np.array([ests[i].t_s for i in idx])
-    p = np.array([ests[i].position for i in idx])
-    cov = np.array([ests[i].covariance if ests[i].covariance is not None else np.zeros((6, 6))
-                    for i in idx])
-    sd = np.sqrt(np.clip(np.einsum("nii->n", cov[:, :3, :3]), 0.0, None))
+    t, p = t_all[idx], pos[idx]
+    cov = np.nan_to_num(cov_all[idx][:, :3, :3], nan=0.0)        # none given: no slack
+    sd = np.sqrt(np.clip(np.einsum("nii->n", cov), 0.0, None))
     d = np.linalg.norm(np.diff(p, axis=0), axis=1)                  # pose k to k + 1
     dt = np.diff(t)
     far = d > max_speed_m_s * dt + JUMP_SLACK_M + 5 * (sd[:-1] + sd[1:])
@@ -432,10 +505,10 @@ def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -
         cand = [(d[k - 1], dt[k - 1])] if k > 0 and has_prev[k] else []
         cand += [(d[k], dt[k])] if k < n - 1 and has_next[k] else []
         dk, tk = min(cand)
-        ests[idx[k]].status = (f"jump: {dk:.2f} m from its neighbours {tk * 1e3:.0f} ms away "
-                               f"(more than {max_speed_m_s:g} m/s)")
+        status[idx[k]] = (f"jump: {dk:.2f} m from its neighbours {tk * 1e3:.0f} ms away "
+                          f"(more than {max_speed_m_s:g} m/s)")
     return int(bad.sum())
 
 
-__all__ = ["flag_jumps", "estimate_batch", "explore_batch", "mirror_ambiguous", "plausible_batch",
+__all__ = ["flag_jumps", "flag_jumps_columns", "estimate_batch", "estimate_columns", "explore_batch", "mirror_ambiguous", "plausible_batch",
            "RANK_RTOL"]

@@ -60,15 +60,15 @@ static void rotor_frame(const lm_model_t *md, const double x[3], int64_t k, doub
     abc[2] = A[6] * d0 + A[7] * d1 + A[8] * d2;
 }
 
-/* MeasurementModel._fused for the world point x and rotor column k: the angle, and its
- * gradient in the world gw (3,) unless gw is NULL. */
-static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, double gw[3])
+/* MeasurementModel._fused for rotor column k at the point (a, b, c) in that rotor's frame,
+ * ax = atan2(b, a) and ay = atan2(c, a) given: the angle, and its gradient in the world gw
+ * (3,) unless gw is NULL.  The two rotors of a station share them: column 2 s + 1's frame is
+ * (a, c, -b) of column 2 s's (lighthouse.geometry.measured_angles), so its ax and ay are
+ * column 2 s's ay and -ax (atan2 is odd in its first argument). */
+static double rotor_angle_abc(const lm_model_t *md, int64_t k, double a, double b, double c,
+                              double ax, double ay, double gw[3])
 {
     const double *A = md->A + 9 * k;
-    double abc[3];
-    rotor_frame(md, x, k, abc);
-    const double a = abc[0], b = abc[1], c = abc[2];
-    const double ax = atan2(b, a), ay = atan2(c, a);
     const double iab = 1.0 / (a * a + b * b), iac = 1.0 / (a * a + c * c);
     const double inv_r = sqrt(iab);
     const double ctan = md->tan_tilt[k], ccurve = md->curve[k], cgm = md->gibmag[k];
@@ -96,6 +96,15 @@ static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, do
     gw[1] = g0 * A[1] + g1 * A[4] + g2 * A[7];
     gw[2] = g0 * A[2] + g1 * A[5] + g2 * A[8];
     return f;
+}
+
+/* rotor_angle_abc for the world point x. */
+static double rotor_angle(const lm_model_t *md, const double x[3], int64_t k, double gw[3])
+{
+    double abc[3];
+    rotor_frame(md, x, k, abc);
+    return rotor_angle_abc(md, k, abc[0], abc[1], abc[2], atan2(abc[1], abc[0]),
+                           atan2(abc[2], abc[0]), gw);
 }
 
 /* Photodiode i at (p, R): its lever arm q = R pd_i and world point x = p + q. */
@@ -129,6 +138,28 @@ static double angle_row(const lm_model_t *md, const double p[3], const double R[
     return f;
 }
 
+/* angle_row for both rotors of one station, columns k (even) and k + 1, from one world
+ * point and one pair of atan2 (rotor_angle_abc); f[2], jr0, jr1 (6,) out. */
+static void angle_row_pair(const lm_model_t *md, const double p[3], const double R[9],
+                           int64_t i, int64_t k, double f[2], double jr0[6], double jr1[6])
+{
+    double q[3], x[3], abc[3], gw[3];
+    world_point(md, p, R, i, q, x);
+    rotor_frame(md, x, k, abc);
+    const double ax = atan2(abc[1], abc[0]), ay = atan2(abc[2], abc[0]);
+    double *jr[2] = {jr0, jr1};
+    for (int r = 0; r < 2; r++) {
+        f[r] = r == 0 ? rotor_angle_abc(md, k, abc[0], abc[1], abc[2], ax, ay, gw)
+                      : rotor_angle_abc(md, k + 1, abc[0], abc[2], -abc[1], ay, -ax, gw);
+        jr[r][0] = gw[0];
+        jr[r][1] = gw[1];
+        jr[r][2] = gw[2];
+        jr[r][3] = q[1] * gw[2] - q[2] * gw[1];
+        jr[r][4] = q[2] * gw[0] - q[0] * gw[2];
+        jr[r][5] = q[0] * gw[1] - q[1] * gw[0];
+    }
+}
+
 /* Whitened residuals r and Jacobian J (rows x 6) at (p, R) for the n_rows present angles
  * (row[j] = i K + k, their angles mj and weights wj), then the prior's rows; returns the
  * cost 0.5 |r|^2 (summed in row order, as the reference). */
@@ -139,15 +170,25 @@ static double eval(const lm_model_t *md, const lm_prior_t *pr, const double p[3]
     const int64_t K = md->n_col;
     double cost = 0.0;
     int64_t j = 0;
-    for (; j < n_rows; j++) {
-        double *jr = J + 6 * j;
-        double x[3];
-        const double f = angle_row(md, p, R, row[j] / K, row[j] % K, jr, x);
-        const double wk = wj[j];
-        r[j] = wrap_angle(mj[j] - f) * wk;
-        cost += 0.5 * r[j] * r[j];
-        for (int c = 0; c < 6; c++)
-            jr[c] *= -wk;
+    while (j < n_rows) {
+        const int64_t i = row[j] / K, k = row[j] % K;
+        double f[2];
+        int m = 1;                             /* rows done: 2 for both rotors of a station */
+        if (k % 2 == 0 && j + 1 < n_rows && row[j + 1] == row[j] + 1) {
+            angle_row_pair(md, p, R, i, k, f, J + 6 * j, J + 6 * (j + 1));
+            m = 2;
+        } else {
+            double x[3];
+            f[0] = angle_row(md, p, R, i, k, J + 6 * j, x);
+        }
+        for (int e = 0; e < m; e++, j++) {
+            double *jr = J + 6 * j;
+            const double wk = wj[j];
+            r[j] = wrap_angle(mj[j] - f[e]) * wk;
+            cost += 0.5 * r[j] * r[j];
+            for (int c = 0; c < 6; c++)
+                jr[c] *= -wk;
+        }
     }
     if (pr->up_cone >= 0.0) {        /* Prior.residuals_batch, upright */
         double *jr = J + 6 * j;
@@ -426,17 +467,27 @@ int lm_data_normal_batch(const lm_model_t *md, int64_t n, const double *m, const
         for (int64_t j = 0; j < M; j++) {
             if (ws[j] == 0.0)
                 continue;
-            double jr[6], x[3];
-            const double f = angle_row(md, p + 3 * s, R + 9 * s, j / K, j % K, jr, x);
-            const double e = wrap_angle(ms[j] - f), r = e * ws[j];
-            cost += 0.5 * r * r;
-            s2 += e * e;
-            nr++;
-            for (int a = 0; a < 6; a++) {
-                const double ja = jr[a] * ws[j];
-                for (int b = a; b < 6; b++)
-                    H[6 * a + b] += ja * jr[b] * ws[j];
+            double jr[2][6], f[2], x[3];
+            int m = 1;                         /* both rotors of a station: one world point */
+            if ((j % K) % 2 == 0 && j + 1 < M && ws[j + 1] != 0.0) {
+                angle_row_pair(md, p + 3 * s, R + 9 * s, j / K, j % K, f, jr[0], jr[1]);
+                m = 2;
+            } else {
+                f[0] = angle_row(md, p + 3 * s, R + 9 * s, j / K, j % K, jr[0], x);
             }
+            for (int e_ = 0; e_ < m; e_++) {
+                const double wj = ws[j + e_];
+                const double e = wrap_angle(ms[j + e_] - f[e_]), r = e * wj;
+                cost += 0.5 * r * r;
+                s2 += e * e;
+                nr++;
+                for (int a = 0; a < 6; a++) {
+                    const double ja = jr[e_][a] * wj;
+                    for (int b = a; b < 6; b++)
+                        H[6 * a + b] += ja * jr[e_][b] * wj;
+                }
+            }
+            j += m - 1;
         }
         for (int a = 0; a < 6; a++)
             for (int b = 0; b < a; b++)
@@ -545,13 +596,15 @@ int lm_angle_shifts(const lm_model_t *md, int64_t n_cycles, const double *p, con
  * the eigenvalues) by cyclic Jacobi rotations, v (n x n) the eigenvectors as columns.  Each
  * rotation zeroes one off-diagonal pair (Golub & Van Loan, Matrix Computations, sym.schur2);
  * the sweeps stop when one rotates nothing, every off-diagonal below the rounding of its
- * diagonal pair, or after JACOBI_SWEEPS (a NaN never converges; a 6x6 takes ~6 sweeps). */
+ * diagonal pair, or after JACOBI_SWEEPS (a NaN never converges; a 6x6 takes ~6 sweeps).
+ * v NULL: the eigenvalues only. */
 #define JACOBI_SWEEPS 60
 static void jacobi_eigen(int n, double *a, double *v)
 {
-    for (int r = 0; r < n; r++)
-        for (int c = 0; c < n; c++)
-            v[n * r + c] = r == c ? 1.0 : 0.0;
+    if (v)
+        for (int r = 0; r < n; r++)
+            for (int c = 0; c < n; c++)
+                v[n * r + c] = r == c ? 1.0 : 0.0;
     for (int sweep = 0; sweep < JACOBI_SWEEPS; sweep++) {
         int rotated = 0;
         for (int p = 0; p < n - 1; p++) {
@@ -576,15 +629,42 @@ static void jacobi_eigen(int n, double *a, double *v)
                         a[n * r + p] = a[n * p + r] = c * arp - s * arq;
                         a[n * r + q] = a[n * q + r] = s * arp + c * arq;
                     }
-                    const double vrp = v[n * r + p], vrq = v[n * r + q];
-                    v[n * r + p] = c * vrp - s * vrq;
-                    v[n * r + q] = s * vrp + c * vrq;
+                    if (v) {
+                        const double vrp = v[n * r + p], vrq = v[n * r + q];
+                        v[n * r + p] = c * vrp - s * vrq;
+                        v[n * r + q] = s * vrp + c * vrq;
+                    }
                 }
             }
         }
         if (!rotated)
             break;
     }
+}
+
+int lm_scaled_singular_values(int64_t n, const double *H, const double *scale, double *sv)
+{
+    if (n < 0)
+        return LM_EARG;
+    for (int64_t s = 0; s < n; s++) {
+        double a[36], e[6];
+        const double *h = H + 36 * s;
+        for (int r = 0; r < 6; r++)
+            for (int c = 0; c < 6; c++)
+                a[6 * r + c] = scale[r] * h[6 * r + c] * scale[c];
+        jacobi_eigen(6, a, NULL);               /* the eigenvalues only */
+        for (int r = 0; r < 6; r++)
+            e[r] = a[7 * r];
+        for (int r = 1; r < 6; r++)             /* insertion sort, descending */
+            for (int c = r; c > 0 && e[c] > e[c - 1]; c--) {
+                const double t = e[c];
+                e[c] = e[c - 1];
+                e[c - 1] = t;
+            }
+        for (int r = 0; r < 6; r++)
+            sv[6 * s + r] = e[r] > 0.0 ? sqrt(e[r]) : 0.0;
+    }
+    return LM_OK;
 }
 
 /* The inverse of the symmetric 6x6 A (its lower triangle read) by Cholesky, A = L L^T,
@@ -717,6 +797,57 @@ static double rotation_sd(const double cov[36])
     return sqrt(top > 0.0 ? top : 0.0);
 }
 
+/* One present angle's part of lm_consistency_batch: its Jacobian row j (d angle / d[p, phi];
+ * its first 3 are d angle / d point) at world point x, added to G = sum j j^T, to each
+ * declared source's column J^T e and to |E|^2 (e2).  A station with no declared error adds
+ * nothing (its columns stay 0, as the reference's). */
+static void consistency_row(const lm_model_t *md, const lm_errors_t *er, const double *Rf,
+                            int64_t i, int64_t k, const double j[6], const double x[3],
+                            int64_t at_pd, int64_t at_rotor, double G[36], double *cols,
+                            double *e2)
+{
+    const int64_t s = k / 2;
+    const double *t = md->centre + 3 * k, *g = j;
+    const double spd = er->pd_pos_sd, *off = er->rotor_offset_sd;
+    for (int a = 0; a < 6; a++)
+        for (int b = a; b < 6; b++)
+            G[6 * a + b] += j[a] * j[b];
+    const double sp = er->station_pos_sd[s], so = er->station_rot_sd[s];
+    if (sp != 0.0 || so != 0.0) {
+        /* the station moved by e (world) moves the point by -e in its frame; rotated by
+         * dphi, the angle moves by (g x v) . dphi */
+        const double v0 = x[0] - t[0], v1 = x[1] - t[1], v2 = x[2] - t[2];
+        double es[6];
+        es[0] = -sp * g[0];
+        es[1] = -sp * g[1];
+        es[2] = -sp * g[2];
+        es[3] = so * (g[1] * v2 - g[2] * v1);
+        es[4] = so * (g[2] * v0 - g[0] * v2);
+        es[5] = so * (g[0] * v1 - g[1] * v0);
+        for (int b = 0; b < 6; b++) {
+            double *col = cols + 6 * (6 * s + b);
+            for (int a = 0; a < 6; a++)
+                col[a] += j[a] * es[b];
+            *e2 += es[b] * es[b];
+        }
+    }
+    if (spd > 0.0) {            /* the photodiode moved in the node frame */
+        for (int c = 0; c < 3; c++) {
+            const double eb = spd * (g[0] * Rf[c] + g[1] * Rf[3 + c] + g[2] * Rf[6 + c]);
+            double *col = cols + 6 * (at_pd + 3 * i + c);
+            for (int a = 0; a < 6; a++)
+                col[a] += j[a] * eb;
+            *e2 += eb * eb;
+        }
+    }
+    if (off) {
+        double *col = cols + 6 * (at_rotor + k);
+        for (int a = 0; a < 6; a++)
+            col[a] += j[a] * off[k];
+        *e2 += off[k] * off[k];
+    }
+}
+
 /* Per fit, in one pass over its angles: the data Jacobian row j (the same angle_row as the
  * LM), G = sum j j^T / sa2, |E|^2 and each error source's columns J^T e (e: the angles' error
  * from one source at unit variance): a station's pose (6, its own angles), a photodiode's
@@ -751,46 +882,21 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
             for (int64_t k = 0; k < K; k++) {
                 if (!mk[i * K + k])
                     continue;
-                double j[6], x[3], es[6];
-                angle_row(md, pf, Rf, i, k, j, x);
-                n_present++;
-                const int64_t s = k / 2;
-                const double *t = md->centre + 3 * k, *g = j;   /* g: d angle / d point */
-                const double v0 = x[0] - t[0], v1 = x[1] - t[1], v2 = x[2] - t[2];
-                /* the station moved by e (world) moves the point by -e in its frame; rotated
-                 * by dphi, the angle moves by (g x v) . dphi */
-                const double sp = er->station_pos_sd[s], so = er->station_rot_sd[s];
-                es[0] = -sp * g[0];
-                es[1] = -sp * g[1];
-                es[2] = -sp * g[2];
-                es[3] = so * (g[1] * v2 - g[2] * v1);
-                es[4] = so * (g[2] * v0 - g[0] * v2);
-                es[5] = so * (g[0] * v1 - g[1] * v0);
-                for (int a = 0; a < 6; a++)
-                    for (int b = a; b < 6; b++)
-                        G[6 * a + b] += j[a] * j[b];
-                for (int b = 0; b < 6; b++) {
-                    double *col = cols + 6 * (6 * s + b);
-                    for (int a = 0; a < 6; a++)
-                        col[a] += j[a] * es[b];
-                    e2 += es[b] * es[b];
+                double jj[2][6], f[2], x[3];
+                int m = 1;                     /* both rotors of a station: one world point */
+                if (k % 2 == 0 && mk[i * K + k + 1]) {
+                    angle_row_pair(md, pf, Rf, i, k, f, jj[0], jj[1]);
+                    double q[3];
+                    world_point(md, pf, Rf, i, q, x);
+                    m = 2;
+                } else {
+                    angle_row(md, pf, Rf, i, k, jj[0], x);
                 }
-                if (spd > 0.0) {            /* the photodiode moved in the node frame */
-                    for (int c = 0; c < 3; c++) {
-                        const double eb = spd * (g[0] * Rf[c] + g[1] * Rf[3 + c]
-                                                 + g[2] * Rf[6 + c]);
-                        double *col = cols + 6 * (at_pd + 3 * i + c);
-                        for (int a = 0; a < 6; a++)
-                            col[a] += j[a] * eb;
-                        e2 += eb * eb;
-                    }
-                }
-                if (off) {
-                    double *col = cols + 6 * (at_rotor + k);
-                    for (int a = 0; a < 6; a++)
-                        col[a] += j[a] * off[k];
-                    e2 += off[k] * off[k];
-                }
+                for (int e_ = 0; e_ < m; e_++)
+                    consistency_row(md, er, Rf, i, k + e_, jj[e_], x, at_pd, at_rotor, G,
+                                    cols, &e2);
+                n_present += m;
+                k += m - 1;
             }
         }
         for (int a = 0; a < 6; a++)
