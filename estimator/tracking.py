@@ -53,7 +53,7 @@ from scipy.spatial.transform import Rotation
 from lighthouse.formats import AngleTable
 from lighthouse.geometry import quat_wxyz_to_rotation, rotation_to_quat_wxyz
 from .api import DEFAULT_PRIOR, estimate
-from .consistency import DeclaredErrors, error_jacobians
+from .consistency import CONSISTENCY_K, DeclaredErrors, consistency, error_jacobians
 from .measurement import Measurement
 from .model import MeasurementModel
 from .rotations import exp_so3, skew, wrap_angle
@@ -488,7 +488,9 @@ class PoseTracker:
 def map_start(model: MeasurementModel, cfg: TrackerConfig, angles: np.ndarray, t: float,
               cycle: int = 0, x0=None):
     """estimator.estimate on one cycle's angles, or None if not ok, from fewer than
-    init_min_angles angles, or fitting worse than map_max_rms_rad: a filter's (re)start."""
+    init_min_angles angles, or fitting worse than map_max_rms_rad (with error states: than
+    that or CONSISTENCY_K times the rms the declared errors give, whichever is larger): a
+    filter's (re)start."""
     m = Measurement(model.node.name, int(cycle), float(t), angles)
     if m.n_angles < max(6, cfg.init_min_angles):
         return None
@@ -496,10 +498,22 @@ def map_start(model: MeasurementModel, cfg: TrackerConfig, angles: np.ndarray, t
     # estimator.consistency would reject a cycle smeared by the motion, 67 ms at 4 stations;
     # the filter's NIS test judges what follows)
     # (its covariance leaves out the stations with error states: initial_covariance adds them)
+    errs = FilterErrors.of(model, cfg)
     est = estimate(m, model, solver=cfg.map_solver, sigma=cfg.sigma_rad, prior=cfg.map_prior,
-                   x0=x0, checks=False,
-                   errors=FilterErrors.of(model, cfg).map_errors(model, cfg.sigma_rad))
-    if not est.ok or not (est.rms_residual_rad < cfg.map_max_rms_rad):
+                   x0=x0, checks=False, errors=errs.map_errors(model, cfg.sigma_rad))
+    if not est.ok:
+        return None
+    limit = cfg.map_max_rms_rad
+    if errs.n_states > 12 and not est.rms_residual_rad < limit:
+        # survey errors of 1 cm / 0.5 deg leave a MAP fit mrad of residual: what they
+        # declare is what a start may have (a setup mistake leaves tens of mrad)
+        R = quat_wxyz_to_rotation(est.quat_wxyz).as_matrix()
+        expected, _, _ = consistency(model, DeclaredErrors.of(model, cfg.sigma_rad),
+                                     est.position[None], R[None],
+                                     np.isfinite(np.asarray(angles, float))[None],
+                                     [est.rms_residual_rad])
+        limit = max(limit, CONSISTENCY_K * float(expected[0]))
+    if not est.rms_residual_rad < limit:
         return None
     return est
 
