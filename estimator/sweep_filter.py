@@ -5,8 +5,9 @@ filter_stream() runs one node's filter over its angles: the compiled loop predic
 angle by angle and stops only where PoseTracker's loop needs Python, at a cycle that starts
 with the filter lost (a MAP re-initialisation, estimator.estimate); it records every angle's
 innovation and, after each sweep (the angles of one cycle, station and rotor), the state.
-The state is PoseTracker's: the 12 motion states and 6 per station with declared survey errors
-(tracking.FilterErrors; none: the 12-state filter, the same operations as without them).
+The state is PoseTracker's: the 12 motion states, 6 per station with declared survey errors
+and, with photodiode_errors="states", 3 per photodiode (tracking.FilterErrors; none: the
+12-state filter, the same operations as without them).
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ def _rotate_left(E, R):
 @njit(cache=True, error_model="numpy")
 def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP):
     """P <- F P F^T + Q of PoseTracker._transition (P symmetric), written out by blocks: F = I
-    except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x) (the station error
+    except F[p, v] = F[phi, w] = dt I and F[phi, phi] = E = exp([w dt]x) (the error
     states, from 12 on, are constant: their block stays, their columns get F on the left
     only).  FP (6, n): the rows of F P that differ from P.  Within the motion block the lower
     triangle is computed, the upper mirrored."""
@@ -96,7 +97,7 @@ def _predicted_cov(P, w0, w1, w2, dt, qa, qw, E, FP):
     for i in range(12):
         for j in range(min(i, 6)):
             P[j, i] = P[i, j]
-    for j in range(12, n):                   # pose x station errors: F P (rows 6-11 stay)
+    for j in range(12, n):                   # pose x error states: F P (rows 6-11 stay)
         for i in range(6):
             P[i, j] = FP[i, j]
             P[j, i] = FP[i, j]
@@ -348,7 +349,7 @@ class StreamRun:
     sweep_start: np.ndarray  # (m,) first angle of each sweep
     d2: np.ndarray           # (n,) nu^2 / S (NaN: not processed)
     nu: np.ndarray           # (n,) innovation, rad
-    hph: np.ndarray          # (n,) H P H^T, rad^2
+    hph: np.ndarray          # (n,) H P H^T plus the white model variance, rad^2
     accepted: np.ndarray     # (n,) 1 accepted, 0 gated out, -1 not processed
     x: np.ndarray            # (m, 9) [p, v, w] after the sweep (NaN: no state)
     R: np.ndarray            # (m, 3, 3)

@@ -12,10 +12,13 @@ parametrisation of estimator.consistency.error_jacobians), zero mean with that p
 noise.  The nominal station correction (e, R_b) is applied to the model: an angle of that
 station is the surveyed model's angle of the node seen at p' = s + R_b^T (p - s - e),
 R' = R_b^T R.  A (re)initialisation restarts them at their prior, with the MAP pose's linearised
-cross-covariance (pose error = -J+ J_s b).  Stations without a declared uncertainty get none:
-the filter is then the 12-state one.  The rig's photodiode placement tolerance and (without the
-calibration) the rotor offsets enter each angle as white variance |g|^2 sd^2 and sd^2 (an
-approximation: they are constant per photodiode and rotor).
+cross-covariance (pose error = -J+ J_s b).  Their common rigid motion, which no angle can tell
+(it is a motion of the whole room), is not updated (_gauge).  Stations without a declared
+uncertainty get none: the filter is then the 12-state one.  The rig's photodiode placement
+tolerance enters each angle as white variance |g|^2 sd^2 (an approximation: it is constant per
+photodiode) or, with photodiode_errors="states", as 3 constant states per photodiode (node
+frame, their rigid mode not updated either); without the calibration the rotor offsets as
+white variance sd^2.
 
 Process model: constant velocity and constant angular velocity, driven by white acceleration
 noise (PSD accel_psd, m^2/s^3) and white angular acceleration noise (angular_accel_psd,
@@ -346,7 +349,7 @@ class PoseTracker:
     def initialise(self, t: float, position, rotation, pose_cov=None, velocity=None,
                    omega=None, station_gain=None) -> None:
         """Start at a pose (initial_covariance: pose_cov the MAP's, station_gain its
-        FilterErrors.start_gain); the station errors restart at their prior."""
+        FilterErrors.start_gain); the error states restart at their prior."""
         self.t = float(t)
         self.p = np.asarray(position, float).copy()
         self.R = np.asarray(rotation, float).copy()
@@ -363,7 +366,7 @@ class PoseTracker:
 
     def _transition(self, dt: float):
         c = self.cfg
-        n = self.errors.n_states              # the station errors: constant (F = I, Q = 0)
+        n = self.errors.n_states              # the error states: constant (F = I, Q = 0)
         F = np.eye(n)
         F[0:3, 6:9] = np.eye(3) * dt
         F[3:6, 3:6] = exp_so3(self.w * dt)
@@ -527,8 +530,8 @@ class TrackResult:
     quat_wxyz: np.ndarray         # (m, 4)
     velocity: np.ndarray          # (m, 3)
     omega: np.ndarray             # (m, 3)
-    covariance: np.ndarray        # (m, 12, 12) over [p, phi, v, w] (the station errors'
-                                  # part of the pose's included)
+    covariance: np.ndarray        # (m, 12, 12) over [p, phi, v, w] (what the error states
+                                  # do to the pose included)
     stats: dict
     events: list
 

@@ -193,13 +193,15 @@ def test_compiled_filter_equals_the_reference(model, blind, stations):
 
 
 
-def _surveyed_and_true(model, pd_sigma=0.0, seed=7):
-    """The model's stations declaring a 1 cm / 0.5 deg survey (and the rig pd_sigma), and a
-    model of the true stations: each moved by a draw of those errors."""
+def _surveyed_and_true(model, pd_sigma=0.0, seed=7, declared=((0.01, 0.5), (0.01, 0.5))):
+    """The model's stations declaring a survey (declared: (position_sigma_m,
+    orientation_sigma_deg) per station; default 1 cm / 0.5 deg) and the rig pd_sigma, and a
+    model of the true stations: each moved by a 1 cm / 0.5 deg draw."""
     from dataclasses import replace as _r
     from lighthouse.geometry import StationPose
     rng = np.random.default_rng(seed)
-    surveyed = [_r(s, position_sigma_m=0.01, orientation_sigma_deg=0.5) for s in model.stations]
+    surveyed = [_r(s, position_sigma_m=d[0], orientation_sigma_deg=d[1])
+                for s, d in zip(model.stations, declared)]
     true = [_r(s, pose=StationPose(s.pose.position + rng.normal(0, 0.01, 3),
                                    exp_so3(rng.normal(0, np.radians(0.5), 3)) @ s.pose.matrix))
             for s in model.stations]
@@ -207,19 +209,23 @@ def _surveyed_and_true(model, pd_sigma=0.0, seed=7):
     return MeasurementModel(node, surveyed), MeasurementModel(model.node, true)
 
 
-@pytest.mark.parametrize("pd_errors", ["white", "states"])
-def test_compiled_filter_equals_the_reference_with_station_error_states(model, pd_errors):
+@pytest.mark.parametrize("pd_errors,declared", [
+    ("white", ((0.01, 0.5), (0.01, 0.5))), ("states", ((0.01, 0.5), (0.01, 0.5))),
+    ("white", ((0.0, 0.5), (0.0, 0.0)))])     # one station, its orientation only: no gauge
+def test_compiled_filter_equals_the_reference_with_station_error_states(model, pd_errors,
+                                                                         declared):
     """Angles from biased stations, the filter told the surveyed ones and their declared
-    errors (estimator/tracking.py FilterErrors): 12 + 12 states (+ 3 per photodiode), a
-    reinitialisation after a blind interval."""
+    errors (estimator/tracking.py FilterErrors): 12 + 6 per declaring station (+ 3 per
+    photodiode) states, a reinitialisation after a blind interval."""
     from estimator.sweep_filter import filter_stream
-    filt, true = _surveyed_and_true(model, pd_sigma=2e-4)
+    filt, true = _surveyed_and_true(model, pd_sigma=2e-4, declared=declared)
     cfg = TrackerConfig(accel_psd=5.0, angular_accel_psd=50.0, photodiode_errors=pd_errors)
     s = synthetic_stream(true, pose_at, 0.0, 2.6, SIGMA, np.random.default_rng(4),
                          [(0.8, 2.0)])
     ref = _reference_at_sweep_ends(filt, s, cfg)
     run = filter_stream(filt, s, cfg)
-    n_e = 12 + (3 * filt.n_pd if pd_errors == "states" else 0)
+    n_e = (6 * sum(max(d) > 0 for d in declared)
+           + (3 * filt.n_pd if pd_errors == "states" else 0))
     assert run.final[2].shape == (12 + n_e, 12 + n_e)
     has = (~np.isnan(run.x[:, 0]) & ~run.map_init
            & np.isin(ref.status, ["tracking", "coasting"]))
