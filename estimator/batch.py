@@ -28,7 +28,7 @@ from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANG
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, consistent,
                           inconsistent_status, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
-from .lm import BatchObjective, data_normal_batch, predict_with_jacobian_batch, solve_lm_batch
+from .lm import BatchObjective, predict_with_jacobian_batch, solve_lm_batch
 from .measurement import PoseBatch, PoseEstimate, any_photodiode, seen
 from .model import MeasurementModel
 from .prior import Prior
@@ -48,10 +48,11 @@ WARM_ANCHOR_EVERY = 32     # a run with no solved neighbour: explore 1 in 32, wa
 WARM_MIN_REDUNDANCY = 2
 
 
-def _solve(model, angles, p0, r0, sigma, prior, max_iter=None):
+def _solve(model, angles, p0, r0, sigma, prior, max_iter=None, normal=False):
+    """solve_lm_batch with the rms (and, normal, the data rows' cost and normal matrix)."""
     bobj = BatchObjective(model, angles, sigma, prior)
     kw = {} if max_iter is None else {"max_iter": max_iter}
-    return solve_lm_batch(bobj, p0, r0, with_rms=True, **kw)
+    return solve_lm_batch(bobj, p0, r0, with_rms=True, with_normal=normal, **kw)
 
 
 def plausible_batch(model: MeasurementModel, angles, p, R, backend: str | None = None):
@@ -275,6 +276,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
     P = np.full((n, 3), np.nan)
     Rm = np.tile(np.eye(3), (max(n, 0), 1, 1))
     have = np.zeros(n, bool)                  # a solution to report
+    # the data rows at each solution, from its solve: rms, cost and normal matrix
+    f_rms, f_cost, f_H = np.full(n, np.nan), np.full(n, np.nan), np.zeros((n, 6, 6))
     status = np.array(["ok"] * n, dtype=object)
     notes = [""] * n
     alts: list[list] = [[] for _ in range(n)]
@@ -296,8 +299,10 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
         ok_start[can], p0[can], r0[can] = triangulation_starts(model, angles[can])
     tri = np.flatnonzero(ok_start & enough)
     if tri.size:
-        p, R, _, it, cv, _ = _solve(model, angles[tri], p0[tri], r0[tri], sigma, prior)
+        p, R, _, it, cv, rms_, dc, dh = _solve(model, angles[tri], p0[tri], r0[tri], sigma,
+                                               prior, normal=True)
         P[tri], Rm[tri], iters[tri], conv[tri], have[tri] = p, R, it, cv, True
+        f_rms[tri], f_cost[tri], f_H[tri] = rms_, dc, dh
     rest = np.flatnonzero(enough & ~(ok_start & conv))
 
     def explore_into(idx):
@@ -322,8 +327,10 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
             for (i, c), qi in zip(listed, q.reshape(-1, 4)):
                 alts[i].append({"position": c["position"], "quat_wxyz": qi,
                                 "rms_residual_rad": c["rms"], "prior_nll": c["prior_nll"]})
-        p, R, _, it, cv, _ = _solve(model, angles[idx], best_p, best_r, sigma, prior)
+        p, R, _, it, cv, rms_, dc, dh = _solve(model, angles[idx], best_p, best_r, sigma,
+                                               prior, normal=True)
         P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p, R, it, cv, True
+        f_rms[idx], f_cost[idx], f_H[idx] = rms_, dc, dh
 
     # 2. warm starts on a stream: from the solved neighbours, in rounds; where a run of
     # measurements has no solved neighbour, every WARM_ANCHOR_EVERY-th is explored first
@@ -347,7 +354,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
                 waiting[anchors] = False
                 continue
             use, src = todo[src >= 0], src[src >= 0]
-            p, R, _, it, cv, rms = _solve(model, angles[use], P[src], Rm[src], sigma, prior)
+            p, R, _, it, cv, rms, dc, dh = _solve(model, angles[use], P[src], Rm[src], sigma,
+                                                  prior, normal=True)
             expected_w, cons, cov_w, rot_sd = consistency(model, errors, p, R, present[use],
                                                           rms, with_rotation_sd=True)
             acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
@@ -361,6 +369,7 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
             cold[use[mirror]], waiting[use[mirror]] = True, False
             idx = use[acc]
             P[idx], Rm[idx], iters[idx], conv[idx], have[idx] = p[acc], R[acc], it[acc], True, True
+            f_rms[idx], f_cost[idx], f_H[idx] = rms[acc], dc[acc], dh[acc]
             checked[idx] = True        # the final checks' consistency and plausibility, here
             c_expected[idx], c_cov[idx], c_rot_sd[idx] = expected_w[acc], cov_w[acc], rot_sd[acc]
             for i in idx:
@@ -376,7 +385,7 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
     sel = np.flatnonzero(have)
     ps, rs = P[sel], Rm[sel]
     bobj = BatchObjective(model, angles[sel], sigma, prior)
-    cost, rms, H = data_normal_batch(bobj, ps, rs)
+    cost, rms, H = f_cost[sel], f_rms[sel], f_H[sel]      # the data rows at each solution
     rp, jp = prior.residuals_batch(ps, rs)
     pnll = 0.5 * (rp * rp).sum(axis=1)
     cost = cost + pnll

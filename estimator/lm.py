@@ -199,29 +199,33 @@ def warm_up() -> None:
 
 def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
                    max_iter: int = MAX_ITER, step_tol: float = STEP_TOL, lam0: float = 1e-4,
-                   backend: str | None = None, with_rms: bool = False):
+                   backend: str | None = None, with_rms: bool = False,
+                   with_normal: bool = False):
     """LM on N measurements at once (same algorithm and stopping rules as solve_lm, each
     measurement with its own lambda).  Returns (position (N, 3), rotation (N, 3, 3),
-    cost (N,), iterations (N,), converged (N,)), and the data rms residual (N,) with_rms.
+    cost (N,), iterations (N,), converged (N,)), and the data rms residual (N,) with_rms;
+    with_normal (implies with_rms), also data_normal_batch's cost (N,) and H (N, 6, 6) of the
+    data rows at the solution (the compiled solver takes them from its last Jacobian).
     backend: "compiled" (default BATCH_BACKEND) or "numpy", the reference it is tested equal
     to (tests/test_lm_core.py)."""
+    with_rms = with_rms or with_normal
     if runs_compiled(backend):
         n = len(position)
         if n == 0:
             e = np.zeros(0)
             out = (np.zeros((0, 3)), np.zeros((0, 3, 3)), e, np.zeros(0, int), np.zeros(0, bool))
-            return out + (e,) if with_rms else out
-        p, R, cost, it, conv, rms = _KERNEL.solve_batch(
+            out = out + (e,) if with_rms else out
+            return out + (e, np.zeros((0, 6, 6))) if with_normal else out
+        res = _KERNEL.solve_batch(
             bobj.model, bobj.prior, bobj.m, bobj.w, position, rotation, max_iter, step_tol,
-            lam0, PRED_RTOL, COST_RTOL, FLOOR_STEP)
-        return (p, R, cost, it, conv, rms) if with_rms else (p, R, cost, it, conv)
+            lam0, PRED_RTOL, COST_RTOL, FLOOR_STEP, with_normal=with_normal)
+        return res if with_rms else res[:5]
     out = solve_lm_batch_numpy(bobj, position, rotation, max_iter=max_iter, step_tol=step_tol,
                                lam0=lam0)
     if not with_rms:
         return out
-    r, _ = bobj.residuals_and_jacobian(out[0], out[1])
-    rd = r[:, :bobj.mask.shape[1]] * bobj.sigma
-    return out + (np.sqrt((rd * rd).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1)),)
+    cost_d, rms, H = data_normal_batch(bobj, out[0], out[1], backend="numpy")
+    return out + (rms, cost_d, H) if with_normal else out + (rms,)
 
 
 def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,

@@ -224,15 +224,17 @@ static double eval(const lm_model_t *md, const lm_prior_t *pr, const double p[3]
     return cost;
 }
 
-/* H = J^T J, g = J^T r over n rows. */
+/* H = J^T J, g = J^T r (unless g is NULL) over n rows. */
 static void normal_equations(int64_t n, const double *r, const double *J, double H[36],
                              double g[6])
 {
     for (int a = 0; a < 6; a++) {
         double s = 0.0;
-        for (int64_t i = 0; i < n; i++)
-            s += J[6 * i + a] * r[i];
-        g[a] = s;
+        if (g) {
+            for (int64_t i = 0; i < n; i++)
+                s += J[6 * i + a] * r[i];
+            g[a] = s;
+        }
         for (int b = a; b < 6; b++) {
             s = 0.0;
             for (int64_t i = 0; i < n; i++)
@@ -338,7 +340,8 @@ static int model_ok(const lm_model_t *md)
 
 int lm_solve_batch(const lm_model_t *md, const lm_prior_t *pr, const lm_options_t *opt,
                    int64_t n, const double *m, const double *w, double *p, double *R,
-                   double *cost_out, int64_t *iters_out, uint8_t *conv_out, double *rms_out)
+                   double *cost_out, int64_t *iters_out, uint8_t *conv_out, double *rms_out,
+                   double *data_cost_out, double *data_H_out)
 {
     if (!model_ok(md) || !pr || !opt || n < 0)
         return LM_EARG;
@@ -441,6 +444,14 @@ int lm_solve_batch(const lm_model_t *md, const lm_prior_t *pr, const lm_options_
             s2 += e * e;
         }
         rms_out[s] = sqrt(s2 / (double)(nr > 0 ? nr : 1));
+        if (data_H_out) {                  /* the data rows of the last Jacobian */
+            double *H = data_H_out + 36 * s, c = 0.0;
+            normal_equations(nr, rc, Jc, H, NULL);
+            for (int64_t j = 0; j < nr; j++)
+                c += 0.5 * rc[j] * rc[j];
+            if (data_cost_out)
+                data_cost_out[s] = c;
+        }
         orthonormalise(Rs);
         cost_out[s] = cost;
         iters_out[s] = iters;

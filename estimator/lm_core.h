@@ -17,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define LM_CORE_VERSION 5
+#define LM_CORE_VERSION 6
 
 /* Return codes */
 #define LM_OK 0
@@ -75,10 +75,14 @@ size_t lm_sizeof(unsigned which);
  * column k) and weights (1/sigma; 0 where the angle is missing, m there is ignored).
  * p (N, 3) and R (N, 3, 3): the starts in, the solutions out (R orthonormalised).
  * Out: cost (N,) 0.5 |r|^2, iters (N,), converged (N,) 0/1, rms (N,) the data rms residual in
- * units of 1/w at the solution before orthonormalisation.  Returns LM_OK or an error code. */
+ * units of 1/w at the solution before orthonormalisation; unless NULL, data_cost (N,) and
+ * data_H (N, 6, 6) there: lm_data_normal_batch's cost and H of the data rows, from the
+ * solver's last Jacobian (the final checks need no new evaluation).  Returns LM_OK or an
+ * error code. */
 int lm_solve_batch(const lm_model_t *model, const lm_prior_t *prior, const lm_options_t *opt,
                    int64_t n, const double *m, const double *w, double *p, double *R,
-                   double *cost, int64_t *iters, uint8_t *converged, double *rms);
+                   double *cost, int64_t *iters, uint8_t *converged, double *rms,
+                   double *data_cost, double *data_H);
 
 /* The data part of the posterior at N poses (no prior), m, w as lm_solve_batch: cost (N,)
  * 0.5 |r|^2 of the whitened data rows, rms (N,) their rms residual in units of 1/w, and

@@ -25,7 +25,7 @@ import numpy as np
 
 from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
 
-_VERSION = 5            # LM_CORE_VERSION of lm_core.h
+_VERSION = 6            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
 
@@ -85,7 +85,7 @@ def load():
     vp, i64 = ct.c_void_p, ct.c_int64
     sigs = {
         "lm_solve_batch": [ct.POINTER(_Model), ct.POINTER(_Prior), ct.POINTER(_Options), i64,
-                           vp, vp, vp, vp, vp, vp, vp, vp],
+                           vp, vp, vp, vp, vp, vp, vp, vp, vp, vp],
         "lm_data_normal_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp, vp, vp],
         "lm_scaled_singular_values": [i64, vp, vp, vp],
         "lm_plausible_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, ct.c_double, vp],
@@ -151,10 +151,11 @@ def prior_args(prior) -> _Prior:
 
 
 def solve_batch(model, prior, m, w, p0, R0, max_iter, step_tol, lam0, pred_rtol, cost_rtol,
-                floor_step):
+                floor_step, with_normal: bool = False):
     """lm.solve_lm_batch for N measurements: m, w (N, M) angles and weights (1/sigma, 0 where
     missing), p0 (N, 3), R0 (N, 3, 3).  Returns p, R, cost, iterations, converged, the data rms
-    residual in units of 1/w (the angle when w = 1/sigma)."""
+    residual in units of 1/w (the angle when w = 1/sigma); with_normal, also the data rows'
+    cost (N,) and normal matrix (N, 6, 6) at the solution (data_normal_batch's)."""
     lib = load()
     n = len(p0)
     M = model.n_pd * 2 * model.n_st
@@ -165,13 +166,17 @@ def solve_batch(model, prior, m, w, p0, R0, max_iter, step_tol, lam0, pred_rtol,
     cost, rms = np.empty(n), np.empty(n)
     iters = np.empty(n, np.int64)
     conv = np.empty(n, np.uint8)
+    d_cost, d_H = (np.empty(n), np.empty((n, 6, 6))) if with_normal else (None, None)
     opt = _Options(int(max_iter), float(step_tol), float(lam0), float(pred_rtol),
                    float(cost_rtol), float(floor_step))
     _check(lib.lm_solve_batch(model_args(model), prior_args(prior), opt, n, m.ctypes.data,
                               w.ctypes.data, p.ctypes.data, R.ctypes.data, cost.ctypes.data,
-                              iters.ctypes.data, conv.ctypes.data, rms.ctypes.data),
+                              iters.ctypes.data, conv.ctypes.data, rms.ctypes.data,
+                              None if d_cost is None else d_cost.ctypes.data,
+                              None if d_H is None else d_H.ctypes.data),
            "lm_solve_batch")
-    return p, R, cost, iters, conv.view(bool), rms
+    out = (p, R, cost, iters, conv.view(bool), rms)
+    return out + (d_cost, d_H) if with_normal else out
 
 
 def data_normal_batch(model, m, w, position, rotation):

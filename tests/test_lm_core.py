@@ -160,6 +160,26 @@ def test_data_normal_matrices_equal_the_numpy_reference():
     assert (jac.shape[1] > md) and (r[:, md:] ** 2).sum() > 0     # the prior was active
 
 
+def test_the_solver_gives_the_data_normal_matrices_at_its_solution():
+    # what the final checks read, from the solver's last Jacobian: the same as evaluating
+    # the data rows again at the (orthonormalised) solution, compiled and numpy alike
+    model, poses, _ = jig_truth()
+    rng = np.random.default_rng(14)
+    ang, p0, r0 = _problem(model, poses, rng, n=60, missing=0.2)
+    b = BatchObjective(model, ang, 65e-6, Prior.upright(60.0))
+    for backend in ("compiled", "numpy"):
+        p, R, cost, _, conv, rms, d_cost, d_H = solve_lm_batch(b, p0, r0, backend=backend,
+                                                               with_normal=True)
+        ref = lm.data_normal_batch(b, p, R, backend=backend)
+        np.testing.assert_allclose(d_cost, ref[0], rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(rms, ref[1], rtol=1e-9)
+        np.testing.assert_allclose(d_H, ref[2], rtol=1e-9, atol=1e-9 * np.abs(ref[2]).max())
+        # the prior's rows left out (numpy's cost is before its final polar step: 1e-11 here)
+        assert conv.all() and (d_cost <= cost * (1 + 1e-10) + 1e-12).all()
+    empty = solve_lm_batch(b, p0[:0], r0[:0], with_normal=True)
+    assert len(empty) == 8 and empty[7].shape == (0, 6, 6)
+
+
 def test_singular_values_from_normal_matrices_equal_the_svd():
     from estimator.api import RANK_RTOL, rank_status, scaled_singular_values_batch
     model, poses, _ = jig_truth()
