@@ -357,7 +357,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
             p, R, _, it, cv, rms, dc, dh = _solve(model, angles[use], P[src], Rm[src], sigma,
                                                   prior, normal=True)
             expected_w, cons, cov_w, rot_sd = consistency(model, errors, p, R, present[use],
-                                                          rms, with_rotation_sd=True)
+                                                          rms, with_rotation_sd=True,
+                                                          normal=(dh, sigma))
             acc = cv & cons & plausible_batch(model, angles[use], p, R) & \
                 (_prior_nll(prior, p, R) < AMBIGUITY_NATS) & \
                 (rot_sd <= MAX_ROTATION_SD_DEG)
@@ -406,7 +407,8 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
     if k.size:
         expected[k], _, cov[k], rot_sd[k] = consistency(
             model, errors, ps[k], rs[k], present[sel][k], rms[k],
-            prior_hessian=hp[k] if jp.shape[1] else None, with_rotation_sd=True)
+            prior_hessian=hp[k] if jp.shape[1] else None, with_rotation_sd=True,
+            normal=(H[k], sigma))
     cons = consistent(rms, expected)
     # an inconsistent fit that the data alone would fit well: the prior rejected the pose
     blamed = np.zeros(len(sel), bool)

@@ -50,6 +50,13 @@ class DeclaredErrors:
     # size of the calibration when the estimate ignores it (MeasurementModel calibrated=False)
     rotor_offset_rad: tuple = ()
 
+    @property
+    def noise_only(self) -> bool:
+        """No source but the angle noise: no station, photodiode or rotor uncertainty."""
+        return (not any(self.station_position_sigma_m) and
+                not any(self.station_orientation_sigma_rad) and
+                not self.photodiode_position_sigma_m and not any(self.rotor_offset_rad))
+
     @staticmethod
     def of(model: MeasurementModel, angle_sigma_rad: float | None = None) -> "DeclaredErrors":
         """What the model's station and rig files declare, with the angle noise (default: the
@@ -93,15 +100,25 @@ def error_jacobians(model: MeasurementModel, position, rotation, mask, backend=N
 
 def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotation, mask,
                 rms_residual, prior_hessian=None, *, with_rotation_sd: bool = False,
-                backend: str | None = None):
+                backend: str | None = None, normal=None):
     """(expected rms residual (N,), consistent (N,) bool, covariance (N, 6, 6)) for N fits
     at (position (N, 3), rotation (N, 3, 3)) with the angles where mask (N, P, S, 2) is
     true, rms_residual (N,) their fits' rms; with_rotation_sd, also rotation_sd_deg of the
     covariances (N,).  The covariance and expected rms as consistency_numpy computes them:
     in C (estimator/lm_core.c, one pass per fit) unless the backend (default
     lm.BATCH_BACKEND) is "numpy" or the kernel is not built; numpy is the reference it is
-    tested equal to (tests/test_consistency_core.py)."""
+    tested equal to (tests/test_consistency_core.py).  normal: (H (N, 6, 6), sigma), the
+    fits' data normal matrices whitened at the likelihood width sigma (the solver's,
+    lm.solve_lm_batch with_normal): where the declared errors are the angle noise alone
+    (DeclaredErrors.noise_only) everything follows from them (consistency_from_normal) and
+    no angle is evaluated again."""
     rot_sd = None
+    if normal is not None and errors.noise_only:
+        n_present = np.asarray(mask).reshape(len(normal[0]), -1).sum(axis=1)
+        expected, cov, rot_sd = consistency_from_normal(errors, normal[0], normal[1],
+                                                        n_present, prior_hessian, backend)
+        ok = consistent(rms_residual, expected)
+        return (expected, ok, cov, rot_sd) if with_rotation_sd else (expected, ok, cov)
     if lm.runs_compiled(backend):
         from . import lm_core
         out = lm_core.consistency_batch(model, errors, position, rotation, mask, prior_hessian,
@@ -119,6 +136,37 @@ def consistency(model: MeasurementModel, errors: DeclaredErrors, position, rotat
     if not with_rotation_sd:
         return expected, ok, cov
     return expected, ok, cov, rotation_sd_deg(cov) if rot_sd is None else rot_sd
+
+
+def consistency_from_normal(errors: DeclaredErrors, H, sigma: float, n_present,
+                            prior_hessian=None, backend: str | None = None):
+    """(expected rms residual (N,), covariance (N, 6, 6), rotation_sd_deg (N,)) of
+    consistency() where the declared errors are the angle noise alone, from the data normal
+    matrices H whitened at sigma (G = J^T J / sa2 = H sigma^2 / sa2) and the angle counts:
+    with no source columns consistency_numpy's sums are tr(M M^T) = n - 2 tr(A^-1 G)
+    + tr((A^-1 G)^2) and covariance A^-1 G A^-1.  In C (lm_consistency_from_normal) unless
+    the backend (default lm.BATCH_BACKEND) is "numpy", this function's numpy lines, the
+    reference (tests/test_consistency_core.py)."""
+    sa2 = errors.angle_sigma_rad ** 2
+    H = np.asarray(H, float)
+    if lm.runs_compiled(backend) and len(H):
+        from . import lm_core
+        expected, cov, rot = lm_core.consistency_from_normal(H, sigma ** 2, prior_hessian,
+                                                             n_present, sa2, rotation_sd=True)
+        rot_sd = np.degrees(rot)
+        bad = np.isnan(rot_sd)
+        if bad.any():
+            rot_sd[bad] = rotation_sd_deg(cov[bad])
+        return expected, cov, rot_sd
+    G = H * (sigma ** 2 / sa2)
+    A = G if prior_hessian is None else G + prior_hessian
+    Ai = np.linalg.pinv(A, hermitian=True)
+    AG = Ai @ G
+    n = np.asarray(n_present, float)
+    trmm = n - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
+    expected = np.sqrt(np.maximum(sa2 * trmm, 0.0) / np.maximum(n, 1))
+    cov = AG @ Ai
+    return expected, cov, rotation_sd_deg(cov)
 
 
 def consistent(rms_residual, expected) -> np.ndarray:

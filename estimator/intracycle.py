@@ -166,7 +166,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
         return poses
     delta = angle_shifts(model, angle_t[idx], t_ref[idx], p[idx], R[idx], v[idx], w[idx])
     bobj = BatchObjective(model, angles[idx] - delta, sigma, prior)
-    cost, rms, _ = data_normal_batch(bobj, p[idx], R[idx])
+    cost, rms, H = data_normal_batch(bobj, p[idx], R[idx])
     rp, _ = bobj.prior.residuals_batch(p[idx], R[idx])
     cost = cost + 0.5 * (rp * rp).sum(axis=1)
     status = poses.status[idx].copy()
@@ -174,7 +174,7 @@ def correct_cycles(model: MeasurementModel, angles: np.ndarray, angle_t: np.ndar
     if errors is not None and retest.size:     # the inconsistent ones, tested again
         j = idx[retest]
         expected, cons, _ = consistency(model, errors, p[j], R[j], ~np.isnan(angles[j]),
-                                        rms[retest])
+                                        rms[retest], normal=(H[retest], sigma))
         cons &= plausible_batch(model, angles[j], p[j], R[j])
         # promoted only when the motion explains the misfit: the shifts are of the size of the
         # residual they removed (a wrong setup's misfit is not a smear: neighbours' junk

@@ -808,6 +808,66 @@ static double rotation_sd(const double cov[36])
     return sqrt(top > 0.0 ? top : 0.0);
 }
 
+/* One fit's expected rms residual, covariance and orientation sd from G = sum j j^T (its
+ * upper triangle; scaled by 1 / sa2 here), the prior's whitened hessian (NULL: none), the
+ * angle count, the sources' columns J^T e and |E|^2 (lm_consistency_batch). */
+static void finish_fit(double G[36], const double *prior, int64_t n_present, double sa2,
+                       const double *cols, int64_t n_cols, double e2, double *expected,
+                       double *cf, double *rot_sd)
+{
+    for (int a = 0; a < 6; a++)
+        for (int b = a; b < 6; b++) {
+            G[6 * a + b] /= sa2;
+            G[6 * b + a] = G[6 * a + b];
+        }
+    double A[36], Ai[36], AG[36], XX[36] = {0};
+    for (int a = 0; a < 36; a++)
+        A[a] = G[a] + (prior ? prior[a] : 0.0);
+    pinv_sym6(A, Ai);
+    double tr_xb = 0.0, tr_xgx = 0.0;
+    add_sources(cols, n_cols, Ai, sa2, XX, &tr_xb);
+    for (int a = 0; a < 6; a++)
+        for (int b = a; b < 6; b++)
+            tr_xgx += (a == b ? 1.0 : 2.0) * G[6 * a + b] * XX[6 * a + b];
+    mul6(Ai, G, AG);
+    double tr_ag = 0.0, tr_agag = 0.0;
+    for (int a = 0; a < 6; a++) {
+        tr_ag += AG[7 * a];
+        for (int b = 0; b < 6; b++)
+            tr_agag += AG[6 * a + b] * AG[6 * b + a];
+    }
+    /* E|r|^2 of the residual r = M e (M = I - J J+): the noise's and the sources' */
+    const double trmm = (double)n_present - 2.0 * tr_ag + tr_agag;
+    const double me2 = e2 - 2.0 * tr_xb + sa2 * tr_xgx;
+    double exp2 = sa2 * trmm + me2;
+    if (exp2 < 0.0)             /* (a NaN stays NaN, as numpy.maximum keeps it) */
+        exp2 = 0.0;
+    *expected = sqrt(exp2 / (double)(n_present > 0 ? n_present : 1));
+    /* covariance A^-1 G A^-1 + X X^T */
+    mul6(AG, Ai, cf);
+    for (int a = 0; a < 6; a++)
+        for (int b = 0; b < 6; b++)
+            cf[6 * a + b] += XX[b >= a ? 6 * a + b : 6 * b + a];
+    if (rot_sd)
+        *rot_sd = rotation_sd(cf);
+}
+
+int lm_consistency_from_normal(int64_t n, const double *H, double scale,
+                               const double *prior_hessian, const int64_t *n_present,
+                               double sa2, double *expected, double *cov, double *rot_sd)
+{
+    if (n < 0 || !(sa2 > 0.0))
+        return LM_EARG;
+    for (int64_t f = 0; f < n; f++) {
+        double G[36];
+        for (int a = 0; a < 36; a++)
+            G[a] = H[36 * f + a] * scale;
+        finish_fit(G, prior_hessian ? prior_hessian + 36 * f : NULL, n_present[f], sa2, NULL, 0,
+                   0.0, expected + f, cov + 36 * f, rot_sd ? rot_sd + f : NULL);
+    }
+    return LM_OK;
+}
+
 /* One present angle's part of lm_consistency_batch: its Jacobian row j (d angle / d[p, phi];
  * its first 3 are d angle / d point) at world point x, added to G = sum j j^T, to each
  * declared source's column J^T e and to |E|^2 (e2).  A station with no declared error adds
@@ -910,42 +970,8 @@ int lm_consistency_batch(const lm_model_t *md, const lm_errors_t *er, int64_t n,
                 k += m - 1;
             }
         }
-        for (int a = 0; a < 6; a++)
-            for (int b = a; b < 6; b++) {
-                G[6 * a + b] /= sa2;
-                G[6 * b + a] = G[6 * a + b];
-            }
-        double A[36], Ai[36], AG[36], XX[36] = {0};
-        for (int a = 0; a < 36; a++)
-            A[a] = G[a] + (prior_hessian ? prior_hessian[36 * f + a] : 0.0);
-        pinv_sym6(A, Ai);
-        double tr_xb = 0.0, tr_xgx = 0.0;
-        add_sources(cols, n_cols, Ai, sa2, XX, &tr_xb);
-        for (int a = 0; a < 6; a++)
-            for (int b = a; b < 6; b++)
-                tr_xgx += (a == b ? 1.0 : 2.0) * G[6 * a + b] * XX[6 * a + b];
-        mul6(Ai, G, AG);
-        double tr_ag = 0.0, tr_agag = 0.0;
-        for (int a = 0; a < 6; a++) {
-            tr_ag += AG[7 * a];
-            for (int b = 0; b < 6; b++)
-                tr_agag += AG[6 * a + b] * AG[6 * b + a];
-        }
-        /* E|r|^2 of the residual r = M e (M = I - J J+): the noise's and the sources' */
-        const double trmm = (double)n_present - 2.0 * tr_ag + tr_agag;
-        const double me2 = e2 - 2.0 * tr_xb + sa2 * tr_xgx;
-        double exp2 = sa2 * trmm + me2;
-        if (exp2 < 0.0)             /* (a NaN stays NaN, as numpy.maximum keeps it) */
-            exp2 = 0.0;
-        expected[f] = sqrt(exp2 / (double)(n_present > 0 ? n_present : 1));
-        /* covariance A^-1 G A^-1 + X X^T */
-        double *cf = cov + 36 * f;
-        mul6(AG, Ai, cf);
-        for (int a = 0; a < 6; a++)
-            for (int b = 0; b < 6; b++)
-                cf[6 * a + b] += XX[b >= a ? 6 * a + b : 6 * b + a];
-        if (rot_sd)
-            rot_sd[f] = rotation_sd(cf);
+        finish_fit(G, prior_hessian ? prior_hessian + 36 * f : NULL, n_present, sa2, cols,
+                   n_cols, e2, expected + f, cov + 36 * f, rot_sd ? rot_sd + f : NULL);
     }
     free(cols);
     return LM_OK;

@@ -134,6 +134,14 @@ int lm_consistency_batch(const lm_model_t *model, const lm_errors_t *errors, int
                          const double *prior_hessian, double *expected, double *cov,
                          double *rot_sd);
 
+/* lm_consistency_batch where the declared errors are the angle noise alone (no station,
+ * photodiode or rotor source): from each fit's data normal matrix H (N, 6, 6), G = scale H
+ * (scale: what makes it sum j j^T, the likelihood's sigma^2 for lm_solve_batch's whitened
+ * rows) and its angle count n_present (N,); no row is evaluated again. */
+int lm_consistency_from_normal(int64_t n, const double *H, double scale,
+                               const double *prior_hessian, const int64_t *n_present,
+                               double sa2, double *expected, double *cov, double *rot_sd);
+
 /* initial.triangulation_starts_numpy for N measurements of angles (N, M) (NaN: missing; row
  * i K + k as lm_solve_batch's m): each photodiode on its ideal sweep planes by least squares
  * where at least 3 planes' normals span 3D (their singular values' ratio at least rank_rtol),

@@ -88,6 +88,7 @@ def load():
                            vp, vp, vp, vp, vp, vp, vp, vp, vp, vp],
         "lm_data_normal_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp, vp, vp],
         "lm_scaled_singular_values": [i64, vp, vp, vp],
+        "lm_consistency_from_normal": [i64, vp, ct.c_double, vp, vp, ct.c_double, vp, vp, vp],
         "lm_plausible_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, ct.c_double, vp],
         "lm_predict_with_jacobian_batch": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
         "lm_predict_rows": [ct.POINTER(_Model), i64, vp, vp, vp, vp, vp],
@@ -192,6 +193,25 @@ def data_normal_batch(model, m, w, position, rotation):
                                     p.ctypes.data, R.ctypes.data, cost.ctypes.data,
                                     rms.ctypes.data, H.ctypes.data), "lm_data_normal_batch")
     return cost, rms, H
+
+
+def consistency_from_normal(H, scale, prior_hessian, n_present, angle_var, rotation_sd=False):
+    """consistency.consistency_from_normal in C: (expected (N,), cov (N, 6, 6)[, rot_sd (N,)
+    rad])."""
+    lib = load()
+    n = len(H)
+    h = _f64(H, (n, 6, 6))
+    ph = None if prior_hessian is None else _f64(prior_hessian, (n, 6, 6))
+    cnt = np.ascontiguousarray(n_present, np.int64).reshape(n)
+    expected, cov = np.empty(n), np.empty((n, 6, 6))
+    rot = np.empty(n) if rotation_sd else None
+    _check(lib.lm_consistency_from_normal(n, h.ctypes.data, float(scale),
+                                          None if ph is None else ph.ctypes.data,
+                                          cnt.ctypes.data, float(angle_var),
+                                          expected.ctypes.data, cov.ctypes.data,
+                                          None if rot is None else rot.ctypes.data),
+           "lm_consistency_from_normal")
+    return (expected, cov, rot) if rotation_sd else (expected, cov)
 
 
 def scaled_singular_values(H, scale):

@@ -127,6 +127,47 @@ def test_compiled_equals_numpy_photodiode_sigma_and_rotor_offsets(pd_sigma, cali
     _assert_equal(model, errors, p, R, mask)
 
 
+@pytest.mark.parametrize("prior", [False, True])
+def test_noise_only_errors_from_the_normal_matrices_equal_the_full_test(prior):
+    # the angle noise the only declared error (a real headset's station file): expected rms,
+    # covariance, orientation sd and verdict from the solver's normal matrices, compiled and
+    # numpy, as the full test gives them; with a declared station error they are ignored
+    from estimator.lm import BatchObjective, data_normal_batch
+    model = _model(8, 2)
+    noise = DeclaredErrors.of(model, 65e-6)
+    assert noise.noise_only and not _errors(model).noise_only
+    rng = np.random.default_rng(21 + prior)
+    p, R = _poses(model, 60, rng)
+    mask = rng.random((60,) + model.shape) > 0.25
+    angles = np.where(mask, 0.1, np.nan)
+    sigma = np.radians(2.5)
+    _, _, H = data_normal_batch(BatchObjective(model, angles, sigma), p, R)
+    ph = None
+    if prior:
+        jp = rng.normal(0, 30.0, (60, 4, 6)) * (rng.random((60, 4, 1)) > 0.3)
+        ph = np.swapaxes(jp, 1, 2) @ jp
+    e0 = consistency(model, noise, p, R, mask, np.zeros(60), ph, backend="numpy")[0]
+    rms = e0 * rng.uniform(2.0, 6.0, 60)                  # both verdicts, around K = 4
+    ref = consistency(model, noise, p, R, mask, rms, ph, with_rotation_sd=True, backend="numpy")
+    A = _information(model, p, R, mask, noise) + (0 if ph is None else ph)
+    well = np.linalg.cond(A) < 1e6
+    assert well.mean() > 0.5
+    for backend in ("compiled", "numpy"):
+        got = consistency(model, noise, p, R, mask, rms, ph, with_rotation_sd=True,
+                          backend=backend, normal=(H, sigma))
+        np.testing.assert_allclose(got[0][well], ref[0][well], rtol=1e-9)
+        assert (got[1][well] == ref[1][well]).all() and 0 < ref[1].sum() < 60
+        rel = np.abs(got[2] - ref[2]).max(axis=(1, 2)) / np.abs(ref[2]).max(axis=(1, 2))
+        assert (rel[well] < 1e-8).all()
+        np.testing.assert_allclose(got[3][well], ref[3][well], rtol=1e-8)
+    declared = _errors(model)
+    full = consistency(model, declared, p, R, mask, rms, ph, backend="compiled")
+    skipped = consistency(model, declared, p, R, mask, rms, ph, backend="compiled",
+                          normal=(H, sigma))
+    for a, b in zip(full, skipped):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_compiled_equals_numpy_on_the_jig_and_a_32_photodiode_node():
     model, poses, _ = jig_truth()
     rng = np.random.default_rng(5)
