@@ -87,8 +87,12 @@ def _prior_nll(prior: Prior, p, R) -> np.ndarray:
 
 def _distinct(pa, Ra, pb, Rb) -> np.ndarray:
     """True where poses a and b (broadcast) are distinct minima (api._distinct)."""
-    dp = np.linalg.norm(pa - pb, axis=-1)
-    tr = np.einsum("...ij,...ij->...", Ra, Rb)                       # trace(R_a R_b^T)
+    return _apart(np.linalg.norm(pa - pb, axis=-1),
+                  np.einsum("...ij,...ij->...", Ra, Rb))             # trace(R_a R_b^T)
+
+
+def _apart(dp, tr) -> np.ndarray:
+    """_distinct from the positions' distance and trace(R_a R_b^T)."""
     ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
     return (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)
 
@@ -108,10 +112,8 @@ def _ranked_minima(owner, bounds, cost, p, R):
             continue
         ix = np.stack([ranked[i] for i in who])           # (m, k)
         pk, rk = p[ix], R[ix].reshape(len(who), k, 9)
-        dp = np.linalg.norm(pk[:, :, None] - pk[:, None], axis=-1)
-        tr = rk @ np.swapaxes(rk, 1, 2)                   # trace(R_a R_b^T), all pairs
-        ang = np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0))
-        d = (dp > DISTINCT_POSITION_M) | (ang > DISTINCT_ANGLE_RAD)   # as _distinct
+        d = _apart(np.linalg.norm(pk[:, :, None] - pk[:, None], axis=-1),
+                   rk @ np.swapaxes(rk, 1, 2))            # trace(R_a R_b^T), all pairs
         for j, i in enumerate(who):
             dists[i] = d[j]
     return ranked, dists
