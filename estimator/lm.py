@@ -95,15 +95,15 @@ class BatchObjective:
         self.model, self.sigma = model, float(sigma)
         self.prior = prior if prior is not None else Prior.none()
         n = angles.shape[0]
-        self.mask = ~np.isnan(angles.reshape(n, -1))            # (N, m)
-        self.m = np.where(self.mask, angles.reshape(n, -1), 0.0)
+        flat = angles.reshape(n, int(np.prod(angles.shape[1:])))  # (N, m), also for N = 0
+        self.mask = ~np.isnan(flat)
+        self.m = np.where(self.mask, flat, 0.0)
         self.w = self.mask / self.sigma
 
     def residuals_and_jacobian(self, position, rotation):
         c, j = predict_with_jacobian_batch(self.model, position, rotation, self.mask)
-        n = position.shape[0]
-        r = wrap_angle(self.m - c.reshape(n, -1)) * self.w
-        jac = j.reshape(n, -1, 6) * (-self.w[..., None])
+        r = wrap_angle(self.m - c.reshape(self.m.shape)) * self.w
+        jac = j.reshape(self.m.shape + (6,)) * (-self.w[..., None])
         if self.prior.active:
             rp, jp = self.prior.residuals_batch(position, rotation)
             r = np.concatenate([r, rp], axis=1)
@@ -128,10 +128,9 @@ def data_normal_batch(bobj: BatchObjective, position, rotation, backend: str | N
     the data rows of residuals_and_jacobian, the reference (tests/test_lm_core.py)."""
     if runs_compiled(backend) and len(position):
         return _KERNEL.data_normal_batch(bobj.model, bobj.m, bobj.w, position, rotation)
-    n = len(position)
     c, j = predict_with_jacobian_batch(bobj.model, position, rotation, bobj.mask, backend="numpy")
-    r = np.where(bobj.mask, wrap_angle(bobj.m - c.reshape(n, -1)), 0.0) * bobj.w
-    jac = j.reshape(n, -1, 6) * bobj.w[..., None]
+    r = np.where(bobj.mask, wrap_angle(bobj.m - c.reshape(bobj.m.shape)), 0.0) * bobj.w
+    jac = j.reshape(bobj.m.shape + (6,)) * bobj.w[..., None]
     e = r * bobj.sigma
     rms = np.sqrt((e * e).sum(axis=1) / np.maximum(bobj.mask.sum(axis=1), 1))
     return 0.5 * (r * r).sum(axis=1), rms, jac.transpose(0, 2, 1) @ jac

@@ -265,3 +265,23 @@ def test_the_grid_second_stage_is_left_out_only_where_the_ambiguity_is_proven(
         assert staged[3] is True and staged[1:3] == full[1:3]
         assert not api.ambiguity_proven(staged[0])
         assert len(staged[0]) == len(full[0]) and all(near(c, full[0], 1e-9) for c in staged[0])
+
+
+def test_a_node_with_no_determinable_cycle_is_reported_not_a_crash():
+    # a node seen by too few photodiodes throughout (occluded for the whole recording): every
+    # cycle underdetermined, on the batched stream path and the one-by-one path alike
+    from lighthouse.config import Rig
+    from lighthouse.pipeline import NodeMeasurements
+    from estimator.nodes import estimate_nodes
+    model = MODEL
+    n = 6
+    a = np.full((n,) + model.shape, np.nan)
+    a[:, 0, 0, :] = 0.1
+    angle_t = np.where(np.isnan(a), np.nan, 0.0) + np.arange(n)[:, None, None, None] * 0.03
+    groups = {model.node.name: NodeMeasurements(model.node.name, np.arange(n),
+                                                np.arange(n) * 0.03, a, angle_t)}
+    rig = Rig([model.node])
+    for batch in (True, False):
+        t = estimate_nodes(groups, rig, model.stations, batch=batch)
+        assert len(t) == n and all(s == "underdetermined: 2 angles, need 6" for s in t.status)
+        assert np.isnan(t.position).all() and np.isnan(t.rms_residual_rad).all()
