@@ -162,6 +162,23 @@ def _reference_at_sweep_ends(model, s, cfg):
     return track_node(model, s, s.t[ends] + 1e-9, cfg)
 
 
+def _assert_run_equals_reference(run, ref, min_fraction):
+    """The compiled filter's run equals the reference's track (positions, velocities, pose
+    covariance, events) on the sweeps both hold, at least min_fraction of those it holds
+    (returned as a mask).
+    The sweeps of a (re)initialising cycle hold the MAP start at the cycle's mean time (the
+    reference predicts it on to the sample time): compared from the next cycle on."""
+    has = (~np.isnan(run.x[:, 0]) & ~run.map_init
+           & np.isin(ref.status, ["tracking", "coasting"]))
+    assert has.sum() > min_fraction * (~np.isnan(run.x[:, 0])).sum()
+    np.testing.assert_allclose(run.x[has, :3], ref.position[has], atol=1e-7)
+    np.testing.assert_allclose(run.x[has, 3:6], ref.velocity[has], atol=1e-5)
+    np.testing.assert_allclose(run.P[has][:, :6, :6], ref.pose_covariance[has],
+                               rtol=1e-5, atol=1e-10)   # the 1e-9 s sampling offset
+    assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
+    return has
+
+
 @pytest.mark.parametrize("blind,stations", [(None, 2), ([(0.8, 2.0)], 2), (None, 4)])
 def test_compiled_filter_equals_the_reference(model, blind, stations):
     from estimator.sweep_filter import filter_stream
@@ -178,16 +195,7 @@ def test_compiled_filter_equals_the_reference(model, blind, stations):
     s.angle[int(np.searchsorted(s.t, 0.5))] += 0.01          # one gated out
     ref = _reference_at_sweep_ends(model, s, cfg)
     run = filter_stream(model, s, cfg)
-    # the sweeps of a (re)initialising cycle hold the MAP start at the cycle's mean time (the
-    # reference predicts it on to the sample time): compared from the next cycle on
-    has = (~np.isnan(run.x[:, 0]) & ~run.map_init
-           & np.isin(ref.status, ["tracking", "coasting"]))
-    assert has.sum() > 0.8 * (~np.isnan(run.x[:, 0])).sum()
-    np.testing.assert_allclose(run.x[has, :3], ref.position[has], atol=1e-7)
-    np.testing.assert_allclose(run.x[has, 3:6], ref.velocity[has], atol=1e-5)
-    np.testing.assert_allclose(run.P[has][:, :6, :6], ref.pose_covariance[has],
-                               rtol=1e-5, atol=1e-10)   # the 1e-9 s sampling offset
-    assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
+    _assert_run_equals_reference(run, ref, 0.8)
     assert int((run.accepted == 1).sum()) == ref.stats["accepted"]
     assert int((run.accepted == 0).sum()) == ref.stats["rejected"]
 
@@ -227,14 +235,7 @@ def test_compiled_filter_equals_the_reference_with_station_error_states(model, p
     n_e = (6 * sum(max(d) > 0 for d in declared)
            + (3 * filt.n_pd if pd_errors == "states" else 0))
     assert run.final[2].shape == (12 + n_e, 12 + n_e)
-    has = (~np.isnan(run.x[:, 0]) & ~run.map_init
-           & np.isin(ref.status, ["tracking", "coasting"]))
-    assert has.sum() > 0.6 * (~np.isnan(run.x[:, 0])).sum()
-    np.testing.assert_allclose(run.x[has, :3], ref.position[has], atol=1e-7)
-    np.testing.assert_allclose(run.x[has, 3:6], ref.velocity[has], atol=1e-5)
-    np.testing.assert_allclose(run.P[has][:, :6, :6], ref.pose_covariance[has],
-                               rtol=1e-5, atol=1e-10)
-    assert [e["event"] for e in run.events] == [e["event"] for e in ref.events]
+    has = _assert_run_equals_reference(run, ref, 0.6)
     assert "reinitialised" in [e["event"] for e in run.events]
     assert int((run.accepted == 1).sum()) == ref.stats["accepted"]
     # the pose given the error states is the filter's own part: below the pose's
