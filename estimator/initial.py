@@ -123,6 +123,15 @@ def _centre_guess(model: MeasurementModel, angles: np.ndarray, pts: np.ndarray) 
     if ok.any():
         return [pts[ok].mean(axis=0)]
     present = ~np.isnan(angles)
+    # planes from two or more stations: every sweep plane passes within the array's size of
+    # its centre, so their least-squares point is its place (one station's planes all meet
+    # at its rotor and leave the depth open: the rays below)
+    if present.any(axis=(0, 2)).sum() >= 2:
+        n_w, d = _planes(model, np.nan_to_num(angles))
+        a, b = n_w[present], d[present]
+        sv = np.linalg.svd(a, compute_uv=False)
+        if len(a) >= 3 and sv[2] > PLANE_RANK_RTOL * sv[0]:
+            return [np.linalg.lstsq(a, b, rcond=None)[0]]
     full = present.all(axis=2)                  # (P, S): both angles of that station
     counts = full.sum(axis=0)
     s = int(np.argmax(counts))
