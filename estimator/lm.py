@@ -30,6 +30,12 @@ MAX_ITER = 100
 # an ill-conditioned fit, where steps stay above STEP_TOL while gaining nothing; measured on the
 # body nodes, whose warm starts otherwise ran to MAX_ITER).
 COST_RTOL = 1e-6
+# A nearly Gauss-Newton step (lambda at most this) whose predicted decrease is below COST_RTOL of
+# the cost is the last one: taken, it would lower the cost by about that and stop on the rule
+# above, so it is taken without evaluating it (the pose the same; the cost, rms and Jacobian
+# reported are those before it, by less than COST_RTOL apart).  Larger lambdas shrink the step
+# and its prediction away from a minimum: there the step is evaluated as any other.
+GN_LAMBDA = 1e-3
 
 
 _DIAG = (np.arange(6), np.arange(6))
@@ -56,8 +62,13 @@ def solve_lm(obj: Objective, position: np.ndarray, rotation: np.ndarray, *,
         A = H.copy()
         A[_DIAG] += lam * dH
         d = -solve(A, g)
-        if -float(g @ d) - 0.5 * float(d @ (H @ d)) <= PRED_RTOL * cost:
+        pred = -float(g @ d) - 0.5 * float(d @ (H @ d))
+        if pred <= PRED_RTOL * cost:
             converged, message = True, "predicted decrease below rounding"
+            break
+        if lam <= GN_LAMBDA and pred <= COST_RTOL * cost:     # the last step, unevaluated
+            p, R = p + d[:3], exp_so3(d[3:]) @ R
+            converged, message = True, "predicted decrease below tolerance"
             break
         p_new = p + d[:3]
         R_new = exp_so3(d[3:]) @ R
@@ -217,22 +228,28 @@ def solve_lm_batch(bobj: BatchObjective, position: np.ndarray, rotation: np.ndar
             return out + (e, np.zeros((0, 6, 6))) if with_normal else out
         res = _KERNEL.solve_batch(
             bobj.model, bobj.prior, bobj.m, bobj.w, position, rotation, max_iter, step_tol,
-            lam0, PRED_RTOL, COST_RTOL, FLOOR_STEP, with_normal=with_normal)
+            lam0, PRED_RTOL, COST_RTOL, FLOOR_STEP, GN_LAMBDA, with_normal=with_normal)
         return res if with_rms else res[:5]
     out = solve_lm_batch_numpy(bobj, position, rotation, max_iter=max_iter, step_tol=step_tol,
-                               lam0=lam0)
+                               lam0=lam0, evaluated=True)
+    out, p_ev, R_ev = out[:5], out[5], out[6]
     if not with_rms:
         return out
-    cost_d, rms, H = data_normal_batch(bobj, out[0], out[1], backend="numpy")
+    # at the last evaluated pose, as the compiled solver's (before an unevaluated last step)
+    cost_d, rms, H = data_normal_batch(bobj, p_ev, R_ev, backend="numpy")
     return out + (rms, cost_d, H) if with_normal else out + (rms,)
 
 
 def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: np.ndarray, *,
                          max_iter: int = MAX_ITER, step_tol: float = STEP_TOL,
-                         lam0: float = 1e-4):
-    """solve_lm_batch in numpy: the reference of the compiled kernel."""
+                         lam0: float = 1e-4, evaluated: bool = False):
+    """solve_lm_batch in numpy: the reference of the compiled kernel.  evaluated: also the
+    last evaluated poses (position, rotation), those before an unevaluated last step
+    (GN_LAMBDA), the returned ones elsewhere."""
     p = np.array(position, float)
     R = np.array(rotation, float)
+    p_ev, R_ev = p.copy(), R.copy()
+    unevaluated = np.zeros(p.shape[0], bool)           # ended on an unevaluated last step
     n = p.shape[0]
     r, J = bobj.residuals_and_jacobian(p, R)
     cost = 0.5 * np.einsum("nr,nr->n", r, r)
@@ -253,9 +270,15 @@ def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: n
         d = -np.linalg.solve(H + lam[idx, None, None] * dH[:, :, None] * eye, g[..., None])[..., 0]
         pred = -np.einsum("ni,ni->n", g, d) - 0.5 * np.einsum("ni,ni->n", d, (H @ d[..., None])[..., 0])
         flat = pred <= PRED_RTOL * cost[idx]
-        if flat.any():
-            active[idx[flat]] = False
-            keep = ~flat
+        last = ~flat & (lam[idx] <= GN_LAMBDA) & (pred <= COST_RTOL * cost[idx])
+        if last.any():                                  # the last step, unevaluated
+            il = idx[last]
+            p_ev[il], R_ev[il], unevaluated[il] = p[il], R[il], True
+            p[il] = p[il] + d[last, :3]
+            R[il] = exp_so3(d[last, 3:]) @ R[il]
+        if (flat | last).any():
+            active[idx[flat | last]] = False
+            keep = ~(flat | last)
             idx, d, H, g = idx[keep], d[keep], H[keep], g[keep]
             if idx.size == 0:
                 break
@@ -278,8 +301,9 @@ def solve_lm_batch_numpy(bobj: BatchObjective, position: np.ndarray, rotation: n
         active[idx[done]] = False
     # orthonormalise away the products' rounding: one Newton step of the polar decomposition
     # (R (3 I - R^T R) / 2, exact to the square of a ~1e-15 drift; the SVD's polar factor)
+    p_ev[~unevaluated], R_ev[~unevaluated] = p[~unevaluated], R[~unevaluated]
     R = 0.5 * R @ (3.0 * np.eye(3) - np.swapaxes(R, 1, 2) @ R)
-    return p, R, cost, iters, ~active
+    return (p, R, cost, iters, ~active) + ((p_ev, R_ev) if evaluated else ())
 
 
 def bobj_sub(bobj: BatchObjective, idx: np.ndarray) -> BatchObjective:

@@ -409,6 +409,13 @@ int lm_solve_batch(const lm_model_t *md, const lm_prior_t *pr, const lm_options_
             for (int a = 0; a < 3; a++)
                 pn[a] = ps[a] + d[a];
             exp_times(d + 3, Rs, Rn);
+            if (lam <= opt->gn_lambda && pred <= opt->cost_rtol * cost) {
+                /* the last step (lm.GN_LAMBDA): taken unevaluated */
+                memcpy(ps, pn, sizeof pn);
+                memcpy(Rs, Rn, sizeof Rn);
+                conv = 1;
+                break;
+            }
             const double cost_new = eval(md, pr, pn, Rn, nr, row, mj, wj, rt, Jt);
             iters++;
             double step = 0.0;

@@ -17,7 +17,7 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define LM_CORE_VERSION 6
+#define LM_CORE_VERSION 7
 
 /* Return codes */
 #define LM_OK 0
@@ -55,6 +55,7 @@ typedef struct {
     double pred_rtol;
     double cost_rtol;
     double floor_step;
+    double gn_lambda;      /* lambda at most this, prediction below cost_rtol: the last step */
 } lm_options_t;
 
 /* estimator/consistency.py DeclaredErrors, for the model's S stations and K = 2 S rotors. */

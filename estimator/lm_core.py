@@ -25,7 +25,7 @@ import numpy as np
 
 from lighthouse.native import LibraryMissing, find_library  # noqa: F401 (LibraryMissing: re-exported)
 
-_VERSION = 6            # LM_CORE_VERSION of lm_core.h
+_VERSION = 7            # LM_CORE_VERSION of lm_core.h
 _ERRORS = {-1: "out of memory", -2: "photodiode or rotor column index out of range",
            -3: "empty model or bad size"}
 
@@ -44,7 +44,7 @@ class _Prior(ct.Structure):
 class _Options(ct.Structure):
     _fields_ = [("max_iter", ct.c_int64), ("step_tol", ct.c_double), ("lam0", ct.c_double),
                 ("pred_rtol", ct.c_double), ("cost_rtol", ct.c_double),
-                ("floor_step", ct.c_double)]
+                ("floor_step", ct.c_double), ("gn_lambda", ct.c_double)]
 
 
 class _Errors(ct.Structure):
@@ -152,7 +152,7 @@ def prior_args(prior) -> _Prior:
 
 
 def solve_batch(model, prior, m, w, p0, R0, max_iter, step_tol, lam0, pred_rtol, cost_rtol,
-                floor_step, with_normal: bool = False):
+                floor_step, gn_lambda, with_normal: bool = False):
     """lm.solve_lm_batch for N measurements: m, w (N, M) angles and weights (1/sigma, 0 where
     missing), p0 (N, 3), R0 (N, 3, 3).  Returns p, R, cost, iterations, converged, the data rms
     residual in units of 1/w (the angle when w = 1/sigma); with_normal, also the data rows'
@@ -169,7 +169,7 @@ def solve_batch(model, prior, m, w, p0, R0, max_iter, step_tol, lam0, pred_rtol,
     conv = np.empty(n, np.uint8)
     d_cost, d_H = (np.empty(n), np.empty((n, 6, 6))) if with_normal else (None, None)
     opt = _Options(int(max_iter), float(step_tol), float(lam0), float(pred_rtol),
-                   float(cost_rtol), float(floor_step))
+                   float(cost_rtol), float(floor_step), float(gn_lambda))
     _check(lib.lm_solve_batch(model_args(model), prior_args(prior), opt, n, m.ctypes.data,
                               w.ctypes.data, p.ctypes.data, R.ctypes.data, cost.ctypes.data,
                               iters.ctypes.data, conv.ctypes.data, rms.ctypes.data,

@@ -161,8 +161,10 @@ def test_data_normal_matrices_equal_the_numpy_reference():
 
 
 def test_the_solver_gives_the_data_normal_matrices_at_its_solution():
-    # what the final checks read, from the solver's last Jacobian: the same as evaluating
-    # the data rows again at the (orthonormalised) solution, compiled and numpy alike
+    # what the final checks read, from the solver's last Jacobian: the data rows at the last
+    # evaluated pose, which is the solution or, where the last step was taken unevaluated
+    # (lm.GN_LAMBDA), the pose one step before it (cost within COST_RTOL of it: measured
+    # 2.5e-6 relative in the data rows, the rms 1.2e-6), compiled and numpy alike
     model, poses, _ = jig_truth()
     rng = np.random.default_rng(14)
     ang, p0, r0 = _problem(model, poses, rng, n=60, missing=0.2)
@@ -171,9 +173,9 @@ def test_the_solver_gives_the_data_normal_matrices_at_its_solution():
         p, R, cost, _, conv, rms, d_cost, d_H = solve_lm_batch(b, p0, r0, backend=backend,
                                                                with_normal=True)
         ref = lm.data_normal_batch(b, p, R, backend=backend)
-        np.testing.assert_allclose(d_cost, ref[0], rtol=1e-9, atol=1e-12)
-        np.testing.assert_allclose(rms, ref[1], rtol=1e-9)
-        np.testing.assert_allclose(d_H, ref[2], rtol=1e-9, atol=1e-9 * np.abs(ref[2]).max())
+        assert (np.abs(d_cost - ref[0]) <= 10 * lm.COST_RTOL * cost + 1e-12).all()
+        np.testing.assert_allclose(rms, ref[1], rtol=1e-5)
+        np.testing.assert_allclose(d_H, ref[2], rtol=1e-5, atol=1e-5 * np.abs(ref[2]).max())
         # the prior's rows left out (numpy's cost is before its final polar step: 1e-11 here)
         assert conv.all() and (d_cost <= cost * (1 + 1e-10) + 1e-12).all()
     empty = solve_lm_batch(b, p0[:0], r0[:0], with_normal=True)
