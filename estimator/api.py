@@ -216,6 +216,18 @@ def scaled_singular_values(model: MeasurementModel, obj: Objective, p, R) -> np.
     return np.linalg.svd(j, compute_uv=False)
 
 
+def scaled_singular_values_of(model: MeasurementModel, mask, p, R) -> np.ndarray:
+    """scaled_singular_values for N poses at once, from the Jacobian itself: the SVD of the
+    data Jacobian at the angles where mask (N, P, S, 2 or N, P S 2) is true (missing angles
+    zero rows, which change no singular value), position columns times model.array_scale_m."""
+    from .lm import predict_with_jacobian_batch
+    mask = np.asarray(mask, bool).reshape(len(p), -1)
+    _, j = predict_with_jacobian_batch(model, p, R, mask)
+    j = j.reshape(mask.shape + (6,)) * mask[..., None]
+    j[..., :3] *= model.array_scale_m
+    return np.linalg.svd(j, compute_uv=False)
+
+
 # Singular values from the normal matrix are good to ~sqrt(eps) of the largest: a ratio below
 # this is recomputed from the Jacobian itself (100x the rank test's threshold, far above it).
 RANK_EXACT_BELOW = 1e-4
@@ -226,8 +238,9 @@ def scaled_singular_values_batch(model: MeasurementModel, H: np.ndarray, sigma: 
     """scaled_singular_values for N poses from their whitened data normal matrices H (N, 6, 6)
     (lm.data_normal_batch at likelihood width sigma): the square roots of the eigenvalues of
     D J^T J D (D: position columns times model.array_scale_m), descending.  Where the smallest
-    is within RANK_EXACT_BELOW of the largest, exact(idx) -> (k, 6) gives them from the
-    Jacobian (the rank test's ratio then to rounding, not to sqrt(eps)).  The eigenvalues
+    is within RANK_EXACT_BELOW of the largest, exact = (mask, p, R) of the N fits gives them
+    from the Jacobian (scaled_singular_values_of: the rank test's ratio then to rounding, not
+    to sqrt(eps)).  The eigenvalues
     in C (lm_scaled_singular_values, Jacobi) unless the backend (default lm.BATCH_BACKEND) is
     "numpy" (eigvalsh), the reference it is tested equal to (tests/test_lm_core.py)."""
     from . import lm
@@ -240,7 +253,9 @@ def scaled_singular_values_batch(model: MeasurementModel, H: np.ndarray, sigma: 
         sv = np.sqrt(np.clip(lam[:, ::-1], 0.0, None))
     near = np.flatnonzero(~(sv[:, -1] > RANK_EXACT_BELOW * sv[:, 0]))
     if near.size and exact is not None:
-        sv[near] = exact(near)
+        mask, p, R = exact
+        sv[near] = scaled_singular_values_of(model, np.asarray(mask)[near], np.asarray(p)[near],
+                                             np.asarray(R)[near])
     return sv
 
 

@@ -28,7 +28,7 @@ from .api import (AMBIGUITY_NATS, AMBIGUITY_RMS_RAD, DEFAULT_PRIOR, DISTINCT_ANG
 from .consistency import (MAX_ROTATION_SD_DEG, DeclaredErrors, consistency, consistent,
                           inconsistent_status, uncertain_status)
 from .initial import multi_starts, p3p_starts, triangulation_starts
-from .lm import BatchObjective, predict_with_jacobian_batch, solve_lm_batch
+from .lm import BatchObjective, solve_lm_batch
 from .measurement import PoseBatch, PoseEstimate, any_photodiode, seen
 from .model import MeasurementModel
 from .prior import Prior
@@ -191,8 +191,8 @@ def explore_batch(model: MeasurementModel, angles: np.ndarray, prior: Prior, sig
         p[k], R[k], cost[k], _, _, rms[k] = _solve(model, angles[owner[k]], p0[k], r0[k], sigma,
                                                    Prior.none(), EXPLORE_MAX_ITER)
 
-    solve(np.flatnonzero(stage == 1))
     first = stage == 1
+    solve(np.flatnonzero(first))
     out = _explore_results(model, angles, prior, owner, first, p, R, cost, rms, n_f)
     late = np.bincount(owner[~first], minlength=n_f) > 0
     more = np.flatnonzero(late & ~np.array([ambiguity_proven(c) for c, *_ in out], bool))
@@ -393,14 +393,7 @@ def estimate_columns(angles: np.ndarray, model: MeasurementModel, *, node: str |
     pnll = 0.5 * (rp * rp).sum(axis=1)
     cost = cost + pnll
     hp = jp.transpose(0, 2, 1) @ jp                                  # whitened prior
-
-    def exact(k):                              # the scaled data Jacobian itself (api)
-        _, j = predict_with_jacobian_batch(model, ps[k], rs[k], bobj.mask[k])
-        j = j.reshape(len(k), -1, 6) * bobj.mask[k][..., None]
-        j[..., :3] *= model.array_scale_m
-        return np.linalg.svd(j, compute_uv=False)
-
-    sv = scaled_singular_values_batch(model, H, sigma, exact)
+    sv = scaled_singular_values_batch(model, H, sigma, (bobj.mask, ps, rs))
     # consistency at each pose; a warm start's was found at this same pose in its round
     # (without the prior's information, which is none where the prior's rows are 0)
     known = checked[sel] & ~(hp != 0).any(axis=(1, 2))
@@ -476,15 +469,9 @@ def estimate_batch(angles: np.ndarray, model: MeasurementModel, **kw) -> list[Po
 
 def flag_jumps(ests: list[PoseEstimate], max_speed_m_s: float = MAX_SPEED_M_S) -> int:
     """flag_jumps_columns for a list of PoseEstimate objects (their status changed in place)."""
-    ok = np.array([e.ok for e in ests], bool)
-    cov = np.full((len(ests), 6, 6), np.nan)
-    for i in np.flatnonzero(ok):
-        if ests[i].covariance is not None:
-            cov[i] = ests[i].covariance
-    status = np.array([e.status for e in ests], dtype=object)
-    pos = np.array([e.position for e in ests], float).reshape(len(ests), 3)
-    n = _jumps(status, np.array([e.t_s for e in ests], float), pos, cov, max_speed_m_s)
-    for e, st in zip(ests, status):
+    poses = PoseBatch.of(ests, ests[0].node if ests else "")
+    n = flag_jumps_columns(poses, max_speed_m_s)
+    for e, st in zip(ests, poses.status):
         e.status = st
     return n
 
@@ -523,5 +510,5 @@ def _jumps(status, t_all, pos, cov_all, max_speed_m_s) -> int:
     return int(bad.sum())
 
 
-__all__ = ["flag_jumps", "flag_jumps_columns", "estimate_batch", "estimate_columns", "explore_batch", "mirror_ambiguous", "plausible_batch",
-           "RANK_RTOL"]
+__all__ = ["flag_jumps", "flag_jumps_columns", "estimate_batch", "estimate_columns",
+           "explore_batch", "mirror_ambiguous", "plausible_batch", "RANK_RTOL"]

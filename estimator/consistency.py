@@ -158,15 +158,20 @@ def consistency_from_normal(errors: DeclaredErrors, H, sigma: float, n_present,
         if bad.any():
             rot_sd[bad] = rotation_sd_deg(cov[bad])
         return expected, cov, rot_sd
-    G = H * (sigma ** 2 / sa2)
-    A = G if prior_hessian is None else G + prior_hessian
-    Ai = np.linalg.pinv(A, hermitian=True)
-    AG = Ai @ G
     n = np.asarray(n_present, float)
-    trmm = n - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
+    Ai, AG, trmm = _noise_part(H * (sigma ** 2 / sa2), prior_hessian, n)
     expected = np.sqrt(np.maximum(sa2 * trmm, 0.0) / np.maximum(n, 1))
     cov = AG @ Ai
     return expected, cov, rotation_sd_deg(cov)
+
+
+def _noise_part(G, prior_hessian, n_present):
+    """Of consistency_numpy's sums, the angle noise's: (A^-1, A^-1 G, tr(M M^T) = n -
+    2 tr(A^-1 G) + tr((A^-1 G)^2)), A = G + prior_hessian, G = J^T J / sa2 (N, 6, 6)."""
+    A = G if prior_hessian is None else G + prior_hessian
+    Ai = np.linalg.pinv(A, hermitian=True)          # A is symmetric: eigh, not an SVD
+    AG = Ai @ G
+    return Ai, AG, n_present - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
 
 
 def consistent(rms_residual, expected) -> np.ndarray:
@@ -200,8 +205,7 @@ def consistency_numpy(model: MeasurementModel, errors: DeclaredErrors, position,
     jt = np.swapaxes(j, -1, -2)                                       # (N, P, S, 6, 2)
     jr = j.reshape(N, P * S * 2, 6)
     G = np.swapaxes(jr, 1, 2) @ jr / sa2
-    A = G if prior_hessian is None else G + prior_hessian
-    Ai = np.linalg.pinv(A, hermitian=True)          # A is symmetric: eigh, not an SVD
+    Ai, AG, trmm = _noise_part(G, prior_hessian, w.sum(axis=(1, 2, 3)))
     # station columns: sum over photodiodes of each (6, 2) @ (2, 6) block, station by station
     blocks = [(jt @ es).sum(axis=1)]                                  # (N, S, 6, 6)
     blocks[0] = np.moveaxis(blocks[0], 1, 2).reshape(N, 6, S * 6)
@@ -218,9 +222,7 @@ def consistency_numpy(model: MeasurementModel, errors: DeclaredErrors, position,
         e2 = e2 + (w * off * off).sum(axis=(1, 2, 3))
     jte = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=2)
     X = Ai @ jte / sa2                                                # (N, 6, q)
-    AG = Ai @ G
     n_present = w.sum(axis=(1, 2, 3))
-    trmm = n_present - 2 * np.einsum("nii->n", AG) + np.einsum("nij,nji->n", AG, AG)
     me2 = e2 - 2 * np.einsum("niq,niq->n", X, jte) + sa2 * np.einsum("niq,niq->n", X, G @ X)
     exp2 = np.maximum(sa2 * trmm + me2, 0.0)
     cov = AG @ Ai + X @ np.swapaxes(X, 1, 2)

@@ -93,12 +93,6 @@ class PoseEstimate:
     def ok(self) -> bool:
         return self.status == "ok"
 
-    def copy(self) -> "PoseEstimate":
-        """A shallow copy (copy.copy's, without the cost of its pickling protocol)."""
-        new = object.__new__(PoseEstimate)
-        new.__dict__.update(self.__dict__)
-        return new
-
 
 @dataclass
 class PoseBatch:

@@ -29,7 +29,9 @@ _T, _LAST, _CONSEC, _NACC, _NREJ, _FRESH = range(6)
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _exp_so3(x, y, z, out):
-    """out = exp([phi]x), phi = (x, y, z) (Rodrigues)."""
+    """out = exp([phi]x), phi = (x, y, z) (Rodrigues): lighthouse.rotations.exp_so3's scalar
+    path written again because a numba kernel cannot call Python (the filter is tested equal
+    to tracking.PoseTracker, which uses that one)."""
     th2 = x * x + y * y + z * z
     if th2 < 1e-16:
         a, b = 1.0, 0.5

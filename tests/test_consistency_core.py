@@ -27,7 +27,6 @@ from lighthouse.geometry import Calibration, StationPose, look_at_rotation  # no
 
 lm_core.load()      # built by `pip install -e .`: a missing library is a broken install
 
-REAL = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 EPS = np.finfo(float).eps
 
 
@@ -291,10 +290,8 @@ def test_gait_estimates_equal_with_the_numpy_consistency(monkeypatch, gait_2s):
     _same_estimates(monkeypatch, groups, rig, stations, noise)
 
 
-@pytest.mark.skipif(not REAL.exists(), reason="real capture not available")
-def test_real_headset_estimates_equal_with_the_numpy_consistency(monkeypatch, tmp_path):
-    from experiments.bench_estimate import headset
-    rig, stations, groups, _, _ = headset(tmp_path, REAL.parent)
+def test_real_headset_estimates_equal_with_the_numpy_consistency(monkeypatch, real_headset):
+    rig, stations, groups, _, _ = real_headset
     _same_estimates(monkeypatch, groups, rig, stations, None)
 
 

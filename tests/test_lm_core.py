@@ -27,7 +27,6 @@ from lighthouse.geometry import (Calibration, StationPose, euler_to_rotation,  #
 # built by `pip install -e .` (setup.py): a missing library is a broken install, not a skip
 lm_core.load()
 
-REAL = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 
 
 def _problem(model, poses, rng, n=120, tilt_deg=0.0, missing=0.1):
@@ -183,7 +182,8 @@ def test_the_solver_gives_the_data_normal_matrices_at_its_solution():
 
 
 def test_singular_values_from_normal_matrices_equal_the_svd():
-    from estimator.api import RANK_RTOL, rank_status, scaled_singular_values_batch
+    from estimator.api import (RANK_RTOL, rank_status, scaled_singular_values_batch,
+                               scaled_singular_values_of)
     model, poses, _ = jig_truth()
     rng = np.random.default_rng(12)
     ang, p, R = _problem(model, poses, rng, n=40, missing=0.3)
@@ -196,14 +196,15 @@ def test_singular_values_from_normal_matrices_equal_the_svd():
     b = BatchObjective(model, ang, sigma, Prior.none())
     _, _, H = lm.data_normal_batch(b, p, R)
 
-    def exact(k):
-        _, j = lm.predict_with_jacobian_batch(model, p[k], R[k], b.mask[k])
-        j = j.reshape(len(k), -1, 6) * b.mask[k][..., None]
-        j[..., :3] *= model.array_scale_m
-        return np.linalg.svd(j, compute_uv=False)
-
+    exact = (b.mask, p, R)
     sv = scaled_singular_values_batch(model, H, sigma, exact)
-    ref = exact(np.arange(len(p)))
+    ref = scaled_singular_values_of(model, b.mask, p, R)
+    from estimator.api import scaled_singular_values          # one fit, present rows only
+    from estimator.objective import Objective
+    for k in range(len(p)):
+        one = scaled_singular_values(model, Objective(model, ang[k], sigma), p[k], R[k])
+        full = np.r_[one, np.zeros(6 - len(one))]       # fewer than 6 angles: zeros beyond
+        assert (np.abs(ref[k] - full) <= 1e-9 * one[0]).all()
     numpy_sv = scaled_singular_values_batch(model, H, sigma, exact, backend="numpy")
     assert (np.abs(sv - numpy_sv) <= 1e-9 * numpy_sv[:, :1]).all()
     assert (np.abs(sv - ref) <= 1e-6 * ref + 1e-7 * ref[:, :1]).all()
@@ -295,10 +296,8 @@ def test_gait_estimates_equal_the_numpy_reference(gait_2s):
     _same_poses(groups, rig, stations, noise)
 
 
-@pytest.mark.skipif(not REAL.exists(), reason="real capture not available")
-def test_real_headset_estimates_equal_the_numpy_reference(tmp_path):
-    from experiments.bench_estimate import headset
-    rig, stations, groups, _, _ = headset(tmp_path, REAL.parent)
+def test_real_headset_estimates_equal_the_numpy_reference(real_headset):
+    rig, stations, groups, _, _ = real_headset
     _same_poses(groups, rig, stations, None)
 
 

@@ -15,7 +15,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from estimator import batch, initial, lm, lm_core  # noqa: E402
+from conftest import compiled_and_reference  # noqa: E402
+from estimator import batch, initial, lm_core  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
 from estimator.initial import p3p_starts, p3p_starts_numpy  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
@@ -25,7 +26,6 @@ from lighthouse import config  # noqa: E402
 from lighthouse.config import Node, Photodiode  # noqa: E402
 
 lm_core.load()      # built by `pip install -e .`: a missing library is a broken install
-REAL = ROOT.parent / "shared" / "data" / "libsurvive-lh1" / "hmd.rec.gz"
 
 
 def _stations(name="room_2stations"):
@@ -67,11 +67,7 @@ def _angles(model, rng, n=200, sigma=1e-4, missing=0.1):
 
 
 def _compare(model, a):
-    owner, p, R = p3p_starts(model, a)
-    with lm.using("numpy"):
-        ref = p3p_starts(model, a)
-    for x, y in zip(ref, p3p_starts_numpy(model, a)):       # the switch
-        np.testing.assert_array_equal(x, y)
+    (owner, p, R), ref = compiled_and_reference(p3p_starts, p3p_starts_numpy, model, a)
     np.testing.assert_array_equal(owner, ref[0])            # owners, counts and their order
     assert owner.dtype.kind == "i" and p.shape == (len(owner), 3) and R.shape == (len(owner), 3, 3)
     if len(owner):
@@ -166,10 +162,8 @@ def test_gait_estimates_equal_with_the_numpy_p3p(monkeypatch, gait_2s):
     _same_estimates(monkeypatch, groups, rig, stations, noise)
 
 
-@pytest.mark.skipif(not REAL.exists(), reason="real capture not available")
-def test_real_headset_estimates_equal_with_the_numpy_p3p(monkeypatch, tmp_path):
-    from experiments.bench_estimate import headset
-    rig, stations, groups, _, _ = headset(tmp_path, REAL.parent)
+def test_real_headset_estimates_equal_with_the_numpy_p3p(monkeypatch, real_headset):
+    rig, stations, groups, _, _ = real_headset
     # measured: 3.1e-9 m on one pose (the solver's tolerance), 0 on most
     _same_estimates(monkeypatch, groups, rig, stations, None, tol=1e-8)
 

@@ -406,20 +406,15 @@ def test_compile_kernels_runs_the_filter():
     compile_kernels()          # raises if the warm-up stream was not filtered
 
 
-HMD = ROOT.parent / "shared" / "data" / "libsurvive-lh1"
-
-
-@pytest.mark.skipif(not (HMD / "hmd.rec.gz").exists(), reason="real capture not available")
-def test_on_the_real_headset_the_filter_sits_on_the_frame_by_frame_map(tmp_path):
+def test_on_the_real_headset_the_filter_sits_on_the_frame_by_frame_map(real_headset):
     """The real HTC headset (libsurvive recording, the firmware decoder's angles): the filter
     (`lhtwin track`, noise estimated) within 1 mm / 0.5 deg (median) of the frame-by-frame MAP
     (`lhtwin estimate`), its ok sweep poses interpolated to the MAP's ok times."""
     from estimator.nodes import estimate_nodes
     from estimator.track import track_angles
     from evaluation.score import truth_at
-    from experiments.bench_estimate import headset
     from lighthouse.geometry import quat_wxyz_to_rotation
-    rig, stations, groups, _, table = headset(tmp_path, HMD)
+    rig, stations, groups, _, table = real_headset
     flt = track_angles(table, rig, stations).poses
     fbf = estimate_nodes(groups, rig, stations)
     ok = flt.status == "ok"

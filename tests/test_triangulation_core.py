@@ -13,7 +13,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from estimator import batch, initial, lm, lm_core  # noqa: E402
+from conftest import compiled_and_reference  # noqa: E402
+from estimator import batch, initial, lm_core  # noqa: E402
 from estimator.bench import jig_truth  # noqa: E402
 from estimator.initial import triangulation_starts, triangulation_starts_numpy  # noqa: E402
 from estimator.model import MeasurementModel  # noqa: E402
@@ -65,11 +66,8 @@ def _angles(model, rng, n=300, missing=0.15):
 
 
 def _compare(model, a):
-    ok, p, R = triangulation_starts(model, a)
-    with lm.using("numpy"):
-        ref = triangulation_starts(model, a)
-    for x, y in zip(ref, triangulation_starts_numpy(model, a)):     # the switch
-        np.testing.assert_array_equal(x, y)
+    (ok, p, R), ref = compiled_and_reference(triangulation_starts, triangulation_starts_numpy,
+                                             model, a)
     np.testing.assert_array_equal(ok, ref[0])
     if ok.any():
         assert np.abs(p[ok] - ref[1][ok]).max() < 1e-9
